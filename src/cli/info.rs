@@ -1,0 +1,8 @@
+//! `partpose info` (being written; see issue 2).
+
+#[derive(clap::Args)]
+pub struct Args {}
+
+pub fn run(_args: Args) -> anyhow::Result<()> {
+    anyhow::bail!("`partpose info` is not built yet")
+}

@@ -1,0 +1,8 @@
+//! `partpose render` (being written; see issue 2).
+
+#[derive(clap::Args)]
+pub struct Args {}
+
+pub fn run(_args: Args) -> anyhow::Result<()> {
+    anyhow::bail!("`partpose render` is not built yet")
+}

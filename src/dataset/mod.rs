@@ -1,0 +1,83 @@
+//! The BOP-compatible dataset layout (`../shared/DATASET.md`): reading, validating and writing
+//! models, scene cameras, ground truth, RGB-D images, reference keypoints and results CSV, plus
+//! the synthetic demo generator.
+
+use crate::geometry::Pose;
+use serde::{Deserialize, Serialize};
+
+/// `train` (pattern subsets for ROI learning) or `test` (evaluation).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Split {
+    Train,
+    Test,
+}
+
+impl Split {
+    pub fn dir_name(&self) -> &'static str {
+        match self {
+            Split::Train => "train",
+            Split::Test => "test",
+        }
+    }
+}
+
+/// One entry of `models/models_info.json` (stored in mm on disk, metres here).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelInfo {
+    pub obj_id: u32,
+    pub diameter_m: f32,
+    pub bounds: crate::mesh::Bounds,
+}
+
+/// One entry of `scene_camera.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SceneCamera {
+    /// Row-major 3×3 `cam_K`.
+    pub cam_k: [f64; 9],
+    /// `depth_mm = png_value · depth_scale`.
+    pub depth_scale: f32,
+    /// BOP's `cam_R_w2c`/`cam_t_w2c` inverted; `None` when the file gives no camera pose.
+    pub world_from_camera: Option<Pose>,
+}
+
+/// One instance of `scene_gt.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GtInstance {
+    pub obj_id: u32,
+    pub camera_from_object: Pose,
+}
+
+/// One image of a dataset.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub struct ImageId {
+    pub split: Split,
+    pub scene_id: u32,
+    pub im_id: u32,
+}
+
+/// A depth image in metres; 0 means no reading.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DepthImage {
+    pub width: u32,
+    pub height: u32,
+    pub depth_m: Vec<f32>,
+}
+
+/// The reference image's annotated keypoint (`reference/obj_XXXXXX/keypoint.json`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Keypoint {
+    pub obj_id: u32,
+    pub uv: [f32; 2],
+}
+
+/// One row of a BOP results CSV (`scene_id,im_id,obj_id,score,R,t,time`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Estimate {
+    pub scene_id: u32,
+    pub im_id: u32,
+    pub obj_id: u32,
+    pub score: f32,
+    pub camera_from_object: Pose,
+    pub time_s: f32,
+}

@@ -1,0 +1,6 @@
+fn main() {
+    if let Err(err) = partpose::cli::run() {
+        eprintln!("Error: {err:#}");
+        std::process::exit(1);
+    }
+}
