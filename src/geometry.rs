@@ -242,15 +242,14 @@ impl Intrinsics {
     /// A square window of `size × size` pixels, centred on pixel `centre`, covering `side_px`
     /// pixels of this image. Composition of `crop` and `resize`.
     pub fn square_window(&self, centre: Vec2, side_px: f32, size: u32) -> Self {
-        let x0 = centre.x - side_px / 2.0;
-        let y0 = centre.y - side_px / 2.0;
-        // A crop of fractional size: scale about the window's outer edge.
+        // In edge coordinates (u + 0.5) the window starts at centre + 0.5 − side/2 and is scaled
+        // by s; back in centre coordinates: u' = (u − centre + side/2)·s − 0.5.
         let s = size as f32 / side_px;
         Self::new(
             self.fx * s,
             self.fy * s,
-            (self.cx - x0 + 0.5) * s - 0.5,
-            (self.cy - y0 + 0.5) * s - 0.5,
+            (self.cx - centre.x + side_px / 2.0) * s - 0.5,
+            (self.cy - centre.y + side_px / 2.0) * s - 0.5,
             size,
             size,
         )

@@ -18,6 +18,10 @@
 
 pub mod cli;
 pub mod dataset;
+pub mod features;
 pub mod geometry;
 pub mod mesh;
+pub mod onnx;
 pub mod render;
+pub mod roi;
+pub mod segment;

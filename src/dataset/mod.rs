@@ -2,6 +2,20 @@
 //! models, scene cameras, ground truth, RGB-D images, reference keypoints and results CSV, plus
 //! the synthetic demo generator.
 
+pub mod bop;
+pub mod reader;
+pub mod results;
+pub mod synth;
+
+pub use bop::{
+    image_size, mask_path, models_info_path, read_depth_png, read_keypoint, read_mask,
+    read_models_info, read_rgb, read_scene_camera, read_scene_gt, reference_dir, scene_dir,
+    write_depth_png, write_keypoint, write_models_info, write_scene_camera, write_scene_gt,
+    DatasetError, MaskKind, ROTATION_TOLERANCE,
+};
+pub use reader::{Dataset, MODEL_EXTENSIONS};
+pub use results::{read_results_csv, write_results_csv, RESULTS_HEADER};
+
 use crate::geometry::Pose;
 use serde::{Deserialize, Serialize};
 

@@ -3,3 +3,11 @@
 //!
 //! Owns GPU context, shaders (`shaders/*.wgsl`) and the CPU reference ray caster used by the
 //! synthesiser and as the independent check in tests.
+
+pub mod gpu;
+pub mod raycast;
+
+pub use gpu::{
+    clip_from_camera, AdapterPreference, GpuMesh, ProfileStage, RenderConfig, RenderError,
+    RenderOptions, RenderTimings, Renderer, Renders, View,
+};

@@ -1,0 +1,4 @@
+//! The synthetic demo dataset (being written).
+
+pub mod builder;
+pub mod objects;

@@ -1,0 +1,212 @@
+//! The region of interest: the 3D position of the rigid part seen in an image (PartPose III-C).
+//!
+//! Owns turning a chosen mask plus depth into the point `p = Z · K⁻¹ [u, v, 1]`. Owns no
+//! segmentation and no pose search.
+
+use crate::dataset::DepthImage;
+use crate::geometry::Intrinsics;
+use glam::{Vec2, Vec3};
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RoiError {
+    #[error("the mask is empty")]
+    EmptyMask,
+    #[error("mask has {mask_pixels} pixels but the depth image is {width}×{height}")]
+    SizeMismatch {
+        mask_pixels: usize,
+        width: u32,
+        height: u32,
+    },
+    #[error("no valid depth inside the mask's largest region ({pixels} px)")]
+    NoDepth { pixels: usize },
+}
+
+/// Settings for the position estimate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PositionConfig {
+    /// Depth readings farther than this many robust standard deviations (1.4826·MAD) from
+    /// the median are outliers (flying pixels at edges, the table seen through a hole).
+    pub outlier_sigmas: f32,
+    /// The outlier band is never narrower than this (metres), so sensor noise is kept.
+    pub min_band_m: f32,
+}
+
+impl Default for PositionConfig {
+    fn default() -> Self {
+        Self {
+            outlier_sigmas: 3.0,
+            min_band_m: 0.004,
+        }
+    }
+}
+
+/// The ROI's observed position.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RoiPosition {
+    /// Centroid of the largest connected region (pixels).
+    pub centroid_uv: Vec2,
+    /// Mean of the valid, non-outlier depth inside it (metres).
+    pub depth_m: f32,
+    /// `depth_m · K⁻¹ [u, v, 1]` in the camera frame (metres).
+    pub p_camera: Vec3,
+    /// Pixels of the largest region, valid depth readings used, readings rejected.
+    pub region_px: usize,
+    pub depth_used: usize,
+    pub depth_rejected: usize,
+}
+
+/// The largest 4-connected region of a mask (pixel indices).
+pub fn largest_component(mask: &[bool], width: u32, height: u32) -> Vec<usize> {
+    let (w, h) = (width as usize, height as usize);
+    let mut label = vec![0u32; w * h];
+    let mut best: Vec<usize> = Vec::new();
+    let mut next = 0u32;
+    for start in 0..w * h {
+        if !mask[start] || label[start] != 0 {
+            continue;
+        }
+        next += 1;
+        let mut region = vec![start];
+        label[start] = next;
+        let mut k = 0;
+        while k < region.len() {
+            let i = region[k];
+            k += 1;
+            let (x, y) = (i % w, i / w);
+            let mut visit = |j: usize| {
+                if mask[j] && label[j] == 0 {
+                    label[j] = next;
+                    region.push(j);
+                }
+            };
+            if x > 0 {
+                visit(i - 1);
+            }
+            if x + 1 < w {
+                visit(i + 1);
+            }
+            if y > 0 {
+                visit(i - w);
+            }
+            if y + 1 < h {
+                visit(i + w);
+            }
+        }
+        if region.len() > best.len() {
+            best = region;
+        }
+    }
+    best
+}
+
+/// PartPose III-C: the largest region's centroid, its robust mean depth, and `p`.
+pub fn position(
+    mask: &[bool],
+    depth: &DepthImage,
+    k: &Intrinsics,
+    cfg: &PositionConfig,
+) -> Result<RoiPosition, RoiError> {
+    if mask.len() != (depth.width * depth.height) as usize {
+        return Err(RoiError::SizeMismatch {
+            mask_pixels: mask.len(),
+            width: depth.width,
+            height: depth.height,
+        });
+    }
+    let region = largest_component(mask, depth.width, depth.height);
+    if region.is_empty() {
+        return Err(RoiError::EmptyMask);
+    }
+    let w = depth.width as usize;
+    let mut sum = Vec2::ZERO;
+    for &i in &region {
+        sum += Vec2::new((i % w) as f32, (i / w) as f32);
+    }
+    let centroid_uv = sum / region.len() as f32;
+    let mut values: Vec<f32> = region
+        .iter()
+        .map(|&i| depth.depth_m[i])
+        .filter(|z| *z > 0.0 && z.is_finite())
+        .collect();
+    if values.is_empty() {
+        return Err(RoiError::NoDepth {
+            pixels: region.len(),
+        });
+    }
+    values.sort_by(|a, b| a.total_cmp(b));
+    let median = values[values.len() / 2];
+    let mut deviations: Vec<f32> = values.iter().map(|z| (z - median).abs()).collect();
+    deviations.sort_by(|a, b| a.total_cmp(b));
+    let mad = deviations[deviations.len() / 2];
+    let band = (cfg.outlier_sigmas * 1.4826 * mad).max(cfg.min_band_m);
+    let kept: Vec<f32> = values.iter().copied().filter(|z| (z - median).abs() <= band).collect();
+    let depth_m = kept.iter().sum::<f32>() / kept.len() as f32;
+    Ok(RoiPosition {
+        centroid_uv,
+        depth_m,
+        p_camera: k.unproject(centroid_uv, depth_m),
+        region_px: region.len(),
+        depth_used: kept.len(),
+        depth_rejected: values.len() - kept.len(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn setup() -> (Vec<bool>, DepthImage, Intrinsics) {
+        let (w, h) = (40u32, 30u32);
+        let k = Intrinsics::new(100.0, 100.0, 20.0, 15.0, w, h);
+        let mut mask = vec![false; (w * h) as usize];
+        let mut depth = vec![0.0f32; (w * h) as usize];
+        // A 10×10 region at x 5..15, y 5..15 at 0.3 m, and a 2×2 fragment elsewhere.
+        for y in 5..15 {
+            for x in 5..15 {
+                mask[y * 40 + x] = true;
+                depth[y * 40 + x] = 0.3;
+            }
+        }
+        for y in 25..27 {
+            for x in 30..32 {
+                mask[y * 40 + x] = true;
+                depth[y * 40 + x] = 0.1;
+            }
+        }
+        (mask, DepthImage { width: w, height: h, depth_m: depth }, k)
+    }
+
+    #[test]
+    fn centroid_of_largest_region_and_its_depth() {
+        let (mask, depth, k) = setup();
+        let p = position(&mask, &depth, &k, &PositionConfig::default()).unwrap();
+        assert_eq!(p.region_px, 100);
+        assert!((p.centroid_uv - Vec2::new(9.5, 9.5)).length() < 1e-5);
+        assert!((p.depth_m - 0.3).abs() < 1e-6);
+        // p = 0.3 · ((9.5 − 20)/100, (9.5 − 15)/100, 1) = (−31.5 mm, −16.5 mm, 300 mm).
+        assert!((p.p_camera - Vec3::new(-0.0315, -0.0165, 0.3)).length() < 1e-6);
+    }
+
+    #[test]
+    fn holes_are_skipped_and_outliers_rejected() {
+        let (mask, mut depth, k) = setup();
+        depth.depth_m[6 * 40 + 6] = 0.0; // a hole
+        depth.depth_m[7 * 40 + 7] = 0.9; // the table seen through a gap
+        depth.depth_m[8 * 40 + 8] = 0.302; // noise within the band stays
+        let p = position(&mask, &depth, &k, &PositionConfig::default()).unwrap();
+        assert_eq!((p.depth_used, p.depth_rejected), (98, 1));
+        assert!((p.depth_m - (0.3 * 97.0 + 0.302) / 98.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn empty_mask_and_missing_depth_are_failures() {
+        let (mask, mut depth, k) = setup();
+        let none = vec![false; mask.len()];
+        assert_eq!(position(&none, &depth, &k, &PositionConfig::default()), Err(RoiError::EmptyMask));
+        depth.depth_m.iter_mut().for_each(|z| *z = 0.0);
+        let err = position(&mask, &depth, &k, &PositionConfig::default()).unwrap_err();
+        assert_eq!(err.to_string(), "no valid depth inside the mask's largest region (100 px)");
+    }
+}
