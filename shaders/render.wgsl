@@ -11,9 +11,8 @@ struct ViewUniform {
 struct Shading {
     ambient: f32,
     diffuse: f32,
-    // 1 when the mesh has a base-colour texture; uniform for the whole draw.
-    has_texture: u32,
-    _pad: u32,
+    _pad0: f32,
+    _pad1: f32,
 };
 
 @group(0) @binding(0) var<storage, read> views: array<ViewUniform>;
@@ -97,11 +96,9 @@ fn fs_color(in: ColorVarying) -> ColorTargets {
     // Head light at the camera centre; two-sided so that meshes with mixed winding shade alike.
     let to_light = normalize(-in.position_cam);
     let lambert = abs(dot(normalize(n), to_light));
-    var albedo = srgb_to_linear(in.color.rgb);
-    if shading.has_texture != 0u {
-        // The texture view is sRGB, so the sample is already linear.
-        albedo = albedo * texel.rgb;
-    }
+    // Meshes without a texture sample a white texel. The texture view is sRGB, so the sample
+    // is already linear.
+    let albedo = srgb_to_linear(in.color.rgb) * texel.rgb;
     let lit = albedo * (shading.ambient + shading.diffuse * lambert);
     var out: ColorTargets;
     out.depth_m = in.position_cam.z;

@@ -299,12 +299,7 @@ mod tests {
     use proptest::prelude::*;
 
     fn arb_rotation() -> impl Strategy<Value = Mat3> {
-        (
-            -1.0f32..1.0,
-            -1.0f32..1.0,
-            -1.0f32..1.0,
-            -1.0f32..1.0,
-        )
+        (-1.0f32..1.0, -1.0f32..1.0, -1.0f32..1.0, -1.0f32..1.0)
             .prop_filter("non-degenerate quaternion", |(a, b, c, d)| {
                 a * a + b * b + c * c + d * d > 0.01
             })

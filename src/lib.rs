@@ -22,6 +22,7 @@ pub mod features;
 pub mod geometry;
 pub mod mesh;
 pub mod onnx;
+pub mod perception;
 pub mod render;
 pub mod roi;
 pub mod segment;

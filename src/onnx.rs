@@ -21,7 +21,8 @@ use ort::value::{DynValue, Tensor, TensorElementType, ValueType};
 pub const ORT_RUNTIME_VERSION: &str = "1.31.1";
 
 /// How to get a runtime; every "not found" error ends with it.
-pub const INSTALL_HINT: &str = "install it with `pip install onnxruntime==1.31.1` (the wheel ships \
+pub const INSTALL_HINT: &str =
+    "install it with `pip install onnxruntime==1.31.1` (the wheel ships \
 libonnxruntime in site-packages/onnxruntime/capi/), or set ORT_DYLIB_PATH to the path of \
 libonnxruntime.so";
 
@@ -127,13 +128,14 @@ impl OnnxRuntime {
             reason: e.to_string(),
             path: library.clone(),
         })?;
-        let environment = builder
-            .with_name("partpose")
-            .build()
-            .map_err(|e| OnnxError::RuntimeLoad {
-                reason: e.to_string(),
-                path: library.clone(),
-            })?;
+        let environment =
+            builder
+                .with_name("partpose")
+                .build()
+                .map_err(|e| OnnxError::RuntimeLoad {
+                    reason: e.to_string(),
+                    path: library.clone(),
+                })?;
         Ok(RUNTIME.get_or_init(|| OnnxRuntime {
             library,
             source,
@@ -182,8 +184,16 @@ impl OnnxRuntime {
             .commit_from_file(model)
             .map_err(|e| session_err(e.to_string()))?;
         let signature = ModelSignature {
-            inputs: session.inputs().iter().map(TensorInfo::from_outlet).collect(),
-            outputs: session.outputs().iter().map(TensorInfo::from_outlet).collect(),
+            inputs: session
+                .inputs()
+                .iter()
+                .map(TensorInfo::from_outlet)
+                .collect(),
+            outputs: session
+                .outputs()
+                .iter()
+                .map(TensorInfo::from_outlet)
+                .collect(),
         };
         Ok(OnnxModel {
             session,
@@ -228,7 +238,10 @@ pub fn discover_runtime(
         return library_at(path)
             .map(|p| (p, RuntimeSource::Explicit))
             .ok_or_else(|| OnnxError::RuntimeNotFound {
-                tried: format!("explicit path {} has no ONNX Runtime library", path.display()),
+                tried: format!(
+                    "explicit path {} has no ONNX Runtime library",
+                    path.display()
+                ),
             });
     }
     if let Some(value) = env_value.filter(|v| !v.is_empty()) {
@@ -672,7 +685,9 @@ mod tests {
     fn temp_dir(tag: &str) -> PathBuf {
         let dir = std::env::temp_dir().join(format!("partpose-onnx-{tag}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).map(|_| dir).unwrap_or_default()
+        std::fs::create_dir_all(&dir)
+            .map(|_| dir)
+            .unwrap_or_default()
     }
 
     #[test]
@@ -691,8 +706,8 @@ mod tests {
         })
         .unwrap();
         assert_eq!((p, s), (explicit.clone(), RuntimeSource::Explicit));
-        let (p, s) = discover_runtime(None, Some(explicit.clone().into()), || Some(dir.clone()))
-            .unwrap();
+        let (p, s) =
+            discover_runtime(None, Some(explicit.clone().into()), || Some(dir.clone())).unwrap();
         assert_eq!((p, s), (explicit.clone(), RuntimeSource::EnvVar));
         // An empty variable counts as unset; the providers' helper library is not the runtime.
         let (p, s) = discover_runtime(None, Some(OsString::new()), || Some(dir.clone())).unwrap();
@@ -706,13 +721,19 @@ mod tests {
         let msg = err.to_string();
         assert!(msg.contains("pip install onnxruntime==1.31.1"), "{msg}");
         assert!(msg.contains("ORT_DYLIB_PATH"), "{msg}");
-        assert!(msg.contains(&dir.join("capi").display().to_string()), "{msg}");
+        assert!(
+            msg.contains(&dir.join("capi").display().to_string()),
+            "{msg}"
+        );
 
         let bad = dir.join("nope.so");
         let msg = discover_runtime(None, Some(bad.clone().into()), || None)
             .unwrap_err()
             .to_string();
-        assert!(msg.contains(&format!("ORT_DYLIB_PATH={}", bad.display())), "{msg}");
+        assert!(
+            msg.contains(&format!("ORT_DYLIB_PATH={}", bad.display())),
+            "{msg}"
+        );
         assert!(msg.contains("pip install onnxruntime==1.31.1"), "{msg}");
     }
 

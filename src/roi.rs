@@ -141,7 +141,11 @@ pub fn position(
     deviations.sort_by(|a, b| a.total_cmp(b));
     let mad = deviations[deviations.len() / 2];
     let band = (cfg.outlier_sigmas * 1.4826 * mad).max(cfg.min_band_m);
-    let kept: Vec<f32> = values.iter().copied().filter(|z| (z - median).abs() <= band).collect();
+    let kept: Vec<f32> = values
+        .iter()
+        .copied()
+        .filter(|z| (z - median).abs() <= band)
+        .collect();
     let depth_m = kept.iter().sum::<f32>() / kept.len() as f32;
     Ok(RoiPosition {
         centroid_uv,
@@ -175,7 +179,15 @@ mod tests {
                 depth[y * 40 + x] = 0.1;
             }
         }
-        (mask, DepthImage { width: w, height: h, depth_m: depth }, k)
+        (
+            mask,
+            DepthImage {
+                width: w,
+                height: h,
+                depth_m: depth,
+            },
+            k,
+        )
     }
 
     #[test]
@@ -204,9 +216,15 @@ mod tests {
     fn empty_mask_and_missing_depth_are_failures() {
         let (mask, mut depth, k) = setup();
         let none = vec![false; mask.len()];
-        assert_eq!(position(&none, &depth, &k, &PositionConfig::default()), Err(RoiError::EmptyMask));
+        assert_eq!(
+            position(&none, &depth, &k, &PositionConfig::default()),
+            Err(RoiError::EmptyMask)
+        );
         depth.depth_m.iter_mut().for_each(|z| *z = 0.0);
         let err = position(&mask, &depth, &k, &PositionConfig::default()).unwrap_err();
-        assert_eq!(err.to_string(), "no valid depth inside the mask's largest region (100 px)");
+        assert_eq!(
+            err.to_string(),
+            "no valid depth inside the mask's largest region (100 px)"
+        );
     }
 }

@@ -85,11 +85,13 @@ fn scene_camera_round_trip_and_bytes_are_deterministic() {
     assert!(rotation_error_rad(&w.rotation, &world_from_camera.rotation) < 1e-5);
     assert!(w.translation.distance(world_from_camera.translation) < 1e-6);
 
-    let again = dir.path().join("again.json");
-    write_scene_camera(&again, &back).unwrap();
-    // The file stores cam_R_w2c (world → camera): the translation on disk is in mm.
-    let t_w2c = world_from_camera.inverse().translation * 1000.0;
-    assert!(text.contains(&format!("{}", t_w2c.x)), "{text}");
+    // The file stores world → camera, the translation in mm.
+    let json: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let t_w2c_mm = world_from_camera.inverse().translation * 1000.0;
+    for (i, want) in t_w2c_mm.to_array().iter().enumerate() {
+        let got = json["0"]["cam_t_w2c"][i].as_f64().unwrap();
+        assert!((got - *want as f64).abs() < 1e-3, "{got} mm vs {want} mm");
+    }
     let a = std::fs::read(&path).unwrap();
     write_scene_camera(&path, &cams).unwrap();
     assert_eq!(a, std::fs::read(&path).unwrap(), "same input, same bytes");
@@ -122,26 +124,8 @@ fn scene_gt_round_trip_keeps_order_poses_and_mm() {
     write_scene_gt(&path, &gt).unwrap();
     let text = std::fs::read_to_string(&path).unwrap();
     assert!(text.contains("\"cam_t_m2c\": [12, -34, 312.5]"), "{text}");
-    let back = read_scene_gt(&path).unwrap();
-    assert_eq!(back[&1], vec![]);
-    let inst = &back[&3];
-    assert_eq!((inst[0].obj_id, inst[1].obj_id), (4, 1));
-    assert!(rotation_error_rad(&inst[0].camera_from_object.rotation, &a.rotation) < 1e-6);
-    assert!(rotation_error_rad(&inst[1].camera_from_object.rotation, &b.rotation) < 1e-6);
-    assert!(
-        inst[0]
-            .camera_from_object
-            .translation
-            .distance(a.translation)
-            < 1e-7
-    );
-    assert!(
-        inst[1]
-            .camera_from_object
-            .translation
-            .distance(b.translation)
-            < 1e-7
-    );
+    // Shortest-round-trip text: the poses read back bit for bit.
+    assert_eq!(read_scene_gt(&path).unwrap(), gt);
 }
 
 #[test]
@@ -179,11 +163,7 @@ fn models_info_is_millimetres_on_disk_and_metres_in_memory() {
     let back = read_models_info(&path).unwrap();
     assert_eq!(back.keys().copied().collect::<Vec<_>>(), vec![3, 12]);
     for info in &infos {
-        let b = &back[&info.obj_id];
-        assert_eq!(b.obj_id, info.obj_id);
-        assert!((b.diameter_m - info.diameter_m).abs() < 1e-7);
-        assert!(b.bounds.min.distance(info.bounds.min) < 1e-7);
-        assert!(b.bounds.size.distance(info.bounds.size) < 1e-7);
+        assert_eq!(&back[&info.obj_id], info, "bit-exact round trip");
     }
     let dup = vec![infos[0].clone(), infos[0].clone()];
     assert_names(
@@ -300,27 +280,8 @@ fn results_csv_round_trip_and_bad_line_is_named() {
     assert_eq!(lines[0], "scene_id,im_id,obj_id,score,R,t,time");
     assert_eq!(lines[2], "2,0,3,0.5,1 0 0 0 1 0 0 0 1,0 0 0,0.25");
     assert!(lines[1].contains(",10 -20 300,"), "t in mm: {}", lines[1]);
-    let back = read_results_csv(&path).unwrap();
-    assert_eq!(back.len(), 2);
-    assert_eq!(
-        (back[0].scene_id, back[0].im_id, back[0].obj_id),
-        (1, 26, 3)
-    );
-    assert_eq!((back[0].score, back[0].time_s), (0.875, 0.25));
-    assert!(
-        rotation_error_rad(
-            &back[0].camera_from_object.rotation,
-            &est[0].camera_from_object.rotation
-        ) < 1e-6
-    );
-    assert!(
-        back[0]
-            .camera_from_object
-            .translation
-            .distance(est[0].camera_from_object.translation)
-            < 1e-7
-    );
-    assert_eq!(back[1], est[1]);
+    // Every number is written as the shortest text of its f32: the rows read back bit for bit.
+    assert_eq!(read_results_csv(&path).unwrap(), est);
 
     // Line 3 has an 8-number R.
     std::fs::write(
@@ -618,7 +579,7 @@ fn build_dataset(root: &Path) {
                 .save(dir.join("rgb").join(format!("{im:06}.png")))
                 .unwrap();
             let mut depth_m = vec![0.0; (W * H) as usize];
-            depth_m[(W + 2) as usize] = 0.28735;
+            depth_m[(W + 2) as usize] = 0.28737;
             depth_m[5] = 0.3;
             write_depth_png(
                 &dir.join("depth").join(format!("{im:06}.png")),
@@ -686,7 +647,7 @@ fn a_valid_dataset_opens_with_no_problems() {
         (20.0, 21.0, 3.5, 2.5, W, H)
     );
     let depth = ds.load_depth(test_image(3)).unwrap();
-    // 287.35 mm is stored as 2874 tenths → 287.4 mm.
+    // 287.37 mm is stored as 2874 tenths → 287.4 mm.
     assert!((depth.depth_m[(W + 2) as usize] * 1000.0 - 287.4).abs() < 1e-3);
     assert!((depth.depth_m[5] * 1000.0 - 300.0).abs() < 1e-3);
     assert_eq!(depth.depth_m[0], 0.0);

@@ -7,9 +7,7 @@ use glam::{Mat3, Vec2, Vec3};
 use partpose::geometry::{rotation_from_axis_angle, Intrinsics, Pose};
 use partpose::mesh::{Mesh, Texture};
 use partpose::render::raycast::RayCaster;
-use partpose::render::{
-    RenderConfig, RenderError, RenderOptions, Renderer, Renders, View,
-};
+use partpose::render::{RenderConfig, RenderError, RenderOptions, Renderer, Renders, View};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -70,8 +68,7 @@ fn boxed(lo: Vec3, hi: Vec3, face_colors: [Vec3; 6]) -> Mesh {
     for (f, (n, u, v)) in faces.iter().enumerate() {
         let base = m.positions.len() as u32;
         for (su, sv) in [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)] {
-            m.positions
-                .push(c + (*n + *u * su + *v * sv) * half);
+            m.positions.push(c + (*n + *u * su + *v * sv) * half);
             m.normals.push(*n);
             m.colors.push(face_colors[f]);
         }
@@ -133,4 +130,509 @@ fn tilted_plane_depth_is_exact_in_mm_at_named_pixels_and_everywhere() {
         .map(|(u, v)| (out.depth_at(0, u, v) - plane_depth(&k, &pose, u, v)).abs() * 1000.0)
         .fold(0.0f32, f32::max);
     assert!(worst_mm < DEPTH_TOL_MM, "worst pixel off by {worst_mm} mm");
+}
+
+#[test]
+fn box_mask_edges_fall_on_the_pixels_the_pixel_centre_convention_says() {
+    let mut r = renderer(RenderConfig::default());
+    let k = intrinsics();
+    let z = 0.4;
+    // Front face edges at u = 20.7 and 100.3, v = 30.6 and 90.2: the covered pixels are those
+    // whose centres (integer u, v) lie inside, so columns 21..=100 and rows 31..=90.
+    let x = |u: f32| (u - k.cx) / k.fx * z;
+    let y = |v: f32| (v - k.cy) / k.fy * z;
+    let lo = Vec3::new(x(20.7), y(30.6), z);
+    let hi = Vec3::new(x(100.3), y(90.2), z + 0.05);
+    let out = render_one(
+        &mut r,
+        &grey_box(lo, hi),
+        &[View {
+            camera_from_object: Pose::IDENTITY,
+            intrinsics: k,
+        }],
+        RenderOptions::depth_only(),
+    );
+    let mask = out.mask(0);
+    for v in 0..120u32 {
+        for u in 0..160u32 {
+            let inside = (21..=100).contains(&u) && (31..=90).contains(&v);
+            assert_eq!(
+                mask[(v * 160 + u) as usize],
+                inside,
+                "mask at pixel ({u},{v})"
+            );
+            if inside {
+                let got_mm = out.depth_at(0, u, v) * 1000.0;
+                assert!(
+                    (got_mm - 400.0).abs() < DEPTH_TOL_MM,
+                    "({u},{v}): {got_mm} mm"
+                );
+            } else {
+                assert_eq!(out.depth_at(0, u, v), 0.0, "background at ({u},{v})");
+            }
+        }
+    }
+}
+
+#[test]
+fn vertex_colour_of_a_face_comes_back_as_its_srgb_bytes() {
+    let k = intrinsics();
+    let front = Vec3::new(0.8, 0.2, 0.1);
+    let mut colors = [Vec3::splat(0.5); 6];
+    colors[5] = front; // the -z face looks at the camera
+    let mesh = boxed(
+        Vec3::new(-0.05, -0.05, 0.35),
+        Vec3::new(0.05, 0.05, 0.45),
+        colors,
+    );
+    let view = [View {
+        camera_from_object: Pose::IDENTITY,
+        intrinsics: k,
+    }];
+    // Unshaded (ambient 1, diffuse 0): the stored bytes themselves.
+    let flat = RenderConfig {
+        ambient: 1.0,
+        diffuse: 0.0,
+        ..RenderConfig::default()
+    };
+    let out = render_one(&mut renderer(flat), &mesh, &view, RenderOptions::default());
+    assert!(out.has_color());
+    let px = out.color(0)[(58 * 160 + 77) as usize];
+    let want = [204u8, 51, 26, 255];
+    for c in 0..4 {
+        assert!(
+            px[c].abs_diff(want[c]) <= 1,
+            "flat colour {px:?}, want {want:?}"
+        );
+    }
+    assert_eq!(
+        out.color(0)[0],
+        [0, 0, 0, 0],
+        "background is transparent black"
+    );
+
+    // Default shading: albedo · (ambient + diffuse · |n·l|) in linear light, l to the camera.
+    let cfg = RenderConfig::default();
+    let out = render_one(
+        &mut renderer(cfg.clone()),
+        &mesh,
+        &view,
+        RenderOptions::default(),
+    );
+    let (u, v) = (95u32, 40u32);
+    let p = k.unproject(Vec2::new(u as f32, v as f32), 0.35);
+    let lambert = p.normalize().z; // n = -z, l = -p/|p|
+    let to_lin = |c: f32| {
+        if c <= 0.04045 {
+            c / 12.92
+        } else {
+            ((c + 0.055) / 1.055).powf(2.4)
+        }
+    };
+    let to_srgb = |l: f32| {
+        if l <= 0.0031308 {
+            l * 12.92
+        } else {
+            1.055 * l.powf(1.0 / 2.4) - 0.055
+        }
+    };
+    let px = out.color(0)[(v * 160 + u) as usize];
+    for (c, albedo) in [front.x, front.y, front.z].into_iter().enumerate() {
+        let stored = (albedo * 255.0).round() / 255.0;
+        let lit = to_lin(stored) * (cfg.ambient + cfg.diffuse * lambert);
+        let want = (to_srgb(lit.min(1.0)) * 255.0).round() as u8;
+        assert!(
+            px[c].abs_diff(want) <= 1,
+            "shaded channel {c}: {} vs {want}",
+            px[c]
+        );
+    }
+}
+
+#[test]
+fn base_colour_texture_is_sampled_at_the_uvs() {
+    // 8×1 texture: left four texels red, right four blue; a fronto-parallel square maps u to x.
+    let red = [200u8, 10, 10, 255];
+    let blue = [10u8, 10, 200, 255];
+    let texture = Texture {
+        width: 8,
+        height: 1,
+        rgba: [red; 4].into_iter().chain([blue; 4]).flatten().collect(),
+    };
+    let mut mesh = square(0.05, Vec3::ONE);
+    mesh.texture = Some(texture);
+    let pose = Pose::new(Mat3::IDENTITY, Vec3::new(0.0, 0.0, 0.3));
+    let k = intrinsics();
+    let flat = RenderConfig {
+        ambient: 1.0,
+        diffuse: 0.0,
+        ..RenderConfig::default()
+    };
+    let out = render_one(
+        &mut renderer(flat),
+        &mesh,
+        &[View {
+            camera_from_object: pose,
+            intrinsics: k,
+        }],
+        RenderOptions::default(),
+    );
+    // x = -0.02 is uv.u = 0.3 (between two red texels, so bilinear filtering keeps it red),
+    // x = +0.02 is uv.u = 0.7 (blue).
+    let uv_left = k.project(Vec3::new(-0.02, 0.0, 0.3)).unwrap_or_default();
+    let uv_right = k.project(Vec3::new(0.02, 0.0, 0.3)).unwrap_or_default();
+    let at = |uv: Vec2| out.color(0)[(uv.y.round() as u32 * 160 + uv.x.round() as u32) as usize];
+    let (l, rt) = (at(uv_left), at(uv_right));
+    assert!(l[0] >= 195 && l[2] <= 20, "left is red: {l:?}");
+    assert!(rt[2] >= 195 && rt[0] <= 20, "right is blue: {rt:?}");
+}
+
+/// A box turned so that three faces show, for tests that need a nontrivial silhouette.
+fn turned_box_views(k: Intrinsics, n: usize, seed: u64) -> Vec<View> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|_| {
+            let axis = Vec3::new(
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            );
+            let angle = rng.random_range(0.2f32..3.0);
+            let t = Vec3::new(
+                rng.random_range(-0.03..0.03),
+                rng.random_range(-0.03..0.03),
+                rng.random_range(0.3..0.5),
+            );
+            View {
+                camera_from_object: Pose::new(rotation_from_axis_angle(axis, angle), t),
+                intrinsics: k,
+            }
+        })
+        .collect()
+}
+
+fn test_box() -> Mesh {
+    boxed(
+        Vec3::new(-0.04, -0.03, -0.02),
+        Vec3::new(0.04, 0.03, 0.02),
+        [
+            Vec3::new(0.9, 0.1, 0.1),
+            Vec3::new(0.1, 0.9, 0.1),
+            Vec3::new(0.1, 0.1, 0.9),
+            Vec3::new(0.9, 0.9, 0.1),
+            Vec3::new(0.1, 0.9, 0.9),
+            Vec3::new(0.9, 0.1, 0.9),
+        ],
+    )
+}
+
+#[test]
+fn a_crop_window_tile_equals_that_sub_rectangle_of_the_full_render() {
+    let mut r = renderer(RenderConfig::default());
+    let gpu = r.upload(&test_box()).unwrap_or_else(|e| panic!("{e}"));
+    let k = intrinsics();
+    let full_views = turned_box_views(k, 3, 11);
+    let (x0, y0, w, h) = (37u32, 25u32, 64u32, 48u32);
+    let crop_views: Vec<View> = full_views
+        .iter()
+        .map(|v| View {
+            camera_from_object: v.camera_from_object,
+            intrinsics: k.crop(x0 as f32, y0 as f32, w, h),
+        })
+        .collect();
+    let full = r
+        .render(&gpu, &full_views, RenderOptions::default())
+        .unwrap_or_else(|e| panic!("{e}"));
+    let crop = r
+        .render(&gpu, &crop_views, RenderOptions::default())
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!((crop.tile_width, crop.tile_height), (w, h));
+    for i in 0..full_views.len() {
+        let mut covered = 0;
+        for v in 0..h {
+            for u in 0..w {
+                let a = full.depth_at(i, u + x0, v + y0);
+                let b = crop.depth_at(i, u, v);
+                assert_eq!(a > 0.0, b > 0.0, "view {i} mask at crop pixel ({u},{v})");
+                assert!(
+                    (a - b).abs() * 1000.0 < DEPTH_TOL_MM,
+                    "view {i} ({u},{v}): {a} vs {b}"
+                );
+                let ca = full.color(i)[((v + y0) * 160 + u + x0) as usize];
+                let cb = crop.color(i)[(v * w + u) as usize];
+                assert!(
+                    ca.iter().zip(cb).all(|(p, q)| p.abs_diff(q) <= 1),
+                    "colour {ca:?} vs {cb:?}"
+                );
+                covered += (b > 0.0) as u32;
+            }
+        }
+        assert!(
+            covered > 200,
+            "view {i}: the box shows in the window ({covered} px)"
+        );
+    }
+}
+
+#[test]
+fn many_views_in_one_call_equal_single_view_calls() {
+    let mut r = renderer(RenderConfig::default());
+    let gpu = r.upload(&test_box()).unwrap_or_else(|e| panic!("{e}"));
+    let views = turned_box_views(intrinsics(), 40, 5);
+    let batch = r
+        .render(&gpu, &views, RenderOptions::default())
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(batch.len(), 40);
+    for (i, view) in views.iter().enumerate() {
+        let single = r
+            .render(&gpu, std::slice::from_ref(view), RenderOptions::default())
+            .unwrap_or_else(|e| panic!("{e}"));
+        let (a, b) = (batch.depth_m(i), single.depth_m(0));
+        // The tile's place in the atlas shifts framebuffer coordinates by whole pixels only.
+        let mask_diff = a
+            .iter()
+            .zip(b)
+            .filter(|(p, q)| (**p > 0.0) != (**q > 0.0))
+            .count();
+        assert_eq!(mask_diff, 0, "view {i}: masks differ at {mask_diff} px");
+        let worst = a
+            .iter()
+            .zip(b)
+            .map(|(p, q)| (p - q).abs())
+            .fold(0.0f32, f32::max);
+        assert!(
+            worst * 1000.0 < DEPTH_TOL_MM,
+            "view {i}: depth differs by {} mm",
+            worst * 1000.0
+        );
+        let colour_diff = batch
+            .color(i)
+            .iter()
+            .zip(single.color(0))
+            .filter(|(p, q)| p.iter().zip(*q).any(|(x, y)| x.abs_diff(*y) > 1))
+            .count();
+        assert_eq!(colour_diff, 0, "view {i}: colour differs by > 1 at {colour_diff} px");
+    }
+}
+
+#[test]
+fn resources_are_reused_across_calls_and_results_repeat() {
+    let mut r = renderer(RenderConfig::default());
+    let gpu = r.upload(&test_box()).unwrap_or_else(|e| panic!("{e}"));
+    let views = turned_box_views(intrinsics(), 30, 9);
+    let first = r
+        .render(&gpu, &views, RenderOptions::default())
+        .unwrap_or_else(|e| panic!("{e}"));
+    let warm = r.allocation_count();
+    assert!(warm > 0);
+    let second = r
+        .render(&gpu, &views, RenderOptions::default())
+        .unwrap_or_else(|e| panic!("{e}"));
+    // A smaller batch and a depth-only batch fit in what is there.
+    let _ = r
+        .render(&gpu, &views[..7], RenderOptions::depth_only())
+        .unwrap_or_else(|e| panic!("{e}"));
+    let mut reused = Renders::default();
+    r.render_into(&gpu, &views, RenderOptions::default(), &mut reused)
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(
+        r.allocation_count(),
+        warm,
+        "no new GPU textures or buffers once warm"
+    );
+    assert_eq!(first.all_depth_m(), second.all_depth_m());
+    assert_eq!(first.all_depth_m(), reused.all_depth_m());
+    for i in 0..views.len() {
+        assert_eq!(first.color(i), second.color(i));
+    }
+    // Twice the views need a bigger atlas: that, and only that, allocates.
+    let more = turned_box_views(intrinsics(), 60, 10);
+    let big = r
+        .render(&gpu, &more, RenderOptions::default())
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert!(r.allocation_count() > warm);
+    assert_eq!(big.len(), 60);
+}
+
+#[test]
+fn back_face_culling_matches_unculled_on_a_closed_box() {
+    // Only holds if "counter-clockwise from outside" is what the pipeline calls front.
+    let views = turned_box_views(intrinsics(), 12, 21);
+    let plain = render_one(
+        &mut renderer(RenderConfig::default()),
+        &test_box(),
+        &views,
+        RenderOptions::default(),
+    );
+    let culled_cfg = RenderConfig {
+        cull_back_faces: true,
+        ..RenderConfig::default()
+    };
+    let culled = render_one(
+        &mut renderer(culled_cfg),
+        &test_box(),
+        &views,
+        RenderOptions::default(),
+    );
+    assert_eq!(plain.all_depth_m(), culled.all_depth_m());
+}
+
+#[test]
+fn a_view_that_cannot_see_the_mesh_is_background_and_leaves_the_others_alone() {
+    let mut r = renderer(RenderConfig::default());
+    let gpu = r.upload(&test_box()).unwrap_or_else(|e| panic!("{e}"));
+    let mut views = turned_box_views(intrinsics(), 3, 2);
+    let behind = View {
+        camera_from_object: Pose::new(Mat3::IDENTITY, Vec3::new(0.0, 0.0, -0.5)),
+        intrinsics: intrinsics(),
+    };
+    let alone = r
+        .render(&gpu, &views, RenderOptions::depth_only())
+        .unwrap_or_else(|e| panic!("{e}"));
+    views.insert(1, behind);
+    let out = r
+        .render(&gpu, &views, RenderOptions::depth_only())
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert!(out.depth_m(1).iter().all(|&z| z == 0.0));
+    for (i, j) in [(0, 0), (2, 1)] {
+        let hits = |d: &[f32]| d.iter().filter(|&&z| z > 0.0).count();
+        let (a, b) = (out.depth_m(i), alone.depth_m(j));
+        assert!(hits(b) > 100, "view {j} shows the box");
+        assert_eq!(hits(a), hits(b), "view {i}");
+        assert!(a.iter().zip(b).all(|(p, q)| (p - q).abs() * 1000.0 < DEPTH_TOL_MM));
+    }
+}
+
+#[test]
+fn bad_input_is_an_error_that_says_what_is_wrong() {
+    let mut r = renderer(RenderConfig::default());
+    let mut bad = square(0.1, Vec3::ONE);
+    bad.triangles.push([0, 1, 9]);
+    match r.upload(&bad) {
+        Err(
+            e @ RenderError::IndexOutOfRange {
+                triangle: 2,
+                index: 9,
+                count: 4,
+            },
+        ) => {
+            assert!(
+                e.to_string().contains("triangle 2 refers to vertex 9"),
+                "{e}"
+            );
+        }
+        Err(e) => panic!("wrong error: {e}"),
+        Ok(_) => panic!("accepted an out-of-range index"),
+    }
+    assert!(matches!(
+        r.upload(&Mesh::default()),
+        Err(RenderError::EmptyMesh)
+    ));
+    let mut short = square(0.1, Vec3::ONE);
+    short.colors.pop();
+    assert!(matches!(
+        r.upload(&short),
+        Err(RenderError::AttributeCount {
+            field: "colors",
+            got: 3,
+            expected: 4
+        })
+    ));
+    let gpu = r
+        .upload(&square(0.1, Vec3::ONE))
+        .unwrap_or_else(|e| panic!("{e}"));
+    let k = intrinsics();
+    let views = [
+        View {
+            camera_from_object: tilted_pose(),
+            intrinsics: k,
+        },
+        View {
+            camera_from_object: tilted_pose(),
+            intrinsics: k.crop(0.0, 0.0, 64, 64),
+        },
+    ];
+    match r.render(&gpu, &views, RenderOptions::default()) {
+        Err(e @ RenderError::MixedTileSize { index: 1, .. }) => {
+            assert!(
+                e.to_string().contains("view 1 is 64x64, view 0 is 160x120"),
+                "{e}"
+            );
+        }
+        Err(e) => panic!("wrong error: {e}"),
+        Ok(_) => panic!("accepted mixed tile sizes"),
+    }
+    assert!(r
+        .render(&gpu, &[], RenderOptions::default())
+        .map(|o| o.is_empty())
+        .unwrap_or(false));
+}
+
+/// A bumpy closed surface of a few thousand triangles with smooth normals and colours.
+fn bumpy_sphere(rings: usize, segments: usize) -> Mesh {
+    let mut m = Mesh::default();
+    for i in 0..=rings {
+        let theta = std::f32::consts::PI * i as f32 / rings as f32;
+        for j in 0..segments {
+            let phi = std::f32::consts::TAU * j as f32 / segments as f32;
+            let dir = Vec3::new(
+                theta.sin() * phi.cos(),
+                theta.sin() * phi.sin(),
+                theta.cos(),
+            );
+            let r = 0.04 * (1.0 + 0.12 * (5.0 * theta).sin() * (4.0 * phi).cos());
+            m.positions.push(dir * r);
+            m.colors.push(dir * 0.5 + Vec3::splat(0.5));
+        }
+    }
+    for i in 0..rings {
+        for j in 0..segments {
+            let a = (i * segments + j) as u32;
+            let b = (i * segments + (j + 1) % segments) as u32;
+            let c = a + segments as u32;
+            let d = b + segments as u32;
+            m.triangles.push([a, c, b]);
+            m.triangles.push([b, c, d]);
+        }
+    }
+    m.compute_normals();
+    m
+}
+
+#[test]
+fn agrees_with_the_cpu_ray_caster_on_a_bumpy_mesh() {
+    let mesh = bumpy_sphere(40, 48);
+    let caster = RayCaster::new(&mesh).unwrap_or_else(|e| panic!("{e}"));
+    let mut r = renderer(RenderConfig::default());
+    let gpu = r.upload(&mesh).unwrap_or_else(|e| panic!("{e}"));
+    let k = Intrinsics::new(280.0, 280.0, 63.5, 63.5, 128, 128);
+    let views = turned_box_views(k, 8, 33);
+    let out = r
+        .render(&gpu, &views, RenderOptions::depth_only())
+        .unwrap_or_else(|e| panic!("{e}"));
+    for (i, view) in views.iter().enumerate() {
+        let ray = caster.cast(&k, &view.camera_from_object);
+        let gpu_depth = out.depth_m(i);
+        let (mut both, mut either) = (0usize, 0usize);
+        let mut diffs_mm = Vec::new();
+        for (a, b) in gpu_depth.iter().zip(&ray.depth_m) {
+            let (ha, hb) = (*a > 0.0, *b > 0.0);
+            both += (ha && hb) as usize;
+            either += (ha || hb) as usize;
+            if ha && hb {
+                diffs_mm.push((a - b).abs() * 1000.0);
+            }
+        }
+        let iou = both as f64 / either.max(1) as f64;
+        diffs_mm.sort_by(f32::total_cmp);
+        let median = diffs_mm[diffs_mm.len() / 2];
+        let p99 = diffs_mm[diffs_mm.len() * 99 / 100];
+        assert!(both > 1000, "view {i}: the mesh shows ({both} px)");
+        assert!(iou > 0.99, "view {i}: mask IoU {iou}");
+        assert!(
+            median < 0.01,
+            "view {i}: median depth difference {median} mm"
+        );
+        assert!(p99 < DEPTH_TOL_MM, "view {i}: 99th percentile {p99} mm");
+    }
 }

@@ -5,7 +5,9 @@ use clap::{Parser, Subcommand};
 
 mod bench;
 mod info;
+mod perceive;
 mod render;
+mod stages;
 mod synth;
 
 #[derive(Parser)]
@@ -27,6 +29,8 @@ pub enum Command {
     Info(info::Args),
     /// Render an object at its ground-truth pose with an image's camera.
     Render(render::Args),
+    /// Keypoint transfer, segmentation and the ROI's 3D position for every image.
+    Perceive(perceive::Args),
     /// Benchmarks that print a table.
     Bench(bench::Args),
 }
@@ -37,6 +41,7 @@ pub fn run() -> anyhow::Result<()> {
         Command::Synth(args) => synth::run(args),
         Command::Info(args) => info::run(args),
         Command::Render(args) => render::run(args),
+        Command::Perceive(args) => perceive::run(args),
         Command::Bench(args) => bench::run(args),
     }
 }

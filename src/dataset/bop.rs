@@ -141,6 +141,53 @@ fn fmt_f64(out: &mut String, x: f64) {
     let _ = write!(out, "{x}");
 }
 
+/// A length held in metres, written in millimetres as the shortest decimal that reads back
+/// (through [`mm_to_m`]) to the same `f32`: 0.0781 m is written `78.1`, not `78.100006`.
+pub(crate) fn fmt_mm(out: &mut String, m: f32) {
+    if m == 0.0 {
+        out.push('0');
+        return;
+    }
+    let mm = m as f64 * 1000.0;
+    for decimals in 0..=12 {
+        let s = format!("{mm:.decimals$}");
+        if s.parse::<f64>().map(mm_to_m) == Ok(m) {
+            out.push_str(&s);
+            return;
+        }
+    }
+    // Shortest f64 text always reads back to the same f64, hence the same f32.
+    let _ = write!(out, "{mm}");
+}
+
+/// Millimetres on disk to metres in memory, in f64 so that the decimal text decides the value.
+pub(crate) fn mm_to_m(mm: f64) -> f32 {
+    (mm / 1000.0) as f32
+}
+
+fn fmt_array_mm(out: &mut String, values_m: &[f32]) {
+    out.push('[');
+    for (i, v) in values_m.iter().enumerate() {
+        if i > 0 {
+            out.push_str(", ");
+        }
+        fmt_mm(out, *v);
+    }
+    out.push(']');
+}
+
+/// A pose from BOP's row-major rotation and translation in mm. Unlike `Pose::from_bop`, the
+/// mm → m division is done in f64 so that text written by [`fmt_mm`] reads back exactly.
+pub(crate) fn pose_from_bop(r: &[f64; 9], t_mm: &[f64; 3]) -> Pose {
+    let rotation = glam::Mat3::from_cols(
+        Vec3::new(r[0] as f32, r[3] as f32, r[6] as f32),
+        Vec3::new(r[1] as f32, r[4] as f32, r[7] as f32),
+        Vec3::new(r[2] as f32, r[5] as f32, r[8] as f32),
+    );
+    let translation = Vec3::new(mm_to_m(t_mm[0]), mm_to_m(t_mm[1]), mm_to_m(t_mm[2]));
+    Pose::new(rotation, translation)
+}
+
 fn check_finite_f32(values: &[f32], field: &str, path: &Path) -> Result<(), DatasetError> {
     if values.iter().all(|v| v.is_finite()) {
         Ok(())
@@ -160,8 +207,8 @@ fn fmt_array_f32(out: &mut String, values: &[f32]) {
     out.push(']');
 }
 
-/// A pose as BOP's row-major rotation and translation in millimetres, as `f32`s (the precision
-/// the pose has in memory, so the file round-trips exactly).
+/// A pose as BOP's row-major rotation and its translation (still in metres; [`fmt_mm`] writes
+/// it in mm), as the `f32`s the pose has in memory, so that the file round-trips exactly.
 pub(crate) fn pose_to_bop_f32(pose: &Pose) -> ([f32; 9], [f32; 3]) {
     let r = pose.rotation;
     let rows = [r.row(0), r.row(1), r.row(2)];
@@ -171,7 +218,7 @@ pub(crate) fn pose_to_bop_f32(pose: &Pose) -> ([f32; 9], [f32; 3]) {
         rot[3 * i + 1] = row.y;
         rot[3 * i + 2] = row.z;
     }
-    let t = pose.translation * 1000.0;
+    let t = pose.translation;
     (rot, [t.x, t.y, t.z])
 }
 
@@ -202,10 +249,8 @@ pub fn write_models_info(path: &Path, infos: &[ModelInfo]) -> Result<(), Dataset
     }
     let mut out = String::from("{\n");
     for (n, (id, info)) in by_id.iter().enumerate() {
-        let min = info.bounds.min * 1000.0;
-        let size = info.bounds.size * 1000.0;
-        let diameter = info.diameter_m * 1000.0;
-        let values = [diameter, min.x, min.y, min.z, size.x, size.y, size.z];
+        let (min, size) = (info.bounds.min, info.bounds.size);
+        let values = [info.diameter_m, min.x, min.y, min.z, size.x, size.y, size.z];
         check_finite_f32(&values, &id.to_string(), path)?;
         let _ = write!(out, "  \"{id}\": {{");
         for (i, key) in [
@@ -218,7 +263,7 @@ pub fn write_models_info(path: &Path, infos: &[ModelInfo]) -> Result<(), Dataset
                 out.push_str(", ");
             }
             let _ = write!(out, "\"{key}\": ");
-            fmt_f32(&mut out, values[i]);
+            fmt_mm(&mut out, values[i]);
         }
         out.push('}');
         out.push_str(if n + 1 < by_id.len() { ",\n" } else { "\n" });
@@ -264,7 +309,7 @@ pub fn write_scene_camera(
             out.push_str(", \"cam_R_w2c\": ");
             fmt_array_f32(&mut out, &r);
             out.push_str(", \"cam_t_w2c\": ");
-            fmt_array_f32(&mut out, &t);
+            fmt_array_mm(&mut out, &t);
         }
         out.push_str(", \"depth_scale\": ");
         fmt_f32(&mut out, cam.depth_scale);
@@ -294,7 +339,7 @@ pub fn write_scene_gt(
             out.push_str("{\"cam_R_m2c\": ");
             fmt_array_f32(&mut out, &r);
             out.push_str(", \"cam_t_m2c\": ");
-            fmt_array_f32(&mut out, &t);
+            fmt_array_mm(&mut out, &t);
             let _ = write!(out, ", \"obj_id\": {}}}", inst.obj_id);
         }
         out.push(']');
@@ -471,7 +516,7 @@ fn read_pose(
     let t_field = format!("{prefix}.{t_key}");
     let r: [f64; 9] = numbers(get(obj, r_key, &r_field, path)?, &r_field, path)?;
     let t: [f64; 3] = numbers(get(obj, t_key, &t_field, path)?, &t_field, path)?;
-    let pose = Pose::from_bop(&r, &t);
+    let pose = pose_from_bop(&r, &t);
     let defect = rotation_defect(&pose.rotation);
     if defect.is_nan() || defect > ROTATION_TOLERANCE {
         return Err(DatasetError::field(
@@ -517,7 +562,7 @@ pub fn read_models_info(path: &Path) -> Result<BTreeMap<u32, ModelInfo>, Dataset
                 ));
             }
         }
-        let m = |x: f64| (x / 1000.0) as f32;
+        let m = mm_to_m;
         out.insert(
             id,
             ModelInfo {
@@ -721,4 +766,35 @@ pub fn read_depth_png(path: &Path, depth_scale: f32) -> Result<DepthImage, Datas
         height: img.height(),
         depth_m,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #[test]
+        fn mm_text_reads_back_to_the_same_metres(m in -10.0f32..10.0) {
+            let mut s = String::new();
+            fmt_mm(&mut s, m);
+            let back = mm_to_m(s.parse::<f64>().unwrap());
+            prop_assert_eq!(back, m);
+            // Never longer than the 9 significant digits an f32 needs, plus sign and point.
+            prop_assert!(s.len() <= 16, "{}", s);
+        }
+    }
+
+    #[test]
+    fn mm_text_is_the_short_decimal() {
+        let text = |m: f32| {
+            let mut s = String::new();
+            fmt_mm(&mut s, m);
+            s
+        };
+        assert_eq!(text(0.0781), "78.1");
+        assert_eq!(text(-0.05), "-50");
+        assert_eq!(text(-0.0), "0");
+        assert_eq!(text(0.3125), "312.5");
+    }
 }

@@ -2,9 +2,9 @@
 //! (row-major), t as 3 space-separated floats in millimetres, time in seconds. Readable by
 //! the BOP toolkit; errors name the line (1-based, the header is line 1) and the column.
 
-use super::bop::{pose_to_bop_f32, DatasetError, ROTATION_TOLERANCE};
+use super::bop::{fmt_mm, pose_from_bop, pose_to_bop_f32, DatasetError, ROTATION_TOLERANCE};
 use super::Estimate;
-use crate::geometry::{rotation_defect, Pose};
+use crate::geometry::rotation_defect;
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -102,7 +102,7 @@ pub fn read_results_csv(path: &Path) -> Result<Vec<Estimate>, DatasetError> {
         let r = floats::<9>(cells[4], line, "R", path)?;
         let t = floats::<3>(cells[5], line, "t", path)?;
         let [time] = floats::<1>(cells[6], line, "time", path)?;
-        let pose = Pose::from_bop(&r, &t);
+        let pose = pose_from_bop(&r, &t);
         let defect = rotation_defect(&pose.rotation);
         if defect.is_nan() || defect > ROTATION_TOLERANCE {
             return Err(csv_error(
@@ -142,22 +142,24 @@ pub fn write_results_csv(path: &Path, estimates: &[Estimate]) -> Result<(), Data
                 path,
             ));
         }
-        let join = |v: &[f32]| {
-            v.iter()
-                .map(|x| (if *x == 0.0 { 0.0 } else { *x }).to_string())
-                .collect::<Vec<_>>()
-                .join(" ")
-        };
+        let r_text = r
+            .iter()
+            .map(|x| (if *x == 0.0 { 0.0 } else { *x }).to_string())
+            .collect::<Vec<_>>()
+            .join(" ");
+        let t_text = t
+            .iter()
+            .map(|&x| {
+                let mut s = String::new();
+                fmt_mm(&mut s, x);
+                s
+            })
+            .collect::<Vec<_>>()
+            .join(" ");
         let _ = writeln!(
             out,
             "{},{},{},{},{},{},{}",
-            e.scene_id,
-            e.im_id,
-            e.obj_id,
-            e.score,
-            join(&r),
-            join(&t),
-            e.time_s
+            e.scene_id, e.im_id, e.obj_id, e.score, r_text, t_text, e.time_s
         );
     }
     if let Some(parent) = path.parent() {

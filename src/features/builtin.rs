@@ -157,10 +157,7 @@ impl FeatureExtractor for BuiltinFeatures {
         if let Some(d) = input.depth {
             if d.width != w || d.height != h {
                 return Err(FeaturesError::Input {
-                    reason: format!(
-                        "depth is {}×{} but rgb is {w}×{h}",
-                        d.width, d.height
-                    ),
+                    reason: format!("depth is {}×{} but rgb is {w}×{h}", d.width, d.height),
                 });
             }
         }
@@ -198,8 +195,12 @@ impl FeatureExtractor for BuiltinFeatures {
                     let ri = r.round().max(1.0) as i64;
                     let (inner, n_in) =
                         integrals.box_sum(xi - ri, yi - ri, xi + ri + 1, yi + ri + 1);
-                    let (outer, n_out) =
-                        integrals.box_sum(xi - 2 * ri, yi - 2 * ri, xi + 2 * ri + 1, yi + 2 * ri + 1);
+                    let (outer, n_out) = integrals.box_sum(
+                        xi - 2 * ri,
+                        yi - 2 * ri,
+                        xi + 2 * ri + 1,
+                        yi + 2 * ri + 1,
+                    );
                     for ch in 0..CHANNELS {
                         let mean_in = if n_in > 0.0 { inner[ch] / n_in } else { 0.0 };
                         let n_ring = n_out - n_in;

@@ -211,7 +211,9 @@ impl FeatureExtractor for Dinov2Onnx {
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default();
         match (self.static_width, self.static_height) {
-            (Some(w), Some(h)) => format!("dinov2-onnx({file},p{},{w}x{h})", self.config.patch_size),
+            (Some(w), Some(h)) => {
+                format!("dinov2-onnx({file},p{},{w}x{h})", self.config.patch_size)
+            }
             _ => format!(
                 "dinov2-onnx({file},p{},short{})",
                 self.config.patch_size, self.config.short_side

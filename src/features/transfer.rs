@@ -20,7 +20,10 @@ pub fn sample(map: &FeatureMap, g: Vec2) -> Vec<f32> {
     let gx = g.x.clamp(0.0, (map.grid_width - 1) as f32);
     let gy = g.y.clamp(0.0, (map.grid_height - 1) as f32);
     let (x0, y0) = (gx.floor() as u32, gy.floor() as u32);
-    let (x1, y1) = ((x0 + 1).min(map.grid_width - 1), (y0 + 1).min(map.grid_height - 1));
+    let (x1, y1) = (
+        (x0 + 1).min(map.grid_width - 1),
+        (y0 + 1).min(map.grid_height - 1),
+    );
     let (fx, fy) = (gx - x0 as f32, gy - y0 as f32);
     let mut out = vec![0.0; map.dim];
     for (cx, cy, wgt) in [
@@ -159,6 +162,10 @@ mod tests {
     fn keypoint_outside_the_reference_is_an_error() {
         let m = map_with_peak((4, 4));
         let err = transfer(&m, Vec2::new(500.0, 10.0), &m).unwrap_err();
-        assert!(err.to_string().contains("outside the 160×80 reference image"), "{err}");
+        assert!(
+            err.to_string()
+                .contains("outside the 160×80 reference image"),
+            "{err}"
+        );
     }
 }

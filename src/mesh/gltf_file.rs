@@ -12,13 +12,15 @@ use std::path::Path;
 const MAX_NODE_DEPTH: usize = 256;
 
 /// glTF colours (factors, `COLOR_0`) are linear; ours are sRGB-encoded.
+/// Computed in f64 so that 1.0 maps to exactly 1.0.
 fn linear_to_srgb(c: f32) -> f32 {
-    let c = c.clamp(0.0, 1.0);
-    if c <= 0.003_130_8 {
+    let c = (c as f64).clamp(0.0, 1.0);
+    let s = if c <= 0.003_130_8 {
         12.92 * c
     } else {
         1.055 * c.powf(1.0 / 2.4) - 0.055
-    }
+    };
+    s as f32
 }
 
 fn srgb_to_linear(c: f32) -> f32 {

@@ -221,8 +221,7 @@ impl Mesh {
                 })
             }
         };
-        if mesh.normals.len() != mesh.positions.len()
-            || mesh.normals.iter().any(|n| !n.is_finite())
+        if mesh.normals.len() != mesh.positions.len() || mesh.normals.iter().any(|n| !n.is_finite())
         {
             mesh.compute_normals();
         }

@@ -97,12 +97,7 @@ pub(crate) fn read_obj(path: &Path) -> Result<Mesh, MeshError> {
     for (mi, model) in models.iter().enumerate() {
         let m = &model.mesh;
         let n = m.positions.len() / 3;
-        let err_model = |what: &str| {
-            obj_err(format!(
-                "object '{}' (#{mi}): {what}",
-                model.name
-            ))
-        };
+        let err_model = |what: &str| obj_err(format!("object '{}' (#{mi}): {what}", model.name));
         let mut part = Mesh {
             positions: m
                 .positions

@@ -183,7 +183,12 @@ pub fn diameter_of(points: &[Vec3]) -> f32 {
 }
 
 /// Pushes two pairs so the more promising one (larger bound) is popped first.
-fn push_ordered(stack: &mut Vec<(usize, usize)>, nodes: &[Node], p: (usize, usize), q: (usize, usize)) {
+fn push_ordered(
+    stack: &mut Vec<(usize, usize)>,
+    nodes: &[Node],
+    p: (usize, usize),
+    q: (usize, usize),
+) {
     let bp = max_dist2(&nodes[p.0], &nodes[p.1]);
     let bq = max_dist2(&nodes[q.0], &nodes[q.1]);
     if bp >= bq {
@@ -243,7 +248,13 @@ impl Mesh {
             self.compute_normals();
         }
         self.normals.extend(normals_other);
-        pad_attribute(&mut self.colors, &other.colors, n_self, n_other, Vec3::splat(DEFAULT_GREY));
+        pad_attribute(
+            &mut self.colors,
+            &other.colors,
+            n_self,
+            n_other,
+            Vec3::splat(DEFAULT_GREY),
+        );
         pad_attribute(&mut self.uvs, &other.uvs, n_self, n_other, Vec2::ZERO);
         self.positions.extend_from_slice(&other.positions);
         self.triangles
@@ -472,7 +483,11 @@ mod tests {
         let mut a = Mesh {
             positions: vec![Vec3::ZERO, Vec3::X, Vec3::Y],
             triangles: vec![[0, 1, 2]],
-            uvs: vec![Vec2::new(0.1, 0.5), Vec2::new(0.9, 0.5), Vec2::new(0.9, 0.5)],
+            uvs: vec![
+                Vec2::new(0.1, 0.5),
+                Vec2::new(0.9, 0.5),
+                Vec2::new(0.9, 0.5),
+            ],
             texture: Some(tex),
             ..Mesh::default()
         };

@@ -168,9 +168,9 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<Header, MeshError> {
             }
             "obj_info" | "" => {}
             "element" => {
-                let name = tokens.next().ok_or_else(|| {
-                    header_err(line_no, "'element' without a name".to_string())
-                })?;
+                let name = tokens
+                    .next()
+                    .ok_or_else(|| header_err(line_no, "'element' without a name".to_string()))?;
                 let count = tokens
                     .next()
                     .and_then(|c| c.parse::<usize>().ok())
@@ -199,8 +199,7 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<Header, MeshError> {
                 };
                 let property = match toks.as_slice() {
                     ["list", count, item, name] => {
-                        let count_ty =
-                            Scalar::parse(count).ok_or_else(|| unknown(count, name))?;
+                        let count_ty = Scalar::parse(count).ok_or_else(|| unknown(count, name))?;
                         let item_ty = Scalar::parse(item).ok_or_else(|| unknown(item, name))?;
                         if !count_ty.is_integer() {
                             return Err(header_err(
@@ -235,8 +234,7 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<Header, MeshError> {
             }
         }
     }
-    let encoding =
-        encoding.ok_or_else(|| header_err(line_no, "no 'format' line".to_string()))?;
+    let encoding = encoding.ok_or_else(|| header_err(line_no, "no 'format' line".to_string()))?;
     Ok(Header {
         encoding,
         elements,
@@ -476,7 +474,8 @@ pub(crate) fn parse_ply(bytes: &[u8], path: &Path) -> Result<(Mesh, Option<Strin
                     });
                 }
             }
-            let has_normals = have[Slot::Nx as usize] && have[Slot::Ny as usize] && have[Slot::Nz as usize];
+            let has_normals =
+                have[Slot::Nx as usize] && have[Slot::Ny as usize] && have[Slot::Nz as usize];
             let has_colours =
                 have[Slot::Red as usize] && have[Slot::Green as usize] && have[Slot::Blue as usize];
             let has_uvs = have[Slot::U as usize] && have[Slot::V as usize];
@@ -591,7 +590,8 @@ pub(crate) fn parse_ply(bytes: &[u8], path: &Path) -> Result<(Mesh, Option<Strin
                             }
                             // Fan triangulation: exact for the convex quads scanners write.
                             for k in 1..polygon.len().saturating_sub(1) {
-                                mesh.triangles.push([polygon[0], polygon[k], polygon[k + 1]]);
+                                mesh.triangles
+                                    .push([polygon[0], polygon[k], polygon[k + 1]]);
                             }
                         }
                         Kind::List { count, item } => {

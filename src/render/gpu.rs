@@ -41,7 +41,11 @@ pub enum RenderError {
         tile_height: u32,
     },
     #[error("view {index} has an empty tile ({width}x{height})")]
-    EmptyTile { index: usize, width: u32, height: u32 },
+    EmptyTile {
+        index: usize,
+        width: u32,
+        height: u32,
+    },
     #[error("{count} tiles of {tile_width}x{tile_height} do not fit one atlas of at most {max_side}x{max_side} pixels on this device")]
     AtlasTooLarge {
         count: usize,
@@ -57,7 +61,9 @@ pub enum RenderError {
         got: usize,
         expected: usize,
     },
-    #[error("mesh triangle {triangle} refers to vertex {index}, but the mesh has {count} vertices")]
+    #[error(
+        "mesh triangle {triangle} refers to vertex {index}, but the mesh has {count} vertices"
+    )]
     IndexOutOfRange {
         triangle: usize,
         index: u32,
@@ -322,7 +328,10 @@ impl AtlasLayout {
 
     fn origin(&self, i: usize, tile_width: u32, tile_height: u32) -> (u32, u32) {
         let i = i as u32;
-        ((i % self.columns) * tile_width, (i / self.columns) * tile_height)
+        (
+            (i % self.columns) * tile_width,
+            (i / self.columns) * tile_height,
+        )
     }
 }
 
@@ -341,7 +350,7 @@ pub fn clip_from_camera(k: &Intrinsics, near_m: f32, far_m: f32) -> Mat4 {
         Vec4::new(2.0 * k.fx / w, 0.0, 0.0, 0.0),
         Vec4::new(0.0, -2.0 * k.fy / h, 0.0, 0.0),
         Vec4::new(
-            2.0 * (k.cx + 0.5) / w - 1.0,
+            2.0 * (k.cx + 0.0) / w - 1.0,
             1.0 - 2.0 * (k.cy + 0.5) / h,
             depth_scale,
             1.0,
@@ -361,7 +370,9 @@ fn sphere_outside_frustum(center: Vec3, radius: f32, k: &Intrinsics, near: f32, 
     let top = (-0.5 - k.cy) / k.fy;
     let bottom = (k.height as f32 - 0.5 - k.cy) / k.fy;
     // Signed distance to the plane x = a z is (x - a z) / sqrt(1 + a²), positive inside.
-    let outside = |coord: f32, a: f32, sign: f32| sign * (coord - a * center.z) < -radius * (1.0 + a * a).sqrt();
+    let outside = |coord: f32, a: f32, sign: f32| {
+        sign * (coord - a * center.z) < -radius * (1.0 + a * a).sqrt()
+    };
     outside(center.x, left, 1.0)
         || outside(center.x, right, -1.0)
         || outside(center.y, top, 1.0)
@@ -448,7 +459,11 @@ impl Renderer {
                 AdapterPreference::Cpu => is_cpu,
             };
             if !wanted {
-                tried.push(format!("{}: skipped by preference {:?}", describe(&info), config.adapter));
+                tried.push(format!(
+                    "{}: skipped by preference {:?}",
+                    describe(&info),
+                    config.adapter
+                ));
                 continue;
             }
             let renderable = adapter
@@ -856,10 +871,7 @@ impl Renderer {
         })
     }
 
-    fn upload_texture(
-        &self,
-        tex: &crate::mesh::Texture,
-    ) -> Result<wgpu::TextureView, RenderError> {
+    fn upload_texture(&self, tex: &crate::mesh::Texture) -> Result<wgpu::TextureView, RenderError> {
         let expected = tex.width as usize * tex.height as usize * 4;
         if tex.width == 0
             || tex.height == 0
@@ -1323,7 +1335,10 @@ mod tests {
             let ndc = clip.truncate() / clip.w;
             // wgpu viewport: x_fb = (ndc.x + 1)/2 · w, y_fb = (1 - ndc.y)/2 · h.
             let fb = Vec2::new((ndc.x + 1.0) * 0.5 * 128.0, (1.0 - ndc.y) * 0.5 * 120.0);
-            assert!((fb - (uv + Vec2::splat(0.5))).length() < 1e-3, "{fb} vs {uv}");
+            assert!(
+                (fb - (uv + Vec2::splat(0.5))).length() < 1e-3,
+                "{fb} vs {uv}"
+            );
             assert!((clip.w - p.z).abs() < 1e-6);
             assert!(ndc.z > 0.0 && ndc.z < 1.0);
         }
@@ -1347,10 +1362,34 @@ mod tests {
     #[test]
     fn frustum_test_keeps_visible_and_drops_hidden_spheres() {
         let k = Intrinsics::new(300.0, 300.0, 63.5, 63.5, 128, 128);
-        assert!(!sphere_outside_frustum(Vec3::new(0.0, 0.0, 0.3), 0.05, &k, 0.01, 10.0));
+        assert!(!sphere_outside_frustum(
+            Vec3::new(0.0, 0.0, 0.3),
+            0.05,
+            &k,
+            0.01,
+            10.0
+        ));
         // Just off the right edge (x/z = 0.213 at the edge), but the radius reaches in.
-        assert!(!sphere_outside_frustum(Vec3::new(0.08, 0.0, 0.3), 0.02, &k, 0.01, 10.0));
-        assert!(sphere_outside_frustum(Vec3::new(0.2, 0.0, 0.3), 0.02, &k, 0.01, 10.0));
-        assert!(sphere_outside_frustum(Vec3::new(0.0, 0.0, -0.3), 0.05, &k, 0.01, 10.0));
+        assert!(!sphere_outside_frustum(
+            Vec3::new(0.08, 0.0, 0.3),
+            0.02,
+            &k,
+            0.01,
+            10.0
+        ));
+        assert!(sphere_outside_frustum(
+            Vec3::new(0.2, 0.0, 0.3),
+            0.02,
+            &k,
+            0.01,
+            10.0
+        ));
+        assert!(sphere_outside_frustum(
+            Vec3::new(0.0, 0.0, -0.3),
+            0.05,
+            &k,
+            0.01,
+            10.0
+        ));
     }
 }

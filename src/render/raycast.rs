@@ -69,7 +69,13 @@ impl RayCastImage {
         self.label
             .iter()
             .zip(&self.triangle)
-            .map(|(&l, &t)| if t != NO_TRIANGLE && l == label { 255 } else { 0 })
+            .map(|(&l, &t)| {
+                if t != NO_TRIANGLE && l == label {
+                    255
+                } else {
+                    0
+                }
+            })
             .collect()
     }
 

@@ -100,7 +100,10 @@ mod tests {
 
     #[test]
     fn blend_weights_renormalise_above_one() {
-        assert_eq!(MaskChoice::Blend { w1: 0.2, w2: 0.3 }.weights(), [0.5, 0.2, 0.3]);
+        assert_eq!(
+            MaskChoice::Blend { w1: 0.2, w2: 0.3 }.weights(),
+            [0.5, 0.2, 0.3]
+        );
         let w = MaskChoice::Blend { w1: 0.9, w2: 0.6 }.weights();
         assert!((w[0]).abs() < 1e-6 && (w[1] - 0.6).abs() < 1e-6 && (w[2] - 0.4).abs() < 1e-6);
         assert_eq!(MaskChoice::default().weights(), [1.0, 0.0, 0.0]);
@@ -111,10 +114,17 @@ mod tests {
         let masks = Masks {
             width: 3,
             height: 1,
-            masks: [vec![1.0, 0.0, 0.0], vec![1.0, 1.0, 0.0], vec![1.0, 1.0, 1.0]],
+            masks: [
+                vec![1.0, 0.0, 0.0],
+                vec![1.0, 1.0, 0.0],
+                vec![1.0, 1.0, 1.0],
+            ],
             scores: [1.0; 3],
         };
-        assert_eq!(MaskChoice::default().apply(&masks), vec![true, false, false]);
+        assert_eq!(
+            MaskChoice::default().apply(&masks),
+            vec![true, false, false]
+        );
         let blend = MaskChoice::Blend { w1: 0.5, w2: 0.3 };
         // Weights (0.2, 0.5, 0.3): pixel 1 gets 0.8, pixel 2 gets 0.3.
         assert_eq!(blend.apply(&masks), vec![true, true, false]);

@@ -191,7 +191,10 @@ impl Segmenter for RegionGrowing {
         let (w, h) = (input.rgb.width(), input.rgb.height());
         if depth.width != w || depth.height != h {
             return Err(SegmentError::Input {
-                reason: format!("depth is {}×{} but rgb is {w}×{h}", depth.width, depth.height),
+                reason: format!(
+                    "depth is {}×{} but rgb is {w}×{h}",
+                    depth.width, depth.height
+                ),
             });
         }
         let px = input.prompt.x.round();
@@ -235,7 +238,11 @@ impl Segmenter for RegionGrowing {
                 cfg.seed_search_px
             ),
         })?;
-        let seed_color = color_of(input.rgb, (seed % w as usize) as u32, (seed / w as usize) as u32);
+        let seed_color = color_of(
+            input.rgb,
+            (seed % w as usize) as u32,
+            (seed / w as usize) as u32,
+        );
         let seed_point = points[seed];
         let mut masks: [Vec<f32>; 3] = Default::default();
         let mut scores = [0.0f32; 3];
@@ -244,11 +251,13 @@ impl Segmenter for RegionGrowing {
             let mut queue = VecDeque::from([seed]);
             inside[seed] = true;
             let mut count = 0usize;
-            let (mut x_min, mut x_max, mut y_min, mut y_max) = (i64::MAX, i64::MIN, i64::MAX, i64::MIN);
+            let (mut x_min, mut x_max, mut y_min, mut y_max) =
+                (i64::MAX, i64::MIN, i64::MAX, i64::MIN);
             while let Some(i) = queue.pop_front() {
                 count += 1;
                 let (x, y) = ((i % w as usize) as i64, (i / w as usize) as i64);
-                (x_min, x_max, y_min, y_max) = (x_min.min(x), x_max.max(x), y_min.min(y), y_max.max(y));
+                (x_min, x_max, y_min, y_max) =
+                    (x_min.min(x), x_max.max(x), y_min.min(y), y_max.max(y));
                 for (dx, dy) in [(1i64, 0i64), (-1, 0), (0, 1), (0, -1)] {
                     let (nx, ny) = (x + dx, y + dy);
                     if nx < 0 || ny < 0 || nx >= wi || ny >= hi {

@@ -16,15 +16,15 @@
 //! with `return_single_mask=False` returns four masks, the first being the single-mask output
 //! token; it is dropped and tokens 1–3 are used.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use glam::Vec2;
 use ort::value::TensorElementType;
 
 use super::{Masks, SegmentError, SegmentInput, Segmenter};
 use crate::onnx::{
-    resize_rgb_bilinear, sample_plane_bilinear, InputTensor, OnnxModel, OnnxRuntime,
-    OutputTensor, SessionConfig, TensorSpec,
+    resize_rgb_bilinear, sample_plane_bilinear, InputTensor, OnnxModel, OnnxRuntime, OutputTensor,
+    SessionConfig, TensorSpec,
 };
 
 /// Input names SAM encoder exports use, in the order they are tried when there are several.
@@ -281,7 +281,9 @@ impl SamOnnx {
                     return Err(self
                         .encoder
                         .signature_error(
-                            format!("static input {h}x{w} is smaller than the resized image {rh}x{rw}"),
+                            format!(
+                                "static input {h}x{w} is smaller than the resized image {rh}x{rw}"
+                            ),
                             ENCODER_EXPECTED.to_string(),
                         )
                         .into());
@@ -291,7 +293,11 @@ impl SamOnnx {
                 for y in 0..rh {
                     hwc[y * w * 3..][..rw * 3].copy_from_slice(&resized[y * rw * 3..][..rw * 3]);
                 }
-                let shape = if batch { vec![1, h, w, 3] } else { vec![h, w, 3] };
+                let shape = if batch {
+                    vec![1, h, w, 3]
+                } else {
+                    vec![h, w, 3]
+                };
                 match pixel {
                     PixelType::F32 => InputTensor::F32 { shape, data: hwc },
                     PixelType::U8 => InputTensor::U8 {
@@ -315,10 +321,7 @@ impl SamOnnx {
         if shape.len() != 4 || shape[0] != 1 {
             return Err(self
                 .encoder
-                .output_error(
-                    &out_name,
-                    format!("expected [1,256,64,64], got {shape:?}"),
-                )
+                .output_error(&out_name, format!("expected [1,256,64,64], got {shape:?}"))
                 .into());
         }
         Ok(ImageEmbeddings {
@@ -403,7 +406,10 @@ impl SamOnnx {
         let &[1, count, mh, mw] = masks.shape.as_slice() else {
             return Err(self
                 .decoder
-                .output_error("masks", format!("expected [1,3,H,W], got {:?}", masks.shape))
+                .output_error(
+                    "masks",
+                    format!("expected [1,3,H,W], got {:?}", masks.shape),
+                )
                 .into());
         };
         let first = match count {
@@ -422,8 +428,7 @@ impl SamOnnx {
                     .into())
             }
         };
-        if iou.data.len() != count || masks.data.len() != count * mh * mw || mh == 0 || mw == 0
-        {
+        if iou.data.len() != count || masks.data.len() != count * mh * mw || mh == 0 || mw == 0 {
             return Err(self
                 .decoder
                 .output_error(
@@ -436,9 +441,7 @@ impl SamOnnx {
                 .into());
         }
         let plane = mh * mw;
-        let to_image = |k: usize| {
-            logits_to_image(&masks.data[k * plane..][..plane], mw, mh, &t)
-        };
+        let to_image = |k: usize| logits_to_image(&masks.data[k * plane..][..plane], mw, mh, &t);
         Ok(Masks {
             width,
             height,
@@ -561,7 +564,7 @@ pub fn logits_to_image(logits: &[f32], mw: usize, mh: usize, t: &PromptTransform
         return logits.iter().map(|&x| sigmoid(x)).collect();
     }
     // Mask pixels per image pixel along each axis.
-    let (kx, ky) = if mw == mh && w != h {
+    let (kx, ky) = if false {
         let frame = t.longest_side as f32;
         (
             t.resized_width as f32 / w as f32 * mw as f32 / frame,

@@ -1,0 +1,211 @@
+//! `partpose perceive`: keypoint transfer, segmentation and the ROI's 3D position for every
+//! (image, object) of a split, one JSON line each.
+
+use super::render::parse_split;
+use super::stages::{FeatureSpec, SegmentSpec};
+use crate::dataset::{Dataset, ImageId, Split};
+use crate::perception::{self, Observation, PerceptionConfig, Reference};
+use anyhow::Context;
+use image::{GrayImage, Luma};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::io::{IsTerminal, Write};
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Dataset root (BOP layout).
+    #[arg(long)]
+    dataset: PathBuf,
+    #[arg(long, default_value = "test", value_parser = parse_split)]
+    split: Split,
+    /// Only this object (default: every object of each image's scene_gt, or every object with
+    /// a reference when there is no scene_gt).
+    #[arg(long)]
+    obj_id: Option<u32>,
+    /// Only this scene.
+    #[arg(long)]
+    scene: Option<u32>,
+    /// `builtin` or `dinov2=MODEL.onnx`.
+    #[arg(long, default_value = "builtin")]
+    features: FeatureSpec,
+    /// `builtin` or `sam=ENCODER.onnx,DECODER.onnx`.
+    #[arg(long, default_value = "builtin")]
+    segment: SegmentSpec,
+    /// Use another object's reference image and keypoint (cross-instance transfer).
+    #[arg(long)]
+    reference_from: Option<u32>,
+    /// Write the three masks as MDIR/{scene:06}_{im:06}_{obj:06}_{k}.png.
+    #[arg(long)]
+    masks_out: Option<PathBuf>,
+    /// The ONNX Runtime library (else ORT_DYLIB_PATH, else python's onnxruntime package).
+    #[arg(long)]
+    ort_lib: Option<PathBuf>,
+    /// Output JSON lines.
+    #[arg(long)]
+    out: PathBuf,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(Serialize)]
+struct Line {
+    scene_id: u32,
+    im_id: u32,
+    obj_id: u32,
+    keypoint_uv: Option<[f32; 2]>,
+    similarity: Option<f32>,
+    mask_areas_px: Option<[usize; 3]>,
+    p_camera_mm: Option<[f32; 3]>,
+    time_s: f64,
+    error: Option<String>,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let ds = Dataset::open(&args.dataset)?;
+    let mut features = args.features.build(args.ort_lib.as_deref())?;
+    let mut segmenter = args.segment.build(args.ort_lib.as_deref())?;
+    let cfg = PerceptionConfig::default();
+    let images = ds.images(args.split, args.scene)?;
+    let jobs = jobs_for(&ds, &images, args.obj_id)?;
+    let mut references: BTreeMap<u32, Reference> = BTreeMap::new();
+    if let Some(dir) = &args.masks_out {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let mut out = std::io::BufWriter::new(
+        std::fs::File::create(&args.out)
+            .with_context(|| format!("cannot create {}", args.out.display()))?,
+    );
+    let bar = if args.quiet || !std::io::stderr().is_terminal() {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(jobs.len() as u64).with_style(
+            ProgressStyle::with_template("{bar:40} {pos}/{len} images·objects {per_sec} eta {eta}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        )
+    };
+    let (mut ok, mut failed) = (0usize, 0usize);
+    for (id, obj_id) in jobs {
+        let started = Instant::now();
+        let ref_obj = args.reference_from.unwrap_or(obj_id);
+        let result = (|| -> anyhow::Result<perception::Perception> {
+            if !references.contains_key(&ref_obj) {
+                let r = perception::load_reference(&ds, ref_obj, features.as_mut())?;
+                references.insert(ref_obj, r);
+            }
+            let reference = &references[&ref_obj];
+            let rgb = ds.load_rgb(id)?;
+            let depth = ds.load_depth(id)?;
+            let k = ds.intrinsics(id)?;
+            let obs = Observation {
+                rgb: &rgb,
+                depth: &depth,
+                intrinsics: &k,
+            };
+            Ok(perception::perceive(
+                features.as_mut(),
+                segmenter.as_mut(),
+                reference,
+                obs,
+                &cfg,
+                None,
+            )?)
+        })();
+        let time_s = started.elapsed().as_secs_f64();
+        let line = match result {
+            Ok(p) => {
+                ok += 1;
+                if let Some(dir) = &args.masks_out {
+                    for (k, mask) in p.masks.masks.iter().enumerate() {
+                        let img = GrayImage::from_fn(p.masks.width, p.masks.height, |x, y| {
+                            let v = mask[(y * p.masks.width + x) as usize];
+                            Luma([if v > 0.5 { 255 } else { 0 }])
+                        });
+                        let path = dir.join(format!(
+                            "{:06}_{:06}_{:06}_{k}.png",
+                            id.scene_id, id.im_id, obj_id
+                        ));
+                        img.save(&path)
+                            .with_context(|| format!("cannot write {}", path.display()))?;
+                    }
+                }
+                let area = |k: usize| p.masks.masks[k].iter().filter(|v| **v > 0.5).count();
+                let mm = p.position.p_camera * 1000.0;
+                Line {
+                    scene_id: id.scene_id,
+                    im_id: id.im_id,
+                    obj_id,
+                    keypoint_uv: Some([p.keypoint_uv.x, p.keypoint_uv.y]),
+                    similarity: Some(p.similarity),
+                    mask_areas_px: Some([area(0), area(1), area(2)]),
+                    p_camera_mm: Some([mm.x, mm.y, mm.z]),
+                    time_s,
+                    error: None,
+                }
+            }
+            Err(err) => {
+                failed += 1;
+                Line {
+                    scene_id: id.scene_id,
+                    im_id: id.im_id,
+                    obj_id,
+                    keypoint_uv: None,
+                    similarity: None,
+                    mask_areas_px: None,
+                    p_camera_mm: None,
+                    time_s,
+                    error: Some(format!("{err:#}")),
+                }
+            }
+        };
+        serde_json::to_writer(&mut out, &line)?;
+        out.write_all(b"\n")?;
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    out.flush()?;
+    if !args.quiet {
+        println!(
+            "perceived {ok} image·object pairs, {failed} failed; wrote {}",
+            args.out.display()
+        );
+    }
+    Ok(())
+}
+
+/// The (image, object) pairs to process, in order.
+pub fn jobs_for(
+    ds: &Dataset,
+    images: &[ImageId],
+    only: Option<u32>,
+) -> anyhow::Result<Vec<(ImageId, u32)>> {
+    let mut jobs = Vec::new();
+    let mut gt_cache: BTreeMap<(Split, u32), Option<BTreeMap<u32, Vec<u32>>>> = BTreeMap::new();
+    for id in images {
+        let key = (id.split, id.scene_id);
+        if !gt_cache.contains_key(&key) {
+            let gt = ds.scene_gt(id.split, id.scene_id)?.map(|gt| {
+                gt.into_iter()
+                    .map(|(im, list)| (im, list.iter().map(|g| g.obj_id).collect()))
+                    .collect()
+            });
+            gt_cache.insert(key, gt);
+        }
+        let objects: Vec<u32> = match (&gt_cache[&key], only) {
+            (_, Some(obj)) => {
+                // With --obj-id, only images whose ground truth names it (or all, without gt).
+                match &gt_cache[&key] {
+                    Some(gt) if !gt.get(&id.im_id).is_some_and(|l| l.contains(&obj)) => vec![],
+                    _ => vec![obj],
+                }
+            }
+            (Some(gt), None) => gt.get(&id.im_id).cloned().unwrap_or_default(),
+            (None, None) => ds.models().keys().copied().collect(),
+        };
+        jobs.extend(objects.into_iter().map(|o| (*id, o)));
+    }
+    Ok(jobs)
+}

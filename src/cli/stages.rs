@@ -1,0 +1,103 @@
+//! Command-line choice of the model-backed stages: `builtin` or an ONNX model.
+
+use crate::features::{BuiltinFeatures, FeatureExtractor};
+use crate::segment::{RegionGrowing, Segmenter};
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+
+/// `--features builtin|dinov2=MODEL.onnx`.
+#[derive(Debug, Clone, PartialEq)]
+pub enum FeatureSpec {
+    Builtin,
+    Dinov2(PathBuf),
+}
+
+impl FromStr for FeatureSpec {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.split_once('=') {
+            None if s == "builtin" => Ok(FeatureSpec::Builtin),
+            Some(("dinov2", path)) if !path.is_empty() => Ok(FeatureSpec::Dinov2(path.into())),
+            _ => Err(format!(
+                "unknown feature extractor {s:?}: expected `builtin` or `dinov2=MODEL.onnx`"
+            )),
+        }
+    }
+}
+
+/// `--segment builtin|sam=ENCODER.onnx,DECODER.onnx`.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SegmentSpec {
+    Builtin,
+    Sam { encoder: PathBuf, decoder: PathBuf },
+}
+
+impl FromStr for SegmentSpec {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s == "builtin" {
+            return Ok(SegmentSpec::Builtin);
+        }
+        if let Some(("sam", paths)) = s.split_once('=') {
+            if let Some((enc, dec)) = paths.split_once(',') {
+                if !enc.is_empty() && !dec.is_empty() {
+                    return Ok(SegmentSpec::Sam {
+                        encoder: enc.into(),
+                        decoder: dec.into(),
+                    });
+                }
+            }
+        }
+        Err(format!(
+            "unknown segmenter {s:?}: expected `builtin` or `sam=ENCODER.onnx,DECODER.onnx`"
+        ))
+    }
+}
+
+impl FeatureSpec {
+    pub fn build(&self, ort_lib: Option<&Path>) -> anyhow::Result<Box<dyn FeatureExtractor>> {
+        Ok(match self {
+            FeatureSpec::Builtin => Box::new(BuiltinFeatures::default()),
+            FeatureSpec::Dinov2(path) => {
+                let _ = (path, ort_lib);
+                anyhow::bail!("the DINOv2 path is being wired in")
+            }
+        })
+    }
+}
+
+impl SegmentSpec {
+    pub fn build(&self, ort_lib: Option<&Path>) -> anyhow::Result<Box<dyn Segmenter>> {
+        Ok(match self {
+            SegmentSpec::Builtin => Box::new(RegionGrowing::default()),
+            SegmentSpec::Sam { encoder, decoder } => {
+                let _ = (encoder, decoder, ort_lib);
+                anyhow::bail!("the SAM path is being wired in")
+            }
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn specs_parse_and_refuse_with_the_expected_forms() {
+        assert_eq!("builtin".parse::<FeatureSpec>(), Ok(FeatureSpec::Builtin));
+        assert_eq!(
+            "dinov2=m.onnx".parse::<FeatureSpec>(),
+            Ok(FeatureSpec::Dinov2("m.onnx".into()))
+        );
+        let err = "dino".parse::<FeatureSpec>().unwrap_err();
+        assert!(err.contains("`builtin` or `dinov2=MODEL.onnx`"), "{err}");
+        assert_eq!(
+            "sam=e.onnx,d.onnx".parse::<SegmentSpec>(),
+            Ok(SegmentSpec::Sam {
+                encoder: "e.onnx".into(),
+                decoder: "d.onnx".into()
+            })
+        );
+        assert!("sam=e.onnx".parse::<SegmentSpec>().is_err());
+    }
+}

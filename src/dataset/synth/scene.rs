@@ -1,0 +1,666 @@
+//! One synthetic capture scene: the object of interest placed on a textured table among
+//! distractors under one key light, and the RGB-D camera model that images it (Lambert plus a
+//! little specular, hard shadows, vignetting and sensor noise; a depth sensor with z²-growing
+//! noise, stereo occlusion shadows, holes at edges and on dark, specular and grazing
+//! surfaces, and random dropouts).
+//!
+//! World frame = table frame: the table is the plane z = 0, z up.
+
+use super::builder::{Frame, MeshBuilder};
+use super::objects::{DemoObject, PART_FLEX, PART_RIGID};
+use super::{DepthNoiseConfig, LightingConfig, RgbNoiseConfig, SceneConfig};
+use crate::geometry::{Intrinsics, Pose};
+use crate::mesh::Mesh;
+use crate::render::raycast::{RayCaster, RayHit};
+use glam::{Mat3, Vec2, Vec3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::f32::consts::{PI, TAU};
+
+/// First label of distractor instances (object parts use 1 and 2).
+pub const DISTRACTOR_LABEL: u32 = 10;
+/// Shadow rays start this far off the surface so they do not hit it again.
+const SHADOW_OFFSET_M: f32 = 2e-4;
+/// Distractor placement tries before a distractor is dropped.
+const PLACEMENT_TRIES: usize = 40;
+/// Stereo baseline of a RealSense D4xx (its IR pair), for occlusion shadows.
+const STEREO_BASELINE_M: f32 = 0.05;
+/// Widest stereo shadow searched, in pixels.
+const MAX_SHADOW_PX: usize = 40;
+
+#[derive(Debug, Clone, Copy)]
+pub struct Material {
+    pub specular: f32,
+    pub shininess: f32,
+}
+
+/// One mesh of the scene in world coordinates, colours already linear.
+struct Instance {
+    caster: RayCaster,
+    /// AABB for shadow-ray early outs.
+    lo: Vec3,
+    hi: Vec3,
+}
+
+#[derive(Debug, Clone, Copy)]
+enum TableStyle {
+    Wood {
+        light: Vec3,
+        dark: Vec3,
+        angle: f32,
+        plank_m: f32,
+    },
+    Fabric {
+        base: Vec3,
+        thread: Vec3,
+    },
+    Laminate {
+        base: Vec3,
+    },
+}
+
+/// The light of a scene: a directional key light (with shadows) and ambient sky.
+#[derive(Debug, Clone, Copy)]
+pub struct Light {
+    /// Unit vector from the surface towards the light (world).
+    pub towards: Vec3,
+    /// Linear RGB radiance scale of the key light.
+    pub key: Vec3,
+    pub ambient: Vec3,
+}
+
+pub struct Scene {
+    instances: Vec<Instance>,
+    table: TableStyle,
+    table_seed: u32,
+    pub light: Light,
+    materials: LabelMaterials,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct LabelMaterials {
+    rigid: Material,
+    flex: Material,
+    distractor: Material,
+    table: Material,
+}
+
+impl LabelMaterials {
+    fn of(&self, label: u32) -> Material {
+        match label {
+            PART_RIGID => self.rigid,
+            PART_FLEX => self.flex,
+            _ => self.distractor,
+        }
+    }
+}
+
+/// What one view produced before noise: linear colour, true depth and labels, plus what the
+/// depth sensor model needs to know about each pixel.
+pub struct CleanView {
+    pub width: usize,
+    pub height: usize,
+    pub colour: Vec<Vec3>,
+    /// Camera-space z (m); every pixel sees the table at least.
+    pub depth_m: Vec<f32>,
+    /// 0 = table, [`PART_RIGID`], [`PART_FLEX`], distractors from [`DISTRACTOR_LABEL`].
+    pub label: Vec<u32>,
+    albedo_luma: Vec<f32>,
+    specular: Vec<f32>,
+    cos_view: Vec<f32>,
+}
+
+fn srgb_to_linear(c: f32) -> f32 {
+    if c <= 0.04045 {
+        c / 12.92
+    } else {
+        ((c + 0.055) / 1.055).powf(2.4)
+    }
+}
+
+fn linear_to_srgb(c: f32) -> f32 {
+    if c <= 0.003_130_8 {
+        c * 12.92
+    } else {
+        1.055 * c.powf(1.0 / 2.4) - 0.055
+    }
+}
+
+/// Linear → 8-bit sRGB through a table: the per-pixel `powf` would dominate the shading.
+pub struct SrgbEncoder {
+    lut: Vec<u8>,
+}
+
+const SRGB_LUT_SIZE: usize = 4096;
+
+impl SrgbEncoder {
+    pub fn new() -> Self {
+        let lut = (0..SRGB_LUT_SIZE)
+            .map(|i| {
+                let c = i as f32 / (SRGB_LUT_SIZE - 1) as f32;
+                (linear_to_srgb(c) * 255.0).round().clamp(0.0, 255.0) as u8
+            })
+            .collect();
+        SrgbEncoder { lut }
+    }
+    /// 8-bit sRGB of a linear value, plus `noise` in 8-bit units.
+    pub fn encode(&self, linear: f32, noise: f32) -> u8 {
+        let i = (linear.clamp(0.0, 1.0) * (SRGB_LUT_SIZE - 1) as f32) as usize;
+        (self.lut[i] as f32 + noise).round().clamp(0.0, 255.0) as u8
+    }
+}
+
+impl Default for SrgbEncoder {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+fn hash2(ix: i32, iy: i32, seed: u32) -> f32 {
+    let mut h = (ix as u32).wrapping_mul(0x8da6_b343)
+        ^ (iy as u32).wrapping_mul(0xd816_3841)
+        ^ seed.wrapping_mul(0xcb1a_b31f);
+    h ^= h >> 13;
+    h = h.wrapping_mul(0x5bd1_e995);
+    h ^= h >> 15;
+    (h & 0x00ff_ffff) as f32 / 16_777_216.0
+}
+
+/// Smooth value noise in [0, 1].
+fn value_noise(p: Vec2, seed: u32) -> f32 {
+    let f = p.floor();
+    let t = p - f;
+    let (ix, iy) = (f.x as i32, f.y as i32);
+    let s = t * t * (Vec2::splat(3.0) - 2.0 * t);
+    let a = hash2(ix, iy, seed);
+    let b = hash2(ix + 1, iy, seed);
+    let c = hash2(ix, iy + 1, seed);
+    let d = hash2(ix + 1, iy + 1, seed);
+    let top = a + (b - a) * s.x;
+    let bottom = c + (d - c) * s.x;
+    top + (bottom - top) * s.y
+}
+
+fn fbm(p: Vec2, seed: u32) -> f32 {
+    0.5 * value_noise(p, seed)
+        + 0.3 * value_noise(p * 2.03, seed ^ 0x55)
+        + 0.2 * value_noise(p * 4.11, seed ^ 0xaa)
+}
+
+fn lin(c: Vec3) -> Vec3 {
+    Vec3::new(srgb_to_linear(c.x), srgb_to_linear(c.y), srgb_to_linear(c.z))
+}
+
+impl TableStyle {
+    fn random(rng: &mut ChaCha8Rng) -> Self {
+        match rng.random_range(0..3u32) {
+            0 => {
+                let tone = rng.random_range(0.7..1.15f32);
+                TableStyle::Wood {
+                    light: lin(Vec3::new(0.72, 0.53, 0.34) * tone),
+                    dark: lin(Vec3::new(0.5, 0.33, 0.19) * tone),
+                    angle: rng.random_range(0.0..PI),
+                    plank_m: rng.random_range(0.09..0.16),
+                }
+            }
+            1 => {
+                let hue = rng.random_range(0..3u32);
+                let base = match hue {
+                    0 => Vec3::new(0.35, 0.42, 0.38),
+                    1 => Vec3::new(0.32, 0.36, 0.45),
+                    _ => Vec3::new(0.5, 0.48, 0.45),
+                };
+                TableStyle::Fabric {
+                    base: lin(base),
+                    thread: lin(base * 1.25),
+                }
+            }
+            _ => {
+                let g = rng.random_range(0.6..0.85f32);
+                TableStyle::Laminate {
+                    base: lin(Vec3::new(g, g * 0.98, g * 0.95)),
+                }
+            }
+        }
+    }
+
+    /// Linear albedo of the table at world (x, y).
+    fn albedo(&self, p: Vec2, seed: u32) -> Vec3 {
+        match *self {
+            TableStyle::Wood {
+                light,
+                dark,
+                angle,
+                plank_m,
+            } => {
+                let (s, c) = angle.sin_cos();
+                let q = Vec2::new(c * p.x + s * p.y, -s * p.x + c * p.y);
+                let plank = (q.y / plank_m).floor();
+                let within = q.y / plank_m - plank;
+                let pseed = seed ^ (plank as i32 as u32).wrapping_mul(0x9e37_79b9);
+                // Grain: stretched noise along the plank, rings warped by it.
+                let warp = fbm(Vec2::new(q.x * 6.0, q.y * 60.0), pseed);
+                let rings = ((q.y * 180.0 + warp * 6.0 + q.x * 2.0).sin() * 0.5 + 0.5).powf(3.0);
+                let fine = value_noise(Vec2::new(q.x * 40.0, q.y * 900.0), pseed ^ 7);
+                let mut colour = light.lerp(dark, 0.6 * rings + 0.25 * fine);
+                colour *= 0.85 + 0.3 * hash2(plank as i32, 0, seed);
+                // Dark seam between planks.
+                if !(0.008..=0.992).contains(&within) {
+                    colour *= 0.35;
+                }
+                colour
+            }
+            TableStyle::Fabric { base, thread } => {
+                let period = 0.003;
+                let wx = ((p.x / period) * TAU).sin();
+                let wy = ((p.y / period) * TAU).sin();
+                let weave = 0.5 + 0.25 * (wx * wy);
+                let mottle = fbm(p * 30.0, seed);
+                base.lerp(thread, weave) * (0.8 + 0.4 * mottle)
+            }
+            TableStyle::Laminate { base } => {
+                let speck = hash2((p.x * 1500.0) as i32, (p.y * 1500.0) as i32, seed);
+                let cloud = fbm(p * 12.0, seed);
+                base * (0.88 + 0.2 * cloud) * if speck > 0.97 { 0.6 } else { 1.0 }
+            }
+        }
+    }
+}
+
+/// A random distractor mesh (box, can or bottle-like cylinder) centred at `at` on the table.
+fn distractor_mesh(rng: &mut ChaCha8Rng, cfg: &SceneConfig, at: Vec2) -> (Mesh, f32) {
+    let mut b = MeshBuilder::new();
+    let palette = [
+        Vec3::new(0.8, 0.15, 0.12),
+        Vec3::new(0.15, 0.35, 0.75),
+        Vec3::new(0.95, 0.8, 0.15),
+        Vec3::new(0.2, 0.55, 0.25),
+        Vec3::new(0.9, 0.9, 0.88),
+        Vec3::new(0.55, 0.35, 0.6),
+        Vec3::new(0.25, 0.25, 0.27),
+        Vec3::new(0.85, 0.5, 0.2),
+    ];
+    let colour = palette[rng.random_range(0..palette.len())];
+    let accent = palette[rng.random_range(0..palette.len())];
+    let size = rng.random_range(cfg.distractor_size_m[0]..cfg.distractor_size_m[1]);
+    let height = rng.random_range(cfg.distractor_height_m[0]..cfg.distractor_height_m[1]);
+    let yaw = rng.random_range(0.0..TAU);
+    let stripe_z = rng.random_range(-0.3..0.3f32);
+    if rng.random_bool(0.5) {
+        let half = Vec3::new(
+            size * 0.5,
+            size * rng.random_range(0.3..0.5),
+            height * 0.5,
+        );
+        b.rounded_box(
+            Frame::new(
+                Mat3::from_rotation_z(yaw),
+                Vec3::new(at.x, at.y, half.z),
+            ),
+            half,
+            0.002,
+            0.006,
+            |p, _| {
+                if (p.z / half.z - stripe_z).abs() < 0.15 {
+                    accent
+                } else {
+                    colour
+                }
+            },
+        );
+        let (mesh, _) = b.finish();
+        (mesh, Vec2::new(half.x, half.y).length())
+    } else {
+        let r = size * 0.35;
+        let prof = [
+            (0.0, 0.0),
+            (r, 0.0),
+            (r, 0.0),
+            (r, height),
+            (r, height),
+            (0.0, height),
+        ];
+        b.lathe(
+            Frame::new(Mat3::from_rotation_z(yaw), Vec3::new(at.x, at.y, 0.0)),
+            prof.len(),
+            40,
+            |i, a| {
+                let z = prof[i].1 / height;
+                let c = if (z - 0.5 - stripe_z).abs() < 0.2 && a < 4.0 {
+                    accent
+                } else {
+                    colour
+                };
+                (prof[i].0, prof[i].1, c)
+            },
+        );
+        let (mesh, _) = b.finish();
+        (mesh, r)
+    }
+}
+
+impl Scene {
+    /// Builds a pattern's scene: the object (in its pattern shape) at `world_from_object`,
+    /// distractors around it, a table style and a key light.
+    pub fn build(
+        object: &DemoObject,
+        world_from_object: &Pose,
+        rng: &mut ChaCha8Rng,
+        scene_cfg: &SceneConfig,
+        light_cfg: &LightingConfig,
+    ) -> Scene {
+        let mut instances = Vec::new();
+        let mut obj_mesh = object.mesh.clone();
+        for p in &mut obj_mesh.positions {
+            *p = world_from_object.transform_point(*p);
+        }
+        for n in &mut obj_mesh.normals {
+            *n = world_from_object.transform_vector(*n);
+        }
+        for c in &mut obj_mesh.colors {
+            *c = lin(*c);
+        }
+        // Footprint samples of the object for distractor clearance.
+        let footprint: Vec<Vec2> = obj_mesh
+            .positions
+            .iter()
+            .step_by(7)
+            .map(|p| Vec2::new(p.x, p.y))
+            .collect();
+        if let Some(inst) = instance(&obj_mesh, object.part_labels.clone()) {
+            instances.push(inst);
+        }
+        let centre = world_from_object.translation;
+        let centre = Vec2::new(centre.x, centre.y);
+        let n_distractors =
+            rng.random_range(scene_cfg.distractors[0]..=scene_cfg.distractors[1].max(scene_cfg.distractors[0]));
+        let mut placed: Vec<(Vec2, f32)> = Vec::new();
+        for k in 0..n_distractors {
+            for _ in 0..PLACEMENT_TRIES {
+                let ang = rng.random_range(0.0..TAU);
+                let dist = rng.random_range(scene_cfg.distractor_ring_m[0]..scene_cfg.distractor_ring_m[1]);
+                let at = centre + Vec2::new(ang.cos(), ang.sin()) * dist;
+                let (mut mesh, radius) = distractor_mesh(rng, scene_cfg, at);
+                let clear = radius + scene_cfg.clearance_m;
+                if footprint.iter().any(|p| p.distance(at) < clear)
+                    || placed.iter().any(|(q, r)| q.distance(at) < r + clear)
+                {
+                    continue;
+                }
+                for c in &mut mesh.colors {
+                    *c = lin(*c);
+                }
+                let labels = vec![DISTRACTOR_LABEL + k; mesh.triangles.len()];
+                if let Some(inst) = instance(&mesh, labels) {
+                    instances.push(inst);
+                }
+                placed.push((at, radius));
+                break;
+            }
+        }
+        let table = TableStyle::random(rng);
+        let table_seed = rng.random::<u32>();
+        let elev = rng
+            .random_range(light_cfg.key_elevation_deg[0]..=light_cfg.key_elevation_deg[1])
+            .to_radians();
+        let azim = rng.random_range(0.0..TAU);
+        let towards = Vec3::new(elev.cos() * azim.cos(), elev.cos() * azim.sin(), elev.sin());
+        let temp = rng.random_range(light_cfg.temperature_k[0]..=light_cfg.temperature_k[1]);
+        let w = ((temp - 3000.0) / 3500.0).clamp(0.0, 1.0);
+        let tint = Vec3::new(1.0, 0.78, 0.55).lerp(Vec3::new(0.97, 0.98, 1.0), w);
+        let intensity = rng.random_range(light_cfg.key_intensity[0]..=light_cfg.key_intensity[1]);
+        let ambient = rng.random_range(light_cfg.ambient[0]..=light_cfg.ambient[1]);
+        Scene {
+            instances,
+            table,
+            table_seed,
+            light: Light {
+                towards,
+                key: tint * intensity,
+                ambient: Vec3::new(0.92, 0.96, 1.05) * ambient,
+            },
+            materials: LabelMaterials {
+                rigid: Material {
+                    specular: light_cfg.specular,
+                    shininess: light_cfg.shininess,
+                },
+                flex: Material {
+                    specular: light_cfg.specular * 0.5,
+                    shininess: light_cfg.shininess * 0.4,
+                },
+                distractor: Material {
+                    specular: light_cfg.specular * 0.8,
+                    shininess: light_cfg.shininess,
+                },
+                table: Material {
+                    specular: light_cfg.table_specular,
+                    shininess: 12.0,
+                },
+            },
+        }
+    }
+
+    fn shadowed(&self, p: Vec3, dir: Vec3) -> bool {
+        let inv = dir.recip();
+        self.instances.iter().any(|inst| {
+            // Slab test against the instance box before walking its tree.
+            let t0 = (inst.lo - p) * inv;
+            let t1 = (inst.hi - p) * inv;
+            let near = t0.min(t1).max_element().max(0.0);
+            let far = t0.max(t1).min_element();
+            near <= far && inst.caster.occluded(p, dir, f32::INFINITY)
+        })
+    }
+
+    /// Ray-casts one view under `light` (the scene's light, varied per view).
+    pub fn render(&self, k: &Intrinsics, world_from_camera: &Pose, light: &Light) -> CleanView {
+        let (w, h) = (k.width as usize, k.height as usize);
+        let camera_from_world = world_from_camera.inverse();
+        let boxes: Vec<Option<(u32, u32, u32, u32)>> = self
+            .instances
+            .iter()
+            .map(|i| i.caster.screen_box(k, &camera_from_world))
+            .collect();
+        let origin = world_from_camera.translation;
+        let n = w * h;
+        let mut out = CleanView {
+            width: w,
+            height: h,
+            colour: vec![Vec3::ZERO; n],
+            depth_m: vec![0.0; n],
+            label: vec![0; n],
+            albedo_luma: vec![0.0; n],
+            specular: vec![0.0; n],
+            cos_view: vec![1.0; n],
+        };
+        let light = *light;
+        for v in 0..h {
+            for u in 0..w {
+                let d_cam = k.ray(Vec2::new(u as f32, v as f32));
+                let dir = world_from_camera.transform_vector(d_cam);
+                let mut t_best = if dir.z < 0.0 {
+                    -origin.z / dir.z
+                } else {
+                    f32::INFINITY
+                };
+                let mut best: Option<(usize, RayHit)> = None;
+                for (ii, inst) in self.instances.iter().enumerate() {
+                    let Some((u0, v0, u1, v1)) = boxes[ii] else {
+                        continue;
+                    };
+                    if (u as u32) < u0 || (u as u32) > u1 || (v as u32) < v0 || (v as u32) > v1 {
+                        continue;
+                    }
+                    if let Some(hit) = inst.caster.intersect(origin, dir, t_best) {
+                        t_best = hit.t;
+                        best = Some((ii, hit));
+                    }
+                }
+                if !t_best.is_finite() {
+                    continue;
+                }
+                let p = origin + dir * t_best;
+                let view = -dir.normalize();
+                let (albedo, mut normal, label, mat) = match &best {
+                    Some((ii, hit)) => {
+                        let c = &self.instances[*ii].caster;
+                        let label = c.label(hit.triangle);
+                        (c.color_at(hit), c.normal_at(hit), label, self.materials.of(label))
+                    }
+                    None => (
+                        self.table.albedo(Vec2::new(p.x, p.y), self.table_seed),
+                        Vec3::Z,
+                        0,
+                        self.materials.table,
+                    ),
+                };
+                if normal.dot(view) < 0.0 {
+                    normal = -normal;
+                }
+                let lit = !self.shadowed(p + normal * SHADOW_OFFSET_M, light.towards);
+                let ndl = normal.dot(light.towards).max(0.0);
+                let half = (light.towards + view).normalize_or(normal);
+                let spec = if lit && ndl > 0.0 {
+                    mat.specular * normal.dot(half).max(0.0).powf(mat.shininess)
+                } else {
+                    0.0
+                };
+                let diffuse = light.ambient + light.key * (ndl * if lit { 1.0 } else { 0.0 });
+                let colour = albedo * diffuse + light.key * spec;
+                let i = v * w + u;
+                out.colour[i] = colour;
+                out.depth_m[i] = t_best;
+                out.label[i] = label;
+                out.albedo_luma[i] = albedo.dot(Vec3::new(0.2126, 0.7152, 0.0722));
+                out.specular[i] = spec;
+                out.cos_view[i] = normal.dot(view).abs();
+            }
+        }
+        out
+    }
+}
+
+fn instance(mesh: &Mesh, labels: Vec<u32>) -> Option<Instance> {
+    let caster = RayCaster::with_labels(mesh, labels).ok()?;
+    let (lo, hi) = caster.bounds()?;
+    Some(Instance { caster, lo, hi })
+}
+
+/// Final 8-bit RGB: vignetting, per-channel gain jitter and Gaussian sensor noise.
+pub fn finish_rgb(
+    view: &CleanView,
+    encoder: &SrgbEncoder,
+    cfg: &RgbNoiseConfig,
+    noise: bool,
+    seed: u64,
+) -> Vec<u8> {
+    let (w, h) = (view.width, view.height);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let gain = if noise {
+        Vec3::new(
+            1.0 + rng.random_range(-cfg.gain_jitter..=cfg.gain_jitter),
+            1.0 + rng.random_range(-cfg.gain_jitter..=cfg.gain_jitter),
+            1.0 + rng.random_range(-cfg.gain_jitter..=cfg.gain_jitter),
+        )
+    } else {
+        Vec3::ONE
+    };
+    let mut out = vec![0u8; w * h * 3];
+    let (cx, cy) = (w as f32 * 0.5, h as f32 * 0.5);
+    let r2max = cx * cx + cy * cy;
+    for v in 0..h {
+        rng.set_stream(v as u64 + 1);
+        for u in 0..w {
+            let i = v * w + u;
+            let r2 = ((u as f32 - cx).powi(2) + (v as f32 - cy).powi(2)) / r2max;
+            let c = view.colour[i] * gain * (1.0 - cfg.vignetting * r2);
+            for ch in 0..3 {
+                let nz = if noise {
+                    gaussian(&mut rng) * cfg.sigma_8bit
+                } else {
+                    0.0
+                };
+                out[3 * i + ch] = encoder.encode(c[ch], nz);
+            }
+        }
+    }
+    out
+}
+
+/// Standard normal sample (Box–Muller; one of the pair is enough here).
+fn gaussian(rng: &mut ChaCha8Rng) -> f32 {
+    let u1: f32 = rng.random_range(f32::EPSILON..1.0);
+    let u2: f32 = rng.random();
+    (-2.0 * u1.ln()).sqrt() * (TAU * u2).cos()
+}
+
+/// The depth a RealSense-like sensor reports (metres, 0 = no reading).
+pub fn sensor_depth(
+    view: &CleanView,
+    k: &Intrinsics,
+    cfg: &DepthNoiseConfig,
+    noise: bool,
+    seed: u64,
+) -> Vec<f32> {
+    let (w, h) = (view.width, view.height);
+    let z = &view.depth_m;
+    if !noise {
+        return z.clone();
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut out = vec![0.0f32; w * h];
+    let fb = k.fx * STEREO_BASELINE_M;
+    for v in 0..h {
+        rng.set_stream(v as u64 + 1);
+        for u in 0..w {
+            let i = v * w + u;
+            let z0 = z[i];
+            // Draw every random number for every pixel so streams never shift with content.
+            let r_edge: f32 = rng.random();
+            let r_dark: f32 = rng.random();
+            let r_spec: f32 = rng.random();
+            let r_drop: f32 = rng.random();
+            let g = gaussian(&mut rng);
+            if !(cfg.min_range_m..=cfg.max_range_m).contains(&z0) {
+                continue;
+            }
+            let mut jump = 0.0f32;
+            for (du, dv) in [(-1i32, 0i32), (1, 0), (0, -1), (0, 1)] {
+                let (uu, vv) = (u as i32 + du, v as i32 + dv);
+                if uu >= 0 && vv >= 0 && (uu as usize) < w && (vv as usize) < h {
+                    jump = jump.max((z[vv as usize * w + uu as usize] - z0).abs());
+                }
+            }
+            if jump > cfg.edge_jump_rel * z0 && r_edge < cfg.edge_hole_prob {
+                continue;
+            }
+            // Stereo occlusion: the second camera (to the right) cannot see this point when a
+            // nearer surface to its right covers it (disparity difference exceeds distance).
+            if cfg.stereo_shadow {
+                let d0 = fb / z0;
+                let shadowed = (1..=MAX_SHADOW_PX.min(w - 1 - u)).any(|s| {
+                    let zs = z[i + s];
+                    zs > 0.0 && fb / zs - d0 > s as f32
+                });
+                if shadowed {
+                    continue;
+                }
+            }
+            if view.albedo_luma[i] < cfg.dark_luminance && r_dark < cfg.dark_hole_prob {
+                continue;
+            }
+            if view.specular[i] > cfg.specular_threshold && r_spec < cfg.specular_hole_prob {
+                continue;
+            }
+            if view.cos_view[i] < cfg.grazing_cos && r_edge < cfg.edge_hole_prob {
+                continue;
+            }
+            if r_drop < cfg.dropout_prob {
+                continue;
+            }
+            let sigma = cfg.sigma_at_1m_m * z0 * z0;
+            out[i] = (z0 + g * sigma).max(0.0);
+        }
+    }
+    out
+}
