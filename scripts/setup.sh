@@ -12,4 +12,14 @@ if ! have_vulkan_driver || ! ldconfig -p | grep -q libvulkan.so.1; then
   $sudo apt-get update -qq
   $sudo apt-get install -y -qq mesa-vulkan-drivers libvulkan1 >/dev/null
 fi
+# The ONNX Runtime library for the model-backed stages (loaded at run time; tests use it on
+# the tiny models in tests/data/onnx). Python's wheel ships libonnxruntime.so.
+if ! python3 -c "import onnxruntime" >/dev/null 2>&1; then
+  if ! python3 -m pip --version >/dev/null 2>&1; then
+    sudo=""; [ "$(id -u)" -ne 0 ] && sudo="sudo"
+    $sudo apt-get install -y -qq python3-pip >/dev/null
+  fi
+  python3 -m pip install -q onnxruntime==1.31.1 2>/dev/null \
+    || python3 -m pip install -q --break-system-packages onnxruntime==1.31.1
+fi
 echo "setup: Vulkan driver present ($(ls /usr/share/vulkan/icd.d/ 2>/dev/null | tr '\n' ' '))"

@@ -212,17 +212,11 @@ fn same_file(a: &Path, b: &Path) -> bool {
 }
 
 /// Session settings shared by the ONNX stages.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
 pub struct SessionConfig {
     /// Intra-op threads; 0 leaves ONNX Runtime's default (one per core).
     pub intra_threads: usize,
-}
-
-impl Default for SessionConfig {
-    fn default() -> Self {
-        Self { intra_threads: 0 }
-    }
 }
 
 /// Resolves the runtime library path without loading it. `env_value` is `ORT_DYLIB_PATH`'s

@@ -22,7 +22,12 @@ pub enum PerceptionError {
     #[error("ROI position: {0}")]
     Roi(#[from] RoiError),
     #[error("transferred keypoint ({u:.1}, {v:.1}) is outside the {width}×{height} image")]
-    KeypointOutside { u: f32, v: f32, width: u32, height: u32 },
+    KeypointOutside {
+        u: f32,
+        v: f32,
+        width: u32,
+        height: u32,
+    },
 }
 
 /// Settings of the front end.
@@ -188,7 +193,10 @@ pub fn load_reference(
         let k = Intrinsics::from_cam_k(&cam.cam_k, rgb.width(), rgb.height());
         let depth_path = dir.join("depth.png");
         let depth = if depth_path.exists() {
-            Some(crate::dataset::read_depth_png(&depth_path, cam.depth_scale)?)
+            Some(crate::dataset::read_depth_png(
+                &depth_path,
+                cam.depth_scale,
+            )?)
         } else {
             None
         };
@@ -197,7 +205,14 @@ pub fn load_reference(
         (None, None)
     };
     let uv = Vec2::new(keypoint.uv[0], keypoint.uv[1]);
-    Ok(reference(features, obj_id, &rgb, depth.as_ref(), k.as_ref(), uv)?)
+    Ok(reference(
+        features,
+        obj_id,
+        &rgb,
+        depth.as_ref(),
+        k.as_ref(),
+        uv,
+    )?)
 }
 
 /// `reference/obj_XXXXXX/camera.json`, an optional partpose addition to the layout.

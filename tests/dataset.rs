@@ -79,6 +79,20 @@ fn scene_camera_round_trip_and_bytes_are_deterministic() {
     let back = read_scene_camera(&path).unwrap();
     assert_eq!(back.keys().copied().collect::<Vec<_>>(), vec![0, 2, 10]);
     assert_eq!(back[&0].cam_k, cams[&0].cam_k);
+    // cam_K carried as f32 (as Intrinsics holds it) is written short and reads back as that f32.
+    let mut cams_f32 = BTreeMap::new();
+    let mut k = cams[&0].clone();
+    k.cam_k[0] = 612.4f32 as f64;
+    cams_f32.insert(0, k);
+    let short = dir.path().join("short.json");
+    write_scene_camera(&short, &cams_f32).unwrap();
+    assert!(std::fs::read_to_string(&short)
+        .unwrap()
+        .contains("[612.4, 0,"));
+    assert_eq!(
+        read_scene_camera(&short).unwrap()[&0].cam_k[0] as f32,
+        612.4f32
+    );
     assert_eq!(back[&0].depth_scale, 0.1);
     assert!(back[&2].world_from_camera.is_none());
     let w = back[&10].world_from_camera.unwrap();

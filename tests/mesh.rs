@@ -567,7 +567,7 @@ fn empty_mesh_is_refused() {
     let p = write(
         dir.path(),
         "points.ply",
-        format!("{ASCII_HEADER}")
+        ASCII_HEADER
             .replace("element face 1", "element face 0")
             .as_bytes(),
     );
@@ -601,13 +601,28 @@ fn nan_vertex_is_named_by_index() {
 
     // Binary, infinity in vertex 5.
     let mut mesh = cuboid(Vec3::ZERO, Vec3::ONE);
-    mesh.positions[5].z = f32::INFINITY;
     let p = dir.path().join("inf.ply");
     write_ply(&p, &mesh).unwrap();
+    let mut bytes = std::fs::read(&p).unwrap();
+    let body = bytes
+        .windows(11)
+        .position(|w| w == b"end_header\n")
+        .unwrap()
+        + 11;
+    // Vertex 5's z: 6 floats (24 bytes) per vertex, z at offset 8.
+    let at = body + 5 * 24 + 8;
+    bytes[at..at + 4].copy_from_slice(&f32::INFINITY.to_le_bytes());
+    std::fs::write(&p, &bytes).unwrap();
     let e = error_text(Mesh::load(&p));
     assert!(e.contains("vertex 5 ") && e.contains("inf.ply"), "{e}");
+    mesh.positions[5].z = f32::INFINITY;
     let e = mesh.validate(Path::new("m.ply")).unwrap_err().to_string();
     assert!(e.contains("vertex 5 "), "{e}");
+    // write_ply refuses to write what could not be read back.
+    let e = write_ply(&dir.path().join("out.ply"), &mesh)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("vertex 5 ") && e.contains("out.ply"), "{e}");
 
     let p = write(
         dir.path(),
@@ -773,7 +788,9 @@ fn glb_mutations_are_errors_or_valid_meshes() {
         let mut b = bytes.clone();
         for _ in 0..rng.random_range(1..4) {
             let i = rng.random_range(0..b.len());
-            b[i] = *b"0123456789-,:{}[]\"e.a ".get(rng.random_range(0..22)).unwrap_or(&b'0');
+            b[i] = *b"0123456789-,:{}[]\"e.a "
+                .get(rng.random_range(0..22))
+                .unwrap_or(&b'0');
         }
         let p = write(dir.path(), "m.gltf", &b);
         if let Ok(m) = Mesh::load(&p) {
@@ -787,7 +804,11 @@ fn glb_mutations_are_errors_or_valid_meshes() {
 #[ignore]
 fn timing_on_100k_vertices() {
     let mesh = uv_sphere(316, 316);
-    println!("sphere: {} vertices, {} triangles", mesh.positions.len(), mesh.triangles.len());
+    println!(
+        "sphere: {} vertices, {} triangles",
+        mesh.positions.len(),
+        mesh.triangles.len()
+    );
     let t = std::time::Instant::now();
     let d = mesh.diameter();
     println!("diameter (sphere, worst case) {d} m in {:?}", t.elapsed());
@@ -806,8 +827,60 @@ fn timing_on_100k_vertices() {
     println!("write_ply in {:?}", t.elapsed());
     let t = std::time::Instant::now();
     let back = Mesh::load(&p).unwrap();
-    println!("load binary PLY in {:?} ({} tris)", t.elapsed(), back.triangles.len());
+    println!(
+        "load binary PLY in {:?} ({} tris)",
+        t.elapsed(),
+        back.triangles.len()
+    );
     let t = std::time::Instant::now();
     let lods = mesh.lods(&[16_000, 2000]);
-    println!("lods 16k + 2k in {:?}: {:?}", t.elapsed(), lods.iter().map(|m| m.triangles.len()).collect::<Vec<_>>());
+    println!(
+        "lods 16k + 2k in {:?}: {:?}",
+        t.elapsed(),
+        lods.iter().map(|m| m.triangles.len()).collect::<Vec<_>>()
+    );
+}
+
+#[test]
+fn missing_texture_file_names_texture_and_mesh() {
+    let dir = tempfile::tempdir().unwrap();
+    let header = ASCII_HEADER.replace(
+        "element vertex 3",
+        "comment TextureFile missing_texture.png\nelement vertex 3",
+    );
+    let p = write(
+        dir.path(),
+        "textured.ply",
+        format!("{header}0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n").as_bytes(),
+    );
+    let e = error_text(Mesh::load(&p));
+    assert!(
+        e.contains("missing_texture.png") && e.contains("textured.ply"),
+        "{e}"
+    );
+}
+
+#[test]
+fn huge_element_counts_without_data_fail_fast() {
+    let dir = tempfile::tempdir().unwrap();
+    let header = ASCII_HEADER.replace(
+        "element face 1",
+        "element marker 1000000000000000\nelement face 1",
+    );
+    let p = write(
+        dir.path(),
+        "marker.ply",
+        format!("{header}0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n").as_bytes(),
+    );
+    assert_eq!(Mesh::load(&p).unwrap().triangles.len(), 1);
+    let p = write(
+        dir.path(),
+        "claims.ply",
+        ASCII_HEADER
+            .replace("ascii", "binary_little_endian")
+            .replace("vertex 3", "vertex 4000000000")
+            .as_bytes(),
+    );
+    let e = error_text(Mesh::load(&p));
+    assert!(e.contains("element 'vertex' 0 (of 4000000000)"), "{e}");
 }

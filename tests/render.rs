@@ -7,7 +7,9 @@ use glam::{Mat3, Vec2, Vec3};
 use partpose::geometry::{rotation_from_axis_angle, Intrinsics, Pose};
 use partpose::mesh::{Mesh, Texture};
 use partpose::render::raycast::RayCaster;
-use partpose::render::{RenderConfig, RenderError, RenderOptions, Renderer, Renders, View};
+use partpose::render::{
+    BackFaceCulling, DepthMethod, RenderConfig, RenderError, RenderOptions, Renderer, Renders, View,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -411,7 +413,10 @@ fn many_views_in_one_call_equal_single_view_calls() {
             .zip(single.color(0))
             .filter(|(p, q)| p.iter().zip(*q).any(|(x, y)| x.abs_diff(*y) > 1))
             .count();
-        assert_eq!(colour_diff, 0, "view {i}: colour differs by > 1 at {colour_diff} px");
+        assert_eq!(
+            colour_diff, 0,
+            "view {i}: colour differs by > 1 at {colour_diff} px"
+        );
     }
 }
 
@@ -423,6 +428,10 @@ fn resources_are_reused_across_calls_and_results_repeat() {
     let first = r
         .render(&gpu, &views, RenderOptions::default())
         .unwrap_or_else(|e| panic!("{e}"));
+    let first_depth = r
+        .render(&gpu, &views, RenderOptions::depth_only())
+        .unwrap_or_else(|e| panic!("{e}"));
+    // Warm now for both kinds of call (colour; depth only, which may take another path).
     let warm = r.allocation_count();
     assert!(warm > 0);
     let second = r
@@ -441,6 +450,11 @@ fn resources_are_reused_across_calls_and_results_repeat() {
         "no new GPU textures or buffers once warm"
     );
     assert_eq!(first.all_depth_m(), second.all_depth_m());
+    let again = r
+        .render(&gpu, &views, RenderOptions::depth_only())
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(first_depth.all_depth_m(), again.all_depth_m());
+    assert_eq!(r.allocation_count(), warm);
     assert_eq!(first.all_depth_m(), reused.all_depth_m());
     for i in 0..views.len() {
         assert_eq!(first.color(i), second.color(i));
@@ -465,7 +479,7 @@ fn back_face_culling_matches_unculled_on_a_closed_box() {
         RenderOptions::default(),
     );
     let culled_cfg = RenderConfig {
-        cull_back_faces: true,
+        cull_back_faces: BackFaceCulling::Always,
         ..RenderConfig::default()
     };
     let culled = render_one(
@@ -499,7 +513,10 @@ fn a_view_that_cannot_see_the_mesh_is_background_and_leaves_the_others_alone() {
         let (a, b) = (out.depth_m(i), alone.depth_m(j));
         assert!(hits(b) > 100, "view {j} shows the box");
         assert_eq!(hits(a), hits(b), "view {i}");
-        assert!(a.iter().zip(b).all(|(p, q)| (p - q).abs() * 1000.0 < DEPTH_TOL_MM));
+        assert!(a
+            .iter()
+            .zip(b)
+            .all(|(p, q)| (p - q).abs() * 1000.0 < DEPTH_TOL_MM));
     }
 }
 

@@ -1,6 +1,9 @@
 //! Command-line choice of the model-backed stages: `builtin` or an ONNX model.
 
+use crate::features::dinov2::{Dinov2Config, Dinov2Onnx};
 use crate::features::{BuiltinFeatures, FeatureExtractor};
+use crate::onnx::OnnxRuntime;
+use crate::segment::sam::{SamConfig, SamOnnx};
 use crate::segment::{RegionGrowing, Segmenter};
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
@@ -59,8 +62,8 @@ impl FeatureSpec {
         Ok(match self {
             FeatureSpec::Builtin => Box::new(BuiltinFeatures::default()),
             FeatureSpec::Dinov2(path) => {
-                let _ = (path, ort_lib);
-                anyhow::bail!("the DINOv2 path is being wired in")
+                let runtime = OnnxRuntime::init(ort_lib)?;
+                Box::new(Dinov2Onnx::new(runtime, path, Dinov2Config::default())?)
             }
         })
     }
@@ -71,8 +74,13 @@ impl SegmentSpec {
         Ok(match self {
             SegmentSpec::Builtin => Box::new(RegionGrowing::default()),
             SegmentSpec::Sam { encoder, decoder } => {
-                let _ = (encoder, decoder, ort_lib);
-                anyhow::bail!("the SAM path is being wired in")
+                let runtime = OnnxRuntime::init(ort_lib)?;
+                Box::new(SamOnnx::new(
+                    runtime,
+                    encoder,
+                    decoder,
+                    SamConfig::default(),
+                )?)
             }
         })
     }

@@ -40,10 +40,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("wrote objects/ and reference_images/ in {}", repo.display());
         return Ok(());
     }
-    let out = args
-        .out
-        .clone()
-        .context("--out DIR is required")?;
+    let out = args.out.clone().context("--out DIR is required")?;
     let mut cfg = match &args.config {
         Some(path) => {
             let text = std::fs::read_to_string(path)
@@ -65,9 +62,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let bar = if !args.quiet && std::io::stderr().is_terminal() {
         let bar = ProgressBar::new(0);
         bar.set_style(
-            ProgressStyle::with_template("{spinner} synth [{bar:40}] {pos}/{len} images {elapsed} (eta {eta})")
-                .unwrap_or_else(|_| ProgressStyle::default_bar())
-                .progress_chars("=> "),
+            ProgressStyle::with_template(
+                "{spinner} synth [{bar:40}] {pos}/{len} images {elapsed} (eta {eta})",
+            )
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
         );
         Some(bar)
     } else {

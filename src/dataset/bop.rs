@@ -136,9 +136,17 @@ fn fmt_f32(out: &mut String, x: f32) {
     let _ = write!(out, "{x}");
 }
 
+/// `cam_K` entries: a value that is exactly an `f32` (intrinsics are `f32` in memory, so most
+/// are) is written as the `f32`'s shortest text (`612.4`, not `612.4000244140625`); it reads
+/// back to the same `f32`. Other values keep their shortest `f64` text.
 fn fmt_f64(out: &mut String, x: f64) {
     let x = if x == 0.0 { 0.0 } else { x };
-    let _ = write!(out, "{x}");
+    let single = x as f32;
+    if single as f64 == x {
+        let _ = write!(out, "{single}");
+    } else {
+        let _ = write!(out, "{x}");
+    }
 }
 
 /// A length held in metres, written in millimetres as the shortest decimal that reads back

@@ -265,7 +265,14 @@ pub(crate) fn read_gltf(path: &Path) -> Result<Mesh, MeshError> {
             path: path.to_path_buf(),
         });
     }
-    let (doc, buffers, images) = gltf::import(path).map_err(|e| MeshError::Gltf {
+    // gltf 1.4's validator indexes accessors before checking them and panics on some
+    // malformed files; a bad file must be an error, so the panic is caught here.
+    let imported =
+        std::panic::catch_unwind(|| gltf::import(path)).map_err(|_| MeshError::Gltf {
+            reason: "malformed glTF (the gltf reader failed while validating it)".to_string(),
+            path: path.to_path_buf(),
+        })?;
+    let (doc, buffers, images) = imported.map_err(|e| MeshError::Gltf {
         reason: e.to_string(),
         path: path.to_path_buf(),
     })?;

@@ -5,6 +5,21 @@
 //! millimetres and glTF is in metres (DATASET.md); everything in a [`Mesh`] is metres.
 //! Texture coordinates follow the image convention (v = 0 at the top row of the texture, as in
 //! glTF); PLY and OBJ store v = 0 at the bottom and are flipped at the file edge.
+//!
+//! ```
+//! use glam::Vec3;
+//! use partpose::mesh::Mesh;
+//! // A single right triangle with 30 mm and 40 mm legs.
+//! let mut mesh = Mesh {
+//!     positions: vec![Vec3::ZERO, Vec3::new(0.03, 0.0, 0.0), Vec3::new(0.0, 0.04, 0.0)],
+//!     triangles: vec![[0, 1, 2]],
+//!     ..Mesh::default()
+//! };
+//! mesh.compute_normals();
+//! assert_eq!(mesh.normals[0], Vec3::Z);
+//! assert!((mesh.diameter() - 0.05).abs() < 1e-7);
+//! assert_eq!(mesh.bounds().size, Vec3::new(0.03, 0.04, 0.0));
+//! ```
 
 mod gltf_file;
 mod obj;
@@ -145,7 +160,7 @@ impl Texture {
     /// The texel nearest to `uv` (image convention, v = 0 at the top, wrapping), as sRGB in [0, 1].
     pub fn sample_nearest(&self, uv: Vec2) -> Vec3 {
         if self.width == 0 || self.height == 0 || self.rgba.len() < 4 {
-            return Vec3::splat(DEFAULT_GREY);
+            return Vec3::splat(MISSING_COLOR);
         }
         let wrap = |t: f32| {
             let f = t - t.floor();
@@ -160,13 +175,15 @@ impl Texture {
         let i = 4 * (y as usize * self.width as usize + x as usize);
         match self.rgba.get(i..i + 3) {
             Some(p) => Vec3::new(p[0] as f32, p[1] as f32, p[2] as f32) / 255.0,
-            None => Vec3::splat(DEFAULT_GREY),
+            None => Vec3::splat(MISSING_COLOR),
         }
     }
 }
 
-/// Colour given to vertices that have none when merged with coloured ones.
-pub(crate) const DEFAULT_GREY: f32 = 0.5;
+/// Colour (each channel) given to vertices that have none when merged with coloured ones:
+/// white, which is also what the renderer assumes for a mesh without colours, and which leaves
+/// a texture unchanged where colours multiply it (glTF's rule).
+pub(crate) const MISSING_COLOR: f32 = 1.0;
 
 /// An indexed triangle mesh in metres. `normals` always has one entry per vertex;
 /// `colors` (sRGB in [0, 1]) and `uvs` are either empty or one per vertex.
@@ -233,6 +250,21 @@ impl Mesh {
     /// finite positions, triangle indices in range, and per-vertex attributes of the right
     /// length. `path` is only used to name the source in the error.
     pub fn validate(&self, path: &Path) -> Result<(), MeshError> {
+        self.validate_structure(path)?;
+        if self.normals.len() != self.positions.len() {
+            return Err(MeshError::AttributeLength {
+                attribute: "normals",
+                len: self.normals.len(),
+                expected: self.positions.len(),
+                path: path.to_path_buf(),
+            });
+        }
+        Ok(())
+    }
+
+    /// [`Mesh::validate`] without the normals check (for meshes whose normals are yet to be
+    /// computed); normals, if present, must still be one per vertex.
+    pub(crate) fn validate_structure(&self, path: &Path) -> Result<(), MeshError> {
         let path_buf = || path.to_path_buf();
         if self.positions.is_empty() {
             return Err(MeshError::Empty {
@@ -275,7 +307,7 @@ impl Mesh {
                 })
             }
         };
-        check("normals", self.normals.len(), false)?;
+        check("normals", self.normals.len(), true)?;
         check("colors", self.colors.len(), true)?;
         check("uvs", self.uvs.len(), true)?;
         Ok(())

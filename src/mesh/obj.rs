@@ -66,7 +66,6 @@ pub(crate) fn read_obj(path: &Path) -> Result<Mesh, MeshError> {
         triangulate: true,
         ignore_points: true,
         ignore_lines: true,
-        ..Default::default()
     };
     // tobj folds an unreadable MTL into a generic error; keep the real one to report it.
     let mtl_failure: RefCell<Option<String>> = RefCell::new(None);

@@ -1,13 +1,13 @@
 //! Mesh geometry: diameter, rigid transforms, merging and level-of-detail simplification.
 
-use super::{Mesh, DEFAULT_GREY};
+use super::{Mesh, MISSING_COLOR};
 use crate::geometry::Pose;
 use glam::{Vec2, Vec3};
 use serde::{Deserialize, Serialize};
 
 /// Points per kd-tree leaf in the diameter search: small enough that leaf boxes are tight,
 /// large enough that the brute-force leaf pairs amortise the bookkeeping.
-const DIAMETER_LEAF_SIZE: usize = 24;
+const DIAMETER_LEAF_SIZE: usize = 16;
 
 /// Tunables of [`Mesh::simplified_with`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -219,7 +219,7 @@ impl Mesh {
     }
 
     /// Appends `other` (already in this mesh's frame). Per-vertex colours or uvs that only one
-    /// side has are padded (grey, zero). One mesh holds one texture, so when the two sides'
+    /// side has are padded (white, zero). One mesh holds one texture, so when the two sides'
     /// textures differ, each textured side is baked into vertex colours (nearest texel per
     /// vertex) and the texture and uvs are dropped: keep meshes separate where texture detail
     /// matters.
@@ -253,7 +253,7 @@ impl Mesh {
             &other.colors,
             n_self,
             n_other,
-            Vec3::splat(DEFAULT_GREY),
+            Vec3::splat(MISSING_COLOR),
         );
         pad_attribute(&mut self.uvs, &other.uvs, n_self, n_other, Vec2::ZERO);
         self.positions.extend_from_slice(&other.positions);
@@ -261,13 +261,28 @@ impl Mesh {
             .extend(other.triangles.iter().map(|t| t.map(|i| i + offset)));
     }
 
-    /// Replaces a texture by per-vertex colours sampled at the uvs (no-op without a texture).
+    /// Replaces a texture by per-vertex colours sampled at the uvs (times any vertex colours);
+    /// no-op without a texture.
     pub fn bake_texture_into_colors(&mut self) {
         let Some(tex) = self.texture.take() else {
             return;
         };
         if self.uvs.len() == self.positions.len() {
-            self.colors = self.uvs.iter().map(|uv| tex.sample_nearest(*uv)).collect();
+            // Vertex colours multiply the texture (glTF's rule, and the renderer's).
+            let has_colors = self.colors.len() == self.uvs.len();
+            self.colors = self
+                .uvs
+                .iter()
+                .enumerate()
+                .map(|(i, uv)| {
+                    let texel = tex.sample_nearest(*uv);
+                    if has_colors {
+                        texel * self.colors[i]
+                    } else {
+                        texel
+                    }
+                })
+                .collect();
         }
         self.uvs.clear();
     }
@@ -502,7 +517,7 @@ mod tests {
         assert!(a.texture.is_none() && a.uvs.is_empty());
         assert_eq!(a.colors[0], Vec3::new(1.0, 0.0, 0.0));
         assert_eq!(a.colors[1], Vec3::new(0.0, 0.0, 1.0));
-        assert_eq!(a.colors[6], Vec3::splat(DEFAULT_GREY));
+        assert_eq!(a.colors[6], Vec3::splat(MISSING_COLOR));
         assert_eq!(a.triangles[2], [6, 7, 8]);
     }
 }

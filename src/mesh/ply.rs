@@ -601,7 +601,8 @@ pub(crate) fn parse_ply(bytes: &[u8], path: &Path) -> Result<(Mesh, Option<Strin
                     }
                 }
             }
-        } else {
+        } else if !element.properties.is_empty() {
+            // (An element without properties occupies no bytes, however large its count.)
             for index in 0..element.count {
                 for p in &element.properties {
                     let line = body.line();
@@ -657,8 +658,10 @@ fn skip_list(body: &mut Body<'_>, count: Scalar, item: Scalar) -> Result<(), Val
 /// `x y z nx ny nz` floats, `red green blue` uchar when the mesh has colours,
 /// `texture_u texture_v` floats when it has uvs, and faces as `list uchar int vertex_indices`.
 /// A texture is written beside the file as `<stem>.png` and named by a `comment TextureFile`.
-/// Normals are computed if the mesh lacks them.
+/// Normals are computed if the mesh lacks them. A mesh that fails [`Mesh::validate`] is refused
+/// (naming `path`), so every file written here loads back.
 pub fn write_ply(path: &Path, mesh: &Mesh) -> Result<(), MeshError> {
+    mesh.validate_structure(path)?;
     let write_err = |source: std::io::Error| MeshError::Write {
         source,
         path: path.to_path_buf(),
@@ -721,12 +724,12 @@ pub fn write_ply(path: &Path, mesh: &Mesh) -> Result<(), MeshError> {
     header.push_str("property list uchar int vertex_indices\nend_header\n");
     out.extend_from_slice(header.as_bytes());
 
-    for i in 0..n {
-        let p = mesh.positions[i].as_dvec3() * MM_PER_M;
+    for (i, (position, normal)) in mesh.positions.iter().zip(normals).enumerate() {
+        let p = position.as_dvec3() * MM_PER_M;
         for v in [p.x, p.y, p.z] {
             out.extend_from_slice(&(v as f32).to_le_bytes());
         }
-        for v in normals[i].to_array() {
+        for v in normal.to_array() {
             out.extend_from_slice(&v.to_le_bytes());
         }
         if has_colours {

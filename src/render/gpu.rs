@@ -23,6 +23,9 @@ const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::R32Float;
 const COLOR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8UnormSrgb;
 const ZBUFFER_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 const SHADER_SOURCE: &str = include_str!("../../shaders/render.wgsl");
+const COMPUTE_SHADER_SOURCE: &str = include_str!("../../shaders/depth_compute.wgsl");
+/// Invocations per workgroup of the compute rasteriser (`@workgroup_size` in the shader).
+const COMPUTE_WORKGROUP: u32 = 64;
 
 /// Errors of the renderer. Nothing here panics on input data.
 #[derive(Debug, thiserror::Error)]
@@ -106,11 +109,39 @@ pub struct RenderConfig {
     pub ambient: f32,
     pub diffuse: f32,
     pub adapter: AdapterPreference,
-    /// Skip triangles facing away (counter-clockwise in the image is front). Only for closed,
-    /// consistently wound meshes; it halves raster work there.
-    pub cull_back_faces: bool,
+    /// Skipping triangles that face away (counter-clockwise seen from outside is front).
+    pub cull_back_faces: BackFaceCulling,
     /// Skip a view's draw when the mesh's bounding sphere lies outside its tile's frustum.
     pub cull_views_outside_frustum: bool,
+    /// How depth-only calls rasterise.
+    pub depth_method: DepthMethod,
+}
+
+/// When to skip back-facing triangles. Safe only for closed meshes seen from outside, where
+/// a back face is always hidden by a front face; it halves the work there.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum BackFaceCulling {
+    /// Cull for meshes that [`Renderer::upload`] finds closed and wound outwards.
+    #[default]
+    Auto,
+    Always,
+    Never,
+}
+
+/// How depth-only calls are drawn. Both give the same depth (within float rounding) and
+/// masks that differ only where a pixel centre lies exactly on a silhouette edge.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum DepthMethod {
+    /// `Compute` on CPU rasterisers, `Raster` on GPUs.
+    #[default]
+    Auto,
+    /// The graphics pipeline (viewport and scissor per tile).
+    Raster,
+    /// A compute-shader rasteriser (one invocation per triangle and view, atomic depth).
+    /// Falls back to `Raster` for a call where a mesh reaches a view's near plane.
+    Compute,
 }
 
 impl Default for RenderConfig {
@@ -121,8 +152,9 @@ impl Default for RenderConfig {
             ambient: 0.35,
             diffuse: 0.65,
             adapter: AdapterPreference::Auto,
-            cull_back_faces: false,
+            cull_back_faces: BackFaceCulling::Auto,
             cull_views_outside_frustum: true,
+            depth_method: DepthMethod::Auto,
         }
     }
 }
@@ -255,15 +287,26 @@ pub struct GpuMesh {
     indices: wgpu::Buffer,
     index_count: u32,
     material: wgpu::BindGroup,
+    /// Positions and indices as storage, for the compute rasteriser.
+    geometry: wgpu::BindGroup,
     /// Bounding sphere in the object frame, for skipping views that cannot see the mesh.
     center: Vec3,
     radius: f32,
     triangle_count: usize,
+    /// Every edge shared by exactly two triangles in opposite directions, and positive
+    /// volume: back faces are always hidden from outside.
+    closed_outward: bool,
 }
 
 impl GpuMesh {
     pub fn triangle_count(&self) -> usize {
         self.triangle_count
+    }
+
+    /// Whether the mesh is closed and wound counter-clockwise seen from outside (then
+    /// [`BackFaceCulling::Auto`] culls).
+    pub fn is_closed_outward(&self) -> bool {
+        self.closed_outward
     }
 }
 
@@ -280,6 +323,18 @@ struct VertexAttributes {
 struct ViewUniform {
     clip_from_object: [[f32; 4]; 4],
     camera_from_object: [[f32; 4]; 4],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct ComputeParams {
+    tile_width: u32,
+    tile_height: u32,
+    triangle_count: u32,
+    cull_back_faces: u32,
+    near_m: f32,
+    far_m: f32,
+    _pad1: [f32; 2],
 }
 
 #[repr(C)]
@@ -350,7 +405,7 @@ pub fn clip_from_camera(k: &Intrinsics, near_m: f32, far_m: f32) -> Mat4 {
         Vec4::new(2.0 * k.fx / w, 0.0, 0.0, 0.0),
         Vec4::new(0.0, -2.0 * k.fy / h, 0.0, 0.0),
         Vec4::new(
-            2.0 * (k.cx + 0.0) / w - 1.0,
+            2.0 * (k.cx + 0.5) / w - 1.0,
             1.0 - 2.0 * (k.cy + 0.5) / h,
             depth_scale,
             1.0,
@@ -389,8 +444,9 @@ pub struct Renderer {
     device: wgpu::Device,
     queue: wgpu::Queue,
     max_side: u32,
-    depth_pipeline: wgpu::RenderPipeline,
-    color_pipeline: wgpu::RenderPipeline,
+    /// Indexed by whether back faces are culled.
+    depth_pipeline: [wgpu::RenderPipeline; 2],
+    color_pipeline: [wgpu::RenderPipeline; 2],
     frame_layout: wgpu::BindGroupLayout,
     material_layout: wgpu::BindGroupLayout,
     sampler: wgpu::Sampler,
@@ -404,6 +460,93 @@ pub struct Renderer {
     /// Scratch for per-view uniforms (CPU side, reused).
     view_scratch: Vec<ViewUniform>,
     allocations: u64,
+    compute: ComputeRaster,
+}
+
+/// The compute rasteriser's pipeline and its reusable buffers.
+struct ComputeRaster {
+    pipeline: wgpu::ComputePipeline,
+    frame_layout: wgpu::BindGroupLayout,
+    geometry_layout: wgpu::BindGroupLayout,
+    params: wgpu::Buffer,
+    depth_bits: Option<wgpu::Buffer>,
+    /// Views + params + depth; rebuilt when either buffer is replaced.
+    frame_group: Option<wgpu::BindGroup>,
+    max_storage_bytes: u64,
+}
+
+fn storage_entry(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Storage { read_only },
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    }
+}
+
+impl ComputeRaster {
+    fn new(device: &wgpu::Device) -> ComputeRaster {
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("depth_compute.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(COMPUTE_SHADER_SOURCE.into()),
+        });
+        let frame_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("compute frame"),
+            entries: &[
+                storage_entry(0, true),
+                wgpu::BindGroupLayoutEntry {
+                    binding: 1,
+                    visibility: wgpu::ShaderStages::COMPUTE,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Uniform,
+                        has_dynamic_offset: false,
+                        min_binding_size: None,
+                    },
+                    count: None,
+                },
+                storage_entry(2, false),
+            ],
+        });
+        let geometry_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("compute geometry"),
+            entries: &[storage_entry(0, true), storage_entry(1, true)],
+        });
+        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("compute raster"),
+            bind_group_layouts: &[Some(&frame_layout), Some(&geometry_layout)],
+            immediate_size: 0,
+        });
+        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some("compute raster"),
+            layout: Some(&layout),
+            module: &module,
+            entry_point: Some("rasterize"),
+            compilation_options: Default::default(),
+            cache: None,
+        });
+        let params = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("compute params"),
+            size: std::mem::size_of::<ComputeParams>() as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let limits = device.limits();
+        ComputeRaster {
+            pipeline,
+            frame_layout,
+            geometry_layout,
+            params,
+            depth_bits: None,
+            frame_group: None,
+            max_storage_bytes: limits
+                .max_storage_buffer_binding_size
+                .min(limits.max_buffer_size),
+        }
+    }
 }
 
 fn set_runtime_dir_default() {
@@ -563,7 +706,7 @@ impl Renderer {
         let primitive = wgpu::PrimitiveState {
             topology: wgpu::PrimitiveTopology::TriangleList,
             front_face: wgpu::FrontFace::Ccw,
-            cull_mode: config.cull_back_faces.then_some(wgpu::Face::Back),
+            cull_mode: None,
             ..Default::default()
         };
         let depth_stencil = wgpu::DepthStencilState {
@@ -583,48 +726,66 @@ impl Renderer {
             step_mode: wgpu::VertexStepMode::Vertex,
             attributes: &wgpu::vertex_attr_array![1 => Float32x3, 2 => Unorm8x4, 3 => Float32x2],
         };
-        let depth_pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-            label: Some("depth"),
-            layout: Some(&depth_layout),
-            vertex: wgpu::VertexState {
-                module: &shader,
-                entry_point: Some("vs_depth"),
-                compilation_options: Default::default(),
-                buffers: &[Some(position_layout.clone())],
-            },
-            primitive,
-            depth_stencil: Some(depth_stencil.clone()),
-            multisample: wgpu::MultisampleState::default(),
-            fragment: Some(wgpu::FragmentState {
-                module: &shader,
-                entry_point: Some("fs_depth"),
-                compilation_options: Default::default(),
-                targets: &[Some(DEPTH_FORMAT.into())],
-            }),
-            multiview_mask: None,
-            cache: None,
-        });
-        let color_pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-            label: Some("color"),
-            layout: Some(&color_layout),
-            vertex: wgpu::VertexState {
-                module: &shader,
-                entry_point: Some("vs_color"),
-                compilation_options: Default::default(),
-                buffers: &[Some(position_layout), Some(attribute_layout)],
-            },
-            primitive,
-            depth_stencil: Some(depth_stencil),
-            multisample: wgpu::MultisampleState::default(),
-            fragment: Some(wgpu::FragmentState {
-                module: &shader,
-                entry_point: Some("fs_color"),
-                compilation_options: Default::default(),
-                targets: &[Some(DEPTH_FORMAT.into()), Some(COLOR_FORMAT.into())],
-            }),
-            multiview_mask: None,
-            cache: None,
-        });
+        let depth_pipeline = |cull: bool| {
+            let primitive = wgpu::PrimitiveState {
+                cull_mode: cull.then_some(wgpu::Face::Back),
+                ..primitive
+            };
+            device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+                label: Some("depth"),
+                layout: Some(&depth_layout),
+                vertex: wgpu::VertexState {
+                    module: &shader,
+                    entry_point: Some("vs_depth"),
+                    compilation_options: Default::default(),
+                    buffers: &[Some(position_layout.clone())],
+                },
+                primitive,
+                depth_stencil: Some(depth_stencil.clone()),
+                multisample: wgpu::MultisampleState::default(),
+                fragment: Some(wgpu::FragmentState {
+                    module: &shader,
+                    entry_point: Some("fs_depth"),
+                    compilation_options: Default::default(),
+                    targets: &[Some(DEPTH_FORMAT.into())],
+                }),
+                multiview_mask: None,
+                cache: None,
+            })
+        };
+        let color_pipeline = |cull: bool| {
+            let primitive = wgpu::PrimitiveState {
+                cull_mode: cull.then_some(wgpu::Face::Back),
+                ..primitive
+            };
+            device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+                label: Some("color"),
+                layout: Some(&color_layout),
+                vertex: wgpu::VertexState {
+                    module: &shader,
+                    entry_point: Some("vs_color"),
+                    compilation_options: Default::default(),
+                    buffers: &[
+                        Some(position_layout.clone()),
+                        Some(attribute_layout.clone()),
+                    ],
+                },
+                primitive,
+                depth_stencil: Some(depth_stencil.clone()),
+                multisample: wgpu::MultisampleState::default(),
+                fragment: Some(wgpu::FragmentState {
+                    module: &shader,
+                    entry_point: Some("fs_color"),
+                    compilation_options: Default::default(),
+                    targets: &[Some(DEPTH_FORMAT.into()), Some(COLOR_FORMAT.into())],
+                }),
+                multiview_mask: None,
+                cache: None,
+            })
+        };
+        let depth_pipeline = [depth_pipeline(false), depth_pipeline(true)];
+        let color_pipeline = [color_pipeline(false), color_pipeline(true)];
+        let compute = ComputeRaster::new(&device);
         let sampler = device.create_sampler(&wgpu::SamplerDescriptor {
             label: Some("base colour"),
             address_mode_u: wgpu::AddressMode::Repeat,
@@ -694,6 +855,7 @@ impl Renderer {
             staging: None,
             view_scratch: Vec::new(),
             allocations: 0,
+            compute,
         })
     }
 
@@ -821,7 +983,7 @@ impl Renderer {
         let positions = buffer(
             "positions",
             bytemuck::cast_slice(&positions),
-            wgpu::BufferUsages::VERTEX,
+            wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::STORAGE,
         );
         let attributes = buffer(
             "attributes",
@@ -831,7 +993,7 @@ impl Renderer {
         let index_buffer = buffer(
             "indices",
             bytemuck::cast_slice(&indices),
-            wgpu::BufferUsages::INDEX,
+            wgpu::BufferUsages::INDEX | wgpu::BufferUsages::STORAGE,
         );
         let texture_view = match (&mesh.texture, mesh.uvs.is_empty()) {
             (Some(tex), false) => Some(self.upload_texture(tex)?),
@@ -853,6 +1015,20 @@ impl Renderer {
                 },
             ],
         });
+        let geometry = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("geometry"),
+            layout: &self.compute.geometry_layout,
+            entries: &[
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: positions.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: index_buffer.as_entire_binding(),
+                },
+            ],
+        });
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(RenderError::Gpu {
                 stage: "mesh upload",
@@ -865,9 +1041,11 @@ impl Renderer {
             indices: index_buffer,
             index_count: indices.len() as u32,
             material,
+            geometry,
             center,
             radius,
             triangle_count: mesh.triangles.len(),
+            closed_outward: closed_and_outward(mesh),
         })
     }
 
@@ -968,6 +1146,9 @@ impl Renderer {
             },
         )?;
 
+        if !opts.color && self.use_compute(mesh, views) {
+            return self.render_compute(mesh, views, opts, out, started);
+        }
         let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
         self.ensure_atlas(layout.columns * tw, layout.rows * th, opts.color);
         self.ensure_views_capacity(views.len());
@@ -1062,12 +1243,13 @@ impl Renderer {
                 occlusion_query_set: None,
                 multiview_mask: None,
             });
+            let cull = self.culls(mesh) as usize;
             if color_target.is_some() {
-                pass.set_pipeline(&self.color_pipeline);
+                pass.set_pipeline(&self.color_pipeline[cull]);
                 pass.set_bind_group(1, &mesh.material, &[]);
                 pass.set_vertex_buffer(1, mesh.attributes.slice(..));
             } else {
-                pass.set_pipeline(&self.depth_pipeline);
+                pass.set_pipeline(&self.depth_pipeline[cull]);
             }
             pass.set_bind_group(0, &self.frame_group, &[]);
             pass.set_vertex_buffer(0, mesh.positions.slice(..));
@@ -1128,32 +1310,8 @@ impl Renderer {
             out.timings.device_ms = ms(submitted, Instant::now());
             return Ok(());
         }
-        let mapped: Arc<Mutex<Option<Result<(), wgpu::BufferAsyncError>>>> =
-            Arc::new(Mutex::new(None));
-        let slot = Arc::clone(&mapped);
         let slice = staging.slice(0..total_bytes);
-        slice.map_async(wgpu::MapMode::Read, move |r| {
-            if let Ok(mut s) = slot.lock() {
-                *s = Some(r);
-            }
-        });
-        self.wait("drawing and readback")?;
-        let map_result = mapped.lock().ok().and_then(|mut s| s.take());
-        match map_result {
-            Some(Ok(())) => {}
-            Some(Err(e)) => {
-                return Err(RenderError::Gpu {
-                    stage: "mapping the staging buffer",
-                    reason: e.to_string(),
-                })
-            }
-            None => {
-                return Err(RenderError::Gpu {
-                    stage: "mapping the staging buffer",
-                    reason: "the map callback did not run after the wait".into(),
-                })
-            }
-        }
+        map_and_wait(&self.device, &slice)?;
         let waited = Instant::now();
         out.timings.device_ms = ms(submitted, waited);
         {
@@ -1179,6 +1337,198 @@ impl Renderer {
                     th,
                     row_bytes,
                 );
+            }
+        }
+        staging.unmap();
+        out.tile_width = tw;
+        out.tile_height = th;
+        out.count = views.len();
+        out.timings.readback_ms = ms(waited, Instant::now());
+        Ok(())
+    }
+
+    fn culls(&self, mesh: &GpuMesh) -> bool {
+        match self.config.cull_back_faces {
+            BackFaceCulling::Auto => mesh.closed_outward,
+            BackFaceCulling::Always => true,
+            BackFaceCulling::Never => false,
+        }
+    }
+
+    /// Whether a depth-only call goes to the compute rasteriser: the method allows it, the
+    /// output fits one storage buffer, the dispatch fits, and no view has the mesh reaching
+    /// its near plane (the compute path does not clip).
+    fn use_compute(&self, mesh: &GpuMesh, views: &[View]) -> bool {
+        let wanted = match self.config.depth_method {
+            DepthMethod::Raster => false,
+            DepthMethod::Compute => true,
+            DepthMethod::Auto => self.is_cpu(),
+        };
+        let max_groups = self.device.limits().max_compute_workgroups_per_dimension as u64;
+        let bytes = views.len() as u64
+            * views[0].intrinsics.width as u64
+            * views[0].intrinsics.height as u64
+            * BYTES_PER_TEXEL as u64;
+        let triangles = (mesh.index_count / 3) as u64;
+        wanted
+            && bytes <= self.compute.max_storage_bytes
+            && triangles.div_ceil(COMPUTE_WORKGROUP as u64) <= max_groups
+            && (views.len() as u64) <= max_groups
+            && views.iter().all(|v| {
+                let center = v.camera_from_object.transform_point(mesh.center);
+                // In front of the near plane, or out of view altogether (then every triangle
+                // is skipped or falls outside the tile, as the raster pipeline would have it).
+                center.z - mesh.radius > self.config.near_m
+                    || sphere_outside_frustum(
+                        center,
+                        mesh.radius,
+                        &v.intrinsics,
+                        self.config.near_m,
+                        self.config.far_m,
+                    )
+            })
+    }
+
+    /// Depth-only call on the compute rasteriser: clear, one dispatch over (triangles × views),
+    /// one copy into the staging buffer, one readback. Tiles are stored tightly, view-major.
+    fn render_compute(
+        &mut self,
+        mesh: &GpuMesh,
+        views: &[View],
+        opts: RenderOptions,
+        out: &mut Renders,
+        started: Instant,
+    ) -> Result<(), RenderError> {
+        let (tw, th) = (views[0].intrinsics.width, views[0].intrinsics.height);
+        let bytes = views.len() as u64 * tw as u64 * th as u64 * BYTES_PER_TEXEL as u64;
+        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        self.ensure_views_capacity(views.len());
+        self.ensure_staging(bytes);
+        let too_small = self
+            .compute
+            .depth_bits
+            .as_ref()
+            .is_none_or(|b| b.size() < bytes);
+        if too_small {
+            self.allocations += 1;
+            self.compute.depth_bits = Some(self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("compute depth"),
+                size: bytes,
+                usage: wgpu::BufferUsages::STORAGE
+                    | wgpu::BufferUsages::COPY_SRC
+                    | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            }));
+            self.compute.frame_group = None;
+        }
+        let (Some(depth_bits), Some(staging)) =
+            (self.compute.depth_bits.as_ref(), self.staging.as_ref())
+        else {
+            return Err(RenderError::Gpu {
+                stage: "compute buffers",
+                reason: "depth or staging buffer missing".into(),
+            });
+        };
+        let frame_group = self.compute.frame_group.get_or_insert_with(|| {
+            self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("compute frame"),
+                layout: &self.compute.frame_layout,
+                entries: &[
+                    wgpu::BindGroupEntry {
+                        binding: 0,
+                        resource: self.views_buffer.as_entire_binding(),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 1,
+                        resource: self.compute.params.as_entire_binding(),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 2,
+                        resource: depth_bits.as_entire_binding(),
+                    },
+                ],
+            })
+        });
+        self.view_scratch.clear();
+        for v in views {
+            let camera_from_object = v.camera_from_object.to_mat4();
+            let clip = clip_from_camera(&v.intrinsics, self.config.near_m, self.config.far_m)
+                * camera_from_object;
+            self.view_scratch.push(ViewUniform {
+                clip_from_object: clip.to_cols_array_2d(),
+                camera_from_object: camera_from_object.to_cols_array_2d(),
+            });
+        }
+        self.queue.write_buffer(
+            &self.views_buffer,
+            0,
+            bytemuck::cast_slice(&self.view_scratch),
+        );
+        let triangles = mesh.index_count / 3;
+        self.queue.write_buffer(
+            &self.compute.params,
+            0,
+            bytemuck::bytes_of(&ComputeParams {
+                tile_width: tw,
+                tile_height: th,
+                triangle_count: triangles,
+                cull_back_faces: self.culls(mesh) as u32,
+                near_m: self.config.near_m,
+                far_m: self.config.far_m,
+                _pad1: [0.0; 2],
+            }),
+        );
+        let mut encoder = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("compute depth batch"),
+            });
+        encoder.clear_buffer(depth_bits, 0, Some(bytes));
+        {
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("rasterize"),
+                timestamp_writes: None,
+            });
+            pass.set_pipeline(&self.compute.pipeline);
+            pass.set_bind_group(0, &*frame_group, &[]);
+            pass.set_bind_group(1, &mesh.geometry, &[]);
+            pass.dispatch_workgroups(triangles.div_ceil(COMPUTE_WORKGROUP), views.len() as u32, 1);
+        }
+        if opts.stage != ProfileStage::DrawOnly {
+            encoder.copy_buffer_to_buffer(depth_bits, 0, staging, 0, bytes);
+        }
+        self.queue.submit([encoder.finish()]);
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(RenderError::Gpu {
+                stage: "recording (compute)",
+                reason: e.to_string(),
+            });
+        }
+        let submitted = Instant::now();
+        out.timings.record_ms = ms(started, submitted);
+        if opts.stage != ProfileStage::Full {
+            self.wait("compute rasterisation")?;
+            out.timings.device_ms = ms(submitted, Instant::now());
+            return Ok(());
+        }
+        let slice = staging.slice(0..bytes);
+        map_and_wait(&self.device, &slice)?;
+        let waited = Instant::now();
+        out.timings.device_ms = ms(submitted, waited);
+        {
+            let mapped = slice.get_mapped_range().map_err(|e| RenderError::Gpu {
+                stage: "reading the staging buffer",
+                reason: e.to_string(),
+            })?;
+            out.depth_m.resize(bytes as usize / 4, 0.0);
+            // Undo the atomic encoding: 0 is background, else bits(z) = !stored.
+            for (z, word) in out.depth_m.iter_mut().zip(mapped.chunks_exact(4)) {
+                let stored = u32::from_le_bytes([word[0], word[1], word[2], word[3]]);
+                *z = if stored == 0 {
+                    0.0
+                } else {
+                    f32::from_bits(!stored)
+                };
             }
         }
         staging.unmap();
@@ -1299,6 +1649,60 @@ impl Renderer {
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         }));
+    }
+}
+
+/// Whether every directed edge appears once and its reverse once (a closed, consistently
+/// wound surface) and the enclosed signed volume is positive (wound outwards).
+fn closed_and_outward(mesh: &Mesh) -> bool {
+    let mut edges: Vec<(u32, u32)> = mesh
+        .triangles
+        .iter()
+        .flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])])
+        .collect();
+    edges.sort_unstable();
+    let unique = edges.windows(2).all(|w| w[0] != w[1]);
+    let paired = unique
+        && edges
+            .iter()
+            .all(|&(a, b)| edges.binary_search(&(b, a)).is_ok());
+    let volume: f32 = mesh
+        .triangles
+        .iter()
+        .map(|t| {
+            let [a, b, c] = t.map(|i| mesh.positions[i as usize]);
+            a.dot(b.cross(c))
+        })
+        .sum();
+    paired && volume > 0.0
+}
+
+/// Maps `slice` for reading and blocks until the device is done and the map has happened.
+fn map_and_wait(device: &wgpu::Device, slice: &wgpu::BufferSlice<'_>) -> Result<(), RenderError> {
+    let mapped: Arc<Mutex<Option<Result<(), wgpu::BufferAsyncError>>>> = Arc::new(Mutex::new(None));
+    let slot = Arc::clone(&mapped);
+    slice.map_async(wgpu::MapMode::Read, move |r| {
+        if let Ok(mut s) = slot.lock() {
+            *s = Some(r);
+        }
+    });
+    device
+        .poll(wgpu::PollType::wait_indefinitely())
+        .map_err(|e| RenderError::Gpu {
+            stage: "waiting for the device",
+            reason: e.to_string(),
+        })?;
+    let result = mapped.lock().ok().and_then(|mut s| s.take());
+    match result {
+        Some(Ok(())) => Ok(()),
+        Some(Err(e)) => Err(RenderError::Gpu {
+            stage: "mapping the staging buffer",
+            reason: e.to_string(),
+        }),
+        None => Err(RenderError::Gpu {
+            stage: "mapping the staging buffer",
+            reason: "the map callback did not run after the wait".into(),
+        }),
     }
 }
 

@@ -8,6 +8,6 @@ pub mod gpu;
 pub mod raycast;
 
 pub use gpu::{
-    clip_from_camera, AdapterPreference, GpuMesh, ProfileStage, RenderConfig, RenderError,
-    RenderOptions, RenderTimings, Renderer, Renders, View,
+    clip_from_camera, AdapterPreference, BackFaceCulling, DepthMethod, GpuMesh, ProfileStage,
+    RenderConfig, RenderError, RenderOptions, RenderTimings, Renderer, Renders, View,
 };

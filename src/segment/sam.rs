@@ -564,7 +564,7 @@ pub fn logits_to_image(logits: &[f32], mw: usize, mh: usize, t: &PromptTransform
         return logits.iter().map(|&x| sigmoid(x)).collect();
     }
     // Mask pixels per image pixel along each axis.
-    let (kx, ky) = if false {
+    let (kx, ky) = if mw == mh && w != h {
         let frame = t.longest_side as f32;
         (
             t.resized_width as f32 / w as f32 * mw as f32 / frame,

@@ -14,7 +14,9 @@ pub mod objects;
 pub mod scene;
 
 use crate::dataset::bop::{self, MaskKind};
-use crate::dataset::{DatasetError, DepthImage, GtInstance, Keypoint, ModelInfo, SceneCamera, Split};
+use crate::dataset::{
+    DatasetError, DepthImage, GtInstance, Keypoint, ModelInfo, SceneCamera, Split,
+};
 use crate::geometry::{rotation_looking_along, Intrinsics, Pose};
 use crate::mesh::{diameter_of, write_ply, MeshError};
 use glam::{Mat3, Vec2, Vec3};
@@ -322,7 +324,10 @@ impl SynthConfig {
             ("scene.distractor_size_m", self.scene.distractor_size_m),
             ("scene.distractor_height_m", self.scene.distractor_height_m),
             ("scene.distractor_ring_m", self.scene.distractor_ring_m),
-            ("lighting.key_elevation_deg", self.lighting.key_elevation_deg),
+            (
+                "lighting.key_elevation_deg",
+                self.lighting.key_elevation_deg,
+            ),
             ("lighting.key_intensity", self.lighting.key_intensity),
             ("lighting.ambient", self.lighting.ambient),
             ("lighting.temperature_k", self.lighting.temperature_k),
@@ -338,7 +343,10 @@ impl SynthConfig {
         if self.views.test_patterns > 0
             && (self.views.test_elevations_deg.is_empty() || self.views.test_azimuths == 0)
         {
-            return bad("views.test_elevations_deg", "test views need elevations and azimuths");
+            return bad(
+                "views.test_elevations_deg",
+                "test views need elevations and azimuths",
+            );
         }
         Ok(())
     }
@@ -395,7 +403,8 @@ fn look_at(target: Vec3, distance: f32, elev_rad: f32, azim_rad: f32, roll_rad: 
         elev_rad.sin(),
     ) * distance;
     let eye = target + offset;
-    let rotation = rotation_looking_along(target - eye, Vec3::NEG_Z) * Mat3::from_rotation_z(roll_rad);
+    let rotation =
+        rotation_looking_along(target - eye, Vec3::NEG_Z) * Mat3::from_rotation_z(roll_rad);
     Pose::new(rotation, eye)
 }
 
@@ -416,8 +425,12 @@ struct Pattern {
 
 fn jitter_light(light: &Light, cfg: &LightingConfig, rng: &mut ChaCha8Rng) -> Light {
     let j = cfg.view_direction_jitter_deg.to_radians();
-    let axis = Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), 0.0)
-        .normalize_or(Vec3::X);
+    let axis = Vec3::new(
+        rng.random_range(-1.0..1.0),
+        rng.random_range(-1.0..1.0),
+        0.0,
+    )
+    .normalize_or(Vec3::X);
     let mut towards = Mat3::from_axis_angle(axis, rng.random_range(-j..=j)) * light.towards;
     towards.z = towards.z.max(0.2);
     let gain = 1.0 + rng.random_range(-cfg.view_intensity_jitter..=cfg.view_intensity_jitter);
@@ -444,7 +457,8 @@ fn make_pattern(
     ));
     let deformation = objects::random_deformation(obj_id, &mut rng)
         .ok_or(SynthError::UnknownObject { obj_id })?;
-    let object = objects::build(obj_id, &deformation).ok_or(SynthError::UnknownObject { obj_id })?;
+    let object =
+        objects::build(obj_id, &deformation).ok_or(SynthError::UnknownObject { obj_id })?;
     let yaw = rng.random_range(0.0..std::f32::consts::TAU);
     let r = cfg.scene.placement_radius_m * rng.random::<f32>().sqrt();
     let a = rng.random_range(0.0..std::f32::consts::TAU);
@@ -452,7 +466,13 @@ fn make_pattern(
         Mat3::from_rotation_z(yaw),
         Vec3::new(r * a.cos(), r * a.sin(), object.rest_height_m),
     );
-    let scene = Scene::build(&object, &world_from_object, &mut rng, &cfg.scene, &cfg.lighting);
+    let scene = Scene::build(
+        &object,
+        &world_from_object,
+        &mut rng,
+        &cfg.scene,
+        &cfg.lighting,
+    );
     let target0 = world_from_object.transform_point(object.rigid_center);
     let v = &cfg.views;
     let mut views = Vec::new();
@@ -462,7 +482,9 @@ fn make_pattern(
             rng.random_range(-1.0..1.0),
             rng.random_range(-0.5..0.5),
         ) * v.target_jitter_m;
-        let roll = rng.random_range(-v.roll_jitter_deg..=v.roll_jitter_deg).to_radians();
+        let roll = rng
+            .random_range(-v.roll_jitter_deg..=v.roll_jitter_deg)
+            .to_radians();
         let light = jitter_light(&scene.light, &cfg.lighting, rng);
         views.push(ViewSpec {
             im_id,
@@ -470,7 +492,13 @@ fn make_pattern(
             light,
             seed: stream_seed(
                 cfg.seed,
-                &[PURPOSE_VIEW, obj_id as u64, split_code, pattern as u64, im_id as u64],
+                &[
+                    PURPOSE_VIEW,
+                    obj_id as u64,
+                    split_code,
+                    pattern as u64,
+                    im_id as u64,
+                ],
             ),
         });
     };
@@ -561,7 +589,13 @@ fn ensure_dir(dir: &Path) -> Result<(), SynthError> {
 
 /// PNG with fast compression: noisy 8-bit images barely compress, and the default level
 /// would cost more time than the rendering.
-fn write_png(path: &Path, bytes: &[u8], w: u32, h: u32, colour: image::ExtendedColorType) -> Result<(), SynthError> {
+fn write_png(
+    path: &Path,
+    bytes: &[u8],
+    w: u32,
+    h: u32,
+    colour: image::ExtendedColorType,
+) -> Result<(), SynthError> {
     use image::codecs::png::{CompressionType, FilterType, PngEncoder};
     use image::ImageEncoder;
     let file = std::fs::File::create(path).map_err(|e| io_err("create", &e, path))?;
@@ -574,7 +608,12 @@ fn write_png(path: &Path, bytes: &[u8], w: u32, h: u32, colour: image::ExtendedC
         })
 }
 
-fn write_view(scene_dir: &Path, im_id: u32, img: &ViewImages, depth_scale: f32) -> Result<(), SynthError> {
+fn write_view(
+    scene_dir: &Path,
+    im_id: u32,
+    img: &ViewImages,
+    depth_scale: f32,
+) -> Result<(), SynthError> {
     let name = format!("{im_id:06}.png");
     write_png(
         &scene_dir.join("rgb").join(&name),
@@ -592,7 +631,10 @@ fn write_view(scene_dir: &Path, im_id: u32, img: &ViewImages, depth_scale: f32) 
         },
         depth_scale,
     )?;
-    for (kind, mask) in [(MaskKind::Visib, &img.mask_visib), (MaskKind::Rigid, &img.mask_rigid)] {
+    for (kind, mask) in [
+        (MaskKind::Visib, &img.mask_visib),
+        (MaskKind::Rigid, &img.mask_rigid),
+    ] {
         write_png(
             &bop::mask_path(scene_dir, kind, im_id, 0),
             mask,
@@ -615,7 +657,11 @@ fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), SynthError> {
 
 /// Writes the demo dataset into `out` (BOP layout), calling `progress(done, total)` as
 /// images are finished.
-pub fn synthesize(out: &Path, cfg: &SynthConfig, progress: Progress) -> Result<SynthSummary, SynthError> {
+pub fn synthesize(
+    out: &Path,
+    cfg: &SynthConfig,
+    progress: Progress,
+) -> Result<SynthSummary, SynthError> {
     cfg.validate()?;
     let mut ids = cfg.objects.clone();
     ids.sort_unstable();
@@ -652,7 +698,12 @@ pub fn synthesize(out: &Path, cfg: &SynthConfig, progress: Progress) -> Result<S
             for pattern in 0..patterns {
                 let pat = make_pattern(cfg, id, split, pattern)?;
                 let dir = bop::scene_dir(out, split, scene_id(id, patterns, pattern));
-                for sub in ["rgb", "depth", MaskKind::Visib.dir_name(), MaskKind::Rigid.dir_name()] {
+                for sub in [
+                    "rgb",
+                    "depth",
+                    MaskKind::Visib.dir_name(),
+                    MaskKind::Rigid.dir_name(),
+                ] {
                     ensure_dir(&dir.join(sub))?;
                 }
                 let first_error = Mutex::new(None);
@@ -706,15 +757,27 @@ pub fn synthesize(out: &Path, cfg: &SynthConfig, progress: Progress) -> Result<S
 
 /// The reference capture of an object: the scanned shape on a plain table, seen from 60°
 /// elevation, and the keypoint at the projection of the rigid part's centre.
-pub fn render_reference(cfg: &SynthConfig, obj_id: u32) -> Result<(ViewImages, Keypoint), SynthError> {
+pub fn render_reference(
+    cfg: &SynthConfig,
+    obj_id: u32,
+) -> Result<(ViewImages, Keypoint), SynthError> {
     let object = objects::scanned(obj_id).ok_or(SynthError::UnknownObject { obj_id })?;
     let mut rng = ChaCha8Rng::seed_from_u64(stream_seed(0, &[PURPOSE_REFERENCE, obj_id as u64]));
-    let world_from_object = Pose::new(Mat3::from_rotation_z(0.4), Vec3::new(0.0, 0.0, object.rest_height_m));
+    let world_from_object = Pose::new(
+        Mat3::from_rotation_z(0.4),
+        Vec3::new(0.0, 0.0, object.rest_height_m),
+    );
     let scene_cfg = SceneConfig {
         distractors: [0, 0],
         ..cfg.scene.clone()
     };
-    let scene = Scene::build(&object, &world_from_object, &mut rng, &scene_cfg, &cfg.lighting);
+    let scene = Scene::build(
+        &object,
+        &world_from_object,
+        &mut rng,
+        &scene_cfg,
+        &cfg.lighting,
+    );
     let target = world_from_object.transform_point(object.rigid_center);
     // Seen from the side the rigid part's features face (−y of the table, slightly rotated).
     let view = ViewSpec {
@@ -735,7 +798,9 @@ pub fn render_reference(cfg: &SynthConfig, obj_id: u32) -> Result<(ViewImages, K
     // The keypoint must lie on the rigid part: move it to the nearest rigid pixel if the
     // centre's projection falls off it (a part seen edge-on).
     let w = img.width as usize;
-    let at = |p: Vec2| (p.y.round() as usize).min(img.height as usize - 1) * w + (p.x.round() as usize).min(w - 1);
+    let at = |p: Vec2| {
+        (p.y.round() as usize).min(img.height as usize - 1) * w + (p.x.round() as usize).min(w - 1)
+    };
     if img.mask_rigid[at(uv)] == 0 {
         let mut best = (f32::INFINITY, uv);
         for (i, &m) in img.mask_rigid.iter().enumerate() {
@@ -749,7 +814,13 @@ pub fn render_reference(cfg: &SynthConfig, obj_id: u32) -> Result<(ViewImages, K
         }
         uv = best.1;
     }
-    Ok((img, Keypoint { obj_id, uv: [uv.x, uv.y] }))
+    Ok((
+        img,
+        Keypoint {
+            obj_id,
+            uv: [uv.x, uv.y],
+        },
+    ))
 }
 
 fn write_reference(out: &Path, cfg: &SynthConfig, obj_id: u32) -> Result<(), SynthError> {
@@ -763,7 +834,13 @@ fn write_reference(out: &Path, cfg: &SynthConfig, obj_id: u32) -> Result<(), Syn
         return Ok(());
     }
     let (img, kp) = render_reference(cfg, obj_id)?;
-    write_png(&dir.join("rgb.png"), &img.rgb, img.width, img.height, image::ExtendedColorType::Rgb8)?;
+    write_png(
+        &dir.join("rgb.png"),
+        &img.rgb,
+        img.width,
+        img.height,
+        image::ExtendedColorType::Rgb8,
+    )?;
     bop::write_keypoint(&dir.join("keypoint.json"), &kp)?;
     Ok(())
 }
@@ -780,7 +857,13 @@ pub fn write_assets(repo: &Path) -> Result<(), SynthError> {
         let dir = repo.join("reference_images").join(format!("obj_{id:06}"));
         ensure_dir(&dir)?;
         let (img, kp) = render_reference(&cfg, id)?;
-        write_png(&dir.join("rgb.png"), &img.rgb, img.width, img.height, image::ExtendedColorType::Rgb8)?;
+        write_png(
+            &dir.join("rgb.png"),
+            &img.rgb,
+            img.width,
+            img.height,
+            image::ExtendedColorType::Rgb8,
+        )?;
         bop::write_keypoint(&dir.join("keypoint.json"), &kp)?;
     }
     let mut categories = BTreeMap::new();

@@ -13,7 +13,7 @@ use crate::geometry::{Intrinsics, Pose};
 use crate::mesh::Mesh;
 use crate::render::raycast::{RayCaster, RayHit};
 use glam::{Mat3, Vec2, Vec3};
-use rand::{Rng, SeedableRng};
+use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::f32::consts::{PI, TAU};
 
@@ -25,8 +25,6 @@ const SHADOW_OFFSET_M: f32 = 2e-4;
 const PLACEMENT_TRIES: usize = 40;
 /// Stereo baseline of a RealSense D4xx (its IR pair), for occlusion shadows.
 const STEREO_BASELINE_M: f32 = 0.05;
-/// Widest stereo shadow searched, in pixels.
-const MAX_SHADOW_PX: usize = 40;
 
 #[derive(Debug, Clone, Copy)]
 pub struct Material {
@@ -188,7 +186,11 @@ fn fbm(p: Vec2, seed: u32) -> f32 {
 }
 
 fn lin(c: Vec3) -> Vec3 {
-    Vec3::new(srgb_to_linear(c.x), srgb_to_linear(c.y), srgb_to_linear(c.z))
+    Vec3::new(
+        srgb_to_linear(c.x),
+        srgb_to_linear(c.y),
+        srgb_to_linear(c.z),
+    )
 }
 
 impl TableStyle {
@@ -240,7 +242,7 @@ impl TableStyle {
                 let pseed = seed ^ (plank as i32 as u32).wrapping_mul(0x9e37_79b9);
                 // Grain: stretched noise along the plank, rings warped by it.
                 let warp = fbm(Vec2::new(q.x * 6.0, q.y * 60.0), pseed);
-                let rings = ((q.y * 180.0 + warp * 6.0 + q.x * 2.0).sin() * 0.5 + 0.5).powf(3.0);
+                let rings = ((q.y * 180.0 + warp * 6.0 + q.x * 2.0).sin() * 0.5 + 0.5).powi(3);
                 let fine = value_noise(Vec2::new(q.x * 40.0, q.y * 900.0), pseed ^ 7);
                 let mut colour = light.lerp(dark, 0.6 * rings + 0.25 * fine);
                 colour *= 0.85 + 0.3 * hash2(plank as i32, 0, seed);
@@ -287,16 +289,9 @@ fn distractor_mesh(rng: &mut ChaCha8Rng, cfg: &SceneConfig, at: Vec2) -> (Mesh, 
     let yaw = rng.random_range(0.0..TAU);
     let stripe_z = rng.random_range(-0.3..0.3f32);
     if rng.random_bool(0.5) {
-        let half = Vec3::new(
-            size * 0.5,
-            size * rng.random_range(0.3..0.5),
-            height * 0.5,
-        );
+        let half = Vec3::new(size * 0.5, size * rng.random_range(0.3..0.5), height * 0.5);
         b.rounded_box(
-            Frame::new(
-                Mat3::from_rotation_z(yaw),
-                Vec3::new(at.x, at.y, half.z),
-            ),
+            Frame::new(Mat3::from_rotation_z(yaw), Vec3::new(at.x, at.y, half.z)),
             half,
             0.002,
             0.006,
@@ -372,13 +367,15 @@ impl Scene {
         }
         let centre = world_from_object.translation;
         let centre = Vec2::new(centre.x, centre.y);
-        let n_distractors =
-            rng.random_range(scene_cfg.distractors[0]..=scene_cfg.distractors[1].max(scene_cfg.distractors[0]));
+        let n_distractors = rng.random_range(
+            scene_cfg.distractors[0]..=scene_cfg.distractors[1].max(scene_cfg.distractors[0]),
+        );
         let mut placed: Vec<(Vec2, f32)> = Vec::new();
         for k in 0..n_distractors {
             for _ in 0..PLACEMENT_TRIES {
                 let ang = rng.random_range(0.0..TAU);
-                let dist = rng.random_range(scene_cfg.distractor_ring_m[0]..scene_cfg.distractor_ring_m[1]);
+                let dist = rng
+                    .random_range(scene_cfg.distractor_ring_m[0]..scene_cfg.distractor_ring_m[1]);
                 let at = centre + Vec2::new(ang.cos(), ang.sin()) * dist;
                 let (mut mesh, radius) = distractor_mesh(rng, scene_cfg, at);
                 let clear = radius + scene_cfg.clearance_m;
@@ -505,7 +502,12 @@ impl Scene {
                     Some((ii, hit)) => {
                         let c = &self.instances[*ii].caster;
                         let label = c.label(hit.triangle);
-                        (c.color_at(hit), c.normal_at(hit), label, self.materials.of(label))
+                        (
+                            c.color_at(hit),
+                            c.normal_at(hit),
+                            label,
+                            self.materials.of(label),
+                        )
                     }
                     None => (
                         self.table.albedo(Vec2::new(p.x, p.y), self.table_seed),
@@ -521,7 +523,7 @@ impl Scene {
                 let ndl = normal.dot(light.towards).max(0.0);
                 let half = (light.towards + view).normalize_or(normal);
                 let spec = if lit && ndl > 0.0 {
-                    mat.specular * normal.dot(half).max(0.0).powf(mat.shininess)
+                    mat.specular * normal.dot(half).max(0.0).powi(mat.shininess as i32)
                 } else {
                     0.0
                 };
@@ -576,7 +578,7 @@ pub fn finish_rgb(
             let c = view.colour[i] * gain * (1.0 - cfg.vignetting * r2);
             for ch in 0..3 {
                 let nz = if noise {
-                    gaussian(&mut rng) * cfg.sigma_8bit
+                    gaussian_from_bits(rng.next_u64()) * cfg.sigma_8bit
                 } else {
                     0.0
                 };
@@ -587,11 +589,18 @@ pub fn finish_rgb(
     out
 }
 
-/// Standard normal sample (Box–Muller; one of the pair is enough here).
-fn gaussian(rng: &mut ChaCha8Rng) -> f32 {
-    let u1: f32 = rng.random_range(f32::EPSILON..1.0);
-    let u2: f32 = rng.random();
-    (-2.0 * u1.ln()).sqrt() * (TAU * u2).cos()
+/// An approximately standard normal sample from 64 random bits: the sum of four 16-bit
+/// uniforms (Irwin–Hall), rescaled. Sensor noise needs the bell shape, not exact tails, and
+/// this is ~10× cheaper than Box–Muller's log and cos per pixel.
+fn gaussian_from_bits(bits: u64) -> f32 {
+    let sum = (bits & 0xffff) + ((bits >> 16) & 0xffff) + ((bits >> 32) & 0xffff) + (bits >> 48);
+    // Mean 2, variance 4/12 for four U(0,1).
+    (sum as f32 / 65536.0 - 2.0) * 3.0f32.sqrt()
+}
+
+/// A uniform in [0, 1) from 16 bits.
+fn unit16(bits: u64) -> f32 {
+    (bits & 0xffff) as f32 / 65536.0
 }
 
 /// The depth a RealSense-like sensor reports (metres, 0 = no reading).
@@ -610,17 +619,34 @@ pub fn sensor_depth(
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut out = vec![0.0f32; w * h];
     let fb = k.fx * STEREO_BASELINE_M;
+    let mut disparity = vec![0.0f32; w];
+    let mut occluder = vec![f32::NEG_INFINITY; w];
     for v in 0..h {
         rng.set_stream(v as u64 + 1);
+        let row = &z[v * w..(v + 1) * w];
+        // Stereo occlusion: the second camera (to the right) cannot see pixel u when some
+        // pixel u + s has a disparity larger by more than s. Sweep right to left keeping
+        // max_s (d[u + s] − s), so the test is O(1) per pixel.
+        for u in 0..w {
+            disparity[u] = if row[u] > 0.0 { fb / row[u] } else { 0.0 };
+        }
+        let mut best = f32::NEG_INFINITY;
+        for u in (0..w).rev() {
+            occluder[u] = best;
+            best = best.max(disparity[u]) - 1.0;
+        }
         for u in 0..w {
             let i = v * w + u;
             let z0 = z[i];
-            // Draw every random number for every pixel so streams never shift with content.
-            let r_edge: f32 = rng.random();
-            let r_dark: f32 = rng.random();
-            let r_spec: f32 = rng.random();
-            let r_drop: f32 = rng.random();
-            let g = gaussian(&mut rng);
+            // Draw the same random bits for every pixel so streams never shift with content.
+            let bits = rng.next_u64();
+            let g = gaussian_from_bits(rng.next_u64());
+            let (r_edge, r_dark, r_spec, r_drop) = (
+                unit16(bits),
+                unit16(bits >> 16),
+                unit16(bits >> 32),
+                unit16(bits >> 48),
+            );
             if !(cfg.min_range_m..=cfg.max_range_m).contains(&z0) {
                 continue;
             }
@@ -634,17 +660,8 @@ pub fn sensor_depth(
             if jump > cfg.edge_jump_rel * z0 && r_edge < cfg.edge_hole_prob {
                 continue;
             }
-            // Stereo occlusion: the second camera (to the right) cannot see this point when a
-            // nearer surface to its right covers it (disparity difference exceeds distance).
-            if cfg.stereo_shadow {
-                let d0 = fb / z0;
-                let shadowed = (1..=MAX_SHADOW_PX.min(w - 1 - u)).any(|s| {
-                    let zs = z[i + s];
-                    zs > 0.0 && fb / zs - d0 > s as f32
-                });
-                if shadowed {
-                    continue;
-                }
+            if cfg.stereo_shadow && occluder[u] > disparity[u] {
+                continue;
             }
             if view.albedo_luma[i] < cfg.dark_luminance && r_dark < cfg.dark_hole_prob {
                 continue;

@@ -1,0 +1,245 @@
+//! Crop windows (PartPose III-E): a square window around the projection of the ROI position p
+//! that encloses a sphere of `scale · d` at p's depth, resampled to a fixed size with its own
+//! intrinsics, and the observation (colour, depth, points, normals, object mask) in it.
+//!
+//! Renders for scoring and refinement use the window's intrinsics, so a render pixel and an
+//! observation pixel of the same index look along the same ray.
+
+use super::PoseError;
+use crate::dataset::DepthImage;
+use crate::geometry::Intrinsics;
+use glam::{Vec2, Vec3};
+use serde::{Deserialize, Serialize};
+
+/// Window sizes and the observation's normal estimation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct CropConfig {
+    /// The window encloses a sphere of this many ROI diameters (PartPose: 1.2).
+    pub scale: f32,
+    /// Side of the window (pixels) for the coarse scoring of all hypotheses.
+    pub coarse_px: u32,
+    /// Side of the window (pixels) for refinement and rescoring.
+    pub fine_px: u32,
+    /// Neighbours farther apart in depth than this do not make a normal (depth edges).
+    pub normal_max_jump_m: f32,
+}
+
+impl Default for CropConfig {
+    fn default() -> Self {
+        Self {
+            scale: 1.2,
+            coarse_px: 64,
+            fine_px: 128,
+            normal_max_jump_m: 0.01,
+        }
+    }
+}
+
+/// A square crop window of the full image.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CropWindow {
+    /// The window's own intrinsics (`size × size`).
+    pub intrinsics: Intrinsics,
+    /// Projection of p in the full image (pixels).
+    pub centre_uv: Vec2,
+    /// Side of the window in full-image pixels.
+    pub side_px: f32,
+}
+
+impl CropWindow {
+    /// The window around p (camera frame) enclosing a sphere of diameter `scale · diameter_m`.
+    pub fn around(
+        k: &Intrinsics,
+        p_camera: Vec3,
+        diameter_m: f32,
+        scale: f32,
+        size: u32,
+    ) -> Result<CropWindow, PoseError> {
+        let behind = || PoseError::BehindCamera {
+            p_mm: (p_camera * 1000.0).to_array(),
+        };
+        if !(p_camera.z > 1e-4) {
+            return Err(behind());
+        }
+        let centre_uv = k.project(p_camera).ok_or_else(behind)?;
+        let side_px = (scale * diameter_m * k.fx.max(k.fy) / p_camera.z).max(1.0);
+        Ok(CropWindow {
+            intrinsics: k.square_window(centre_uv, side_px, size),
+            centre_uv,
+            side_px,
+        })
+    }
+
+    /// The same window at another resolution.
+    pub fn resized(&self, k_full: &Intrinsics, size: u32) -> CropWindow {
+        CropWindow {
+            intrinsics: k_full.square_window(self.centre_uv, self.side_px, size),
+            ..*self
+        }
+    }
+
+    pub fn size(&self) -> u32 {
+        self.intrinsics.width
+    }
+}
+
+/// The observation resampled into a window (nearest neighbour, so depth never blends across
+/// an edge). Pixels are row-major, `size²` of them.
+#[derive(Debug, Clone)]
+pub struct ObservedCrop {
+    pub window: CropWindow,
+    /// Metres, 0 = no reading (or outside the image).
+    pub depth_m: Vec<f32>,
+    /// Camera-frame points of the source pixels (exact, not re-projected); zero where no depth.
+    pub points: Vec<Vec3>,
+    /// Unit normals facing the camera; zero where none could be estimated.
+    pub normals: Vec<Vec3>,
+    /// Linear-in-file colour in [0, 1].
+    pub rgb: Vec<[f32; 3]>,
+    /// The observed object mask (whatever the caller passed), false when none.
+    pub mask: Vec<bool>,
+    pub valid: usize,
+}
+
+impl ObservedCrop {
+    /// Resamples `rgb`, `depth` and an optional full-image `mask` into `window`.
+    pub fn new(
+        window: &CropWindow,
+        k_full: &Intrinsics,
+        rgb: &image::RgbImage,
+        depth: &DepthImage,
+        mask: Option<&[bool]>,
+        cfg: &CropConfig,
+    ) -> Result<ObservedCrop, PoseError> {
+        if depth.width != k_full.width
+            || depth.height != k_full.height
+            || rgb.width() != k_full.width
+            || rgb.height() != k_full.height
+        {
+            return Err(PoseError::SizeMismatch {
+                got_w: depth.width,
+                got_h: depth.height,
+                want_w: k_full.width,
+                want_h: k_full.height,
+            });
+        }
+        let kw = &window.intrinsics;
+        let n = kw.width as usize;
+        let (fw, fh) = (k_full.width as i64, k_full.height as i64);
+        let mut depth_m = vec![0.0f32; n * n];
+        let mut points = vec![Vec3::ZERO; n * n];
+        let mut colours = vec![[0.0f32; 3]; n * n];
+        let mut mask_out = vec![false; n * n];
+        let mut valid = 0;
+        let mask = mask.filter(|m| m.len() == (fw * fh) as usize);
+        for y in 0..n {
+            for x in 0..n {
+                let ray = kw.ray(Vec2::new(x as f32, y as f32));
+                let uv = Vec2::new(
+                    k_full.fx * ray.x + k_full.cx,
+                    k_full.fy * ray.y + k_full.cy,
+                );
+                let (u, v) = (uv.x.round() as i64, uv.y.round() as i64);
+                if u < 0 || v < 0 || u >= fw || v >= fh {
+                    continue;
+                }
+                let src = (v * fw + u) as usize;
+                let i = y * n + x;
+                let px = rgb.get_pixel(u as u32, v as u32).0;
+                colours[i] = [
+                    px[0] as f32 / 255.0,
+                    px[1] as f32 / 255.0,
+                    px[2] as f32 / 255.0,
+                ];
+                if let Some(m) = mask {
+                    mask_out[i] = m[src];
+                }
+                let z = depth.depth_m[src];
+                if z > 0.0 && z.is_finite() {
+                    depth_m[i] = z;
+                    points[i] = k_full.unproject(Vec2::new(u as f32, v as f32), z);
+                    valid += 1;
+                }
+            }
+        }
+        if valid == 0 {
+            return Err(PoseError::NoObservedDepth { pixels: n * n });
+        }
+        // Neighbours one source pixel apart at least, so an upsampled window still has a baseline.
+        let step = ((kw.width as f32 / window.side_px).round() as usize).max(1);
+        let normals = normals_of(&points, &depth_m, n, step, cfg.normal_max_jump_m);
+        Ok(ObservedCrop {
+            window: *window,
+            depth_m,
+            points,
+            normals,
+            rgb: colours,
+            mask: mask_out,
+            valid,
+        })
+    }
+}
+
+/// Normals of a row-major `n × n` point image by central differences `step` pixels apart,
+/// facing the camera; zero where a neighbour is missing or across a depth jump.
+pub fn normals_of(points: &[Vec3], depth_m: &[f32], n: usize, step: usize, max_jump_m: f32) -> Vec<Vec3> {
+    let mut out = vec![Vec3::ZERO; n * n];
+    for y in step..n.saturating_sub(step) {
+        for x in step..n.saturating_sub(step) {
+            let i = y * n + x;
+            let z = depth_m[i];
+            if z <= 0.0 {
+                continue;
+            }
+            let l = i - step;
+            let r = i + step;
+            let u = i - step * n;
+            let d = i + step * n;
+            let near = |j: usize| depth_m[j] > 0.0 && (depth_m[j] - z).abs() < max_jump_m;
+            if !(near(l) && near(r) && near(u) && near(d)) {
+                continue;
+            }
+            let nrm = (points[r] - points[l]).cross(points[d] - points[u]);
+            let len = nrm.length();
+            if len < 1e-12 {
+                continue;
+            }
+            let nrm = nrm / len;
+            out[i] = if nrm.dot(points[i]) > 0.0 { -nrm } else { nrm };
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn window_encloses_the_sphere_and_resamples_a_plane() {
+        let k = Intrinsics::new(600.0, 600.0, 319.5, 239.5, 640, 480);
+        let p = Vec3::new(0.0, 0.0, 0.3);
+        // A 50 mm ROI at 0.3 m: 1.2 · 0.05 · 600 / 0.3 = 120 px.
+        let w = CropWindow::around(&k, p, 0.05, 1.2, 60).unwrap();
+        assert!((w.side_px - 120.0).abs() < 1e-3);
+        assert!((w.intrinsics.fx - 300.0).abs() < 1e-3);
+        // p projects onto the window's centre.
+        let c = w.intrinsics.project(p).unwrap();
+        assert!((c - Vec2::splat(29.5)).length() < 1e-3, "{c}");
+        // A fronto-parallel plane at 0.3 m: every pixel valid, normals (0, 0, −1).
+        let depth = DepthImage {
+            width: 640,
+            height: 480,
+            depth_m: vec![0.3; 640 * 480],
+        };
+        let rgb = image::RgbImage::from_pixel(640, 480, image::Rgb([255, 0, 51]));
+        let obs = ObservedCrop::new(&w, &k, &rgb, &depth, None, &CropConfig::default()).unwrap();
+        assert_eq!(obs.valid, 3600);
+        assert!((obs.normals[30 * 60 + 30] - Vec3::new(0.0, 0.0, -1.0)).length() < 1e-4);
+        assert_eq!(obs.rgb[0], [1.0, 0.0, 0.2]);
+        assert!((obs.points[30 * 60 + 30].z - 0.3).abs() < 1e-6);
+        let behind = CropWindow::around(&k, Vec3::new(0.0, 0.0, -0.1), 0.05, 1.2, 60);
+        assert!(matches!(behind, Err(PoseError::BehindCamera { .. })));
+    }
+}

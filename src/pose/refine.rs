@@ -1,0 +1,365 @@
+//! The classical refiner: projective point-to-plane ICP on depth restricted to the ROI sphere,
+//! then a score-driven local search over rotations with shrinking steps.
+//!
+//! ICP fixes translation and the tilt of a part but leaves a cap's rotation about its axis where
+//! the hypothesis put it (DESIGN.md: 30 % success); the render-and-compare search, which sees
+//! colour, settles that (67–100 %). Every iteration renders all hypotheses being refined in one
+//! call. argmin is not used: the normal equations are a 6×6 solve, and the search evaluates
+//! all hypotheses' candidates in one batched render per round, which argmin's one-point-at-a-
+//! time solvers cannot drive.
+
+use super::crop::{normals_of, ObservedCrop};
+use super::score::{score_view, ScoreBreakdown, ScoreWeights, Sphere};
+use super::PoseError;
+use crate::geometry::Pose;
+use crate::render::{GpuMesh, RenderOptions, Renderer, Renders, View};
+use glam::{DVec3, Mat3, Vec2, Vec3};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Every tunable of the refiner.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct RefineConfig {
+    /// Render–associate–solve iterations (PartPose/FoundationPose: 5).
+    pub icp_iterations: usize,
+    /// Gauss–Newton steps per render, re-associating by projection into the observation.
+    pub gauss_newton_steps: usize,
+    /// Correspondences farther apart than this are rejected; the gate shrinks linearly from
+    /// the first to the last iteration (metres).
+    pub assoc_start_m: f32,
+    pub assoc_end_m: f32,
+    /// Normals must agree to this cosine (rejects the table under an edge).
+    pub normal_min_cos: f32,
+    /// Huber threshold on the point-to-plane residual (metres).
+    pub huber_m: f32,
+    /// Fewer correspondences than this leave the pose unchanged.
+    pub min_correspondences: usize,
+    /// Largest rotation and translation of one step (damping against wild steps).
+    pub max_step_rad: f32,
+    pub max_step_m: f32,
+    /// Rounds of the rotation search (each: one render of 6 candidates per hypothesis).
+    pub search_rounds: usize,
+    pub search_step_rad: f32,
+    /// The step is multiplied by this when no candidate improves the score.
+    pub search_shrink: f32,
+    /// ICP iterations after the search (translation follows the new rotation).
+    pub final_icp_iterations: usize,
+}
+
+impl Default for RefineConfig {
+    fn default() -> Self {
+        Self {
+            icp_iterations: 5,
+            gauss_newton_steps: 2,
+            assoc_start_m: 0.02,
+            assoc_end_m: 0.006,
+            normal_min_cos: 0.5,
+            huber_m: 0.003,
+            min_correspondences: 30,
+            max_step_rad: 0.25,
+            max_step_m: 0.02,
+            search_rounds: 6,
+            search_step_rad: 0.2,
+            search_shrink: 0.5,
+            final_icp_iterations: 1,
+        }
+    }
+}
+
+/// One hypothesis being refined.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Hypothesis {
+    pub pose: Pose,
+    pub score: ScoreBreakdown,
+    /// Current step of the rotation search (radians).
+    pub step_rad: f32,
+}
+
+/// What the refiner needs besides the hypotheses: the crop and the ROI.
+pub struct RefineContext<'a> {
+    pub obs: &'a ObservedCrop,
+    pub mesh: &'a GpuMesh,
+    /// ROI centre (model frame) and the compared sphere's radius (metres).
+    pub roi_centre_model: Vec3,
+    pub radius_m: f32,
+    pub weights: &'a ScoreWeights,
+}
+
+impl RefineContext<'_> {
+    pub fn sphere(&self, pose: &Pose) -> Sphere {
+        Sphere {
+            centre: pose.transform_point(self.roi_centre_model),
+            radius: self.radius_m,
+        }
+    }
+
+    fn views(&self, poses: &[Pose]) -> Vec<View> {
+        poses
+            .iter()
+            .map(|p| View {
+                camera_from_object: *p,
+                intrinsics: self.obs.window.intrinsics,
+            })
+            .collect()
+    }
+
+    /// Renders and scores the poses in one call.
+    pub fn score_all(
+        &self,
+        renderer: &mut Renderer,
+        poses: &[Pose],
+    ) -> Result<Vec<ScoreBreakdown>, PoseError> {
+        let renders = renderer.render(self.mesh, &self.views(poses), RenderOptions::default())?;
+        Ok((0..poses.len())
+            .into_par_iter()
+            .map(|i| score_view(self.obs, &renders, i, &self.sphere(&poses[i]), 0.0, self.weights))
+            .collect())
+    }
+}
+
+/// `n` ICP iterations for all hypotheses (one depth render per iteration).
+pub fn icp(
+    renderer: &mut Renderer,
+    ctx: &RefineContext<'_>,
+    hyps: &mut [Hypothesis],
+    iterations: usize,
+    cfg: &RefineConfig,
+) -> Result<(), PoseError> {
+    for it in 0..iterations {
+        let frac = if iterations > 1 {
+            it as f32 / (iterations - 1) as f32
+        } else {
+            1.0
+        };
+        let gate = cfg.assoc_start_m + (cfg.assoc_end_m - cfg.assoc_start_m) * frac;
+        let poses: Vec<Pose> = hyps.iter().map(|h| h.pose).collect();
+        let renders = renderer.render(ctx.mesh, &ctx.views(&poses), RenderOptions::depth_only())?;
+        hyps.par_iter_mut().enumerate().for_each(|(i, h)| {
+            h.pose = icp_one(ctx, &renders, i, h.pose, gate, cfg);
+        });
+    }
+    Ok(())
+}
+
+/// Model points and normals of the visible surface of view `i` inside the ROI sphere.
+fn visible_surface(
+    ctx: &RefineContext<'_>,
+    renders: &Renders,
+    i: usize,
+    pose: &Pose,
+) -> Vec<(Vec3, Vec3)> {
+    let k = &ctx.obs.window.intrinsics;
+    let n = k.width as usize;
+    let rd = renders.depth_m(i);
+    let points: Vec<Vec3> = rd
+        .iter()
+        .enumerate()
+        .map(|(j, &z)| {
+            if z > 0.0 {
+                k.unproject(Vec2::new((j % n) as f32, (j / n) as f32), z)
+            } else {
+                Vec3::ZERO
+            }
+        })
+        .collect();
+    let normals = normals_of(&points, rd, n, 1, 0.01);
+    let sphere = ctx.sphere(pose);
+    let inv = pose.inverse();
+    points
+        .iter()
+        .zip(&normals)
+        .filter(|(q, nrm)| nrm.length_squared() > 0.0 && sphere.contains(**q))
+        .map(|(q, nrm)| (inv.transform_point(*q), inv.transform_vector(*nrm)))
+        .collect()
+}
+
+fn icp_one(
+    ctx: &RefineContext<'_>,
+    renders: &Renders,
+    i: usize,
+    start: Pose,
+    gate: f32,
+    cfg: &RefineConfig,
+) -> Pose {
+    let surface = visible_surface(ctx, renders, i, &start);
+    let obs = ctx.obs;
+    let k = &obs.window.intrinsics;
+    let n = k.width as i64;
+    let mut pose = start;
+    for _ in 0..cfg.gauss_newton_steps {
+        let c = pose.transform_point(ctx.roi_centre_model);
+        let mut h = [[0.0f64; 6]; 6];
+        let mut b = [0.0f64; 6];
+        let mut count = 0usize;
+        for (x, nx) in &surface {
+            let q = pose.transform_point(*x);
+            let nq = pose.transform_vector(*nx);
+            let Some(uv) = k.project(q) else { continue };
+            let (u, v) = (uv.x.round() as i64, uv.y.round() as i64);
+            if u < 0 || v < 0 || u >= n || v >= n {
+                continue;
+            }
+            let j = (v * n + u) as usize;
+            let ns = obs.normals[j];
+            if obs.depth_m[j] <= 0.0 || ns.length_squared() == 0.0 {
+                continue;
+            }
+            let s = obs.points[j];
+            if q.distance(s) > gate || nq.dot(ns) < cfg.normal_min_cos {
+                continue;
+            }
+            let r = ns.dot(q - s) as f64;
+            let w = if r.abs() < cfg.huber_m as f64 {
+                1.0
+            } else {
+                cfg.huber_m as f64 / r.abs()
+            };
+            let a = (q - c).cross(ns);
+            let jrow = [
+                a.x as f64, a.y as f64, a.z as f64, ns.x as f64, ns.y as f64, ns.z as f64,
+            ];
+            for (p, row) in h.iter_mut().enumerate() {
+                for (q2, cell) in row.iter_mut().enumerate() {
+                    *cell += w * jrow[p] * jrow[q2];
+                }
+                b[p] -= w * jrow[p] * r;
+            }
+            count += 1;
+        }
+        if count < cfg.min_correspondences {
+            break;
+        }
+        // Levenberg-style damping keeps unobservable directions (a cap's axis) still.
+        let trace: f64 = (0..6).map(|d| h[d][d]).sum();
+        for (d, row) in h.iter_mut().enumerate() {
+            row[d] += 1e-6 * trace / 6.0 + 1e-12;
+        }
+        let Some(x) = solve6(h, b) else { break };
+        let mut omega = DVec3::new(x[0], x[1], x[2]).as_vec3();
+        let mut dt = DVec3::new(x[3], x[4], x[5]).as_vec3();
+        if omega.length() > cfg.max_step_rad {
+            omega *= cfg.max_step_rad / omega.length();
+        }
+        if dt.length() > cfg.max_step_m {
+            dt *= cfg.max_step_m / dt.length();
+        }
+        pose = rotate_about(&pose, c, exp_so3(omega));
+        pose.translation += dt;
+    }
+    pose
+}
+
+/// The pose moved by rotation `d` about the camera-frame point `c`.
+pub fn rotate_about(pose: &Pose, c: Vec3, d: Mat3) -> Pose {
+    Pose::new(d * pose.rotation, d * (pose.translation - c) + c)
+}
+
+fn exp_so3(omega: Vec3) -> Mat3 {
+    let angle = omega.length();
+    if angle < 1e-12 {
+        Mat3::IDENTITY
+    } else {
+        Mat3::from_axis_angle(omega / angle, angle)
+    }
+}
+
+/// Gaussian elimination with partial pivoting; `None` for a singular system.
+fn solve6(mut a: [[f64; 6]; 6], mut b: [f64; 6]) -> Option<[f64; 6]> {
+    for col in 0..6 {
+        let pivot = (col..6).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
+        if a[pivot][col].abs() < 1e-18 {
+            return None;
+        }
+        a.swap(col, pivot);
+        b.swap(col, pivot);
+        for row in (col + 1)..6 {
+            let f = a[row][col] / a[col][col];
+            for k in col..6 {
+                a[row][k] -= f * a[col][k];
+            }
+            b[row] -= f * b[col];
+        }
+    }
+    let mut x = [0.0; 6];
+    for row in (0..6).rev() {
+        let mut s = b[row];
+        for k in (row + 1)..6 {
+            s -= a[row][k] * x[k];
+        }
+        x[row] = s / a[row][row];
+    }
+    Some(x)
+}
+
+/// The score-driven rotation search: each round renders, for every hypothesis, ±step about the
+/// camera's three axes through the ROI centre, keeps the best if it beats the current score and
+/// otherwise shrinks that hypothesis's step. `hyps[..].score` must be current on entry.
+pub fn local_search(
+    renderer: &mut Renderer,
+    ctx: &RefineContext<'_>,
+    hyps: &mut [Hypothesis],
+    cfg: &RefineConfig,
+) -> Result<(), PoseError> {
+    const CANDIDATES: usize = 6;
+    for _ in 0..cfg.search_rounds {
+        let mut poses = Vec::with_capacity(hyps.len() * CANDIDATES);
+        for h in hyps.iter() {
+            let c = h.pose.transform_point(ctx.roi_centre_model);
+            for axis in [Vec3::X, Vec3::Y, Vec3::Z] {
+                for sign in [1.0f32, -1.0] {
+                    let d = Mat3::from_axis_angle(axis, sign * h.step_rad);
+                    poses.push(rotate_about(&h.pose, c, d));
+                }
+            }
+        }
+        let scores = ctx.score_all(renderer, &poses)?;
+        for (hi, h) in hyps.iter_mut().enumerate() {
+            let best = (0..CANDIDATES)
+                .map(|c| hi * CANDIDATES + c)
+                .max_by(|&a, &b| scores[a].score.total_cmp(&scores[b].score));
+            match best {
+                Some(b) if scores[b].score > h.score.score => {
+                    h.pose = poses[b];
+                    h.score = scores[b];
+                }
+                _ => h.step_rad *= cfg.search_shrink,
+            }
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn solve6_solves_a_known_system() {
+        let mut a = [[0.0; 6]; 6];
+        for (i, row) in a.iter_mut().enumerate() {
+            for (j, cell) in row.iter_mut().enumerate() {
+                *cell = if i == j { 4.0 } else { 1.0 / (1.0 + (i + j) as f64) };
+            }
+        }
+        let x_true = [1.0, -2.0, 0.5, 3.0, 0.0, -1.0];
+        let mut b = [0.0; 6];
+        for i in 0..6 {
+            b[i] = (0..6).map(|j| a[i][j] * x_true[j]).sum();
+        }
+        let x = solve6(a, b).unwrap();
+        for i in 0..6 {
+            assert!((x[i] - x_true[i]).abs() < 1e-12);
+        }
+        assert!(solve6([[0.0; 6]; 6], b).is_none());
+    }
+
+    #[test]
+    fn rotating_about_a_point_keeps_it_fixed() {
+        let pose = Pose::new(Mat3::from_rotation_y(0.4), Vec3::new(0.01, 0.02, 0.3));
+        let c = Vec3::new(0.0, 0.0, 0.31);
+        let moved = rotate_about(&pose, c, Mat3::from_rotation_x(0.7));
+        let x = pose.inverse().transform_point(c);
+        assert!((moved.transform_point(x) - c).length() < 1e-6);
+    }
+}
