@@ -3,8 +3,9 @@
 // with an atomic. On CPU rasterisers (lavapipe) this skips the fixed-function front end,
 // whose per-triangle cost dominates when hundreds of small views are drawn.
 //
-// Depth is stored as 0xFFFFFFFF - bits(z): for positive floats the bit pattern grows with z,
-// so atomicMax keeps the nearest surface and a cleared (zero) word means background.
+// Depth is stored as the bits of 1/z: for positive floats the bit pattern grows with the
+// value, so atomicMax keeps the nearest surface, a cleared (zero) word means background, and
+// the inner loop needs no division (the reader takes z = 1 / stored).
 
 struct ViewUniform {
     clip_from_object: mat4x4<f32>,
@@ -79,6 +80,7 @@ fn rasterize(@builtin(global_invocation_id) gid: vec3<u32>) {
     // 1/z is affine in screen space: perspective-correct z at each pixel centre.
     let dz_dx = dot(a, iz);
     let base = view * params.tile_width * params.tile_height;
+    let inv_far = 1.0 / params.far_m;
     for (var y = lo.y; y <= hi.y; y += 1.0) {
         var c = vec3<f32>(0.0);
         var x0 = lo.x;
@@ -96,14 +98,11 @@ fn rasterize(@builtin(global_invocation_id) gid: vec3<u32>) {
         let z0 = dot(c, iz);
         let row = base + u32(y) * params.tile_width;
         for (var x = x0; x <= x1; x += 1.0) {
-            let z = 1.0 / (dz_dx * x + z0);
-            if z <= params.far_m {
+            let inv_z = dz_dx * x + z0;
+            if inv_z >= inv_far {
                 let index = row + u32(x);
-                let encoded = 0xFFFFFFFFu - bitcast<u32>(z);
-                // A plain load first: most occluded fragments then skip the atomic.
-                if atomicLoad(&depth_bits[index]) < encoded {
-                    atomicMax(&depth_bits[index], encoded);
-                }
+                let encoded = bitcast<u32>(inv_z);
+                atomicMax(&depth_bits[index], encoded);
             }
         }
     }

@@ -23,6 +23,7 @@ pub mod geometry;
 pub mod mesh;
 pub mod onnx;
 pub mod perception;
+pub mod pose;
 pub mod render;
 pub mod roi;
 pub mod segment;

@@ -103,9 +103,25 @@ fn plane_depth(k: &Intrinsics, pose: &Pose, u: u32, v: u32) -> f32 {
     n.dot(pose.translation) / n.dot(d)
 }
 
+fn with_method(depth_method: DepthMethod) -> RenderConfig {
+    RenderConfig {
+        depth_method,
+        ..RenderConfig::default()
+    }
+}
+
 #[test]
-fn tilted_plane_depth_is_exact_in_mm_at_named_pixels_and_everywhere() {
-    let mut r = renderer(RenderConfig::default());
+fn tilted_plane_depth_is_exact_in_mm_raster() {
+    tilted_plane_depth_is_exact_in_mm_at_named_pixels_and_everywhere(DepthMethod::Raster);
+}
+
+#[test]
+fn tilted_plane_depth_is_exact_in_mm_compute() {
+    tilted_plane_depth_is_exact_in_mm_at_named_pixels_and_everywhere(DepthMethod::Compute);
+}
+
+fn tilted_plane_depth_is_exact_in_mm_at_named_pixels_and_everywhere(method: DepthMethod) {
+    let mut r = renderer(with_method(method));
     let k = intrinsics();
     let pose = tilted_pose();
     let out = render_one(
@@ -135,8 +151,17 @@ fn tilted_plane_depth_is_exact_in_mm_at_named_pixels_and_everywhere() {
 }
 
 #[test]
-fn box_mask_edges_fall_on_the_pixels_the_pixel_centre_convention_says() {
-    let mut r = renderer(RenderConfig::default());
+fn box_mask_edges_follow_the_pixel_centre_convention_raster() {
+    box_mask_edges_fall_on_the_pixels_the_pixel_centre_convention_says(DepthMethod::Raster);
+}
+
+#[test]
+fn box_mask_edges_follow_the_pixel_centre_convention_compute() {
+    box_mask_edges_fall_on_the_pixels_the_pixel_centre_convention_says(DepthMethod::Compute);
+}
+
+fn box_mask_edges_fall_on_the_pixels_the_pixel_centre_convention_says(method: DepthMethod) {
+    let mut r = renderer(with_method(method));
     let k = intrinsics();
     let z = 0.4;
     // Front face edges at u = 20.7 and 100.3, v = 30.6 and 90.2: the covered pixels are those
@@ -585,29 +610,33 @@ fn bad_input_is_an_error_that_says_what_is_wrong() {
         .unwrap_or(false));
 }
 
-/// A bumpy closed surface of a few thousand triangles with smooth normals and colours.
+/// A bumpy closed surface of a few thousand triangles with smooth normals and colours,
+/// wound counter-clockwise seen from outside, with one vertex at each pole.
 fn bumpy_sphere(rings: usize, segments: usize) -> Mesh {
     let mut m = Mesh::default();
-    for i in 0..=rings {
+    let mut push = |theta: f32, phi: f32| {
+        let dir = Vec3::new(theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos());
+        let r = 0.04 * (1.0 + 0.12 * (5.0 * theta).sin() * (4.0 * phi).cos());
+        m.positions.push(dir * r);
+        m.colors.push(dir * 0.5 + Vec3::splat(0.5));
+    };
+    push(0.0, 0.0);
+    for i in 1..rings {
         let theta = std::f32::consts::PI * i as f32 / rings as f32;
         for j in 0..segments {
-            let phi = std::f32::consts::TAU * j as f32 / segments as f32;
-            let dir = Vec3::new(
-                theta.sin() * phi.cos(),
-                theta.sin() * phi.sin(),
-                theta.cos(),
-            );
-            let r = 0.04 * (1.0 + 0.12 * (5.0 * theta).sin() * (4.0 * phi).cos());
-            m.positions.push(dir * r);
-            m.colors.push(dir * 0.5 + Vec3::splat(0.5));
+            push(theta, std::f32::consts::TAU * j as f32 / segments as f32);
         }
     }
-    for i in 0..rings {
+    push(std::f32::consts::PI, 0.0);
+    let south = (m.positions.len() - 1) as u32;
+    let at = |i: usize, j: usize| (1 + (i - 1) * segments + j % segments) as u32;
+    for j in 0..segments {
+        m.triangles.push([0, at(1, j), at(1, j + 1)]);
+        m.triangles.push([south, at(rings - 1, j + 1), at(rings - 1, j)]);
+    }
+    for i in 1..rings - 1 {
         for j in 0..segments {
-            let a = (i * segments + j) as u32;
-            let b = (i * segments + (j + 1) % segments) as u32;
-            let c = a + segments as u32;
-            let d = b + segments as u32;
+            let (a, b, c, d) = (at(i, j), at(i, j + 1), at(i + 1, j), at(i + 1, j + 1));
             m.triangles.push([a, c, b]);
             m.triangles.push([b, c, d]);
         }
@@ -652,4 +681,94 @@ fn agrees_with_the_cpu_ray_caster_on_a_bumpy_mesh() {
         );
         assert!(p99 < DEPTH_TOL_MM, "view {i}: 99th percentile {p99} mm");
     }
+}
+
+#[test]
+fn compute_and_raster_depth_agree_and_culling_changes_nothing_on_closed_meshes() {
+    let k = Intrinsics::new(280.0, 280.0, 63.5, 63.5, 128, 128);
+    let views = turned_box_views(k, 16, 44);
+    for mesh in [test_box(), bumpy_sphere(40, 48)] {
+        let reference = {
+            let cfg = RenderConfig {
+                depth_method: DepthMethod::Raster,
+                cull_back_faces: BackFaceCulling::Never,
+                ..RenderConfig::default()
+            };
+            render_one(
+                &mut renderer(cfg),
+                &mesh,
+                &views,
+                RenderOptions::depth_only(),
+            )
+        };
+        for (method, culling) in [
+            (DepthMethod::Compute, BackFaceCulling::Never),
+            (DepthMethod::Compute, BackFaceCulling::Auto),
+            (DepthMethod::Raster, BackFaceCulling::Auto),
+        ] {
+            let cfg = RenderConfig {
+                depth_method: method,
+                cull_back_faces: culling,
+                ..RenderConfig::default()
+            };
+            let mut r = renderer(cfg);
+            let gpu = r.upload(&mesh).unwrap_or_else(|e| panic!("{e}"));
+            assert!(
+                gpu.is_closed_outward(),
+                "test meshes are closed and wound outwards"
+            );
+            let out = r
+                .render(&gpu, &views, RenderOptions::depth_only())
+                .unwrap_or_else(|e| panic!("{e}"));
+            let (a, b) = (reference.all_depth_m(), out.all_depth_m());
+            // Silhouette pixels whose centre is within the raster pipeline's sub-pixel
+            // snapping (1/256 px) of an edge may differ; nothing else may.
+            let mask_diff = a
+                .iter()
+                .zip(b)
+                .filter(|(p, q)| (**p > 0.0) != (**q > 0.0))
+                .count();
+            let covered = a.iter().filter(|&&z| z > 0.0).count();
+            assert!(covered > 5000, "the mesh shows ({covered} px)");
+            assert!(
+                mask_diff * 2000 < covered,
+                "{method:?}/{culling:?}: masks differ at {mask_diff} of {covered} px"
+            );
+            let mut diffs: Vec<f32> = a
+                .iter()
+                .zip(b)
+                .filter(|(p, q)| **p > 0.0 && **q > 0.0)
+                .map(|(p, q)| (p - q).abs() * 1000.0)
+                .collect();
+            diffs.sort_by(f32::total_cmp);
+            // Where an edge between two faces crosses a pixel centre the two rasterisers may
+            // take different sides (raster snaps vertices to 1/256 px), so the tail may be
+            // a little larger on creases.
+            let p999 = diffs[diffs.len() * 999 / 1000];
+            let worst = diffs[diffs.len() - 1];
+            assert!(
+                p999 < DEPTH_TOL_MM && worst < 1.0,
+                "{method:?}/{culling:?}: depth differs by {p999} mm (99.9 %), {worst} mm (max)"
+            );
+        }
+    }
+}
+
+#[test]
+fn closedness_is_detected_for_culling() {
+    let mut r = renderer(RenderConfig::default());
+    let up = |r: &mut Renderer, m: &Mesh| r.upload(m).unwrap_or_else(|e| panic!("{e}"));
+    assert!(up(&mut r, &test_box()).is_closed_outward());
+    assert!(
+        !up(&mut r, &square(0.1, Vec3::ONE)).is_closed_outward(),
+        "open"
+    );
+    let mut inside_out = test_box();
+    for t in &mut inside_out.triangles {
+        t.swap(1, 2);
+    }
+    assert!(
+        !up(&mut r, &inside_out).is_closed_outward(),
+        "wound inwards"
+    );
 }

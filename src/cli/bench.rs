@@ -14,7 +14,9 @@ use serde::Serialize;
 
 use crate::geometry::{Intrinsics, Pose};
 use crate::mesh::{write_ply, Mesh};
-use crate::render::{ProfileStage, RenderConfig, RenderOptions, Renderer, Renders, View};
+use crate::render::{
+    BackFaceCulling, ProfileStage, RenderConfig, RenderOptions, Renderer, Renders, View,
+};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -64,9 +66,9 @@ pub struct RenderArgs {
     /// benches/render_vs_open3d.py.
     #[arg(long)]
     pub export_meshes: Option<PathBuf>,
-    /// Cull back faces (the bench meshes are closed and consistently wound).
+    /// Never cull back faces (by default they are culled for closed meshes, as these are).
     #[arg(long)]
-    pub cull_back_faces: bool,
+    pub no_cull: bool,
     /// Print JSON instead of the table.
     #[arg(long)]
     pub json: bool,
@@ -265,7 +267,11 @@ fn run_render(args: RenderArgs) -> anyhow::Result<()> {
 
     let t0 = Instant::now();
     let config = RenderConfig {
-        cull_back_faces: args.cull_back_faces,
+        cull_back_faces: if args.no_cull {
+            BackFaceCulling::Never
+        } else {
+            BackFaceCulling::Auto
+        },
         ..RenderConfig::default()
     };
     let mut renderer = Renderer::new(config).context("opening the renderer")?;
@@ -349,7 +355,7 @@ fn run_render(args: RenderArgs) -> anyhow::Result<()> {
         tiles: args.tiles,
         size: args.size,
         iterations,
-        cull_back_faces: args.cull_back_faces,
+        cull_back_faces: !args.no_cull,
         renderer_new_ms,
         meshes: reports,
     };

@@ -4,6 +4,7 @@
 use clap::{Parser, Subcommand};
 
 mod bench;
+mod estimate;
 mod info;
 mod perceive;
 mod render;
@@ -31,6 +32,8 @@ pub enum Command {
     Render(render::Args),
     /// Keypoint transfer, segmentation and the ROI's 3D position for every image.
     Perceive(perceive::Args),
+    /// The full pipeline: BOP results CSV plus results.jsonl (status, reasons, timings).
+    Estimate(estimate::Args),
     /// Benchmarks that print a table.
     Bench(bench::Args),
 }
@@ -42,6 +45,7 @@ pub fn run() -> anyhow::Result<()> {
         Command::Info(args) => info::run(args),
         Command::Render(args) => render::run(args),
         Command::Perceive(args) => perceive::run(args),
+        Command::Estimate(args) => estimate::run(args),
         Command::Bench(args) => bench::run(args),
     }
 }

@@ -136,10 +136,7 @@ impl ObservedCrop {
         for y in 0..n {
             for x in 0..n {
                 let ray = kw.ray(Vec2::new(x as f32, y as f32));
-                let uv = Vec2::new(
-                    k_full.fx * ray.x + k_full.cx,
-                    k_full.fy * ray.y + k_full.cy,
-                );
+                let uv = Vec2::new(k_full.fx * ray.x + k_full.cx, k_full.fy * ray.y + k_full.cy);
                 let (u, v) = (uv.x.round() as i64, uv.y.round() as i64);
                 if u < 0 || v < 0 || u >= fw || v >= fh {
                     continue;
@@ -183,7 +180,13 @@ impl ObservedCrop {
 
 /// Normals of a row-major `n × n` point image by central differences `step` pixels apart,
 /// facing the camera; zero where a neighbour is missing or across a depth jump.
-pub fn normals_of(points: &[Vec3], depth_m: &[f32], n: usize, step: usize, max_jump_m: f32) -> Vec<Vec3> {
+pub fn normals_of(
+    points: &[Vec3],
+    depth_m: &[f32],
+    n: usize,
+    step: usize,
+    max_jump_m: f32,
+) -> Vec<Vec3> {
     let mut out = vec![Vec3::ZERO; n * n];
     for y in step..n.saturating_sub(step) {
         for x in step..n.saturating_sub(step) {

@@ -69,7 +69,10 @@ mod tests {
                 .iter()
                 .map(|r| rotation_error_rad(r, &p))
                 .fold(f32::MAX, f32::min);
-            assert!(best < 0.6, "probe is {best} rad from the nearest hypothesis");
+            assert!(
+                best < 0.6,
+                "probe is {best} rad from the nearest hypothesis"
+            );
         }
     }
 

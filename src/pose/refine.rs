@@ -113,7 +113,16 @@ impl RefineContext<'_> {
         let renders = renderer.render(self.mesh, &self.views(poses), RenderOptions::default())?;
         Ok((0..poses.len())
             .into_par_iter()
-            .map(|i| score_view(self.obs, &renders, i, &self.sphere(&poses[i]), 0.0, self.weights))
+            .map(|i| {
+                score_view(
+                    self.obs,
+                    &renders,
+                    i,
+                    &self.sphere(&poses[i]),
+                    0.0,
+                    self.weights,
+                )
+            })
             .collect())
     }
 }
@@ -217,7 +226,12 @@ fn icp_one(
             };
             let a = (q - c).cross(ns);
             let jrow = [
-                a.x as f64, a.y as f64, a.z as f64, ns.x as f64, ns.y as f64, ns.z as f64,
+                a.x as f64,
+                a.y as f64,
+                a.z as f64,
+                ns.x as f64,
+                ns.y as f64,
+                ns.z as f64,
             ];
             for (p, row) in h.iter_mut().enumerate() {
                 for (q2, cell) in row.iter_mut().enumerate() {
@@ -339,7 +353,11 @@ mod tests {
         let mut a = [[0.0; 6]; 6];
         for (i, row) in a.iter_mut().enumerate() {
             for (j, cell) in row.iter_mut().enumerate() {
-                *cell = if i == j { 4.0 } else { 1.0 / (1.0 + (i + j) as f64) };
+                *cell = if i == j {
+                    4.0
+                } else {
+                    1.0 / (1.0 + (i + j) as f64)
+                };
             }
         }
         let x_true = [1.0, -2.0, 0.5, 3.0, 0.0, -1.0];

@@ -165,7 +165,11 @@ pub fn score_view(
             if let Some(cs) = colours {
                 let o = obs.rgb[j];
                 let c = cs[j];
-                let r = [c[0] as f32 / 255.0, c[1] as f32 / 255.0, c[2] as f32 / 255.0];
+                let r = [
+                    c[0] as f32 / 255.0,
+                    c[1] as f32 / 255.0,
+                    c[2] as f32 / 255.0,
+                ];
                 if o[0] + o[1] + o[2] > w.dark_sum && r[0] + r[1] + r[2] > w.dark_sum {
                     for ch in 0..3 {
                         sum_o[ch] += o[ch];

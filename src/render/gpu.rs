@@ -8,6 +8,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use bytemuck::{Pod, Zeroable};
+use rayon::prelude::*;
 use glam::{Mat4, Vec3, Vec4};
 use serde::{Deserialize, Serialize};
 use wgpu::util::DeviceExt;
@@ -24,6 +25,8 @@ const COLOR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8UnormSrgb;
 const ZBUFFER_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 const SHADER_SOURCE: &str = include_str!("../../shaders/render.wgsl");
 const COMPUTE_SHADER_SOURCE: &str = include_str!("../../shaders/depth_compute.wgsl");
+/// Pixels per parallel task when decoding the compute rasteriser's output.
+const PARALLEL_CHUNK: usize = 1 << 16;
 /// Invocations per workgroup of the compute rasteriser (`@workgroup_size` in the shader).
 const COMPUTE_WORKGROUP: u32 = 64;
 
@@ -1401,6 +1404,7 @@ impl Renderer {
     ) -> Result<(), RenderError> {
         let (tw, th) = (views[0].intrinsics.width, views[0].intrinsics.height);
         let bytes = views.len() as u64 * tw as u64 * th as u64 * BYTES_PER_TEXEL as u64;
+        let cull = self.culls(mesh);
         let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
         self.ensure_views_capacity(views.len());
         self.ensure_staging(bytes);
@@ -1472,7 +1476,7 @@ impl Renderer {
                 tile_width: tw,
                 tile_height: th,
                 triangle_count: triangles,
-                cull_back_faces: self.culls(mesh) as u32,
+                cull_back_faces: cull as u32,
                 near_m: self.config.near_m,
                 far_m: self.config.far_m,
                 _pad1: [0.0; 2],
@@ -1521,15 +1525,16 @@ impl Renderer {
                 reason: e.to_string(),
             })?;
             out.depth_m.resize(bytes as usize / 4, 0.0);
-            // Undo the atomic encoding: 0 is background, else bits(z) = !stored.
-            for (z, word) in out.depth_m.iter_mut().zip(mapped.chunks_exact(4)) {
-                let stored = u32::from_le_bytes([word[0], word[1], word[2], word[3]]);
-                *z = if stored == 0 {
-                    0.0
-                } else {
-                    f32::from_bits(!stored)
-                };
-            }
+            // The shader stores 1/z (0 = background); copy, then invert in place in parallel.
+            out.depth_m
+                .copy_from_slice(bytemuck::cast_slice::<u8, f32>(&mapped[..bytes as usize]));
+            out.depth_m
+                .par_chunks_mut(PARALLEL_CHUNK)
+                .for_each(|chunk| {
+                    for z in chunk {
+                        *z = if *z > 0.0 { 1.0 / *z } else { 0.0 };
+                    }
+                });
         }
         staging.unmap();
         out.tile_width = tw;
@@ -1654,11 +1659,22 @@ impl Renderer {
 
 /// Whether every directed edge appears once and its reverse once (a closed, consistently
 /// wound surface) and the enclosed signed volume is positive (wound outwards).
+/// Vertices are welded by exact position first: flat-shaded meshes split vertices per face.
 fn closed_and_outward(mesh: &Mesh) -> bool {
+    let mut ids = std::collections::HashMap::new();
+    let welded: Vec<u32> = mesh
+        .positions
+        .iter()
+        .map(|p| {
+            let next = ids.len() as u32;
+            *ids.entry(p.to_array().map(f32::to_bits)).or_insert(next)
+        })
+        .collect();
+    let w = |i: u32| welded[i as usize];
     let mut edges: Vec<(u32, u32)> = mesh
         .triangles
         .iter()
-        .flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])])
+        .flat_map(|t| [(w(t[0]), w(t[1])), (w(t[1]), w(t[2])), (w(t[2]), w(t[0]))])
         .collect();
     edges.sort_unstable();
     let unique = edges.windows(2).all(|w| w[0] != w[1]);

@@ -20,8 +20,10 @@ const SAH_BINS: usize = 16;
 const MAX_LEAF_TRIANGLES: usize = 4;
 /// Relative cost of one node traversal against one triangle test in the SAH.
 const SAH_TRAVERSAL_COST: f32 = 1.0;
-/// Barycentric slack so rays through a shared edge hit one of its two triangles (no cracks).
-const EDGE_EPSILON: f32 = 1e-7;
+/// Barycentric slack so rays through a shared edge hit one of its two triangles: f32
+/// Möller–Trumbore can reject both by ~1e-7 (a pixel seeing through a closed surface); 1e-5
+/// overlaps them, and grows a 5 mm triangle by only 50 nm.
+const EDGE_EPSILON: f32 = 1e-5;
 /// Deepest BVH this builder makes is far below this (≈ 2·log2 n); the stack never overflows.
 const TRAVERSAL_STACK: usize = 64;
 
@@ -381,10 +383,47 @@ impl RayCaster {
         }
     }
 
-    /// Whether anything blocks the ray within `(0, t_max)` (shadow rays).
+    /// Whether anything blocks the ray within `(0, t_max)` (shadow rays): stops at the first
+    /// hit instead of looking for the nearest.
     pub fn occluded(&self, origin: Vec3, dir: Vec3, t_max: f32) -> bool {
-        // The nearest-hit query is fast enough for shadow rays at these mesh sizes.
-        self.intersect(origin, dir, t_max).is_some()
+        if self.nodes.is_empty() {
+            return false;
+        }
+        let inv_dir = dir.recip();
+        let mut stack = [0u32; TRAVERSAL_STACK];
+        let mut sp = 0usize;
+        if self.nodes[0].bounds.hit(origin, inv_dir, t_max).is_none() {
+            return false;
+        }
+        stack[sp] = 0;
+        sp += 1;
+        while sp > 0 {
+            sp -= 1;
+            let node = &self.nodes[stack[sp] as usize];
+            if node.count > 0 {
+                let first = node.first_or_left as usize;
+                for &tri in &self.order[first..first + node.count as usize] {
+                    if let Some((t, _, _)) = self.intersect_triangle(tri, origin, dir) {
+                        if t < t_max {
+                            return true;
+                        }
+                    }
+                }
+            } else {
+                for child in [node.first_or_left, node.first_or_left + 1] {
+                    if sp < TRAVERSAL_STACK
+                        && self.nodes[child as usize]
+                            .bounds
+                            .hit(origin, inv_dir, t_max)
+                            .is_some()
+                    {
+                        stack[sp] = child;
+                        sp += 1;
+                    }
+                }
+            }
+        }
+        false
     }
 
     /// The interpolated unit normal (mesh frame) at a hit; the geometric normal when the
@@ -680,6 +719,16 @@ mod tests {
             }
             assert_eq!(got, want, "ray {s}");
         }
+    }
+
+    #[test]
+    fn occlusion_sees_the_cube_between_two_points_only() {
+        let rc = RayCaster::new(&cube(0.05)).unwrap();
+        let from = Vec3::new(0.0, 0.0, -0.2);
+        assert!(rc.occluded(from, Vec3::Z, 1.0));
+        // Stops short of the cube's near face at z = −0.05.
+        assert!(!rc.occluded(from, Vec3::Z, 0.149));
+        assert!(!rc.occluded(from, Vec3::X, 1.0));
     }
 
     #[test]

@@ -22,8 +22,12 @@ pub struct GrowLevel {
     pub depth_step_m: f32,
     /// Largest angle between neighbouring normals (radians); `None` turns the test off.
     pub normal_angle_rad: Option<f32>,
+    /// Largest chromaticity + intensity step between neighbours; `None` turns it off.
+    pub color_step: Option<f32>,
     /// Largest chromaticity + intensity distance to the seed colour; `None` turns it off.
     pub color_distance: Option<f32>,
+    /// Points closer than this to the support plane are background (metres).
+    pub plane_margin_m: f32,
     /// Largest extent from the seed point (metres), a guard against leaking.
     pub max_extent_m: f32,
 }
@@ -34,8 +38,6 @@ pub struct GrowLevel {
 pub struct RegionConfig {
     /// Part, larger part, whole object.
     pub levels: [GrowLevel; 3],
-    /// Points closer than this to the support plane are background (metres).
-    pub plane_margin_m: f32,
     /// RANSAC iterations and inlier distance for the support plane.
     pub plane_iterations: u32,
     pub plane_inlier_m: f32,
@@ -43,6 +45,9 @@ pub struct RegionConfig {
     pub seed: u64,
     /// How far to look for a valid seed pixel around the prompt (pixels).
     pub seed_search_px: u32,
+    /// Morphological closing radius applied to each grown region (pixels): sensor holes and
+    /// printed details inside the part do not make holes in its mask.
+    pub close_radius_px: u32,
 }
 
 impl Default for RegionConfig {
@@ -50,29 +55,35 @@ impl Default for RegionConfig {
         Self {
             levels: [
                 GrowLevel {
-                    depth_step_m: 0.003,
-                    normal_angle_rad: Some(0.6),
-                    color_distance: Some(0.10),
-                    max_extent_m: 0.06,
+                    depth_step_m: 0.004,
+                    normal_angle_rad: Some(0.5),
+                    color_step: Some(0.05),
+                    color_distance: Some(0.25),
+                    plane_margin_m: 0.004,
+                    max_extent_m: 0.07,
                 },
                 GrowLevel {
-                    depth_step_m: 0.004,
-                    normal_angle_rad: Some(0.9),
-                    color_distance: Some(0.22),
-                    max_extent_m: 0.12,
+                    depth_step_m: 0.005,
+                    normal_angle_rad: Some(0.8),
+                    color_step: Some(0.10),
+                    color_distance: None,
+                    plane_margin_m: 0.003,
+                    max_extent_m: 0.15,
                 },
                 GrowLevel {
                     depth_step_m: 0.006,
                     normal_angle_rad: None,
+                    color_step: None,
                     color_distance: None,
+                    plane_margin_m: 0.002,
                     max_extent_m: 0.5,
                 },
             ],
-            plane_margin_m: 0.003,
             plane_iterations: 200,
             plane_inlier_m: 0.002,
             seed: 7,
-            seed_search_px: 6,
+            seed_search_px: 10,
+            close_radius_px: 3,
         }
     }
 }
@@ -135,6 +146,47 @@ fn support_plane(points: &[Vec3], valid: &[bool], cfg: &RegionConfig) -> Option<
     })
 }
 
+/// Half-size of the window that smooths depth before normals are taken (pixels).
+const SMOOTH_RADIUS: usize = 3;
+
+/// The mean of the valid depth readings in a square window around each valid pixel (0 where
+/// the pixel has no reading), by summed-area tables.
+fn smoothed_depth(depth: &DepthImage, r: usize) -> Vec<f32> {
+    let (w, h) = (depth.width as usize, depth.height as usize);
+    let mut sum = vec![0.0f64; (w + 1) * (h + 1)];
+    let mut count = vec![0u32; (w + 1) * (h + 1)];
+    for y in 0..h {
+        let (mut row_sum, mut row_count) = (0.0f64, 0u32);
+        for x in 0..w {
+            let z = depth.depth_m[y * w + x];
+            if z > 0.0 && z.is_finite() {
+                row_sum += z as f64;
+                row_count += 1;
+            }
+            let at = (y + 1) * (w + 1) + x + 1;
+            sum[at] = sum[at - (w + 1)] + row_sum;
+            count[at] = count[at - (w + 1)] + row_count;
+        }
+    }
+    let mut out = vec![0.0f32; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            if depth.depth_m[y * w + x] <= 0.0 {
+                continue;
+            }
+            let (x0, x1) = (x.saturating_sub(r), (x + r + 1).min(w));
+            let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
+            let s = |xx: usize, yy: usize| (sum[yy * (w + 1) + xx], count[yy * (w + 1) + xx]);
+            let (a, b, c, d) = (s(x1, y1), s(x0, y1), s(x1, y0), s(x0, y0));
+            let n = a.1 + d.1 - b.1 - c.1;
+            if n > 0 {
+                out[y * w + x] = ((a.0 + d.0 - b.0 - c.0) / n as f64) as f32;
+            }
+        }
+    }
+    out
+}
+
 /// Per-pixel camera-frame points, validity and normals from depth.
 fn cloud(depth: &DepthImage, k: &Intrinsics) -> (Vec<Vec3>, Vec<bool>, Vec<Vec3>) {
     let (w, h) = (depth.width as usize, depth.height as usize);
@@ -149,15 +201,20 @@ fn cloud(depth: &DepthImage, k: &Intrinsics) -> (Vec<Vec3>, Vec<bool>, Vec<Vec3>
             }
         }
     }
-    // Normals from central differences two pixels apart (smoother than one under noise).
-    const SPAN: usize = 2;
+    // Normals from depth smoothed over a small window and differences a few pixels apart:
+    // per-pixel differences of raw depth are dominated by sensor noise.
+    let smooth = smoothed_depth(depth, SMOOTH_RADIUS);
+    let smooth_point = |i: usize| {
+        k.unproject(Vec2::new((i % w) as f32, (i / w) as f32), smooth[i])
+    };
+    const SPAN: usize = 4;
     let mut normals = vec![Vec3::ZERO; w * h];
     for y in SPAN..h.saturating_sub(SPAN) {
         for x in SPAN..w.saturating_sub(SPAN) {
             let i = y * w + x;
             let (l, r, u, d) = (i - SPAN, i + SPAN, i - SPAN * w, i + SPAN * w);
-            if valid[i] && valid[l] && valid[r] && valid[u] && valid[d] {
-                let n = (points[r] - points[l]).cross(points[d] - points[u]);
+            if valid[i] && [l, r, u, d].iter().all(|&j| smooth[j] > 0.0) {
+                let n = (smooth_point(r) - smooth_point(l)).cross(smooth_point(d) - smooth_point(u));
                 if n.length_squared() > 0.0 {
                     normals[i] = -n.normalize();
                 }
@@ -209,11 +266,17 @@ impl Segmenter for RegionGrowing {
         }
         let (points, valid, normals) = cloud(depth, k);
         let plane = support_plane(&points, &valid, cfg);
-        let above = |i: usize| match plane {
-            Some(p) => p.normal.dot(points[i]) - p.offset > cfg.plane_margin_m,
-            None => true,
+        let height = |i: usize| match plane {
+            Some(p) => p.normal.dot(points[i]) - p.offset,
+            None => f32::INFINITY,
         };
-        // Seed: the valid, above-table pixel nearest the prompt.
+        // Seed: the pixel nearest the prompt that stands clearly above the support plane (by
+        // the strictest level's margin, so that a noisy table reading is never the seed).
+        let seed_margin = cfg
+            .levels
+            .iter()
+            .map(|l| l.plane_margin_m)
+            .fold(0.0f32, f32::max);
         let (wi, hi) = (w as i64, h as i64);
         let mut seed = None;
         let r = cfg.seed_search_px as i64;
@@ -226,7 +289,7 @@ impl Segmenter for RegionGrowing {
                 }
                 let i = (y * wi + x) as usize;
                 let d = dx * dx + dy * dy;
-                if valid[i] && above(i) && d < best_d {
+                if valid[i] && height(i) > seed_margin && d < best_d {
                     best_d = d;
                     seed = Some(i);
                 }
@@ -264,7 +327,7 @@ impl Segmenter for RegionGrowing {
                         continue;
                     }
                     let j = (ny * wi + nx) as usize;
-                    if inside[j] || !valid[j] || !above(j) {
+                    if inside[j] || !valid[j] || height(j) <= level.plane_margin_m {
                         continue;
                     }
                     let z = points[i].z;
@@ -281,8 +344,14 @@ impl Segmenter for RegionGrowing {
                             continue;
                         }
                     }
+                    let c = color_of(input.rgb, nx as u32, ny as u32);
+                    if let Some(max_step) = level.color_step {
+                        let here = color_of(input.rgb, x as u32, y as u32);
+                        if c.distance(here) > max_step {
+                            continue;
+                        }
+                    }
                     if let Some(max_dist) = level.color_distance {
-                        let c = color_of(input.rgb, nx as u32, ny as u32);
                         if c.distance(seed_color) > max_dist {
                             continue;
                         }
@@ -291,6 +360,7 @@ impl Segmenter for RegionGrowing {
                     queue.push_back(j);
                 }
             }
+            close_and_fill(&mut inside, w as usize, h as usize, cfg.close_radius_px as usize);
             masks[level_index] = inside.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
             // A compact region scores higher: the share of its bounding box it fills.
             let box_area = ((x_max - x_min + 1) * (y_max - y_min + 1)).max(1) as f32;
@@ -303,4 +373,76 @@ impl Segmenter for RegionGrowing {
             scores,
         })
     }
+}
+
+/// Morphological closing with a square of radius `r`, then filling of enclosed holes.
+fn close_and_fill(mask: &mut [bool], w: usize, h: usize, r: usize) {
+    if r > 0 {
+        let dilated = box_filter(mask, w, h, r, true);
+        let closed = box_filter(&dilated, w, h, r, false);
+        mask.copy_from_slice(&closed);
+    }
+    // Background reachable from the border stays background; the rest is a hole.
+    let mut outside = vec![false; w * h];
+    let mut stack: Vec<usize> = Vec::new();
+    for x in 0..w {
+        stack.push(x);
+        stack.push((h - 1) * w + x);
+    }
+    for y in 0..h {
+        stack.push(y * w);
+        stack.push(y * w + w - 1);
+    }
+    while let Some(i) = stack.pop() {
+        if mask[i] || outside[i] {
+            continue;
+        }
+        outside[i] = true;
+        let (x, y) = (i % w, i / w);
+        if x > 0 {
+            stack.push(i - 1);
+        }
+        if x + 1 < w {
+            stack.push(i + 1);
+        }
+        if y > 0 {
+            stack.push(i - w);
+        }
+        if y + 1 < h {
+            stack.push(i + w);
+        }
+    }
+    for (m, o) in mask.iter_mut().zip(&outside) {
+        *m = !o;
+    }
+}
+
+/// Separable square dilation (`grow`) or erosion of radius `r`.
+fn box_filter(mask: &[bool], w: usize, h: usize, r: usize, grow: bool) -> Vec<bool> {
+    let pass = |src: &[bool], horizontal: bool| -> Vec<bool> {
+        let mut out = vec![false; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let (lo, hi, pos) = if horizontal { (0, w, x) } else { (0, h, y) };
+                let a = pos.saturating_sub(r).max(lo);
+                let b = (pos + r + 1).min(hi);
+                let mut any = !grow;
+                for q in a..b {
+                    let v = if horizontal { src[y * w + q] } else { src[q * w + x] };
+                    if grow && v {
+                        any = true;
+                        break;
+                    }
+                    if !grow && !v {
+                        any = false;
+                        break;
+                    }
+                }
+                out[y * w + x] = any;
+            }
+        }
+        out
+    };
+    let first = pass(mask, true);
+    pass(&first, false)
 }

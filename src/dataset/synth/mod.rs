@@ -393,6 +393,8 @@ const PURPOSE_VIEW: u64 = 2;
 const PURPOSE_RGB: u64 = 3;
 const PURPOSE_DEPTH: u64 = 4;
 const PURPOSE_REFERENCE: u64 = 5;
+/// Yaw of the object on the table in its reference image.
+const REFERENCE_YAW: f32 = 0.4;
 
 /// The camera at `distance` from `target`, seen from elevation/azimuth, looking at it with
 /// the world's up appearing up in the image, then rolled.
@@ -779,10 +781,15 @@ pub fn render_reference(
         &cfg.lighting,
     );
     let target = world_from_object.transform_point(object.rigid_center);
-    // Seen from the side the rigid part's features face (−y of the table, slightly rotated).
+    // Seen from where the rigid part's features show: a pouch's cap three-quarters from its
+    // top end (the body would otherwise fill the view), the others from their long side.
+    let azimuth = match object.category {
+        objects::Category::PouchDrink => REFERENCE_YAW + std::f32::consts::FRAC_PI_2 - 0.7,
+        _ => -1.2,
+    };
     let view = ViewSpec {
         im_id: 0,
-        world_from_camera: look_at(target, 0.3, 60f32.to_radians(), -1.2, 0.0),
+        world_from_camera: look_at(target, 0.3, 60f32.to_radians(), azimuth, 0.0),
         light: scene.light,
         seed: stream_seed(0, &[PURPOSE_REFERENCE, obj_id as u64, 1]),
     };
@@ -876,8 +883,38 @@ pub fn write_assets(repo: &Path) -> Result<(), SynthError> {
 }
 
 mod assets {
-    /// The committed reference image and keypoint of a demo object, embedded in the binary.
-    pub fn reference(_obj_id: u32) -> Option<(&'static [u8], &'static [u8])> {
-        None
+    macro_rules! reference {
+        ($id:literal) => {
+            (
+                include_bytes!(concat!(
+                    env!("CARGO_MANIFEST_DIR"),
+                    "/reference_images/obj_00000",
+                    $id,
+                    "/rgb.png"
+                ))
+                .as_slice(),
+                include_bytes!(concat!(
+                    env!("CARGO_MANIFEST_DIR"),
+                    "/reference_images/obj_00000",
+                    $id,
+                    "/keypoint.json"
+                ))
+                .as_slice(),
+            )
+        };
+    }
+
+    /// The committed reference image and keypoint of a demo object, embedded in the binary
+    /// so `synth` works from any directory.
+    pub fn reference(obj_id: u32) -> Option<(&'static [u8], &'static [u8])> {
+        Some(match obj_id {
+            1 => reference!("1"),
+            2 => reference!("2"),
+            3 => reference!("3"),
+            4 => reference!("4"),
+            5 => reference!("5"),
+            6 => reference!("6"),
+            _ => return None,
+        })
     }
 }

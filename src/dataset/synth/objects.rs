@@ -34,6 +34,14 @@ const DROP_LENGTH_M: f32 = 0.035;
 const PATH_CLEARANCE_M: f32 = 0.003;
 /// Path samples closer than this in arc length are neighbours, not a self-crossing.
 const SELF_CROSSING_ARC_M: f32 = 0.03;
+/// Mean distance a pattern's cable or strap must keep from its scanned shape.
+const MIN_PATTERN_SHIFT_M: f32 = 0.06;
+/// At this arc length from the rigid part a pattern's path must be at least
+/// `MIN_NEAR_SHIFT_M` from the scanned one.
+const NEAR_ARC_M: f32 = 0.1;
+const MIN_NEAR_SHIFT_M: f32 = 0.03;
+/// Arc length at which a cable or strap makes its initial turn.
+const TURN_AT_M: f32 = 0.014;
 /// Tries at drawing a non-colliding random cable/strap shape before a straight-ish fallback.
 const PATH_TRIES: usize = 64;
 
@@ -240,17 +248,33 @@ pub fn random_deformation(obj_id: u32, rng: &mut impl Rng) -> Option<Deformation
         .positions
         .iter()
         .fold(f32::MAX, |z, p| z.min(p.z));
+    let scanned_path = flex_path(spec, &rigid, table_z, &Deformation::scanned(category));
     for _ in 0..PATH_TRIES {
         let d = Deformation::random(category, rng);
         let path = flex_path(spec, &rigid, table_z, &d);
-        if path_is_clear(&path, spec.half_width.max(spec.half_height), &rigid) {
+        // A pattern must visibly differ from the scanned shape, or whole-object matching
+        // would work on it by chance.
+        let shift = path
+            .iter()
+            .zip(&scanned_path)
+            .map(|(a, b)| a.distance(*b))
+            .sum::<f32>()
+            / path.len().max(1) as f32;
+        // … and near the rigid part too, where the camera sees it.
+        let near = ((NEAR_ARC_M / PATH_STEP_M) as usize).min(path.len() - 1);
+        let near_shift = path[near].distance(scanned_path[near]);
+        if shift > MIN_PATTERN_SHIFT_M
+            && near_shift > MIN_NEAR_SHIFT_M
+            && path_is_clear(&path, spec.half_width.max(spec.half_height), &rigid)
+        {
             return Some(d);
         }
     }
-    // A gently curving path away from the rigid part always clears it.
+    // A gently curving path turned away from the scanned one always clears the rigid part.
     let mut d = Deformation::scanned(category);
-    d.heading_rad = rng.random_range(-0.5..0.5);
-    d.curvature_per_m = [rng.random_range(-3.0..3.0), 0.0, 0.0];
+    let side = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+    d.heading_rad = side * rng.random_range(0.6..1.0);
+    d.curvature_per_m = [side * rng.random_range(0.0..3.0), 0.0, 0.0];
     Some(d)
 }
 
@@ -569,7 +593,7 @@ fn pouch_colour(s: &PouchSpec, a: f32, bb: f32, sign: f32) -> Vec3 {
 // Cable-attached appliances
 
 fn adapter_rigid(b: &mut MeshBuilder) -> RigidInfo {
-    let half = Vec3::new(0.030, 0.023, 0.0145);
+    let half = Vec3::new(0.026, 0.020, 0.013);
     let white = rgb(0.93, 0.93, 0.91);
     let blue = rgb(0.1, 0.3, 0.75);
     b.rounded_box(Frame::at(Vec3::ZERO), half, 0.004, RIGID_CELL_M, |p, n| {
@@ -579,7 +603,7 @@ fn adapter_rigid(b: &mut MeshBuilder) -> RigidInfo {
         }
         if n.z > 0.7 {
             let q = Vec2::new(p.x, p.y);
-            if q.distance(Vec2::new(0.017, 0.016)) < 0.0018 {
+            if q.distance(Vec2::new(0.015, 0.014)) < 0.0016 {
                 return rgb(0.1, 0.85, 0.2);
             }
             if text_lines(
@@ -844,9 +868,9 @@ struct LineSpec {
 const LINES: [LineSpec; 4] = [
     // 3: adapter's white cable with a USB-C plug.
     LineSpec {
-        length: 0.32,
-        half_width: 0.0018,
-        half_height: 0.0018,
+        length: 0.36,
+        half_width: 0.002,
+        half_height: 0.002,
         round: true,
         colour: Vec3::new(0.92, 0.92, 0.9),
         stripe: Vec3::new(0.92, 0.92, 0.9),
@@ -900,7 +924,7 @@ fn flex_path(spec: &LineSpec, rigid: &RigidInfo, table_z: f32, d: &Deformation) 
         let drop = smoothstep(0.0, DROP_LENGTH_M, s);
         let z = rigid.exit.z + (rest_z - rigid.exit.z) * drop;
         out.push(Vec3::new(p.x, p.y, z));
-        let turn = d.heading_rad * turn_norm * (-0.5 * ((s - 0.02) / turn_sigma).powi(2)).exp();
+        let turn = d.heading_rad * turn_norm * (-0.5 * ((s - TURN_AT_M) / turn_sigma).powi(2)).exp();
         let mut kappa = turn;
         for h in 0..3 {
             let f = (h + 1) as f32 * TAU / spec.length;
@@ -922,8 +946,11 @@ fn path_is_clear(path: &[Vec3], radius: f32, rigid: &RigidInfo) -> bool {
             return false;
         }
     }
-    let gap = (SELF_CROSSING_ARC_M / PATH_STEP_M) as usize;
-    let min_d2 = (2.0 * radius + PATH_CLEARANCE_M).powi(2);
+    let min_d = 2.0 * radius + PATH_CLEARANCE_M;
+    // Points this far apart along the path are neighbours, not a crossing, even for a wide
+    // strap (whose neighbours are closer than its width).
+    let gap = (SELF_CROSSING_ARC_M.max(3.0 * min_d) / PATH_STEP_M) as usize;
+    let min_d2 = min_d * min_d;
     for i in 0..path.len() {
         for j in (i + gap)..path.len() {
             let a = Vec2::new(path[i].x, path[i].y);
@@ -988,7 +1015,7 @@ fn flex_line(b: &mut MeshBuilder, spec: &LineSpec, path: &[Vec3]) {
         let dir = (path[k] - path[k - 1]).normalize_or(Vec3::X);
         let yaw = dir.y.atan2(dir.x);
         let rot = Mat3::from_rotation_z(yaw);
-        let plug_half = if spec.half_width < 0.002 {
+        let plug_half = if spec.half_width < 0.0022 {
             Vec3::new(0.011, 0.0045, 0.0024)
         } else {
             Vec3::new(0.016, 0.011, 0.007)
@@ -1068,6 +1095,27 @@ mod tests {
                 rigid_moved < 1e-6,
                 "obj {id}: rigid part moved {rigid_moved}"
             );
+            if id >= 3 {
+                // Random shapes are drawn, not the fallback: the checks can be met.
+                let spec = &LINES[(id - 3) as usize];
+                let mut probe = MeshBuilder::new();
+                let rigid = match id {
+                    3 => adapter_rigid(&mut probe),
+                    4 => power_strip_rigid(&mut probe),
+                    5 => buckle_rigid(&mut probe),
+                    _ => tag_rigid(&mut probe),
+                };
+                let z = probe.mesh.positions.iter().fold(f32::MAX, |z, p| z.min(p.z));
+                let cat = category(id).unwrap();
+                let clear = (0..64)
+                    .filter(|_| {
+                        let d = Deformation::random(cat, &mut rng);
+                        let path = flex_path(spec, &rigid, z, &d);
+                        path_is_clear(&path, spec.half_width.max(spec.half_height), &rigid)
+                    })
+                    .count();
+                assert!(clear > 8, "obj {id}: only {clear} of 64 random shapes are clear");
+            }
             assert!(
                 flex_moved > 0.01,
                 "obj {id}: flexible part moved only {flex_moved}"

@@ -519,8 +519,9 @@ impl Scene {
                 if normal.dot(view) < 0.0 {
                     normal = -normal;
                 }
-                let lit = !self.shadowed(p + normal * SHADOW_OFFSET_M, light.towards);
                 let ndl = normal.dot(light.towards).max(0.0);
+                // Surfaces turned away from the light need no shadow ray.
+                let lit = ndl > 0.0 && !self.shadowed(p + normal * SHADOW_OFFSET_M, light.towards);
                 let half = (light.towards + view).normalize_or(normal);
                 let spec = if lit && ndl > 0.0 {
                     mat.specular * normal.dot(half).max(0.0).powi(mat.shininess as i32)

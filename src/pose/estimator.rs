@@ -1,0 +1,325 @@
+//! The estimator: hypotheses around the ROI position → coarse scoring of all of them (one
+//! render call, decimated mesh, small tiles) → refinement of the best few → rescoring at full
+//! detail → `camera_from_object`, its score and stage timings.
+
+use super::crop::{CropConfig, CropWindow, ObservedCrop};
+use super::hypotheses::{hypotheses, viewpoint_rotations};
+use super::refine::{icp, local_search, Hypothesis, RefineConfig, RefineContext};
+use super::score::{depth_offset, score_view, ScoreBreakdown, ScoreWeights, Sphere};
+use super::{PoseError, RoiParams};
+use crate::geometry::{Intrinsics, Pose};
+use crate::mesh::{Bounds, Mesh};
+use crate::perception::Observation;
+use crate::render::{GpuMesh, RenderOptions, Renderer, View};
+use crate::segment::Masks;
+use glam::{Mat3, Vec2, Vec3};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+
+/// Every tunable of the estimator.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct EstimatorConfig {
+    pub crop: CropConfig,
+    /// Triangle budgets of the coarse and the refinement meshes; the rescoring uses the full
+    /// mesh.
+    pub coarse_triangles: usize,
+    pub refine_triangles: usize,
+    /// Hypotheses refined after the coarse scoring.
+    pub keep: usize,
+    /// The coarse score tolerates more depth error: hypotheses are up to ~30° off.
+    pub coarse_score: ScoreWeights,
+    pub fine_score: ScoreWeights,
+    pub refine: RefineConfig,
+    /// Depth differences beyond this many ROI diameters are ignored when a coarse hypothesis's
+    /// depth offset is estimated.
+    pub offset_gate_diameters: f32,
+}
+
+impl Default for EstimatorConfig {
+    fn default() -> Self {
+        Self {
+            crop: CropConfig::default(),
+            coarse_triangles: 2000,
+            refine_triangles: 5000,
+            keep: 8,
+            coarse_score: ScoreWeights {
+                depth_inlier_m: 0.015,
+                free_space_margin_m: 0.015,
+                ..ScoreWeights::default()
+            },
+            fine_score: ScoreWeights::default(),
+            refine: RefineConfig::default(),
+            offset_gate_diameters: 0.5,
+        }
+    }
+}
+
+/// One object's meshes on one renderer.
+pub struct ObjectModel {
+    pub obj_id: u32,
+    pub bounds: Bounds,
+    pub coarse: GpuMesh,
+    pub refine: GpuMesh,
+    pub full: GpuMesh,
+}
+
+impl ObjectModel {
+    /// Uploads the full mesh and its two decimated copies.
+    pub fn new(
+        renderer: &mut Renderer,
+        obj_id: u32,
+        mesh: &Mesh,
+        cfg: &EstimatorConfig,
+    ) -> Result<ObjectModel, PoseError> {
+        let mut flat = mesh.clone();
+        // Decimation keeps vertex colours, not textures; bake first so colour survives.
+        flat.bake_texture_into_colors();
+        Ok(ObjectModel {
+            obj_id,
+            bounds: mesh.bounds(),
+            coarse: renderer.upload(&flat.simplified(cfg.coarse_triangles))?,
+            refine: renderer.upload(&flat.simplified(cfg.refine_triangles))?,
+            full: renderer.upload(mesh)?,
+        })
+    }
+}
+
+/// Where the ROI is in the image: its camera-frame position and, for the silhouette term, the
+/// observed mask it came from.
+#[derive(Debug, Clone, Copy)]
+pub struct Anchor<'a> {
+    pub p_camera: Vec3,
+    pub mask: Option<&'a [bool]>,
+}
+
+/// Milliseconds per stage.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct PoseTimes {
+    pub crop_ms: f64,
+    pub coarse_ms: f64,
+    pub refine_ms: f64,
+    pub rescore_ms: f64,
+    pub total_ms: f64,
+}
+
+/// The estimate for one (image, object).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PoseEstimate {
+    pub camera_from_object: Pose,
+    pub score: f32,
+    pub breakdown: ScoreBreakdown,
+    pub hypotheses: usize,
+    pub refined: usize,
+    pub times: PoseTimes,
+    /// The kept coarse hypotheses (after the depth offset) and their coarse scores, best first.
+    #[serde(skip)]
+    pub coarse: Vec<(Pose, f32)>,
+    /// Every refined hypothesis with its full-detail score, in coarse order.
+    #[serde(skip)]
+    pub candidates: Vec<(Pose, f32)>,
+}
+
+fn ms(since: Instant) -> f64 {
+    since.elapsed().as_secs_f64() * 1000.0
+}
+
+/// The whole-object baseline's anchor (FoundationPose's way): SAM's largest mask (index 2),
+/// p at its bounding box's centre and the mask's median depth. Returns p and the mask.
+pub fn anchor_whole_object(
+    masks: &Masks,
+    depth: &crate::dataset::DepthImage,
+    k: &Intrinsics,
+) -> Result<(Vec3, Vec<bool>), PoseError> {
+    let mask: Vec<bool> = masks.masks[2].iter().map(|v| *v > 0.5).collect();
+    let w = masks.width as usize;
+    if mask.len() != depth.depth_m.len() {
+        return Err(PoseError::SizeMismatch {
+            got_w: masks.width,
+            got_h: masks.height,
+            want_w: depth.width,
+            want_h: depth.height,
+        });
+    }
+    let (mut lo, mut hi) = (Vec2::splat(f32::MAX), Vec2::splat(f32::MIN));
+    let mut zs = Vec::new();
+    for (i, _) in mask.iter().enumerate().filter(|(_, m)| **m) {
+        let uv = Vec2::new((i % w) as f32, (i / w) as f32);
+        lo = lo.min(uv);
+        hi = hi.max(uv);
+        let z = depth.depth_m[i];
+        if z > 0.0 && z.is_finite() {
+            zs.push(z);
+        }
+    }
+    if zs.is_empty() {
+        return Err(PoseError::EmptyObjectMask);
+    }
+    let mid = zs.len() / 2;
+    let (_, z, _) = zs.select_nth_unstable_by(mid, |a, b| a.total_cmp(b));
+    Ok((k.unproject((lo + hi) * 0.5, *z), mask))
+}
+
+/// Estimates the object's pose in one image from the ROI's position.
+pub fn estimate(
+    renderer: &mut Renderer,
+    model: &ObjectModel,
+    obs: Observation<'_>,
+    anchor: &Anchor<'_>,
+    roi: &RoiParams,
+    cfg: &EstimatorConfig,
+) -> Result<PoseEstimate, PoseError> {
+    let rotations = viewpoint_rotations();
+    estimate_with(renderer, model, obs, anchor, roi, cfg, &rotations)
+}
+
+/// As [`estimate`], with the hypotheses' rotations given (the 252 of [`viewpoint_rotations`]
+/// normally; a tracker passes its own).
+pub fn estimate_with(
+    renderer: &mut Renderer,
+    model: &ObjectModel,
+    obs: Observation<'_>,
+    anchor: &Anchor<'_>,
+    roi: &RoiParams,
+    cfg: &EstimatorConfig,
+    rotations: &[Mat3],
+) -> Result<PoseEstimate, PoseError> {
+    let started = Instant::now();
+    let mut times = PoseTimes::default();
+    let k = obs.intrinsics;
+    let p = anchor.p_camera;
+    let o = roi.centre(&model.bounds);
+    let d = roi.diameter(&model.bounds).max(1e-3);
+    let fine_window = CropWindow::around(k, p, d, cfg.crop.scale, cfg.crop.fine_px)?;
+    let coarse_window = fine_window.resized(k, cfg.crop.coarse_px);
+    let obs_fine = ObservedCrop::new(&fine_window, k, obs.rgb, obs.depth, anchor.mask, &cfg.crop)?;
+    let obs_coarse = ObservedCrop::new(
+        &coarse_window,
+        k,
+        obs.rgb,
+        obs.depth,
+        anchor.mask,
+        &cfg.crop,
+    )?;
+    times.crop_ms = ms(started);
+
+    // Coarse: every hypothesis in one call.
+    let t0 = Instant::now();
+    let initial = hypotheses(rotations, p, o);
+    let views: Vec<View> = initial
+        .iter()
+        .map(|pose| View {
+            camera_from_object: *pose,
+            intrinsics: coarse_window.intrinsics,
+        })
+        .collect();
+    let renders = renderer.render(&model.coarse, &views, RenderOptions::default())?;
+    let sphere = Sphere {
+        centre: p,
+        radius: cfg.coarse_score.roi_radius_scale * d,
+    };
+    let gate = cfg.offset_gate_diameters * d;
+    let ray = p / p.z;
+    let mut scored: Vec<Hypothesis> = (0..initial.len())
+        .into_par_iter()
+        .map(|i| {
+            let offset = depth_offset(&obs_coarse, &renders, i, &sphere, gate);
+            let score = score_view(&obs_coarse, &renders, i, &sphere, offset, &cfg.coarse_score);
+            let mut pose = initial[i];
+            // Moving along p's ray by `offset` in depth keeps the projection of the ROI centre.
+            pose.translation += ray * offset;
+            Hypothesis {
+                pose,
+                score,
+                step_rad: cfg.refine.search_step_rad,
+            }
+        })
+        .collect();
+    scored.sort_by(|a, b| b.score.score.total_cmp(&a.score.score));
+    scored.truncate(cfg.keep.max(1));
+    let coarse: Vec<(Pose, f32)> = scored.iter().map(|h| (h.pose, h.score.score)).collect();
+    times.coarse_ms = ms(t0);
+
+    // Refine: ICP, rotation search, ICP again.
+    let t0 = Instant::now();
+    let radius = cfg.fine_score.roi_radius_scale * d;
+    let ctx = RefineContext {
+        obs: &obs_fine,
+        mesh: &model.refine,
+        roi_centre_model: o,
+        radius_m: radius,
+        weights: &cfg.fine_score,
+    };
+    icp(
+        renderer,
+        &ctx,
+        &mut scored,
+        cfg.refine.icp_iterations,
+        &cfg.refine,
+    )?;
+    if cfg.refine.search_rounds > 0 {
+        let poses: Vec<Pose> = scored.iter().map(|h| h.pose).collect();
+        for (h, s) in scored.iter_mut().zip(ctx.score_all(renderer, &poses)?) {
+            h.score = s;
+        }
+        local_search(renderer, &ctx, &mut scored, &cfg.refine)?;
+    }
+    icp(
+        renderer,
+        &ctx,
+        &mut scored,
+        cfg.refine.final_icp_iterations,
+        &cfg.refine,
+    )?;
+    times.refine_ms = ms(t0);
+
+    // Rescore at full detail.
+    let t0 = Instant::now();
+    let full = RefineContext {
+        mesh: &model.full,
+        ..ctx
+    };
+    let poses: Vec<Pose> = scored.iter().map(|h| h.pose).collect();
+    let finals = full.score_all(renderer, &poses)?;
+    let best = (0..poses.len())
+        .max_by(|&a, &b| finals[a].score.total_cmp(&finals[b].score))
+        .ok_or(PoseError::NoHypothesis)?;
+    times.rescore_ms = ms(t0);
+    times.total_ms = ms(started);
+    Ok(PoseEstimate {
+        camera_from_object: poses[best],
+        score: finals[best].score,
+        breakdown: finals[best],
+        hypotheses: initial.len(),
+        refined: poses.len(),
+        times,
+        coarse,
+        candidates: poses.iter().copied().zip(finals.iter().map(|s| s.score)).collect(),
+    })
+}
+
+/// Scores given poses as the final rescoring does (fine crop, full mesh, fine weights), e.g.
+/// the ground truth against an estimate.
+pub fn score_poses(
+    renderer: &mut Renderer,
+    model: &ObjectModel,
+    obs: Observation<'_>,
+    anchor: &Anchor<'_>,
+    roi: &RoiParams,
+    cfg: &EstimatorConfig,
+    poses: &[Pose],
+) -> Result<Vec<ScoreBreakdown>, PoseError> {
+    let k = obs.intrinsics;
+    let d = roi.diameter(&model.bounds).max(1e-3);
+    let window = CropWindow::around(k, anchor.p_camera, d, cfg.crop.scale, cfg.crop.fine_px)?;
+    let crop = ObservedCrop::new(&window, k, obs.rgb, obs.depth, anchor.mask, &cfg.crop)?;
+    let ctx = RefineContext {
+        obs: &crop,
+        mesh: &model.full,
+        roi_centre_model: roi.centre(&model.bounds),
+        radius_m: cfg.fine_score.roi_radius_scale * d,
+        weights: &cfg.fine_score,
+    };
+    ctx.score_all(renderer, poses)
+}

@@ -1,0 +1,164 @@
+//! The built-in front end on synthesised demo captures: the transferred keypoint lands on the
+//! rigid part, mask 0 covers the rigid part, and `p` lies on it.
+//!
+//! `PARTPOSE_DEMO=DIR cargo test --release --test perception -- --ignored --nocapture` prints
+//! the figures over a full demo dataset written by `partpose synth --out DIR`.
+
+use glam::Vec3;
+use partpose::dataset::synth::{self, objects, SynthConfig};
+use partpose::dataset::{Dataset, MaskKind, Split};
+use partpose::features::BuiltinFeatures;
+use partpose::perception::{self, Observation, PerceptionConfig};
+use partpose::segment::RegionGrowing;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+#[derive(Default, Debug)]
+struct Tally {
+    n: usize,
+    keypoint_on_rigid: usize,
+    p_on_rigid: usize,
+    failures: usize,
+    ious: Vec<f32>,
+}
+
+impl Tally {
+    fn rate(&self, k: usize) -> f32 {
+        k as f32 / self.n.max(1) as f32
+    }
+    fn median_iou(&self) -> f32 {
+        let mut v = self.ious.clone();
+        v.sort_by(|a, b| a.total_cmp(b));
+        v.get(v.len() / 2).copied().unwrap_or(0.0)
+    }
+}
+
+/// Runs the built-in front end over the test split; `reference_from` maps an object to the
+/// object whose reference it uses (cross-instance transfer).
+fn evaluate(
+    root: &Path,
+    reference_from: &dyn Fn(u32) -> u32,
+    every: usize,
+) -> BTreeMap<u32, Tally> {
+    let ds = Dataset::open(root).unwrap();
+    let mut features = BuiltinFeatures::default();
+    let mut segmenter = RegionGrowing::default();
+    let cfg = PerceptionConfig::default();
+    let mut refs = BTreeMap::new();
+    let mut out: BTreeMap<u32, Tally> = BTreeMap::new();
+    for scene in ds.scenes(Split::Test) {
+        let gt = ds.scene_gt(Split::Test, scene).unwrap().unwrap();
+        for (n, id) in ds
+            .images(Split::Test, Some(scene))
+            .unwrap()
+            .into_iter()
+            .enumerate()
+        {
+            if n % every != 0 {
+                continue;
+            }
+            let inst = &gt[&id.im_id][0];
+            let obj = inst.obj_id;
+            let ref_obj = reference_from(obj);
+            let reference = refs.entry(ref_obj).or_insert_with(|| {
+                perception::load_reference(&ds, ref_obj, &mut features).unwrap()
+            });
+            let rgb = ds.load_rgb(id).unwrap();
+            let depth = ds.load_depth(id).unwrap();
+            let k = ds.intrinsics(id).unwrap();
+            let rigid = ds.load_mask(id, MaskKind::Rigid, 0).unwrap();
+            let tally = out.entry(obj).or_default();
+            tally.n += 1;
+            let obs = Observation {
+                rgb: &rgb,
+                depth: &depth,
+                intrinsics: &k,
+            };
+            let Ok(p) =
+                perception::perceive(&mut features, &mut segmenter, reference, obs, &cfg, None)
+            else {
+                tally.failures += 1;
+                continue;
+            };
+            let (u, v) = (
+                p.keypoint_uv.x.round() as u32,
+                p.keypoint_uv.y.round() as u32,
+            );
+            if rigid.get_pixel(u.min(k.width - 1), v.min(k.height - 1))[0] > 0 {
+                tally.keypoint_on_rigid += 1;
+            }
+            let (mut inter, mut union) = (0usize, 0usize);
+            for (i, &m) in p.masks.masks[0].iter().enumerate() {
+                let a = m > 0.5;
+                let b = rigid.as_raw()[i] > 0;
+                inter += (a && b) as usize;
+                union += (a || b) as usize;
+            }
+            tally.ious.push(inter as f32 / union.max(1) as f32);
+            if std::env::var("PARTPOSE_DEBUG").is_ok() {
+                let area0 = p.masks.masks[0].iter().filter(|m| **m > 0.5).count();
+                let rigid_area = rigid.as_raw().iter().filter(|m| **m > 0).count();
+                println!("{id:?} obj {obj} area0 {area0} rigid {rigid_area} inter {inter} union {union}");
+            }
+            let demo = objects::scanned(obj).unwrap();
+            let p_model = inst
+                .camera_from_object
+                .inverse()
+                .transform_point(p.position.p_camera);
+            let margin = Vec3::splat(0.005);
+            let d = (p_model - demo.rigid_center).abs();
+            if d.cmple(demo.rigid_half_size + margin).all() {
+                tally.p_on_rigid += 1;
+            }
+        }
+    }
+    out
+}
+
+fn print(title: &str, t: &BTreeMap<u32, Tally>) {
+    println!("{title}\nobj   n  keypoint_on_rigid  mask0_median_iou  p_on_rigid  failures");
+    for (obj, x) in t {
+        println!(
+            "{obj:>3} {:>4}  {:>16.1}%  {:>16.2}  {:>9.1}%  {:>8}",
+            x.n,
+            100.0 * x.rate(x.keypoint_on_rigid),
+            x.median_iou(),
+            100.0 * x.rate(x.p_on_rigid),
+            x.failures
+        );
+    }
+}
+
+#[test]
+fn builtin_front_end_finds_the_rigid_part() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = SynthConfig::default();
+    cfg.views.train_patterns = 1;
+    cfg.views.train_views = 1;
+    cfg.views.test_patterns = 2;
+    cfg.views.test_azimuths = 3;
+    synth::synthesize(dir.path(), &cfg, &|_, _| {}).unwrap();
+    let t = evaluate(dir.path(), &|o| o, 1);
+    print("same-instance reference, 2 patterns × 9 views", &t);
+    for (obj, x) in &t {
+        assert!(x.rate(x.keypoint_on_rigid) >= 0.9, "obj {obj}: {x:?}");
+        assert!(x.median_iou() >= 0.6, "obj {obj}: {x:?}");
+        assert!(x.rate(x.p_on_rigid) >= 0.9, "obj {obj}: {x:?}");
+    }
+}
+
+#[test]
+#[ignore = "needs PARTPOSE_DEMO=DIR, a full demo dataset"]
+fn full_demo_figures() {
+    let Ok(root) = std::env::var("PARTPOSE_DEMO") else {
+        return;
+    };
+    let root = Path::new(&root);
+    let every: usize = std::env::var("PARTPOSE_EVERY").ok().and_then(|v| v.parse().ok()).unwrap_or(1);
+    print("same-instance reference", &evaluate(root, &|o| o, every));
+    // The other instance of the same category: 1↔2, 3↔4, 5↔6.
+    print(
+        "cross-instance reference",
+        &evaluate(root, &|o| if o % 2 == 1 { o + 1 } else { o - 1 }, 1),
+    );
+}
