@@ -70,30 +70,35 @@ fn rasterize(@builtin(global_invocation_id) gid: vec3<u32>) {
     if lo.x > hi.x || lo.y > hi.y {
         return;
     }
-    // Screen-space barycentrics b_i = a_i·x + c_i along a row; inside means all ≥ 0. Each
-    // edge bounds the row's span from one side, so only covered pixels are visited.
+    // Screen-space barycentrics b = a·x + cy·y + c_at_y0, one component per edge; inside
+    // means all ≥ 0. Each edge bounds a row's span from one side, so only covered pixels are
+    // visited. Vector form: no per-edge loop or array indexing in the row loop.
     let inv_area = 1.0 / area;
-    let e = array<vec2<f32>, 3>(s2 - s1, s0 - s2, s1 - s0);
-    let o = array<vec2<f32>, 3>(s1, s2, s0);
-    let a = vec3<f32>(-e[0].y, -e[1].y, -e[2].y) * inv_area;
+    let ex = vec3<f32>(s2.x - s1.x, s0.x - s2.x, s1.x - s0.x);
+    let ey = vec3<f32>(s2.y - s1.y, s0.y - s2.y, s1.y - s0.y);
+    let ox = vec3<f32>(s1.x, s2.x, s0.x);
+    let oy = vec3<f32>(s1.y, s2.y, s0.y);
+    let a = -ey * inv_area;
+    let cy = ex * inv_area;
+    let c_at_y0 = (ey * ox - ex * oy) * inv_area;
+    let rising = a > vec3<f32>(0.0);
+    let falling = a < vec3<f32>(0.0);
+    let flat = !(rising | falling);
     let iz = vec3<f32>(1.0 / c0.w, 1.0 / c1.w, 1.0 / c2.w);
     // 1/z is affine in screen space: perspective-correct z at each pixel centre.
     let dz_dx = dot(a, iz);
     let base = view * params.tile_width * params.tile_height;
     let inv_far = 1.0 / params.far_m;
+    let big = vec3<f32>(1e30);
     for (var y = lo.y; y <= hi.y; y += 1.0) {
-        var c = vec3<f32>(0.0);
-        var x0 = lo.x;
-        var x1 = hi.x;
-        for (var i = 0; i < 3; i++) {
-            c[i] = (e[i].x * (y - o[i].y) + e[i].y * o[i].x) * inv_area;
-            if a[i] > 0.0 {
-                x0 = max(x0, ceil(-c[i] / a[i]));
-            } else if a[i] < 0.0 {
-                x1 = min(x1, floor(-c[i] / a[i]));
-            } else if c[i] < 0.0 {
-                x1 = x0 - 1.0;
-            }
+        let c = cy * y + c_at_y0;
+        let t = -c / a;
+        let from_left = select(-big, ceil(t), rising);
+        let from_right = select(big, floor(t), falling);
+        let x0 = max(lo.x, max(from_left.x, max(from_left.y, from_left.z)));
+        var x1 = min(hi.x, min(from_right.x, min(from_right.y, from_right.z)));
+        if any(flat & (c < vec3<f32>(0.0))) {
+            x1 = x0 - 1.0;
         }
         let z0 = dot(c, iz);
         let row = base + u32(y) * params.tile_width;

@@ -15,11 +15,11 @@ use std::time::Instant;
 
 #[derive(Debug, thiserror::Error)]
 pub enum PerceptionError {
-    #[error("features: {0}")]
+    #[error("features")]
     Features(#[from] FeaturesError),
-    #[error("segmentation: {0}")]
+    #[error("segmentation")]
     Segment(#[from] SegmentError),
-    #[error("ROI position: {0}")]
+    #[error("ROI position")]
     Roi(#[from] RoiError),
     #[error("transferred keypoint ({u:.1}, {v:.1}) is outside the {width}×{height} image")]
     KeypointOutside {
@@ -35,6 +35,8 @@ pub enum PerceptionError {
 #[serde(default)]
 pub struct PerceptionConfig {
     pub mask_choice: MaskChoice,
+    /// Which pixels may receive the keypoint (those above the support plane).
+    pub foreground: crate::segment::RegionConfig,
     pub position: PositionConfig,
 }
 
@@ -137,7 +139,14 @@ pub fn perceive(
     };
     times.features_ms = ms(started);
     let started = Instant::now();
-    let t = transfer(&reference.features, reference.keypoint_uv, test_map)?;
+    // The keypoint lies on an object: cells on the support surface are no candidates.
+    let foreground = crate::segment::region::foreground(depth, k, &cfg.foreground);
+    let t = transfer(
+        &reference.features,
+        reference.keypoint_uv,
+        test_map,
+        foreground.as_deref(),
+    )?;
     times.transfer_ms = ms(started);
     if !k.contains(t.uv) {
         return Err(PerceptionError::KeypointOutside {

@@ -98,7 +98,9 @@ fn evaluate(
             if std::env::var("PARTPOSE_DEBUG").is_ok() {
                 let area0 = p.masks.masks[0].iter().filter(|m| **m > 0.5).count();
                 let rigid_area = rigid.as_raw().iter().filter(|m| **m > 0).count();
-                println!("{id:?} obj {obj} area0 {area0} rigid {rigid_area} inter {inter} union {union}");
+                println!(
+                    "{id:?} obj {obj} area0 {area0} rigid {rigid_area} inter {inter} union {union}"
+                );
             }
             let demo = objects::scanned(obj).unwrap();
             let p_model = inst
@@ -154,7 +156,10 @@ fn full_demo_figures() {
         return;
     };
     let root = Path::new(&root);
-    let every: usize = std::env::var("PARTPOSE_EVERY").ok().and_then(|v| v.parse().ok()).unwrap_or(1);
+    let every: usize = std::env::var("PARTPOSE_EVERY")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1);
     print("same-instance reference", &evaluate(root, &|o| o, every));
     // The other instance of the same category: 1↔2, 3↔4, 5↔6.
     print(

@@ -32,6 +32,9 @@ struct Case {
     coarse_best_rad: f32,
     refined_best_rad: f32,
     ms: f64,
+    times: pose::PoseTimes,
+    /// (rotation error, translation error mm, score) of every refined candidate.
+    candidates: Vec<(f32, f32, f32)>,
 }
 
 fn run_case(
@@ -62,20 +65,37 @@ fn run_case(
         mask: Some(&mask),
     };
     let e = pose::estimate(renderer, model, obs, &anchor, roi, cfg).unwrap();
-    let gt_score = pose::score_poses(renderer, model, obs, &anchor, roi, cfg, &[gt_pose]).unwrap()[0];
+    let gt_score =
+        pose::score_poses(renderer, model, obs, &anchor, roi, cfg, &[gt_pose]).unwrap()[0];
     let rerr = |p: &Pose| rotation_error_rad(&p.rotation, &gt_pose.rotation);
     Case {
         t_err_m: (e.camera_from_object.translation - gt_pose.translation).length(),
         r_err_rad: rerr(&e.camera_from_object),
         gt_score: gt_score.score,
         score: e.score,
-        coarse_best_rad: e.coarse.iter().map(|(p, _)| rerr(p)).fold(f32::MAX, f32::min),
+        coarse_best_rad: e
+            .coarse
+            .iter()
+            .map(|(p, _)| rerr(p))
+            .fold(f32::MAX, f32::min),
         refined_best_rad: e
             .candidates
             .iter()
             .map(|(p, _)| rerr(p))
             .fold(f32::MAX, f32::min),
         ms: e.times.total_ms,
+        times: e.times,
+        candidates: e
+            .candidates
+            .iter()
+            .map(|(p, s)| {
+                (
+                    rerr(p),
+                    (p.translation - gt_pose.translation).length() * 1000.0,
+                    *s,
+                )
+            })
+            .collect(),
     }
 }
 
@@ -126,6 +146,14 @@ fn diagnose() {
             c.ms,
             if success(&c) { "ok" } else { "FAIL" }
         );
+        if !success(&c) {
+            for (r, t, s) in &c.candidates {
+                println!("      candidate r {r:5.2} t {t:6.1} mm score {s:6.2}");
+            }
+        }
+        if std::env::var("PARTPOSE_TIMES").is_ok() {
+            println!("    {:?}", c.times);
+        }
     }
     println!("object {obj_id}: {ok}/{} successes", images.len());
 }

@@ -615,7 +615,11 @@ fn bad_input_is_an_error_that_says_what_is_wrong() {
 fn bumpy_sphere(rings: usize, segments: usize) -> Mesh {
     let mut m = Mesh::default();
     let mut push = |theta: f32, phi: f32| {
-        let dir = Vec3::new(theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos());
+        let dir = Vec3::new(
+            theta.sin() * phi.cos(),
+            theta.sin() * phi.sin(),
+            theta.cos(),
+        );
         let r = 0.04 * (1.0 + 0.12 * (5.0 * theta).sin() * (4.0 * phi).cos());
         m.positions.push(dir * r);
         m.colors.push(dir * 0.5 + Vec3::splat(0.5));
@@ -632,7 +636,8 @@ fn bumpy_sphere(rings: usize, segments: usize) -> Mesh {
     let at = |i: usize, j: usize| (1 + (i - 1) * segments + j % segments) as u32;
     for j in 0..segments {
         m.triangles.push([0, at(1, j), at(1, j + 1)]);
-        m.triangles.push([south, at(rings - 1, j + 1), at(rings - 1, j)]);
+        m.triangles
+            .push([south, at(rings - 1, j + 1), at(rings - 1, j)]);
     }
     for i in 1..rings - 1 {
         for j in 0..segments {
@@ -646,10 +651,19 @@ fn bumpy_sphere(rings: usize, segments: usize) -> Mesh {
 }
 
 #[test]
-fn agrees_with_the_cpu_ray_caster_on_a_bumpy_mesh() {
+fn agrees_with_the_cpu_ray_caster_on_a_bumpy_mesh_raster() {
+    agrees_with_the_cpu_ray_caster_on_a_bumpy_mesh(DepthMethod::Raster);
+}
+
+#[test]
+fn agrees_with_the_cpu_ray_caster_on_a_bumpy_mesh_compute() {
+    agrees_with_the_cpu_ray_caster_on_a_bumpy_mesh(DepthMethod::Compute);
+}
+
+fn agrees_with_the_cpu_ray_caster_on_a_bumpy_mesh(method: DepthMethod) {
     let mesh = bumpy_sphere(40, 48);
     let caster = RayCaster::new(&mesh).unwrap_or_else(|e| panic!("{e}"));
-    let mut r = renderer(RenderConfig::default());
+    let mut r = renderer(with_method(method));
     let gpu = r.upload(&mesh).unwrap_or_else(|e| panic!("{e}"));
     let k = Intrinsics::new(280.0, 280.0, 63.5, 63.5, 128, 128);
     let views = turned_box_views(k, 8, 33);

@@ -412,4 +412,3 @@ fn flexible_and_rigid_labels_cover_every_triangle() {
             .all(|&l| l == PART_RIGID || l == PART_FLEX));
     }
 }
-

@@ -249,8 +249,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         render: render_cfg,
         rois: &rois,
     };
-    std::fs::write(&config_path, serde_json::to_string_pretty(&resolved)? + "\n")
-        .with_context(|| format!("cannot write {}", config_path.display()))?;
+    std::fs::write(
+        &config_path,
+        serde_json::to_string_pretty(&resolved)? + "\n",
+    )
+    .with_context(|| format!("cannot write {}", config_path.display()))?;
     let mut jsonl = std::io::BufWriter::new(
         std::fs::File::create(&jsonl_path)
             .with_context(|| format!("cannot create {}", jsonl_path.display()))?,
@@ -288,14 +291,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         let gt_list = gts[&gt_key].as_ref().and_then(|g| g.get(&id.im_id));
         let gt_index = gt_list.and_then(|l| l.iter().position(|g| g.obj_id == obj_id));
-        let gt_pose: Option<Pose> = gt_list
-            .zip(gt_index)
-            .map(|(l, i)| l[i].camera_from_object);
+        let gt_pose: Option<Pose> = gt_list.zip(gt_index).map(|(l, i)| l[i].camera_from_object);
         let result = (|| -> anyhow::Result<Outcome> {
             if !models.contains_key(&obj_id) {
                 let path = ds.model_path(obj_id)?;
                 let mesh = Mesh::load(&path)?;
-                models.insert(obj_id, ObjectModel::new(&mut renderer, obj_id, &mesh, &cfg)?);
+                models.insert(
+                    obj_id,
+                    ObjectModel::new(&mut renderer, obj_id, &mesh, &cfg)?,
+                );
             }
             let rgb = ds.load_rgb(id)?;
             let depth = ds.load_depth(id)?;

@@ -29,6 +29,8 @@ pub struct BuiltinConfig {
     pub chroma_weight: f32,
     pub intensity_weight: f32,
     pub gradient_weight: f32,
+    /// Leave pixels of the support plane (found in depth) out of the described boxes.
+    pub ignore_support: bool,
 }
 
 impl Default for BuiltinConfig {
@@ -43,6 +45,7 @@ impl Default for BuiltinConfig {
             chroma_weight: 3.0,
             intensity_weight: 1.0,
             gradient_weight: 1.0,
+            ignore_support: true,
         }
     }
 }
@@ -55,24 +58,27 @@ pub struct BuiltinFeatures {
 
 /// Channels described: r and g chromaticity, intensity, gradient magnitude.
 const CHANNELS: usize = 4;
+/// Summed channels: the described ones over all pixels, then over foreground pixels, then the
+/// foreground count.
+const SUMS: usize = 2 * CHANNELS + 1;
 
 /// Summed-area tables of the channels, `(w+1)·(h+1)` entries each.
 struct Integrals {
     width: usize,
     height: usize,
-    sums: Vec<[f64; CHANNELS]>,
+    sums: Vec<[f64; SUMS]>,
 }
 
 impl Integrals {
-    fn new(rgb: &image::RgbImage) -> Self {
+    fn new(rgb: &image::RgbImage, foreground: Option<&[bool]>) -> Self {
         let (w, h) = (rgb.width() as usize, rgb.height() as usize);
         let intensity: Vec<f32> = rgb
             .pixels()
             .map(|p| (p[0] as f32 + p[1] as f32 + p[2] as f32) / (3.0 * 255.0))
             .collect();
-        let mut sums = vec![[0.0f64; CHANNELS]; (w + 1) * (h + 1)];
+        let mut sums = vec![[0.0f64; SUMS]; (w + 1) * (h + 1)];
         for y in 0..h {
-            let mut row = [0.0f64; CHANNELS];
+            let mut row = [0.0f64; SUMS];
             for x in 0..w {
                 let p = rgb.get_pixel(x as u32, y as u32);
                 let total = p[0] as f32 + p[1] as f32 + p[2] as f32 + 3.0;
@@ -85,8 +91,17 @@ impl Integrals {
                     intensity[y * w + x] as f64,
                     (gx * gx + gy * gy).sqrt() as f64,
                 ];
+                let fg = foreground.map(|f| f[y * w + x]).unwrap_or(true);
                 for c in 0..CHANNELS {
                     row[c] += v[c];
+                    if fg {
+                        row[CHANNELS + c] += v[c];
+                    }
+                }
+                if fg {
+                    row[2 * CHANNELS] += 1.0;
+                }
+                for c in 0..SUMS {
                     sums[(y + 1) * (w + 1) + x + 1][c] = sums[y * (w + 1) + x + 1][c] + row[c];
                 }
             }
@@ -98,7 +113,8 @@ impl Integrals {
         }
     }
 
-    /// Sum and pixel count over the clamped box [x0, x1) × [y0, y1).
+    /// Sum and pixel count over the clamped box [x0, x1) × [y0, y1): over its foreground
+    /// pixels where it has any, else over all of them.
     fn box_sum(&self, x0: i64, y0: i64, x1: i64, y1: i64) -> ([f64; CHANNELS], f64) {
         let cx = |x: i64| x.clamp(0, self.width as i64) as usize;
         let cy = |y: i64| y.clamp(0, self.height as i64) as usize;
@@ -108,11 +124,21 @@ impl Integrals {
             return (out, 0.0);
         }
         let w = self.width + 1;
+        let at = |c: usize| {
+            self.sums[y1 * w + x1][c] - self.sums[y0 * w + x1][c] - self.sums[y1 * w + x0][c]
+                + self.sums[y0 * w + x0][c]
+        };
+        let fg_count = at(2 * CHANNELS);
+        let offset = if fg_count > 0.5 { CHANNELS } else { 0 };
         for (c, o) in out.iter_mut().enumerate() {
-            *o = self.sums[y1 * w + x1][c] - self.sums[y0 * w + x1][c] - self.sums[y1 * w + x0][c]
-                + self.sums[y0 * w + x0][c];
+            *o = at(offset + c);
         }
-        (out, ((x1 - x0) * (y1 - y0)) as f64)
+        let count = if offset > 0 {
+            fg_count
+        } else {
+            ((x1 - x0) * (y1 - y0)) as f64
+        };
+        (out, count)
     }
 }
 
@@ -163,7 +189,13 @@ impl FeatureExtractor for BuiltinFeatures {
         }
         let step = c.step_px.max(1);
         let (gw, gh) = (w.div_ceil(step), h.div_ceil(step));
-        let integrals = Integrals::new(input.rgb);
+        // Describe objects by themselves: where depth shows the support surface, its pixels
+        // are left out of every box (a pattern's table is not the reference's table).
+        let foreground = match (input.depth, input.intrinsics, c.ignore_support) {
+            (Some(d), Some(k), true) => crate::segment::region::foreground(d, k, &Default::default()),
+            _ => None,
+        };
+        let integrals = Integrals::new(input.rgb, foreground.as_deref());
         let focal = input
             .intrinsics
             .map(|k| 0.5 * (k.fx + k.fy))

@@ -43,11 +43,14 @@ pub fn sample(map: &FeatureMap, g: Vec2) -> Vec<f32> {
     out
 }
 
-/// Transfers the keypoint `reference_uv` of the reference map into the test map.
+/// Transfers the keypoint `reference_uv` of the reference map into the test map. With
+/// `candidates` (one flag per test image pixel), only cells centred on a flagged pixel may
+/// receive it; when no cell is flagged, every cell may.
 pub fn transfer(
     reference: &FeatureMap,
     reference_uv: Vec2,
     test: &FeatureMap,
+    candidates: Option<&[bool]>,
 ) -> Result<Transfer, FeaturesError> {
     if reference.dim != test.dim {
         return Err(FeaturesError::Input {
@@ -75,9 +78,31 @@ pub fn transfer(
         .chunks_exact(test.dim)
         .map(|cell| cell.iter().zip(&query).map(|(a, b)| a * b).sum())
         .collect();
+    let allowed: Option<Vec<bool>> = candidates.and_then(|flags| {
+        let (w, h) = (test.image_width as usize, test.image_height as usize);
+        if flags.len() != w * h {
+            return None;
+        }
+        let cells: Vec<bool> = (0..similarity_map.len())
+            .map(|i| {
+                let g = Vec2::new(
+                    (i as u32 % test.grid_width) as f32,
+                    (i as u32 / test.grid_width) as f32,
+                );
+                let uv = test.grid_to_image(g).round();
+                let (x, y) = (
+                    uv.x.clamp(0.0, (w - 1) as f32) as usize,
+                    uv.y.clamp(0.0, (h - 1) as f32) as usize,
+                );
+                flags[y * w + x]
+            })
+            .collect();
+        cells.iter().any(|&c| c).then_some(cells)
+    });
     let (best, &similarity) = similarity_map
         .iter()
         .enumerate()
+        .filter(|(i, _)| allowed.as_ref().is_none_or(|a| a[*i]))
         .max_by(|a, b| a.1.total_cmp(b.1))
         .ok_or_else(|| FeaturesError::Input {
             reason: "the test feature map is empty".into(),
@@ -151,7 +176,7 @@ mod tests {
         let reference = map_with_peak((4, 4));
         let test = map_with_peak((13, 6));
         let ref_uv = reference.grid_to_image(Vec2::new(4.0, 4.0));
-        let t = transfer(&reference, ref_uv, &test).unwrap();
+        let t = transfer(&reference, ref_uv, &test, None).unwrap();
         // Cell (13, 6) is centred at pixel 3.5 + 8·(13, 6) = (107.5, 51.5).
         assert!((t.uv - Vec2::new(107.5, 51.5)).length() < 0.5, "{:?}", t.uv);
         assert!(t.similarity > 0.99);
@@ -161,7 +186,7 @@ mod tests {
     #[test]
     fn keypoint_outside_the_reference_is_an_error() {
         let m = map_with_peak((4, 4));
-        let err = transfer(&m, Vec2::new(500.0, 10.0), &m).unwrap_err();
+        let err = transfer(&m, Vec2::new(500.0, 10.0), &m, None).unwrap_err();
         assert!(
             err.to_string()
                 .contains("outside the 160×80 reference image"),

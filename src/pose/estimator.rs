@@ -4,7 +4,7 @@
 
 use super::crop::{CropConfig, CropWindow, ObservedCrop};
 use super::hypotheses::{hypotheses, viewpoint_rotations};
-use super::refine::{icp, local_search, Hypothesis, RefineConfig, RefineContext};
+use super::refine::{flips, icp, local_search, Hypothesis, RefineConfig, RefineContext};
 use super::score::{depth_offset, score_view, ScoreBreakdown, ScoreWeights, Sphere};
 use super::{PoseError, RoiParams};
 use crate::geometry::{Intrinsics, Pose};
@@ -99,7 +99,10 @@ pub struct Anchor<'a> {
 pub struct PoseTimes {
     pub crop_ms: f64,
     pub coarse_ms: f64,
+    /// Refinement, split into its ICP and rotation-search parts.
     pub refine_ms: f64,
+    pub icp_ms: f64,
+    pub search_ms: f64,
     pub rescore_ms: f64,
     pub total_ms: f64,
 }
@@ -258,13 +261,40 @@ pub fn estimate_with(
         cfg.refine.icp_iterations,
         &cfg.refine,
     )?;
-    if cfg.refine.search_rounds > 0 {
-        let poses: Vec<Pose> = scored.iter().map(|h| h.pose).collect();
-        for (h, s) in scored.iter_mut().zip(ctx.score_all(renderer, &poses)?) {
+    times.icp_ms = ms(t0);
+    let t1 = Instant::now();
+    let poses: Vec<Pose> = scored.iter().map(|h| h.pose).collect();
+    for (h, s) in scored.iter_mut().zip(ctx.score_all(renderer, &poses)?) {
+        h.score = s;
+    }
+    scored.sort_by(|a, b| b.score.score.total_cmp(&a.score.score));
+    if cfg.refine.flip_hypotheses > 0 {
+        let mut flipped: Vec<Hypothesis> = scored
+            .iter()
+            .take(cfg.refine.flip_hypotheses)
+            .flat_map(|h| flips(&h.pose, o).map(|pose| Hypothesis { pose, ..*h }))
+            .collect();
+        icp(
+            renderer,
+            &ctx,
+            &mut flipped,
+            cfg.refine.flip_icp_iterations,
+            &cfg.refine,
+        )?;
+        let poses: Vec<Pose> = flipped.iter().map(|h| h.pose).collect();
+        for (h, s) in flipped.iter_mut().zip(ctx.score_all(renderer, &poses)?) {
             h.score = s;
         }
+        scored.extend(flipped);
+        scored.sort_by(|a, b| b.score.score.total_cmp(&a.score.score));
+        scored.truncate(cfg.keep.max(1));
+    }
+    if cfg.refine.search_rounds > 0 {
+        scored.truncate(cfg.refine.search_hypotheses.max(1));
         local_search(renderer, &ctx, &mut scored, &cfg.refine)?;
     }
+    times.search_ms = ms(t1);
+    let t1 = Instant::now();
     icp(
         renderer,
         &ctx,
@@ -272,6 +302,7 @@ pub fn estimate_with(
         cfg.refine.final_icp_iterations,
         &cfg.refine,
     )?;
+    times.icp_ms += ms(t1);
     times.refine_ms = ms(t0);
 
     // Rescore at full detail.
@@ -295,7 +326,11 @@ pub fn estimate_with(
         refined: poses.len(),
         times,
         coarse,
-        candidates: poses.iter().copied().zip(finals.iter().map(|s| s.score)).collect(),
+        candidates: poses
+            .iter()
+            .copied()
+            .zip(finals.iter().map(|s| s.score))
+            .collect(),
     })
 }
 

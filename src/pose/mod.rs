@@ -14,8 +14,8 @@ pub mod score;
 
 pub use crop::{CropConfig, CropWindow, ObservedCrop};
 pub use estimator::{
-    anchor_whole_object, estimate, estimate_with, score_poses, Anchor, EstimatorConfig, ObjectModel,
-    PoseEstimate, PoseTimes,
+    anchor_whole_object, estimate, estimate_with, score_poses, Anchor, EstimatorConfig,
+    ObjectModel, PoseEstimate, PoseTimes,
 };
 pub use hypotheses::{hypotheses, viewpoint_rotations, IN_PLANE_ROTATIONS, VIEWPOINTS};
 pub use refine::RefineConfig;

@@ -41,10 +41,25 @@ pub struct RefineConfig {
     /// Rounds of the rotation search (each: one render of 6 candidates per hypothesis).
     pub search_rounds: usize,
     pub search_step_rad: f32,
+    /// Translation step across the image (camera x and y), in ROI diameters, shrinking with
+    /// the rotation step: point-to-plane ICP leaves a box's slide along its faces free, and the
+    /// score (silhouette, free space, colour) sees it.
+    pub search_step_diameters: f32,
     /// The step is multiplied by this when no candidate improves the score.
     pub search_shrink: f32,
+    /// Only this many best hypotheses enter the search.
+    pub search_hypotheses: usize,
     /// ICP iterations after the search (translation follows the new rotation).
     pub final_icp_iterations: usize,
+    /// After the first ICP, the best this-many hypotheses are also tried turned by half a
+    /// turn about each of the model's three box axes (through the ROI centre), ICP'd and
+    /// scored: box-like parts look alike in depth when flipped, and a flip is too far for the
+    /// search's small steps to reach.
+    pub flip_hypotheses: usize,
+    /// ICP iterations given to each flipped hypothesis.
+    pub flip_icp_iterations: usize,
+    /// The search stops once every step is below this (radians).
+    pub search_min_step_rad: f32,
 }
 
 impl Default for RefineConfig {
@@ -61,8 +76,13 @@ impl Default for RefineConfig {
             max_step_m: 0.02,
             search_rounds: 6,
             search_step_rad: 0.2,
+            search_step_diameters: 0.08,
             search_shrink: 0.5,
+            search_hypotheses: 4,
             final_icp_iterations: 1,
+            flip_hypotheses: 4,
+            flip_icp_iterations: 3,
+            search_min_step_rad: 0.02,
         }
     }
 }
@@ -306,6 +326,17 @@ fn solve6(mut a: [[f64; 6]; 6], mut b: [f64; 6]) -> Option<[f64; 6]> {
     Some(x)
 }
 
+/// The pose turned by half a turn about each of the model's x, y and z axes through the ROI
+/// centre.
+pub fn flips(pose: &Pose, roi_centre_model: Vec3) -> [Pose; 3] {
+    let c = pose.transform_point(roi_centre_model);
+    [Vec3::X, Vec3::Y, Vec3::Z].map(|axis| {
+        let d = pose.rotation * Mat3::from_axis_angle(axis, std::f32::consts::PI)
+            * pose.rotation.transpose();
+        rotate_about(pose, c, d)
+    })
+}
+
 /// The score-driven rotation search: each round renders, for every hypothesis, ±step about the
 /// camera's three axes through the ROI centre, keeps the best if it beats the current score and
 /// otherwise shrinks that hypothesis's step. `hyps[..].score` must be current on entry.
@@ -315,22 +346,35 @@ pub fn local_search(
     hyps: &mut [Hypothesis],
     cfg: &RefineConfig,
 ) -> Result<(), PoseError> {
-    const CANDIDATES: usize = 6;
-    for _ in 0..cfg.search_rounds {
-        let mut poses = Vec::with_capacity(hyps.len() * CANDIDATES);
+    for round in 0..cfg.search_rounds {
+        if hyps.iter().all(|h| h.step_rad < cfg.search_min_step_rad) {
+            break;
+        }
+        let _ = round;
+        let per = 10;
+        let mut poses = Vec::with_capacity(hyps.len() * per);
         for h in hyps.iter() {
             let c = h.pose.transform_point(ctx.roi_centre_model);
+            let step_m = cfg.search_step_diameters * 2.0 * ctx.radius_m * h.step_rad
+                / cfg.search_step_rad.max(1e-6);
             for axis in [Vec3::X, Vec3::Y, Vec3::Z] {
                 for sign in [1.0f32, -1.0] {
                     let d = Mat3::from_axis_angle(axis, sign * h.step_rad);
                     poses.push(rotate_about(&h.pose, c, d));
                 }
             }
+            for axis in [Vec3::X, Vec3::Y] {
+                for sign in [1.0f32, -1.0] {
+                    let mut p = h.pose;
+                    p.translation += axis * sign * step_m;
+                    poses.push(p);
+                }
+            }
         }
         let scores = ctx.score_all(renderer, &poses)?;
         for (hi, h) in hyps.iter_mut().enumerate() {
-            let best = (0..CANDIDATES)
-                .map(|c| hi * CANDIDATES + c)
+            let best = (0..per)
+                .map(|c| hi * per + c)
                 .max_by(|&a, &b| scores[a].score.total_cmp(&scores[b].score));
             match best {
                 Some(b) if scores[b].score > h.score.score => {

@@ -1,6 +1,11 @@
 //! The wgpu batched renderer: a headless device (a real GPU where there is one, Mesa lavapipe
 //! otherwise), one atlas of tiles per call, one submission and one readback.
 //!
+//! Colour calls use the graphics pipeline (a viewport and scissor per tile). Depth-only calls
+//! on CPU rasterisers go to a compute-shader rasteriser instead (`shaders/depth_compute.wgsl`,
+//! see [`DepthMethod`]): lavapipe's fixed-function front end costs ~0.5 µs per triangle and
+//! view, which dominates when 252 small views are drawn.
+//!
 //! Owns device selection, pipelines, the reusable atlas/staging/view buffers and the
 //! projection from pinhole intrinsics. Owns no mesh loading (see [`crate::mesh`]).
 
@@ -8,8 +13,8 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use bytemuck::{Pod, Zeroable};
-use rayon::prelude::*;
 use glam::{Mat4, Vec3, Vec4};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use wgpu::util::DeviceExt;
 

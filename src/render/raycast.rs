@@ -191,6 +191,16 @@ impl RayCaster {
         Ok(caster)
     }
 
+    /// Vertex positions (mesh frame).
+    pub fn positions(&self) -> &[Vec3] {
+        &self.positions
+    }
+
+    /// Triangles as vertex indices, in the mesh's order (triangle ids index this).
+    pub fn triangles(&self) -> &[[u32; 3]] {
+        &self.triangles
+    }
+
     pub fn triangle_count(&self) -> usize {
         self.triangles.len()
     }
@@ -564,7 +574,7 @@ fn best_split(
     parent_half_area: f32,
 ) -> Option<(usize, f32)> {
     let mut best: Option<(usize, f32, f32)> = None;
-    for axis in 0..3 {
+    for axis in [0usize, 1, 2] {
         let lo = cbounds.min[axis];
         let extent = cbounds.max[axis] - lo;
         if extent <= 0.0 {

@@ -204,9 +204,7 @@ fn cloud(depth: &DepthImage, k: &Intrinsics) -> (Vec<Vec3>, Vec<bool>, Vec<Vec3>
     // Normals from depth smoothed over a small window and differences a few pixels apart:
     // per-pixel differences of raw depth are dominated by sensor noise.
     let smooth = smoothed_depth(depth, SMOOTH_RADIUS);
-    let smooth_point = |i: usize| {
-        k.unproject(Vec2::new((i % w) as f32, (i / w) as f32), smooth[i])
-    };
+    let smooth_point = |i: usize| k.unproject(Vec2::new((i % w) as f32, (i / w) as f32), smooth[i]);
     const SPAN: usize = 4;
     let mut normals = vec![Vec3::ZERO; w * h];
     for y in SPAN..h.saturating_sub(SPAN) {
@@ -214,7 +212,8 @@ fn cloud(depth: &DepthImage, k: &Intrinsics) -> (Vec<Vec3>, Vec<bool>, Vec<Vec3>
             let i = y * w + x;
             let (l, r, u, d) = (i - SPAN, i + SPAN, i - SPAN * w, i + SPAN * w);
             if valid[i] && [l, r, u, d].iter().all(|&j| smooth[j] > 0.0) {
-                let n = (smooth_point(r) - smooth_point(l)).cross(smooth_point(d) - smooth_point(u));
+                let n =
+                    (smooth_point(r) - smooth_point(l)).cross(smooth_point(d) - smooth_point(u));
                 if n.length_squared() > 0.0 {
                     normals[i] = -n.normalize();
                 }
@@ -222,6 +221,25 @@ fn cloud(depth: &DepthImage, k: &Intrinsics) -> (Vec<Vec3>, Vec<bool>, Vec<Vec3>
         }
     }
     (points, valid, normals)
+}
+
+/// Pixels standing above the dominant support plane by the loosest level's margin; `None` when
+/// no plane is found (then nothing is excluded).
+pub fn foreground(depth: &DepthImage, k: &Intrinsics, cfg: &RegionConfig) -> Option<Vec<bool>> {
+    let (points, valid, _) = cloud(depth, k);
+    let plane = support_plane(&points, &valid, cfg)?;
+    let margin = cfg
+        .levels
+        .iter()
+        .map(|l| l.plane_margin_m)
+        .fold(f32::INFINITY, f32::min);
+    Some(
+        points
+            .iter()
+            .zip(&valid)
+            .map(|(p, &ok)| ok && plane.normal.dot(*p) - plane.offset > margin)
+            .collect(),
+    )
 }
 
 fn color_of(rgb: &image::RgbImage, x: u32, y: u32) -> Vec3 {
@@ -360,7 +378,12 @@ impl Segmenter for RegionGrowing {
                     queue.push_back(j);
                 }
             }
-            close_and_fill(&mut inside, w as usize, h as usize, cfg.close_radius_px as usize);
+            close_and_fill(
+                &mut inside,
+                w as usize,
+                h as usize,
+                cfg.close_radius_px as usize,
+            );
             masks[level_index] = inside.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
             // A compact region scores higher: the share of its bounding box it fills.
             let box_area = ((x_max - x_min + 1) * (y_max - y_min + 1)).max(1) as f32;
@@ -428,7 +451,11 @@ fn box_filter(mask: &[bool], w: usize, h: usize, r: usize, grow: bool) -> Vec<bo
                 let b = (pos + r + 1).min(hi);
                 let mut any = !grow;
                 for q in a..b {
-                    let v = if horizontal { src[y * w + q] } else { src[q * w + x] };
+                    let v = if horizontal {
+                        src[y * w + q]
+                    } else {
+                        src[q * w + x]
+                    };
                     if grow && v {
                         any = true;
                         break;

@@ -311,7 +311,7 @@ impl SynthConfig {
         if self.camera.width == 0 || self.camera.height == 0 {
             return bad("camera.width/height", "must be positive");
         }
-        if !(self.camera.depth_scale > 0.0) {
+        if !self.camera.depth_scale.is_finite() || self.camera.depth_scale <= 0.0 {
             return bad("camera.depth_scale", "must be positive");
         }
         if !(self.camera.fx > 0.0 && self.camera.fy > 0.0) {

@@ -924,7 +924,8 @@ fn flex_path(spec: &LineSpec, rigid: &RigidInfo, table_z: f32, d: &Deformation) 
         let drop = smoothstep(0.0, DROP_LENGTH_M, s);
         let z = rigid.exit.z + (rest_z - rigid.exit.z) * drop;
         out.push(Vec3::new(p.x, p.y, z));
-        let turn = d.heading_rad * turn_norm * (-0.5 * ((s - TURN_AT_M) / turn_sigma).powi(2)).exp();
+        let turn =
+            d.heading_rad * turn_norm * (-0.5 * ((s - TURN_AT_M) / turn_sigma).powi(2)).exp();
         let mut kappa = turn;
         for h in 0..3 {
             let f = (h + 1) as f32 * TAU / spec.length;
@@ -1105,7 +1106,11 @@ mod tests {
                     5 => buckle_rigid(&mut probe),
                     _ => tag_rigid(&mut probe),
                 };
-                let z = probe.mesh.positions.iter().fold(f32::MAX, |z, p| z.min(p.z));
+                let z = probe
+                    .mesh
+                    .positions
+                    .iter()
+                    .fold(f32::MAX, |z, p| z.min(p.z));
                 let cat = category(id).unwrap();
                 let clear = (0..64)
                     .filter(|_| {
@@ -1114,7 +1119,10 @@ mod tests {
                         path_is_clear(&path, spec.half_width.max(spec.half_height), &rigid)
                     })
                     .count();
-                assert!(clear > 8, "obj {id}: only {clear} of 64 random shapes are clear");
+                assert!(
+                    clear > 8,
+                    "obj {id}: only {clear} of 64 random shapes are clear"
+                );
             }
             assert!(
                 flex_moved > 0.01,

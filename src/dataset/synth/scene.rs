@@ -21,6 +21,12 @@ use std::f32::consts::{PI, TAU};
 pub const DISTRACTOR_LABEL: u32 = 10;
 /// Shadow rays start this far off the surface so they do not hit it again.
 const SHADOW_OFFSET_M: f32 = 2e-4;
+/// Screen tiles (pixels a side) of the per-view coverage masks that skip an instance's BVH.
+const TILE_PX: usize = 8;
+/// Table cells of the per-view shadow grids.
+const SHADOW_CELL_M: f32 = 0.004;
+/// Larger shadow grids (4 m at 4 mm) are not built; every table point then asks the BVH.
+const MAX_SHADOW_CELLS: usize = 1024;
 /// Distractor placement tries before a distractor is dropped.
 const PLACEMENT_TRIES: usize = 40;
 /// Stereo baseline of a RealSense D4xx (its IR pair), for occlusion shadows.
@@ -437,6 +443,15 @@ impl Scene {
         }
     }
 
+    /// Whether a point on the table is in shadow: only instances whose shadow grid marks its
+    /// cell are asked.
+    fn table_shadowed(&self, p: Vec3, dir: Vec3, grids: &[ShadowGrid]) -> bool {
+        self.instances
+            .iter()
+            .zip(grids)
+            .any(|(inst, g)| g.may_shadow(p) && inst.caster.occluded(p, dir, f32::INFINITY))
+    }
+
     fn shadowed(&self, p: Vec3, dir: Vec3) -> bool {
         let inv = dir.recip();
         self.instances.iter().any(|inst| {
@@ -457,6 +472,17 @@ impl Scene {
             .instances
             .iter()
             .map(|i| i.caster.screen_box(k, &camera_from_world))
+            .collect();
+        let coverage: Vec<Option<Vec<bool>>> = self
+            .instances
+            .iter()
+            .map(|i| screen_coverage(&i.caster, k, &camera_from_world))
+            .collect();
+        let tiles_x = w.div_ceil(TILE_PX);
+        let grids: Vec<ShadowGrid> = self
+            .instances
+            .iter()
+            .map(|i| ShadowGrid::new(&i.caster, light.towards))
             .collect();
         let origin = world_from_camera.translation;
         let n = w * h;
@@ -487,6 +513,11 @@ impl Scene {
                     };
                     if (u as u32) < u0 || (u as u32) > u1 || (v as u32) < v0 || (v as u32) > v1 {
                         continue;
+                    }
+                    if let Some(tiles) = &coverage[ii] {
+                        if !tiles[(v / TILE_PX) * tiles_x + u / TILE_PX] {
+                            continue;
+                        }
                     }
                     if let Some(hit) = inst.caster.intersect(origin, dir, t_best) {
                         t_best = hit.t;
@@ -521,7 +552,13 @@ impl Scene {
                 }
                 let ndl = normal.dot(light.towards).max(0.0);
                 // Surfaces turned away from the light need no shadow ray.
-                let lit = ndl > 0.0 && !self.shadowed(p + normal * SHADOW_OFFSET_M, light.towards);
+                let shadow_origin = p + normal * SHADOW_OFFSET_M;
+                let lit = ndl > 0.0
+                    && if best.is_none() {
+                        !self.table_shadowed(shadow_origin, light.towards, &grids)
+                    } else {
+                        !self.shadowed(shadow_origin, light.towards)
+                    };
                 let half = (light.towards + view).normalize_or(normal);
                 let spec = if lit && ndl > 0.0 {
                     mat.specular * normal.dot(half).max(0.0).powi(mat.shininess as i32)
@@ -540,6 +577,114 @@ impl Scene {
             }
         }
         out
+    }
+}
+
+/// Screen tiles of `TILE_PX`² pixels that can see an instance: the union of its triangles'
+/// projected bounding boxes. `None` when a vertex is behind the camera (test every pixel).
+fn screen_coverage(
+    caster: &RayCaster,
+    k: &Intrinsics,
+    camera_from_world: &Pose,
+) -> Option<Vec<bool>> {
+    let (w, h) = (k.width as usize, k.height as usize);
+    let (tx, ty) = (w.div_ceil(TILE_PX), h.div_ceil(TILE_PX));
+    let mut uv = Vec::with_capacity(caster.positions().len());
+    for p in caster.positions() {
+        let q = camera_from_world.transform_point(*p);
+        if q.z <= 1e-4 {
+            return None;
+        }
+        uv.push(Vec2::new(k.fx * q.x / q.z + k.cx, k.fy * q.y / q.z + k.cy));
+    }
+    let mut tiles = vec![false; tx * ty];
+    for t in caster.triangles() {
+        let (a, b, c) = (uv[t[0] as usize], uv[t[1] as usize], uv[t[2] as usize]);
+        let lo = a.min(b).min(c) - Vec2::ONE;
+        let hi = a.max(b).max(c) + Vec2::ONE;
+        if hi.x < 0.0 || hi.y < 0.0 || lo.x > w as f32 || lo.y > h as f32 {
+            continue;
+        }
+        let x0 = (lo.x.max(0.0) as usize / TILE_PX).min(tx - 1);
+        let x1 = (hi.x.min(w as f32 - 1.0).max(0.0) as usize / TILE_PX).min(tx - 1);
+        let y0 = (lo.y.max(0.0) as usize / TILE_PX).min(ty - 1);
+        let y1 = (hi.y.min(h as f32 - 1.0).max(0.0) as usize / TILE_PX).min(ty - 1);
+        for y in y0..=y1 {
+            tiles[y * tx + x0..=y * tx + x1].fill(true);
+        }
+    }
+    Some(tiles)
+}
+
+/// Table cells an instance can shadow under one light: its triangles projected along the
+/// light onto z = 0, rasterised as bounding boxes into `SHADOW_CELL_M` cells.
+struct ShadowGrid {
+    min: Vec2,
+    nx: usize,
+    ny: usize,
+    cells: Vec<bool>,
+}
+
+impl ShadowGrid {
+    fn new(caster: &RayCaster, towards: Vec3) -> ShadowGrid {
+        let all = ShadowGrid {
+            min: Vec2::ZERO,
+            nx: 0,
+            ny: 0,
+            cells: Vec::new(),
+        };
+        if towards.z < 0.05 {
+            return all;
+        }
+        let slope = Vec2::new(towards.x, towards.y) / towards.z;
+        let q: Vec<Vec2> = caster
+            .positions()
+            .iter()
+            .map(|p| Vec2::new(p.x, p.y) - slope * p.z)
+            .collect();
+        let Some(first) = q.first() else {
+            return all;
+        };
+        let (lo, hi) = q
+            .iter()
+            .fold((*first, *first), |(l, h), p| (l.min(*p), h.max(*p)));
+        let min = lo - Vec2::splat(2.0 * SHADOW_CELL_M);
+        let nx = ((hi.x - min.x) / SHADOW_CELL_M) as usize + 3;
+        let ny = ((hi.y - min.y) / SHADOW_CELL_M) as usize + 3;
+        if nx > MAX_SHADOW_CELLS || ny > MAX_SHADOW_CELLS {
+            return all;
+        }
+        let mut cells = vec![false; nx * ny];
+        let cell = |p: Vec2| -> (usize, usize) {
+            let c = (p - min) / SHADOW_CELL_M;
+            (
+                (c.x.max(0.0) as usize).min(nx - 1),
+                (c.y.max(0.0) as usize).min(ny - 1),
+            )
+        };
+        for t in caster.triangles() {
+            let (a, b, c) = (q[t[0] as usize], q[t[1] as usize], q[t[2] as usize]);
+            // One cell of padding covers the shadow ray's offset off the table.
+            let (x0, y0) = cell(a.min(b).min(c) - Vec2::splat(SHADOW_CELL_M));
+            let (x1, y1) = cell(a.max(b).max(c) + Vec2::splat(SHADOW_CELL_M));
+            for y in y0..=y1 {
+                cells[y * nx + x0..=y * nx + x1].fill(true);
+            }
+        }
+        ShadowGrid { min, nx, ny, cells }
+    }
+
+    /// False only where the instance certainly casts no shadow (an empty grid means "ask").
+    fn may_shadow(&self, p: Vec3) -> bool {
+        if self.cells.is_empty() {
+            return true;
+        }
+        let c = (Vec2::new(p.x, p.y) - self.min) / SHADOW_CELL_M;
+        if c.x < 0.0 || c.y < 0.0 {
+            return false;
+        }
+        let (x, y) = (c.x as usize, c.y as usize);
+        x < self.nx && y < self.ny && self.cells[y * self.nx + x]
     }
 }
 
