@@ -101,6 +101,9 @@ struct Line {
     hypotheses: usize,
     refined: usize,
     perception_ms: f64,
+    /// The ROI position the hypotheses were built around (camera frame, mm) and the mask's area.
+    p_camera_mm: Option<[f32; 3]>,
+    mask_px: Option<usize>,
     pose_times: Option<pose::PoseTimes>,
     time_s: f64,
     /// Errors against scene_gt when the scene has it.
@@ -192,6 +195,8 @@ fn choose_roi(args: &Args, ds: &Dataset, obj_id: u32) -> anyhow::Result<RoiChoic
 struct Outcome {
     estimate: pose::PoseEstimate,
     perception_ms: f64,
+    p_camera: glam::Vec3,
+    mask_px: usize,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -350,6 +355,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             Ok(Outcome {
                 estimate,
                 perception_ms,
+                p_camera: p,
+                mask_px: mask.iter().filter(|m| **m).count(),
             })
         })();
         let time_s = started.elapsed().as_secs_f64();
@@ -389,6 +396,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     hypotheses: e.hypotheses,
                     refined: e.refined,
                     perception_ms: out.perception_ms,
+                    p_camera_mm: Some((out.p_camera * 1000.0).to_array()),
+                    mask_px: Some(out.mask_px),
                     pose_times: Some(e.times),
                     time_s,
                     t_err_mm: errs.map(|(t, _)| t * 1000.0),
@@ -410,6 +419,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     hypotheses: 0,
                     refined: 0,
                     perception_ms: 0.0,
+                    p_camera_mm: None,
+                    mask_px: None,
                     pose_times: None,
                     time_s,
                     t_err_mm: None,

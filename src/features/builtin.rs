@@ -192,7 +192,9 @@ impl FeatureExtractor for BuiltinFeatures {
         // Describe objects by themselves: where depth shows the support surface, its pixels
         // are left out of every box (a pattern's table is not the reference's table).
         let foreground = match (input.depth, input.intrinsics, c.ignore_support) {
-            (Some(d), Some(k), true) => crate::segment::region::foreground(d, k, &Default::default()),
+            (Some(d), Some(k), true) => {
+                crate::segment::region::foreground(d, k, &Default::default())
+            }
             _ => None,
         };
         let integrals = Integrals::new(input.rgb, foreground.as_deref());

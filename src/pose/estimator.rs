@@ -285,12 +285,14 @@ pub fn estimate_with(
         for (h, s) in flipped.iter_mut().zip(ctx.score_all(renderer, &poses)?) {
             h.score = s;
         }
+        // The flips join the search whatever their score: a flip's translation is off until
+        // the search's translation steps fix it, so its score here understates it.
+        scored.truncate(cfg.refine.search_hypotheses.max(1));
         scored.extend(flipped);
-        scored.sort_by(|a, b| b.score.score.total_cmp(&a.score.score));
-        scored.truncate(cfg.keep.max(1));
+    } else {
+        scored.truncate(cfg.refine.search_hypotheses.max(1));
     }
     if cfg.refine.search_rounds > 0 {
-        scored.truncate(cfg.refine.search_hypotheses.max(1));
         local_search(renderer, &ctx, &mut scored, &cfg.refine)?;
     }
     times.search_ms = ms(t1);

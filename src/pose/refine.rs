@@ -53,8 +53,8 @@ pub struct RefineConfig {
     pub final_icp_iterations: usize,
     /// After the first ICP, the best this-many hypotheses are also tried turned by half a
     /// turn about each of the model's three box axes (through the ROI centre), ICP'd and
-    /// scored: box-like parts look alike in depth when flipped, and a flip is too far for the
-    /// search's small steps to reach.
+    /// added to the search: box-like parts look alike in depth when flipped, and a flip is too
+    /// far for the search's small steps to reach.
     pub flip_hypotheses: usize,
     /// ICP iterations given to each flipped hypothesis.
     pub flip_icp_iterations: usize,
@@ -78,9 +78,9 @@ impl Default for RefineConfig {
             search_step_rad: 0.2,
             search_step_diameters: 0.08,
             search_shrink: 0.5,
-            search_hypotheses: 4,
+            search_hypotheses: 3,
             final_icp_iterations: 1,
-            flip_hypotheses: 4,
+            flip_hypotheses: 1,
             flip_icp_iterations: 3,
             search_min_step_rad: 0.02,
         }

@@ -833,13 +833,25 @@ pub fn render_reference(
 fn write_reference(out: &Path, cfg: &SynthConfig, obj_id: u32) -> Result<(), SynthError> {
     let dir = bop::reference_dir(out, obj_id);
     ensure_dir(&dir)?;
-    if let Some((png, json)) = assets::reference(obj_id) {
-        let rgb = dir.join("rgb.png");
-        std::fs::write(&rgb, png).map_err(|e| io_err("write", &e, &rgb))?;
-        let kp = dir.join("keypoint.json");
-        std::fs::write(&kp, json).map_err(|e| io_err("write", &e, &kp))?;
+    if let Some(files) = assets::reference(obj_id) {
+        for (name, bytes) in REFERENCE_FILES.iter().zip(files) {
+            let path = dir.join(name);
+            std::fs::write(&path, bytes).map_err(|e| io_err("write", &e, &path))?;
+        }
         return Ok(());
     }
+    write_reference_files(&dir, cfg, obj_id)
+}
+
+/// The files of a reference folder: the image and keypoint (DATASET.md), and partpose's
+/// optional depth and camera, which let the built-in descriptor fix the metric scale and
+/// leave the table out.
+const REFERENCE_FILES: [&str; 4] = ["rgb.png", "keypoint.json", "depth.png", "camera.json"];
+
+/// Depth scale of the reference depth (mm per unit), as in the captures.
+const REFERENCE_DEPTH_SCALE: f32 = 0.1;
+
+fn write_reference_files(dir: &Path, cfg: &SynthConfig, obj_id: u32) -> Result<(), SynthError> {
     let (img, kp) = render_reference(cfg, obj_id)?;
     write_png(
         &dir.join("rgb.png"),
@@ -849,6 +861,19 @@ fn write_reference(out: &Path, cfg: &SynthConfig, obj_id: u32) -> Result<(), Syn
         image::ExtendedColorType::Rgb8,
     )?;
     bop::write_keypoint(&dir.join("keypoint.json"), &kp)?;
+    let depth = crate::dataset::DepthImage {
+        width: img.width,
+        height: img.height,
+        depth_m: img.depth_m.clone(),
+    };
+    bop::write_depth_png(&dir.join("depth.png"), &depth, REFERENCE_DEPTH_SCALE)?;
+    let k = cfg.camera.intrinsics().to_cam_k();
+    let camera = format!(
+        "{{\"cam_K\": [{}], \"depth_scale\": {REFERENCE_DEPTH_SCALE}}}\n",
+        k.iter().map(|v| format!("{}", *v as f32)).collect::<Vec<_>>().join(", ")
+    );
+    let path = dir.join("camera.json");
+    std::fs::write(&path, camera).map_err(|e| io_err("write", &e, &path))?;
     Ok(())
 }
 
@@ -863,15 +888,7 @@ pub fn write_assets(repo: &Path) -> Result<(), SynthError> {
         write_ply(&objects_dir.join(format!("obj_{id:06}.ply")), &obj.mesh)?;
         let dir = repo.join("reference_images").join(format!("obj_{id:06}"));
         ensure_dir(&dir)?;
-        let (img, kp) = render_reference(&cfg, id)?;
-        write_png(
-            &dir.join("rgb.png"),
-            &img.rgb,
-            img.width,
-            img.height,
-            image::ExtendedColorType::Rgb8,
-        )?;
-        bop::write_keypoint(&dir.join("keypoint.json"), &kp)?;
+        write_reference_files(&dir, &cfg, id)?;
     }
     let mut categories = BTreeMap::new();
     for id in objects::DEMO_OBJECT_IDS {
@@ -885,7 +902,7 @@ pub fn write_assets(repo: &Path) -> Result<(), SynthError> {
 mod assets {
     macro_rules! reference {
         ($id:literal) => {
-            (
+            [
                 include_bytes!(concat!(
                     env!("CARGO_MANIFEST_DIR"),
                     "/reference_images/obj_00000",
@@ -900,13 +917,27 @@ mod assets {
                     "/keypoint.json"
                 ))
                 .as_slice(),
-            )
+                include_bytes!(concat!(
+                    env!("CARGO_MANIFEST_DIR"),
+                    "/reference_images/obj_00000",
+                    $id,
+                    "/depth.png"
+                ))
+                .as_slice(),
+                include_bytes!(concat!(
+                    env!("CARGO_MANIFEST_DIR"),
+                    "/reference_images/obj_00000",
+                    $id,
+                    "/camera.json"
+                ))
+                .as_slice(),
+            ]
         };
     }
 
-    /// The committed reference image and keypoint of a demo object, embedded in the binary
-    /// so `synth` works from any directory.
-    pub fn reference(obj_id: u32) -> Option<(&'static [u8], &'static [u8])> {
+    /// The committed reference files of a demo object (in the order of `REFERENCE_FILES`),
+    /// embedded in the binary so `synth` works from any directory.
+    pub fn reference(obj_id: u32) -> Option<[&'static [u8]; 4]> {
         Some(match obj_id {
             1 => reference!("1"),
             2 => reference!("2"),
