@@ -60,8 +60,11 @@ fn run_case(
         depth: &depth,
         intrinsics: &k,
     };
+    // Diagnostics: an anchor error as perception makes (PARTPOSE_SHIFT_MM along camera x).
+    let shift_m: f32 =
+        std::env::var("PARTPOSE_SHIFT_MM").map_or(0.0, |s| s.parse::<f32>().unwrap() / 1000.0);
     let anchor = Anchor {
-        p_camera: pos.p_camera,
+        p_camera: pos.p_camera + glam::Vec3::X * shift_m,
         mask: Some(&mask),
     };
     let e = pose::estimate(renderer, model, obs, &anchor, roi, cfg).unwrap();
@@ -126,7 +129,7 @@ fn diagnose() {
         .images(Split::Test, None)
         .unwrap()
         .into_iter()
-        .filter(|id| id.scene_id >= (obj_id - 1) * 5 + 1 && id.scene_id <= obj_id * 5)
+        .filter(|id| id.scene_id > (obj_id - 1) * 5 && id.scene_id <= obj_id * 5)
         .step_by(stride)
         .collect();
     let mut ok = 0;
@@ -156,4 +159,118 @@ fn diagnose() {
         }
     }
     println!("object {obj_id}: {ok}/{} successes", images.len());
+}
+
+/// With the ROI position from the ground-truth rigid mask and the rigid part's ROI, a subset of
+/// the demo's test images of the adapter (3) and the second pouch (2) succeed (≤ 30 mm, ≤ 0.3
+/// rad). Skipped when the demo data is absent (`partpose synth --out /tmp/demo`).
+#[test]
+fn rigid_roi_estimates_succeed_on_demo_subset() {
+    let Some(root) = demo_root() else {
+        eprintln!("no demo dataset at /tmp/demo (or PARTPOSE_DEMO): skipped");
+        return;
+    };
+    let cfg = EstimatorConfig::default();
+    for obj_id in [2u32, 3] {
+        let (ds, mut renderer, model) = setup(&root, obj_id, &cfg);
+        let roi = rigid_roi(&ds, obj_id);
+        let scene = (obj_id - 1) * 5 + 1;
+        let images: Vec<ImageId> = ds
+            .images(Split::Test, Some(scene))
+            .unwrap()
+            .into_iter()
+            .step_by(9)
+            .collect();
+        let cases: Vec<Case> = images
+            .iter()
+            .map(|id| run_case(&ds, &mut renderer, &model, *id, &roi, &cfg))
+            .collect();
+        let ok = cases.iter().filter(|c| success(c)).count();
+        assert_eq!(
+            ok,
+            cases.len(),
+            "object {obj_id}: {ok}/{} successes",
+            cases.len()
+        );
+        // The refined pose is at least as good as the truth under the score, to a margin.
+        for c in &cases {
+            assert!(
+                c.score >= c.gt_score - 5.0,
+                "score {} vs truth {}",
+                c.score,
+                c.gt_score
+            );
+            assert!(c.t_err_m < 0.005, "translation off by {} m", c.t_err_m);
+        }
+    }
+}
+
+fn partpose() -> assert_cmd::Command {
+    assert_cmd::Command::cargo_bin("partpose").unwrap()
+}
+
+/// The estimate job writes a valid BOP CSV, one results.jsonl line per pair with status and
+/// stage timings, and the resolved config; a bad --roi names the field.
+#[test]
+fn estimate_job_writes_csv_jsonl_and_config() {
+    let Some(root) = demo_root() else {
+        eprintln!("no demo dataset: skipped");
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("results.csv");
+    partpose()
+        .args(["estimate", "--dataset"])
+        .arg(&root)
+        .args(["--scene", "6", "--obj-id", "2", "--stride", "13", "--quiet"])
+        .args(["--roi", "0.5,0.5,0.5,1.0", "--out"])
+        .arg(&out)
+        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+        .assert()
+        .success();
+    let rows = partpose::dataset::read_results_csv(&out).unwrap();
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(dir.path().join("results.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 3, "27 images, every 13th");
+    let ok = lines.iter().filter(|l| l["status"] == "ok").count();
+    assert_eq!(rows.len(), ok);
+    for l in &lines {
+        assert_eq!(l["obj_id"], 2);
+        if l["status"] == "ok" {
+            assert_eq!(l["hypotheses"], 252);
+            assert!(l["pose_times"]["coarse_ms"].as_f64().unwrap() > 0.0);
+        } else {
+            assert!(l["reason"].as_str().is_some_and(|r| !r.is_empty()));
+        }
+    }
+    let config: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("results.config.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(config["estimator"]["refine"]["icp_iterations"], 5);
+    assert_eq!(config["rois"]["2"]["roi"]["md"], 1.0);
+
+    let bad = dir.path().join("roi.json");
+    std::fs::write(
+        &bad,
+        r#"{"obj_id":2,"roi":{"mx":0.5,"my":-0.1,"mz":0.5,"md":0.5},"mask_weights":null}"#,
+    )
+    .unwrap();
+    let assert = partpose()
+        .args(["estimate", "--dataset"])
+        .arg(&root)
+        .args(["--scene", "6", "--obj-id", "2", "--quiet", "--roi"])
+        .arg(&bad)
+        .arg("--out")
+        .arg(dir.path().join("x.csv"))
+        .assert()
+        .failure();
+    let stderr = String::from_utf8_lossy(&assert.get_output().stderr).into_owned();
+    assert!(
+        stderr.contains("`my` = -0.1") && stderr.contains("roi.json"),
+        "{stderr}"
+    );
 }

@@ -15,6 +15,7 @@ use crate::segment::MaskChoice;
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
+use std::collections::btree_map::Entry;
 use std::collections::BTreeMap;
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -78,6 +79,9 @@ pub struct Args {
     #[arg(long)]
     quiet: bool,
 }
+
+/// One scene's ground truth by image id.
+type SceneGt = BTreeMap<u32, Vec<dataset::GtInstance>>;
 
 /// How one object's ROI was chosen.
 #[derive(Debug, Clone, Serialize)]
@@ -239,8 +243,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut segmenter = args.segment.build(args.ort_lib.as_deref())?;
     let mut references: BTreeMap<u32, Reference> = BTreeMap::new();
     let mut models: BTreeMap<u32, ObjectModel> = BTreeMap::new();
-    let mut gts: BTreeMap<(Split, u32), Option<BTreeMap<u32, Vec<dataset::GtInstance>>>> =
-        BTreeMap::new();
+    let mut gts: BTreeMap<(Split, u32), Option<SceneGt>> = BTreeMap::new();
 
     let jsonl_path = args.out.with_extension("jsonl");
     let config_path = args.out.with_extension("config.json");
@@ -291,20 +294,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let started = Instant::now();
         let choice = rois[&obj_id].clone();
         let gt_key = (id.split, id.scene_id);
-        if !gts.contains_key(&gt_key) {
-            gts.insert(gt_key, ds.scene_gt(id.split, id.scene_id)?);
+        if let Entry::Vacant(slot) = gts.entry(gt_key) {
+            slot.insert(ds.scene_gt(id.split, id.scene_id)?);
         }
         let gt_list = gts[&gt_key].as_ref().and_then(|g| g.get(&id.im_id));
         let gt_index = gt_list.and_then(|l| l.iter().position(|g| g.obj_id == obj_id));
         let gt_pose: Option<Pose> = gt_list.zip(gt_index).map(|(l, i)| l[i].camera_from_object);
         let result = (|| -> anyhow::Result<Outcome> {
-            if !models.contains_key(&obj_id) {
+            if let Entry::Vacant(slot) = models.entry(obj_id) {
                 let path = ds.model_path(obj_id)?;
                 let mesh = Mesh::load(&path)?;
-                models.insert(
-                    obj_id,
-                    ObjectModel::new(&mut renderer, obj_id, &mesh, &cfg)?,
-                );
+                slot.insert(ObjectModel::new(&mut renderer, obj_id, &mesh, &cfg)?);
             }
             let rgb = ds.load_rgb(id)?;
             let depth = ds.load_depth(id)?;
@@ -323,9 +323,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 (pos.p_camera, mask)
             } else {
                 let ref_obj = args.reference_from.unwrap_or(obj_id);
-                if !references.contains_key(&ref_obj) {
-                    let r = perception::load_reference(&ds, ref_obj, features.as_mut())?;
-                    references.insert(ref_obj, r);
+                if let Entry::Vacant(slot) = references.entry(ref_obj) {
+                    slot.insert(perception::load_reference(&ds, ref_obj, features.as_mut())?);
                 }
                 let pcfg = PerceptionConfig {
                     mask_choice: choice.mask,

@@ -92,11 +92,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let started = Instant::now();
         let ref_obj = args.reference_from.unwrap_or(obj_id);
         let result = (|| -> anyhow::Result<perception::Perception> {
-            if !references.contains_key(&ref_obj) {
-                let r = perception::load_reference(&ds, ref_obj, features.as_mut())?;
-                references.insert(ref_obj, r);
-            }
-            let reference = &references[&ref_obj];
+            let reference = match references.entry(ref_obj) {
+                std::collections::btree_map::Entry::Occupied(e) => e.into_mut(),
+                std::collections::btree_map::Entry::Vacant(e) => {
+                    e.insert(perception::load_reference(&ds, ref_obj, features.as_mut())?)
+                }
+            };
             let rgb = ds.load_rgb(id)?;
             let depth = ds.load_depth(id)?;
             let k = ds.intrinsics(id)?;
@@ -183,16 +184,18 @@ pub fn jobs_for(
     only: Option<u32>,
 ) -> anyhow::Result<Vec<(ImageId, u32)>> {
     let mut jobs = Vec::new();
-    let mut gt_cache: BTreeMap<(Split, u32), Option<BTreeMap<u32, Vec<u32>>>> = BTreeMap::new();
+    // Object ids per image of each scene; `None` for a scene without scene_gt.json.
+    type SceneObjects = Option<BTreeMap<u32, Vec<u32>>>;
+    let mut gt_cache: BTreeMap<(Split, u32), SceneObjects> = BTreeMap::new();
     for id in images {
         let key = (id.split, id.scene_id);
-        if !gt_cache.contains_key(&key) {
+        if let std::collections::btree_map::Entry::Vacant(e) = gt_cache.entry(key) {
             let gt = ds.scene_gt(id.split, id.scene_id)?.map(|gt| {
                 gt.into_iter()
                     .map(|(im, list)| (im, list.iter().map(|g| g.obj_id).collect()))
                     .collect()
             });
-            gt_cache.insert(key, gt);
+            e.insert(gt);
         }
         let objects: Vec<u32> = match (&gt_cache[&key], only) {
             (_, Some(obj)) => {

@@ -59,7 +59,7 @@ impl CropWindow {
         let behind = || PoseError::BehindCamera {
             p_mm: (p_camera * 1000.0).to_array(),
         };
-        if !(p_camera.z > 1e-4) {
+        if p_camera.z.is_nan() || p_camera.z <= 1e-4 {
             return Err(behind());
         }
         let centre_uv = k.project(p_camera).ok_or_else(behind)?;

@@ -5,7 +5,9 @@
 use super::crop::{CropConfig, CropWindow, ObservedCrop};
 use super::hypotheses::{hypotheses, viewpoint_rotations};
 use super::refine::{flips, icp, local_search, Hypothesis, RefineConfig, RefineContext};
-use super::score::{depth_offset, score_view, ScoreBreakdown, ScoreWeights, Sphere};
+use super::score::{
+    depth_offset, score_view, score_view_shifted, ScoreBreakdown, ScoreWeights, Sphere,
+};
 use super::{PoseError, RoiParams};
 use crate::geometry::{Intrinsics, Pose};
 use crate::mesh::{Bounds, Mesh};
@@ -35,6 +37,9 @@ pub struct EstimatorConfig {
     /// Depth differences beyond this many ROI diameters are ignored when a coarse hypothesis's
     /// depth offset is estimated.
     pub offset_gate_diameters: f32,
+    /// Lateral alignment of coarse hypotheses: a 3×3 grid of render shifts per entry
+    /// (pixels of the coarse crop), each grid around the previous one's best; empty = none.
+    pub coarse_shift_px: Vec<i32>,
 }
 
 impl Default for EstimatorConfig {
@@ -52,6 +57,7 @@ impl Default for EstimatorConfig {
             fine_score: ScoreWeights::default(),
             refine: RefineConfig::default(),
             offset_gate_diameters: 0.5,
+            coarse_shift_px: vec![6, 3],
         }
     }
 }
@@ -228,16 +234,76 @@ pub fn estimate_with(
         .into_par_iter()
         .map(|i| {
             let offset = depth_offset(&obs_coarse, &renders, i, &sphere, gate);
-            let score = score_view(&obs_coarse, &renders, i, &sphere, offset, &cfg.coarse_score);
+            // Lateral alignment by shifting the render (no new render): perception's p is off
+            // the part's centre by several millimetres, which would otherwise decide the
+            // ranking. Two 3×3 grids, the second around the first's best.
+            let kc = &coarse_window.intrinsics;
+            let z = p.z + offset;
+            let moved = |s: [i32; 2]| {
+                let delta = Vec3::new(s[0] as f32 * z / kc.fx, s[1] as f32 * z / kc.fy, 0.0);
+                (
+                    delta,
+                    Sphere {
+                        centre: sphere.centre + delta,
+                        radius: sphere.radius,
+                    },
+                )
+            };
+            let mut best = (
+                [0i32, 0i32],
+                ScoreBreakdown {
+                    score: f32::MIN,
+                    ..Default::default()
+                },
+            );
+            for step in cfg.coarse_shift_px.iter().copied().filter(|s| *s > 0) {
+                let centre = best.0;
+                for dy in -1..=1 {
+                    for dx in -1..=1 {
+                        let s = [centre[0] + dx * step, centre[1] + dy * step];
+                        if s != centre || best.1.score == f32::MIN {
+                            let sc = score_view_shifted(
+                                &obs_coarse,
+                                &renders,
+                                i,
+                                &moved(s).1,
+                                offset,
+                                s,
+                                &cfg.coarse_score,
+                            );
+                            if sc.score > best.1.score {
+                                best = (s, sc);
+                            }
+                        }
+                    }
+                }
+            }
+            if best.1.score == f32::MIN {
+                best.1 = score_view(&obs_coarse, &renders, i, &sphere, offset, &cfg.coarse_score);
+            }
+            let (shift, score) = best;
             let mut pose = initial[i];
             // Moving along p's ray by `offset` in depth keeps the projection of the ROI centre.
             pose.translation += ray * offset;
-            Hypothesis {
+            let unshifted = Hypothesis {
                 pose,
-                score,
+                score: score_view(&obs_coarse, &renders, i, &sphere, offset, &cfg.coarse_score),
                 step_rad: cfg.refine.search_step_rad,
+            };
+            // Both compete: the shift rescues an off-centre anchor, but lets wrong rotations
+            // buy agreement too (a thin tag's mirror image), so the unshifted one stays.
+            let mut out = vec![unshifted];
+            if shift != [0, 0] {
+                pose.translation += moved(shift).0;
+                out.push(Hypothesis {
+                    pose,
+                    score,
+                    step_rad: cfg.refine.search_step_rad,
+                });
             }
+            out
         })
+        .flatten()
         .collect();
     scored.sort_by(|a, b| b.score.score.total_cmp(&a.score.score));
     scored.truncate(cfg.keep.max(1));

@@ -299,6 +299,8 @@ fn exp_so3(omega: Vec3) -> Mat3 {
 }
 
 /// Gaussian elimination with partial pivoting; `None` for a singular system.
+// Rows `row` and `col` of `a` are read and written together: indices are clearer than zips.
+#[allow(clippy::needless_range_loop)]
 fn solve6(mut a: [[f64; 6]; 6], mut b: [f64; 6]) -> Option<[f64; 6]> {
     for col in 0..6 {
         let pivot = (col..6).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
@@ -331,7 +333,8 @@ fn solve6(mut a: [[f64; 6]; 6], mut b: [f64; 6]) -> Option<[f64; 6]> {
 pub fn flips(pose: &Pose, roi_centre_model: Vec3) -> [Pose; 3] {
     let c = pose.transform_point(roi_centre_model);
     [Vec3::X, Vec3::Y, Vec3::Z].map(|axis| {
-        let d = pose.rotation * Mat3::from_axis_angle(axis, std::f32::consts::PI)
+        let d = pose.rotation
+            * Mat3::from_axis_angle(axis, std::f32::consts::PI)
             * pose.rotation.transpose();
         rotate_about(pose, c, d)
     })
@@ -346,11 +349,10 @@ pub fn local_search(
     hyps: &mut [Hypothesis],
     cfg: &RefineConfig,
 ) -> Result<(), PoseError> {
-    for round in 0..cfg.search_rounds {
+    for _ in 0..cfg.search_rounds {
         if hyps.iter().all(|h| h.step_rad < cfg.search_min_step_rad) {
             break;
         }
-        let _ = round;
         let per = 10;
         let mut poses = Vec::with_capacity(hyps.len() * per);
         for h in hyps.iter() {

@@ -127,6 +127,21 @@ pub fn score_view(
     offset_m: f32,
     w: &ScoreWeights,
 ) -> ScoreBreakdown {
+    score_view_shifted(obs, renders, i, sphere, offset_m, [0, 0], w)
+}
+
+/// As [`score_view`] with the render moved by `shift_px` pixels in the crop: a lateral
+/// translation of the hypothesis without a new render (exact for small shifts far from the
+/// camera). `sphere` must be the moved ROI sphere.
+pub fn score_view_shifted(
+    obs: &ObservedCrop,
+    renders: &Renders,
+    i: usize,
+    sphere: &Sphere,
+    offset_m: f32,
+    shift_px: [i32; 2],
+    w: &ScoreWeights,
+) -> ScoreBreakdown {
     let k = &obs.window.intrinsics;
     let n = k.width as usize;
     let rd = renders.depth_m(i);
@@ -139,8 +154,16 @@ pub fn score_view(
     // Inlier pixels with usable colour: (weight, observed, rendered).
     let mut pairs: Vec<(f32, [f32; 3], [f32; 3])> = Vec::new();
     let (mut sum_o, mut sum_r) = ([0.0f32; 3], [0.0f32; 3]);
+    let (sx, sy) = (shift_px[0] as i64, shift_px[1] as i64);
+    let side = n as i64;
     for j in 0..rd.len() {
-        let z = rd[j];
+        // Observation pixel j meets render pixel j − shift.
+        let (rx, ry) = ((j % n) as i64 - sx, (j / n) as i64 - sy);
+        let z = if rx >= 0 && ry >= 0 && rx < side && ry < side {
+            rd[(ry * side + rx) as usize]
+        } else {
+            0.0
+        };
         let zo = obs.depth_m[j];
         if z <= 0.0 {
             if obs.mask[j] && zo > 0.0 && sphere.contains(obs.points[j]) {
@@ -164,7 +187,7 @@ pub fn score_view(
             out.depth += weight;
             if let Some(cs) = colours {
                 let o = obs.rgb[j];
-                let c = cs[j];
+                let c = cs[(ry * side + rx) as usize];
                 let r = [
                     c[0] as f32 / 255.0,
                     c[1] as f32 / 255.0,

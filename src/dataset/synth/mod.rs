@@ -870,7 +870,10 @@ fn write_reference_files(dir: &Path, cfg: &SynthConfig, obj_id: u32) -> Result<(
     let k = cfg.camera.intrinsics().to_cam_k();
     let camera = format!(
         "{{\"cam_K\": [{}], \"depth_scale\": {REFERENCE_DEPTH_SCALE}}}\n",
-        k.iter().map(|v| format!("{}", *v as f32)).collect::<Vec<_>>().join(", ")
+        k.iter()
+            .map(|v| format!("{}", *v as f32))
+            .collect::<Vec<_>>()
+            .join(", ")
     );
     let path = dir.join("camera.json");
     std::fs::write(&path, camera).map_err(|e| io_err("write", &e, &path))?;
