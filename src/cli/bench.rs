@@ -28,11 +28,14 @@ pub struct Args {
 pub enum Bench {
     /// Batched rendering: many tiles of a ~2k- and a ~16k-triangle mesh in one call.
     Render(RenderArgs),
+    /// The perception front end: per-stage ms over a split's images.
+    Perceive(super::bench_perceive::PerceiveArgs),
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     match args.bench {
         Bench::Render(a) => run_render(a),
+        Bench::Perceive(a) => super::bench_perceive::run(a),
     }
 }
 

@@ -4,6 +4,7 @@
 use clap::{Parser, Subcommand};
 
 mod bench;
+mod bench_perceive;
 mod estimate;
 mod info;
 mod perceive;

@@ -101,13 +101,16 @@ struct Plane {
     offset: f32,
 }
 
+/// Every n-th valid pixel takes part in the plane fit (a prime, so rows do not alias).
+const PLANE_SAMPLE_STRIDE: usize = 37;
+
 /// The dominant plane of the point cloud by RANSAC on a subsample (deterministic).
 fn support_plane(points: &[Vec3], valid: &[bool], cfg: &RegionConfig) -> Option<Plane> {
     let sample: Vec<Vec3> = points
         .iter()
         .zip(valid)
         .enumerate()
-        .filter(|(i, (_, &ok))| ok && i % 7 == 0)
+        .filter(|(i, (_, &ok))| ok && i % PLANE_SAMPLE_STRIDE == 0)
         .map(|(_, (p, _))| *p)
         .collect();
     if sample.len() < 50 {
@@ -187,8 +190,8 @@ fn smoothed_depth(depth: &DepthImage, r: usize) -> Vec<f32> {
     out
 }
 
-/// Per-pixel camera-frame points, validity and normals from depth.
-fn cloud(depth: &DepthImage, k: &Intrinsics) -> (Vec<Vec3>, Vec<bool>, Vec<Vec3>) {
+/// Per-pixel camera-frame points and validity from depth.
+fn points_of(depth: &DepthImage, k: &Intrinsics) -> (Vec<Vec3>, Vec<bool>) {
     let (w, h) = (depth.width as usize, depth.height as usize);
     let mut points = vec![Vec3::ZERO; w * h];
     let mut valid = vec![false; w * h];
@@ -201,6 +204,13 @@ fn cloud(depth: &DepthImage, k: &Intrinsics) -> (Vec<Vec3>, Vec<bool>, Vec<Vec3>
             }
         }
     }
+    (points, valid)
+}
+
+/// Per-pixel camera-frame points, validity and normals from depth.
+fn cloud(depth: &DepthImage, k: &Intrinsics) -> (Vec<Vec3>, Vec<bool>, Vec<Vec3>) {
+    let (w, h) = (depth.width as usize, depth.height as usize);
+    let (points, valid) = points_of(depth, k);
     // Normals from depth smoothed over a small window and differences a few pixels apart:
     // per-pixel differences of raw depth are dominated by sensor noise.
     let smooth = smoothed_depth(depth, SMOOTH_RADIUS);
@@ -226,7 +236,7 @@ fn cloud(depth: &DepthImage, k: &Intrinsics) -> (Vec<Vec3>, Vec<bool>, Vec<Vec3>
 /// Pixels standing above the dominant support plane by the loosest level's margin; `None` when
 /// no plane is found (then nothing is excluded).
 pub fn foreground(depth: &DepthImage, k: &Intrinsics, cfg: &RegionConfig) -> Option<Vec<bool>> {
-    let (points, valid, _) = cloud(depth, k);
+    let (points, valid) = points_of(depth, k);
     let plane = support_plane(&points, &valid, cfg)?;
     let margin = cfg
         .levels
