@@ -9,10 +9,27 @@ use partpose::pose::{self, Anchor, EstimatorConfig, ObjectModel, RoiParams};
 use partpose::render::{RenderConfig, Renderer};
 use std::path::{Path, PathBuf};
 
+/// `PARTPOSE_DEMO` when set (a full `partpose synth` output); otherwise a small synthesis of
+/// objects 2 and 3 (5 test patterns × 3 views), made once per test process.
 fn demo_root() -> Option<PathBuf> {
-    let root = std::env::var("PARTPOSE_DEMO").unwrap_or_else(|_| "/tmp/demo".into());
-    let p = PathBuf::from(root);
-    p.join("test").is_dir().then_some(p)
+    if let Ok(root) = std::env::var("PARTPOSE_DEMO") {
+        return Some(PathBuf::from(root));
+    }
+    static SMALL: std::sync::OnceLock<tempfile::TempDir> = std::sync::OnceLock::new();
+    let dir = SMALL.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let mut cfg = partpose::dataset::synth::SynthConfig {
+            objects: vec![2, 3],
+            ..Default::default()
+        };
+        cfg.views.train_patterns = 1;
+        cfg.views.train_views = 1;
+        cfg.views.test_elevations_deg = vec![57.5];
+        cfg.views.test_azimuths = 3;
+        partpose::dataset::synth::synthesize(dir.path(), &cfg, &|_, _| {}).unwrap();
+        dir
+    });
+    Some(dir.path().to_path_buf())
 }
 
 fn rigid_roi(ds: &Dataset, obj_id: u32) -> RoiParams {
@@ -163,13 +180,10 @@ fn diagnose() {
 
 /// With the ROI position from the ground-truth rigid mask and the rigid part's ROI, a subset of
 /// the demo's test images of the adapter (3) and the second pouch (2) succeed (≤ 30 mm, ≤ 0.3
-/// rad). Skipped when the demo data is absent (`partpose synth --out /tmp/demo`).
+/// rad).
 #[test]
 fn rigid_roi_estimates_succeed_on_demo_subset() {
-    let Some(root) = demo_root() else {
-        eprintln!("no demo dataset at /tmp/demo (or PARTPOSE_DEMO): skipped");
-        return;
-    };
+    let root = demo_root().expect("demo data");
     let cfg = EstimatorConfig::default();
     for obj_id in [2u32, 3] {
         let (ds, mut renderer, model) = setup(&root, obj_id, &cfg);
@@ -213,10 +227,12 @@ fn partpose() -> assert_cmd::Command {
 /// stage timings, and the resolved config; a bad --roi names the field.
 #[test]
 fn estimate_job_writes_csv_jsonl_and_config() {
-    let Some(root) = demo_root() else {
-        eprintln!("no demo dataset: skipped");
-        return;
-    };
+    let root = demo_root().expect("demo data");
+    let n_images = Dataset::open(&root)
+        .unwrap()
+        .images(Split::Test, Some(6))
+        .unwrap()
+        .len();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("results.csv");
     partpose()
@@ -234,7 +250,11 @@ fn estimate_job_writes_csv_jsonl_and_config() {
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
-    assert_eq!(lines.len(), 3, "27 images, every 13th");
+    assert_eq!(
+        lines.len(),
+        n_images.div_ceil(13),
+        "every 13th of {n_images} images"
+    );
     let ok = lines.iter().filter(|l| l["status"] == "ok").count();
     assert_eq!(rows.len(), ok);
     for l in &lines {
