@@ -74,7 +74,8 @@ pub fn run(args: PerceiveArgs) -> anyhow::Result<()> {
         segmenter.name()
     );
     println!("{:<10} {:>9} {:>11}", "stage", "mean ms", "median ms");
-    let rows: [(&str, fn(&StageTimes) -> f64); 5] = [
+    type Row = (&'static str, fn(&StageTimes) -> f64);
+    let rows: [Row; 5] = [
         ("features", |t| t.features_ms),
         ("transfer", |t| t.transfer_ms),
         ("segment", |t| t.segment_ms),
