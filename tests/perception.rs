@@ -4,8 +4,10 @@
 //! `PARTPOSE_DEMO=DIR cargo test --release --test perception -- --ignored --nocapture` prints
 //! the figures over a full demo dataset written by `partpose synth --out DIR`.
 
+mod common;
+
 use glam::Vec3;
-use partpose::dataset::synth::{self, objects, SynthConfig};
+use partpose::dataset::synth::objects;
 use partpose::dataset::{Dataset, MaskKind, Split};
 use partpose::features::BuiltinFeatures;
 use partpose::perception::{self, Observation, PerceptionConfig};
@@ -133,13 +135,7 @@ fn print(title: &str, t: &BTreeMap<u32, Tally>) {
 
 #[test]
 fn builtin_front_end_finds_the_rigid_part() {
-    let dir = tempfile::tempdir().unwrap();
-    let mut cfg = SynthConfig::default();
-    cfg.views.train_patterns = 1;
-    cfg.views.train_views = 1;
-    cfg.views.test_patterns = 2;
-    cfg.views.test_azimuths = 3;
-    synth::synthesize(dir.path(), &cfg, &|_, _| {}).unwrap();
+    let dir = common::small_dataset(&[1, 2, 3, 4, 5, 6], 2, 9, true);
     let t = evaluate(dir.path(), &|o| o, 1);
     print("same-instance reference, 2 patterns × 9 views", &t);
     // Issue 3 asks for >= 95 % per object; the built-in descriptor does not reach that on the
@@ -174,5 +170,54 @@ fn full_demo_figures() {
     print(
         "cross-instance reference",
         &evaluate(root, &|o| if o % 2 == 1 { o + 1 } else { o - 1 }, 1),
+    );
+}
+
+/// `perceive` runs end to end on the ONNX paths (tiny DINOv2 and SAM models with the real
+/// exports' signatures) and writes one JSON line per image with the documented fields.
+#[test]
+fn perceive_job_runs_on_tiny_onnx_models() {
+    let dir = common::small_dataset(&[3], 1, 3, true);
+    let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/onnx");
+    let out = dir.path().join("perceive.jsonl");
+    let masks = dir.path().join("masks");
+    assert_cmd::Command::cargo_bin("partpose")
+        .unwrap()
+        .arg("perceive")
+        .arg("--dataset")
+        .arg(dir.path())
+        .arg(format!(
+            "--features=dinov2={}",
+            models.join("tiny_dinov2.onnx").display()
+        ))
+        .arg(format!(
+            "--segment=sam={},{}",
+            models.join("tiny_sam_encoder.onnx").display(),
+            models.join("tiny_sam_decoder.onnx").display()
+        ))
+        .arg("--masks-out")
+        .arg(&masks)
+        .arg("--out")
+        .arg(&out)
+        .assert()
+        .success();
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&out)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 3);
+    for l in &lines {
+        assert_eq!(l["obj_id"], 3);
+        assert!(l["error"].is_null(), "{l}");
+        let uv = l["keypoint_uv"].as_array().unwrap();
+        assert!(uv[0].as_f64().unwrap() >= -0.5 && uv[0].as_f64().unwrap() < 639.5);
+        assert_eq!(l["mask_areas_px"].as_array().unwrap().len(), 3);
+        assert!(l["p_camera_mm"][2].as_f64().unwrap() > 100.0, "{l}");
+    }
+    assert_eq!(
+        std::fs::read_dir(&masks).unwrap().count(),
+        9,
+        "3 masks per image"
     );
 }

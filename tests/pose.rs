@@ -1,6 +1,8 @@
 //! The pose back end on the synthetic demo data: estimates from the ground-truth rigid mask's
 //! ROI position, success rates per method, and the estimate job's outputs.
 
+mod common;
+
 use partpose::dataset::{Dataset, ImageId, MaskKind, Split};
 use partpose::geometry::{rotation_error_rad, Pose};
 use partpose::mesh::Mesh;
@@ -16,19 +18,7 @@ fn demo_root() -> Option<PathBuf> {
         return Some(PathBuf::from(root));
     }
     static SMALL: std::sync::OnceLock<tempfile::TempDir> = std::sync::OnceLock::new();
-    let dir = SMALL.get_or_init(|| {
-        let dir = tempfile::tempdir().unwrap();
-        let mut cfg = partpose::dataset::synth::SynthConfig {
-            objects: vec![2, 3],
-            ..Default::default()
-        };
-        cfg.views.train_patterns = 1;
-        cfg.views.train_views = 1;
-        cfg.views.test_elevations_deg = vec![57.5];
-        cfg.views.test_azimuths = 3;
-        partpose::dataset::synth::synthesize(dir.path(), &cfg, &|_, _| {}).unwrap();
-        dir
-    });
+    let dir = SMALL.get_or_init(|| common::small_dataset(&[2, 3], 5, 3, true));
     Some(dir.path().to_path_buf())
 }
 

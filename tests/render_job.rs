@@ -2,8 +2,9 @@
 //! ray cast of the same mesh at the ground-truth pose, and with the synthesised noise-free
 //! capture on the rigid part.
 
+mod common;
+
 use assert_cmd::Command;
-use partpose::dataset::synth::{synthesize, SynthConfig};
 use partpose::dataset::{read_depth_png, read_mask, Dataset, ImageId, MaskKind, Split};
 use partpose::mesh::Mesh;
 use partpose::render::raycast::RayCaster;
@@ -15,17 +16,7 @@ fn median(mut v: Vec<f32>) -> f32 {
 
 #[test]
 fn render_job_agrees_with_ray_cast_and_capture() {
-    let data = tempfile::tempdir().unwrap();
-    let mut cfg = SynthConfig {
-        noise: false,
-        ..SynthConfig::default()
-    };
-    cfg.views.train_patterns = 1;
-    cfg.views.train_views = 1;
-    cfg.views.test_patterns = 1;
-    cfg.views.test_elevations_deg = vec![60.0];
-    cfg.views.test_azimuths = 1;
-    synthesize(data.path(), &cfg, &|_, _| {}).unwrap();
+    let data = common::small_dataset(&[1, 2, 3, 4, 5, 6], 1, 1, false);
     let ds = Dataset::open(data.path()).unwrap();
     for scene in ds.scenes(Split::Test) {
         let id = ImageId {
@@ -107,17 +98,7 @@ fn render_job_agrees_with_ray_cast_and_capture() {
 
 #[test]
 fn render_job_names_a_missing_ground_truth() {
-    let data = tempfile::tempdir().unwrap();
-    let mut cfg = SynthConfig {
-        objects: vec![3],
-        ..SynthConfig::default()
-    };
-    cfg.views.train_patterns = 1;
-    cfg.views.train_views = 1;
-    cfg.views.test_patterns = 1;
-    cfg.views.test_elevations_deg = vec![60.0];
-    cfg.views.test_azimuths = 1;
-    synthesize(data.path(), &cfg, &|_, _| {}).unwrap();
+    let data = common::small_dataset(&[3], 1, 1, true);
     let scene = Dataset::open(data.path()).unwrap().scenes(Split::Test)[0];
     let out = tempfile::tempdir().unwrap();
     let assert = Command::cargo_bin("partpose")

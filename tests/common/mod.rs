@@ -1,0 +1,26 @@
+//! Shared by the integration tests: a small synthesised demo dataset.
+
+use partpose::dataset::synth::{synthesize, SynthConfig};
+
+/// Synthesises `objects` with one train view, `test_patterns` test patterns and, per pattern,
+/// one elevation ring of `azimuths` views (all other settings as the demo's).
+pub fn small_dataset(
+    objects: &[u32],
+    test_patterns: u32,
+    azimuths: u32,
+    noise: bool,
+) -> tempfile::TempDir {
+    let dir = tempfile::tempdir().expect("temporary folder");
+    let mut cfg = SynthConfig {
+        objects: objects.to_vec(),
+        noise,
+        ..SynthConfig::default()
+    };
+    cfg.views.train_patterns = 1;
+    cfg.views.train_views = 1;
+    cfg.views.test_patterns = test_patterns;
+    cfg.views.test_elevations_deg = vec![60.0];
+    cfg.views.test_azimuths = azimuths;
+    synthesize(dir.path(), &cfg, &|_, _| {}).expect("synthesis");
+    dir
+}
