@@ -92,6 +92,7 @@ pub fn reference(
         rgb,
         depth,
         intrinsics,
+        foreground: None,
     })?;
     Ok(Reference {
         obj_id,
@@ -125,6 +126,9 @@ pub fn perceive(
     } = obs;
     let mut times = StageTimes::default();
     let started = Instant::now();
+    // The keypoint lies on an object: pixels of the support surface are no candidates, and
+    // the built-in descriptor leaves them out. Found once, used by both.
+    let foreground = crate::segment::region::foreground(depth, k, &cfg.foreground);
     let computed;
     let test_map = match test_features {
         Some(map) => map,
@@ -133,14 +137,13 @@ pub fn perceive(
                 rgb,
                 depth: Some(depth),
                 intrinsics: Some(k),
+                foreground: foreground.as_deref(),
             })?;
             &computed
         }
     };
     times.features_ms = ms(started);
     let started = Instant::now();
-    // The keypoint lies on an object: cells on the support surface are no candidates.
-    let foreground = crate::segment::region::foreground(depth, k, &cfg.foreground);
     let t = transfer(
         &reference.features,
         reference.keypoint_uv,

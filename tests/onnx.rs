@@ -73,6 +73,7 @@ fn features(ex: &mut dyn FeatureExtractor, rgb: &RgbImage) -> FeatureMap {
         rgb,
         depth: None,
         intrinsics: None,
+        foreground: None,
     })
     .unwrap()
 }

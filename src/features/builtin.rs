@@ -191,13 +191,17 @@ impl FeatureExtractor for BuiltinFeatures {
         let (gw, gh) = (w.div_ceil(step), h.div_ceil(step));
         // Describe objects by themselves: where depth shows the support surface, its pixels
         // are left out of every box (a pattern's table is not the reference's table).
-        let foreground = match (input.depth, input.intrinsics, c.ignore_support) {
-            (Some(d), Some(k), true) => {
-                crate::segment::region::foreground(d, k, &Default::default())
+        let computed;
+        let foreground = match (input.foreground, input.depth, input.intrinsics) {
+            _ if !c.ignore_support => None,
+            (Some(f), _, _) if f.len() == (w * h) as usize => Some(f),
+            (_, Some(d), Some(k)) => {
+                computed = crate::segment::region::foreground(d, k, &Default::default());
+                computed.as_deref()
             }
             _ => None,
         };
-        let integrals = Integrals::new(input.rgb, foreground.as_deref());
+        let integrals = Integrals::new(input.rgb, foreground);
         let focal = input
             .intrinsics
             .map(|k| 0.5 * (k.fx + k.fy))

@@ -47,6 +47,9 @@ pub struct FeatureInput<'a> {
     pub rgb: &'a image::RgbImage,
     pub depth: Option<&'a crate::dataset::DepthImage>,
     pub intrinsics: Option<&'a crate::geometry::Intrinsics>,
+    /// Pixels off the support surface, when the caller already knows them (one flag per
+    /// pixel); extractors that use them compute them from depth otherwise.
+    pub foreground: Option<&'a [bool]>,
 }
 
 /// Dense features of an image.
