@@ -58,6 +58,10 @@ pub struct BuiltinFeatures {
 
 /// Channels described: r and g chromaticity, intensity, gradient magnitude.
 const CHANNELS: usize = 4;
+/// Grey counts added to every channel before chromaticity is taken, so that the hue of dark,
+/// noisy pixels counts for little.
+const CHROMA_PRIOR: f32 = 12.0;
+
 /// Summed channels: the described ones over all pixels, then over foreground pixels, then the
 /// foreground count.
 const SUMS: usize = 2 * CHANNELS + 1;
@@ -81,13 +85,13 @@ impl Integrals {
             let mut row = [0.0f64; SUMS];
             for x in 0..w {
                 let p = rgb.get_pixel(x as u32, y as u32);
-                let total = p[0] as f32 + p[1] as f32 + p[2] as f32 + 3.0;
+                let total = p[0] as f32 + p[1] as f32 + p[2] as f32 + 3.0 * CHROMA_PRIOR;
                 let at = |xx: usize, yy: usize| intensity[yy * w + xx];
                 let gx = at((x + 1).min(w - 1), y) - at(x.saturating_sub(1), y);
                 let gy = at(x, (y + 1).min(h - 1)) - at(x, y.saturating_sub(1));
                 let v = [
-                    ((p[0] as f32 + 1.0) / total) as f64,
-                    ((p[1] as f32 + 1.0) / total) as f64,
+                    ((p[0] as f32 + CHROMA_PRIOR) / total) as f64,
+                    ((p[1] as f32 + CHROMA_PRIOR) / total) as f64,
                     intensity[y * w + x] as f64,
                     (gx * gx + gy * gy).sqrt() as f64,
                 ];
