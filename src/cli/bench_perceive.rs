@@ -2,7 +2,7 @@
 
 use super::perceive::jobs_for;
 use super::render::parse_split;
-use super::stages::{FeatureSpec, SegmentSpec};
+use super::stages::StageArgs;
 use crate::dataset::{Dataset, Split};
 use crate::perception::{self, Observation, PerceptionConfig, StageTimes};
 use std::collections::BTreeMap;
@@ -18,12 +18,8 @@ pub struct PerceiveArgs {
     /// Use every n-th (image, object) pair.
     #[arg(long, default_value_t = 1)]
     every: usize,
-    #[arg(long, default_value = "builtin")]
-    features: FeatureSpec,
-    #[arg(long, default_value = "builtin")]
-    segment: SegmentSpec,
-    #[arg(long)]
-    ort_lib: Option<PathBuf>,
+    #[command(flatten)]
+    stages: StageArgs,
 }
 
 fn stats(mut v: Vec<f64>) -> (f64, f64) {
@@ -36,8 +32,7 @@ fn stats(mut v: Vec<f64>) -> (f64, f64) {
 
 pub fn run(args: PerceiveArgs) -> anyhow::Result<()> {
     let ds = Dataset::open(&args.dataset)?;
-    let mut features = args.features.build(args.ort_lib.as_deref())?;
-    let mut segmenter = args.segment.build(args.ort_lib.as_deref())?;
+    let (mut features, mut segmenter) = args.stages.build()?;
     let cfg = PerceptionConfig::default();
     let images = ds.images(args.split, None)?;
     let jobs = jobs_for(&ds, &images, None)?;

@@ -4,7 +4,7 @@
 
 use super::perceive::jobs_for;
 use super::render::parse_split;
-use super::stages::{FeatureSpec, SegmentSpec};
+use super::stages::StageArgs;
 use crate::dataset::{self, Dataset, Estimate, ImageId, MaskKind, Split};
 use crate::geometry::{rotation_error_rad, Pose};
 use crate::mesh::Mesh;
@@ -51,12 +51,8 @@ pub struct Args {
     /// Where learned ROI parameters live (`DIR/obj_XXXXXX/roi.json`).
     #[arg(long, default_value = "trials")]
     trials: PathBuf,
-    /// `builtin` or `dinov2=MODEL.onnx`.
-    #[arg(long, default_value = "builtin")]
-    features: FeatureSpec,
-    /// `builtin` or `sam=ENCODER.onnx,DECODER.onnx`.
-    #[arg(long, default_value = "builtin")]
-    segment: SegmentSpec,
+    #[command(flatten)]
+    stages: StageArgs,
     /// Use another object's reference image and keypoint (cross-instance transfer).
     #[arg(long)]
     reference_from: Option<u32>,
@@ -67,9 +63,6 @@ pub struct Args {
     /// Only every N-th (image, object) pair (a quick subset).
     #[arg(long, default_value_t = 1)]
     stride: usize,
-    /// The ONNX Runtime library (else ORT_DYLIB_PATH, else python's onnxruntime package).
-    #[arg(long)]
-    ort_lib: Option<PathBuf>,
     /// Estimator configuration (JSON, any subset of the fields; the rest default).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -239,8 +232,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let render_cfg = RenderConfig::default();
     let mut renderer = Renderer::new(render_cfg.clone())?;
-    let mut features = args.features.build(args.ort_lib.as_deref())?;
-    let mut segmenter = args.segment.build(args.ort_lib.as_deref())?;
+    let (mut features, mut segmenter) = args.stages.build()?;
     let mut references: BTreeMap<u32, Reference> = BTreeMap::new();
     let mut models: BTreeMap<u32, ObjectModel> = BTreeMap::new();
     let mut gts: BTreeMap<(Split, u32), Option<SceneGt>> = BTreeMap::new();

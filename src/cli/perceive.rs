@@ -2,7 +2,7 @@
 //! (image, object) of a split, one JSON line each.
 
 use super::render::parse_split;
-use super::stages::{FeatureSpec, SegmentSpec};
+use super::stages::StageArgs;
 use crate::dataset::{Dataset, ImageId, Split};
 use crate::perception::{self, Observation, PerceptionConfig, Reference};
 use anyhow::Context;
@@ -28,21 +28,14 @@ pub struct Args {
     /// Only this scene.
     #[arg(long)]
     scene: Option<u32>,
-    /// `builtin` or `dinov2=MODEL.onnx`.
-    #[arg(long, default_value = "builtin")]
-    features: FeatureSpec,
-    /// `builtin` or `sam=ENCODER.onnx,DECODER.onnx`.
-    #[arg(long, default_value = "builtin")]
-    segment: SegmentSpec,
+    #[command(flatten)]
+    stages: StageArgs,
     /// Use another object's reference image and keypoint (cross-instance transfer).
     #[arg(long)]
     reference_from: Option<u32>,
     /// Write the three masks as MDIR/{scene:06}_{im:06}_{obj:06}_{k}.png.
     #[arg(long)]
     masks_out: Option<PathBuf>,
-    /// The ONNX Runtime library (else ORT_DYLIB_PATH, else python's onnxruntime package).
-    #[arg(long)]
-    ort_lib: Option<PathBuf>,
     /// Output JSON lines.
     #[arg(long)]
     out: PathBuf,
@@ -66,8 +59,7 @@ struct Line {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let ds = Dataset::open(&args.dataset)?;
-    let mut features = args.features.build(args.ort_lib.as_deref())?;
-    let mut segmenter = args.segment.build(args.ort_lib.as_deref())?;
+    let (mut features, mut segmenter) = args.stages.build()?;
     let cfg = PerceptionConfig::default();
     let images = ds.images(args.split, args.scene)?;
     let jobs = jobs_for(&ds, &images, args.obj_id)?;

@@ -8,6 +8,28 @@ use crate::segment::{RegionGrowing, Segmenter};
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
+/// The command-line choice of both model-backed stages, shared by the jobs that perceive.
+#[derive(clap::Args)]
+pub struct StageArgs {
+    /// `builtin` or `dinov2=MODEL.onnx`.
+    #[arg(long, default_value = "builtin")]
+    pub features: FeatureSpec,
+    /// `builtin` or `sam=ENCODER.onnx,DECODER.onnx`.
+    #[arg(long, default_value = "builtin")]
+    pub segment: SegmentSpec,
+    /// The ONNX Runtime library (else ORT_DYLIB_PATH, else python's onnxruntime package).
+    #[arg(long)]
+    pub ort_lib: Option<PathBuf>,
+}
+
+impl StageArgs {
+    /// The feature extractor and the segmenter, with the ONNX runtime loaded if either needs it.
+    pub fn build(&self) -> anyhow::Result<(Box<dyn FeatureExtractor>, Box<dyn Segmenter>)> {
+        let lib = self.ort_lib.as_deref();
+        Ok((self.features.build(lib)?, self.segment.build(lib)?))
+    }
+}
+
 /// `--features builtin|dinov2=MODEL.onnx`.
 #[derive(Debug, Clone, PartialEq)]
 pub enum FeatureSpec {
