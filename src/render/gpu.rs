@@ -1303,25 +1303,19 @@ impl Renderer {
                 }
             }
         }
-        self.queue.submit([encoder.finish()]);
-        if let Some(e) = pollster::block_on(scope.pop()) {
-            return Err(RenderError::Gpu {
-                stage: "recording",
-                reason: e.to_string(),
-            });
-        }
-        let submitted = Instant::now();
-        out.timings.record_ms = ms(started, submitted);
-
-        if opts.stage != ProfileStage::Full {
-            self.wait("drawing")?;
-            out.timings.device_ms = ms(submitted, Instant::now());
-            return Ok(());
-        }
         let slice = staging.slice(0..total_bytes);
-        map_and_wait(&self.device, &slice)?;
-        let waited = Instant::now();
-        out.timings.device_ms = ms(submitted, waited);
+        let Some(waited) = self.submit_and_map(
+            encoder,
+            scope,
+            ["recording", "drawing"],
+            opts,
+            &slice,
+            started,
+            out,
+        )?
+        else {
+            return Ok(());
+        };
         {
             let bytes = slice.get_mapped_range().map_err(|e| RenderError::Gpu {
                 stage: "reading the staging buffer",
@@ -1506,24 +1500,19 @@ impl Renderer {
         if opts.stage != ProfileStage::DrawOnly {
             encoder.copy_buffer_to_buffer(depth_bits, 0, staging, 0, bytes);
         }
-        self.queue.submit([encoder.finish()]);
-        if let Some(e) = pollster::block_on(scope.pop()) {
-            return Err(RenderError::Gpu {
-                stage: "recording (compute)",
-                reason: e.to_string(),
-            });
-        }
-        let submitted = Instant::now();
-        out.timings.record_ms = ms(started, submitted);
-        if opts.stage != ProfileStage::Full {
-            self.wait("compute rasterisation")?;
-            out.timings.device_ms = ms(submitted, Instant::now());
-            return Ok(());
-        }
         let slice = staging.slice(0..bytes);
-        map_and_wait(&self.device, &slice)?;
-        let waited = Instant::now();
-        out.timings.device_ms = ms(submitted, waited);
+        let Some(waited) = self.submit_and_map(
+            encoder,
+            scope,
+            ["recording (compute)", "compute rasterisation"],
+            opts,
+            &slice,
+            started,
+            out,
+        )?
+        else {
+            return Ok(());
+        };
         {
             let mapped = slice.get_mapped_range().map_err(|e| RenderError::Gpu {
                 stage: "reading the staging buffer",
@@ -1547,6 +1536,41 @@ impl Renderer {
         out.count = views.len();
         out.timings.readback_ms = ms(waited, Instant::now());
         Ok(())
+    }
+
+    /// Submits the recorded work, checks it for validation errors and records the timings.
+    /// For a full call it maps `slice` and returns when the pixels are readable; a profiling
+    /// call stops after the device has finished (`None`). `stages` names the recording and
+    /// the device work in errors.
+    #[allow(clippy::too_many_arguments)]
+    fn submit_and_map(
+        &self,
+        encoder: wgpu::CommandEncoder,
+        scope: wgpu::ErrorScopeGuard,
+        stages: [&'static str; 2],
+        opts: RenderOptions,
+        slice: &wgpu::BufferSlice<'_>,
+        started: Instant,
+        out: &mut Renders,
+    ) -> Result<Option<Instant>, RenderError> {
+        self.queue.submit([encoder.finish()]);
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(RenderError::Gpu {
+                stage: stages[0],
+                reason: e.to_string(),
+            });
+        }
+        let submitted = Instant::now();
+        out.timings.record_ms = ms(started, submitted);
+        if opts.stage != ProfileStage::Full {
+            self.wait(stages[1])?;
+            out.timings.device_ms = ms(submitted, Instant::now());
+            return Ok(None);
+        }
+        map_and_wait(&self.device, slice)?;
+        let waited = Instant::now();
+        out.timings.device_ms = ms(submitted, waited);
+        Ok(Some(waited))
     }
 
     fn wait(&self, stage: &'static str) -> Result<(), RenderError> {
