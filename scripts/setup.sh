@@ -14,12 +14,14 @@ if ! have_vulkan_driver || ! ldconfig -p | grep -q libvulkan.so.1; then
 fi
 # The ONNX Runtime library for the model-backed stages (loaded at run time; tests use it on
 # the tiny models in tests/data/onnx). Python's wheel ships libonnxruntime.so.
-if ! python3 -c "import onnxruntime" >/dev/null 2>&1; then
+# Python optuna is for the tests and benches only (journal interop, TPE comparison), never
+# the product.
+if ! python3 -c "import onnxruntime, optuna" >/dev/null 2>&1; then
   if ! python3 -m pip --version >/dev/null 2>&1; then
     sudo=""; [ "$(id -u)" -ne 0 ] && sudo="sudo"
     $sudo apt-get install -y -qq python3-pip >/dev/null
   fi
-  python3 -m pip install -q onnxruntime==1.31.1 2>/dev/null \
-    || python3 -m pip install -q --break-system-packages onnxruntime==1.31.1
+  python3 -m pip install -q onnxruntime==1.31.1 "optuna>=5,<6" 2>/dev/null \
+    || python3 -m pip install -q --break-system-packages onnxruntime==1.31.1 "optuna>=5,<6"
 fi
 echo "setup: Vulkan driver present ($(ls /usr/share/vulkan/icd.d/ 2>/dev/null | tr '\n' ' '))"

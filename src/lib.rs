@@ -18,12 +18,16 @@
 
 pub mod cli;
 pub mod dataset;
+pub mod eval;
 pub mod features;
 pub mod geometry;
+pub mod grasp;
 pub mod mesh;
 pub mod onnx;
+pub mod optimize;
 pub mod perception;
 pub mod pose;
 pub mod render;
 pub mod roi;
 pub mod segment;
+pub mod train;

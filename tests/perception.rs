@@ -35,6 +35,19 @@ impl Tally {
     }
 }
 
+/// The default settings with the fields of the JSON object in `var` replaced.
+fn overrides<T: Default + serde::Serialize + serde::de::DeserializeOwned>(var: &str) -> T {
+    let Ok(text) = std::env::var(var) else {
+        return T::default();
+    };
+    let mut value = serde_json::to_value(T::default()).unwrap();
+    let patch: serde_json::Value = serde_json::from_str(&text).unwrap();
+    for (k, v) in patch.as_object().unwrap() {
+        value[k] = v.clone();
+    }
+    serde_json::from_value(value).unwrap()
+}
+
 /// Runs the built-in front end over the test split; `reference_from` maps an object to the
 /// object whose reference it uses (cross-instance transfer).
 fn evaluate(
@@ -43,8 +56,13 @@ fn evaluate(
     every: usize,
 ) -> BTreeMap<u32, Tally> {
     let ds = Dataset::open(root).unwrap();
-    let mut features = BuiltinFeatures::default();
-    let mut segmenter = RegionGrowing::default();
+    // Overrides for experiments: a JSON object of the settings to change.
+    let mut features = BuiltinFeatures {
+        config: overrides("PARTPOSE_FEATURES_JSON"),
+    };
+    let mut segmenter = RegionGrowing {
+        config: overrides("PARTPOSE_SEGMENT_JSON"),
+    };
     let cfg = PerceptionConfig::default();
     let mut refs = BTreeMap::new();
     let mut out: BTreeMap<u32, Tally> = BTreeMap::new();
@@ -61,6 +79,10 @@ fn evaluate(
             }
             let inst = &gt[&id.im_id][0];
             let obj = inst.obj_id;
+            // PARTPOSE_OBJ=N limits an experiment to one object.
+            if std::env::var("PARTPOSE_OBJ").is_ok_and(|o| o != obj.to_string()) {
+                continue;
+            }
             let ref_obj = reference_from(obj);
             let reference = refs.entry(ref_obj).or_insert_with(|| {
                 perception::load_reference(&ds, ref_obj, &mut features).unwrap()
@@ -97,12 +119,8 @@ fn evaluate(
                 union += (a || b) as usize;
             }
             tally.ious.push(inter as f32 / union.max(1) as f32);
-            if std::env::var("PARTPOSE_DEBUG").is_ok() {
-                let area0 = p.masks.masks[0].iter().filter(|m| **m > 0.5).count();
-                let rigid_area = rigid.as_raw().iter().filter(|m| **m > 0).count();
-                println!(
-                    "{id:?} obj {obj} area0 {area0} rigid {rigid_area} inter {inter} union {union}"
-                );
+            if let Ok(dir) = std::env::var("PARTPOSE_DEBUG") {
+                debug_dump(Path::new(&dir), id, obj, &rgb, &rigid, &p, inter, union);
             }
             let demo = objects::scanned(obj).unwrap();
             let p_model = inst
@@ -117,6 +135,63 @@ fn evaluate(
         }
     }
     out
+}
+
+/// With `PARTPOSE_DEBUG=DIR`: one line per image, and for images whose keypoint misses the
+/// rigid part an overlay (keypoint red, rigid part outline green, mask 0 blue tint).
+#[allow(clippy::too_many_arguments)]
+fn debug_dump(
+    dir: &Path,
+    id: partpose::dataset::ImageId,
+    obj: u32,
+    rgb: &image::RgbImage,
+    rigid: &image::GrayImage,
+    p: &perception::Perception,
+    inter: usize,
+    union: usize,
+) {
+    let (w, h) = (rgb.width(), rgb.height());
+    let (u, v) = (
+        (p.keypoint_uv.x.round() as u32).min(w - 1),
+        (p.keypoint_uv.y.round() as u32).min(h - 1),
+    );
+    let hit = rigid.get_pixel(u, v)[0] > 0;
+    let area0 = p.masks.masks[0].iter().filter(|m| **m > 0.5).count();
+    println!(
+        "DBG s{} i{} obj {obj} hit {hit} sim {:.3} kp ({u},{v}) area0 {area0} iou {:.2}",
+        id.scene_id,
+        id.im_id,
+        p.similarity,
+        inter as f32 / union.max(1) as f32
+    );
+    if hit && inter * 2 > union {
+        return;
+    }
+    std::fs::create_dir_all(dir).unwrap();
+    let mut img = rgb.clone();
+    for (i, m) in p.masks.masks[0].iter().enumerate() {
+        if *m > 0.5 {
+            let px = img.get_pixel_mut(i as u32 % w, i as u32 / w);
+            px[2] = px[2].saturating_add(120);
+        }
+    }
+    for y in 1..h - 1 {
+        for x in 1..w - 1 {
+            let on = rigid.get_pixel(x, y)[0] > 0;
+            if on && (rigid.get_pixel(x + 1, y)[0] == 0 || rigid.get_pixel(x, y + 1)[0] == 0) {
+                img.put_pixel(x, y, image::Rgb([0, 255, 0]));
+            }
+        }
+    }
+    for d in -6i32..=6 {
+        for (x, y) in [(u as i32 + d, v as i32), (u as i32, v as i32 + d)] {
+            if x >= 0 && y >= 0 && (x as u32) < w && (y as u32) < h {
+                img.put_pixel(x as u32, y as u32, image::Rgb([255, 0, 0]));
+            }
+        }
+    }
+    img.save(dir.join(format!("o{obj}_s{}_i{}.png", id.scene_id, id.im_id)))
+        .unwrap();
 }
 
 fn print(title: &str, t: &BTreeMap<u32, Tally>) {
@@ -138,20 +213,29 @@ fn builtin_front_end_finds_the_rigid_part() {
     let dir = common::small_dataset(&[1, 2, 3, 4, 5, 6], 2, 9, true);
     let t = evaluate(dir.path(), &|o| o, 1);
     print("same-instance reference, 2 patterns × 9 views", &t);
-    // Issue 3 asks for >= 95 % per object; the built-in descriptor does not reach that on the
-    // pouch cap yet (see the perception figures in the project notes). These floors are what
-    // it does reach, so that a regression fails here.
-    let mut on_rigid = 0.0;
+    // Issue 3 asks for >= 95 % per object on the full demo split, which the built-in front
+    // end reaches on all but the buckle (94.8 %, see the project notes). On these 18 images
+    // per object it misses at most one; the floors allow one miss per object and hold the
+    // averages near what it reaches, so that a regression fails here.
+    let (mut on_rigid, mut keypoints, mut iou) = (0.0, 0.0, 0.0);
     for (obj, x) in &t {
-        assert!(x.rate(x.keypoint_on_rigid) >= 0.6, "obj {obj}: {x:?}");
+        assert!(x.rate(x.keypoint_on_rigid) >= 0.9, "obj {obj}: {x:?}");
         assert!(x.median_iou() >= 0.5, "obj {obj}: {x:?}");
-        assert!(x.rate(x.p_on_rigid) >= 0.6, "obj {obj}: {x:?}");
+        assert!(x.rate(x.p_on_rigid) >= 0.9, "obj {obj}: {x:?}");
+        assert_eq!(x.failures, 0, "obj {obj}: {x:?}");
         on_rigid += x.rate(x.p_on_rigid) / t.len() as f32;
+        keypoints += x.rate(x.keypoint_on_rigid) / t.len() as f32;
+        iou += x.median_iou() / t.len() as f32;
     }
     assert!(
-        on_rigid >= 0.85,
+        keypoints >= 0.97,
+        "keypoint on the rigid part in {keypoints} of images"
+    );
+    assert!(
+        on_rigid >= 0.97,
         "p on the rigid part in {on_rigid} of images"
     );
+    assert!(iou >= 0.7, "mean of the median mask-0 IoUs {iou}");
 }
 
 #[test]
@@ -166,10 +250,13 @@ fn full_demo_figures() {
         .and_then(|v| v.parse().ok())
         .unwrap_or(1);
     print("same-instance reference", &evaluate(root, &|o| o, every));
+    if std::env::var("PARTPOSE_CROSS").is_ok_and(|v| v == "0") {
+        return;
+    }
     // The other instance of the same category: 1↔2, 3↔4, 5↔6.
     print(
         "cross-instance reference",
-        &evaluate(root, &|o| if o % 2 == 1 { o + 1 } else { o - 1 }, 1),
+        &evaluate(root, &|o| if o % 2 == 1 { o + 1 } else { o - 1 }, every),
     );
 }
 

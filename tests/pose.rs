@@ -42,6 +42,12 @@ struct Case {
     times: pose::PoseTimes,
     /// (rotation error, translation error mm, score) of every refined candidate.
     candidates: Vec<(f32, f32, f32)>,
+    /// The estimate's relative rotation to the truth in the model frame (axis·angle) and the
+    /// smallest rotation error among its box turns.
+    relative: glam::Vec3,
+    turned_best_rad: f32,
+    est_terms: pose::ScoreBreakdown,
+    gt_terms: pose::ScoreBreakdown,
 }
 
 fn run_case(
@@ -78,7 +84,17 @@ fn run_case(
     let gt_score =
         pose::score_poses(renderer, model, obs, &anchor, roi, cfg, &[gt_pose]).unwrap()[0];
     let rerr = |p: &Pose| rotation_error_rad(&p.rotation, &gt_pose.rotation);
+    let est = e.camera_from_object;
+    let rel = est.rotation.transpose() * gt_pose.rotation;
+    let (axis, angle) = glam::Quat::from_mat3(&rel).to_axis_angle();
     Case {
+        relative: axis * angle,
+        est_terms: e.breakdown,
+        gt_terms: gt_score,
+        turned_best_rad: pose::refine::box_turns(&est, glam::Vec3::ZERO)
+            .iter()
+            .map(|p| rerr(p))
+            .fold(f32::MAX, f32::min),
         t_err_m: (e.camera_from_object.translation - gt_pose.translation).length(),
         r_err_rad: rerr(&e.camera_from_object),
         gt_score: gt_score.score,
@@ -129,7 +145,11 @@ fn diagnose() {
     let Some(root) = demo_root() else { return };
     let obj_id: u32 = std::env::var("PARTPOSE_OBJ").map_or(1, |s| s.parse().unwrap());
     let stride: usize = std::env::var("PARTPOSE_STRIDE").map_or(5, |s| s.parse().unwrap());
-    let cfg = EstimatorConfig::default();
+    // PARTPOSE_CFG: an EstimatorConfig JSON (missing fields take their defaults).
+    let cfg: EstimatorConfig = std::env::var("PARTPOSE_CFG").map_or_else(
+        |_| EstimatorConfig::default(),
+        |p| serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap(),
+    );
     let (ds, mut renderer, model) = setup(&root, obj_id, &cfg);
     let roi = rigid_roi(&ds, obj_id);
     let images: Vec<ImageId> = ds
@@ -157,6 +177,10 @@ fn diagnose() {
             if success(&c) { "ok" } else { "FAIL" }
         );
         if !success(&c) {
+            println!(
+                "      relative {:?} turned best {:.2}\n      est {:?}\n      gt  {:?}",
+                c.relative, c.turned_best_rad, c.est_terms, c.gt_terms
+            );
             for (r, t, s) in &c.candidates {
                 println!("      candidate r {r:5.2} t {t:6.1} mm score {s:6.2}");
             }

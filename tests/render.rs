@@ -103,9 +103,11 @@ fn plane_depth(k: &Intrinsics, pose: &Pose, u: u32, v: u32) -> f32 {
     n.dot(pose.translation) / n.dot(d)
 }
 
-fn with_method(depth_method: DepthMethod) -> RenderConfig {
+/// Depth-only and colour calls both drawn by `method`.
+fn with_method(method: DepthMethod) -> RenderConfig {
     RenderConfig {
-        depth_method,
+        depth_method: method,
+        color_method: method,
         ..RenderConfig::default()
     }
 }
@@ -202,7 +204,16 @@ fn box_mask_edges_fall_on_the_pixels_the_pixel_centre_convention_says(method: De
 }
 
 #[test]
-fn vertex_colour_of_a_face_comes_back_as_its_srgb_bytes() {
+fn vertex_colour_of_a_face_comes_back_as_its_srgb_bytes_raster() {
+    vertex_colour_of_a_face_comes_back_as_its_srgb_bytes(DepthMethod::Raster);
+}
+
+#[test]
+fn vertex_colour_of_a_face_comes_back_as_its_srgb_bytes_compute() {
+    vertex_colour_of_a_face_comes_back_as_its_srgb_bytes(DepthMethod::Compute);
+}
+
+fn vertex_colour_of_a_face_comes_back_as_its_srgb_bytes(method: DepthMethod) {
     let k = intrinsics();
     let front = Vec3::new(0.8, 0.2, 0.1);
     let mut colors = [Vec3::splat(0.5); 6];
@@ -220,7 +231,7 @@ fn vertex_colour_of_a_face_comes_back_as_its_srgb_bytes() {
     let flat = RenderConfig {
         ambient: 1.0,
         diffuse: 0.0,
-        ..RenderConfig::default()
+        ..with_method(method)
     };
     let out = render_one(&mut renderer(flat), &mesh, &view, RenderOptions::default());
     assert!(out.has_color());
@@ -239,7 +250,7 @@ fn vertex_colour_of_a_face_comes_back_as_its_srgb_bytes() {
     );
 
     // Default shading: albedo · (ambient + diffuse · |n·l|) in linear light, l to the camera.
-    let cfg = RenderConfig::default();
+    let cfg = with_method(method);
     let out = render_one(
         &mut renderer(cfg.clone()),
         &mesh,
@@ -277,7 +288,16 @@ fn vertex_colour_of_a_face_comes_back_as_its_srgb_bytes() {
 }
 
 #[test]
-fn base_colour_texture_is_sampled_at_the_uvs() {
+fn base_colour_texture_is_sampled_at_the_uvs_raster() {
+    base_colour_texture_is_sampled_at_the_uvs(DepthMethod::Raster);
+}
+
+#[test]
+fn base_colour_texture_is_sampled_at_the_uvs_compute() {
+    base_colour_texture_is_sampled_at_the_uvs(DepthMethod::Compute);
+}
+
+fn base_colour_texture_is_sampled_at_the_uvs(method: DepthMethod) {
     // 8×1 texture: left four texels red, right four blue; a fronto-parallel square maps u to x.
     let red = [200u8, 10, 10, 255];
     let blue = [10u8, 10, 200, 255];
@@ -293,7 +313,7 @@ fn base_colour_texture_is_sampled_at_the_uvs() {
     let flat = RenderConfig {
         ambient: 1.0,
         diffuse: 0.0,
-        ..RenderConfig::default()
+        ..with_method(method)
     };
     let out = render_one(
         &mut renderer(flat),
@@ -785,4 +805,134 @@ fn closedness_is_detected_for_culling() {
         !up(&mut r, &inside_out).is_closed_outward(),
         "wound inwards"
     );
+}
+
+/// A pixel whose 3×3 neighbourhood holds both mask values: where a pixel centre may lie on
+/// (or within rounding of) a silhouette edge.
+fn on_silhouette(mask: &[bool], w: usize, h: usize, x: usize, y: usize) -> bool {
+    let here = mask[y * w + x];
+    (y.saturating_sub(1)..(y + 2).min(h))
+        .any(|yy| (x.saturating_sub(1)..(x + 2).min(w)).any(|xx| mask[yy * w + xx] != here))
+}
+
+/// A smooth two-colour gradient texture, so that bilinear sampling has something to show.
+fn gradient_texture(side: u32) -> Texture {
+    let rgba = (0..side * side)
+        .flat_map(|i| {
+            let (x, y) = (i % side, i / side);
+            let s = |v: u32| (40 + v * 180 / (side - 1)) as u8;
+            [s(x), s(y), s(side - 1 - x), 255]
+        })
+        .collect();
+    Texture {
+        width: side,
+        height: side,
+        rgba,
+    }
+}
+
+#[test]
+fn compute_colour_agrees_with_the_graphics_pipeline() {
+    let k = Intrinsics::new(280.0, 280.0, 63.5, 63.5, 128, 128);
+    let views = turned_box_views(k, 12, 55);
+    let mut no_normals = bumpy_sphere(30, 36);
+    no_normals.normals.clear();
+    let mut textured = square(0.05, Vec3::new(0.9, 0.8, 1.0));
+    textured.texture = Some(gradient_texture(16));
+    let meshes = [
+        ("bumpy sphere", bumpy_sphere(40, 48)),
+        ("no normals (face normal)", no_normals),
+        ("box (flat faces)", test_box()),
+        ("textured square", textured),
+    ];
+    for (name, mesh) in &meshes {
+        let raster = render_one(
+            &mut renderer(with_method(DepthMethod::Raster)),
+            mesh,
+            &views,
+            RenderOptions::default(),
+        );
+        let mut on_compute = renderer(with_method(DepthMethod::Compute));
+        if !on_compute.color_on_compute() {
+            // Lavapipe has 64-bit atomics; a GPU without them draws colour with raster only.
+            assert!(!on_compute.is_cpu(), "lavapipe offers 64-bit atomics");
+            eprintln!(
+                "skipped: {} has no 64-bit atomics",
+                on_compute.adapter_info()
+            );
+            return;
+        }
+        let compute = render_one(&mut on_compute, mesh, &views, RenderOptions::default());
+        assert!(raster.has_color() && compute.has_color());
+        let (w, h) = (k.width as usize, k.height as usize);
+        let (mut covered, mut close, mut mask_diff) = (0usize, 0usize, 0usize);
+        for i in 0..views.len() {
+            let ref_mask = raster.mask(i);
+            let (ca, cb) = (raster.color(i), compute.color(i));
+            for (p, (&z, c)) in compute.depth_m(i).iter().zip(cb).enumerate() {
+                // The compute path's colour covers exactly its depth's mask.
+                assert_eq!(
+                    z > 0.0,
+                    c[3] == 255,
+                    "{name}: view {i} px {p}: depth {z} but colour {c:?}"
+                );
+                if (z > 0.0) != ref_mask[p] {
+                    mask_diff += 1;
+                    assert!(
+                        on_silhouette(&ref_mask, w, h, p % w, p / w),
+                        "{name}: view {i}: masks differ inside at px {p}"
+                    );
+                } else if z > 0.0 {
+                    covered += 1;
+                    let worst = (0..3).map(|ch| ca[p][ch].abs_diff(c[ch])).max();
+                    close += (worst <= Some(2)) as usize;
+                }
+            }
+        }
+        assert!(covered > 5000, "{name}: the mesh shows ({covered} px)");
+        let fraction = close as f64 / covered as f64;
+        assert!(
+            fraction >= 0.98,
+            "{name}: only {:.2} % of pixels within 2 levels",
+            fraction * 100.0
+        );
+        assert!(
+            mask_diff * 500 < covered,
+            "{name}: masks differ at {mask_diff} of {covered} px"
+        );
+    }
+}
+
+#[test]
+fn a_bigger_batch_of_smaller_tiles_draws_every_view() {
+    // 60 views of 128² size every buffer but the view list; 100 views of 32² then need a
+    // longer view list while the pixel buffers still fit.
+    let k = Intrinsics::new(280.0, 280.0, 63.5, 63.5, 128, 128);
+    let small = k.crop(48.0, 48.0, 32, 32);
+    for opts in [RenderOptions::default(), RenderOptions::depth_only()] {
+        let mut r = renderer(RenderConfig::default());
+        let gpu = r.upload(&test_box()).unwrap_or_else(|e| panic!("{e}"));
+        let _ = r
+            .render(&gpu, &turned_box_views(k, 60, 3), opts)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let views = turned_box_views(small, 100, 4);
+        let batch = r
+            .render(&gpu, &views, opts)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let fresh = render_one(
+            &mut renderer(RenderConfig::default()),
+            &test_box(),
+            &views,
+            opts,
+        );
+        for i in [0, 63, 64, 99] {
+            assert_eq!(
+                batch.depth_m(i),
+                fresh.depth_m(i),
+                "view {i} of the second call"
+            );
+            assert_eq!(batch.color(i), fresh.color(i), "view {i} colour");
+        }
+        assert!(batch.depth_m(99).iter().any(|&z| z > 0.0), "view 99 shows");
+    }
 }

@@ -15,7 +15,8 @@ use serde::Serialize;
 use crate::geometry::{Intrinsics, Pose};
 use crate::mesh::{write_ply, Mesh};
 use crate::render::{
-    BackFaceCulling, ProfileStage, RenderConfig, RenderOptions, Renderer, Renders, View,
+    BackFaceCulling, DepthMethod, GpuMesh, ProfileStage, RenderConfig, RenderOptions, Renderer,
+    Renders, View,
 };
 
 #[derive(clap::Args)]
@@ -30,18 +31,36 @@ pub enum Bench {
     Render(RenderArgs),
     /// The perception front end: per-stage ms over a split's images.
     Perceive(super::bench_perceive::PerceiveArgs),
+    /// The full estimate and a tracking step: per-stage ms over a split's images.
+    Estimate(super::bench_estimate::EstimateArgs),
+    /// Our TPE (or random search) on standard test functions: best after 50/100/200 trials,
+    /// µs per suggestion (benches/tpe_vs_optuna.py compares with Optuna).
+    Tpe(super::bench_tpe::TpeArgs),
+    /// ROI learning: perception once per view, then ms per trial with the cache warm and the
+    /// minutes `--trials` trials take; `--rank-rois` compares with the full estimator.
+    Train(super::bench_train::TrainArgs),
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     match args.bench {
         Bench::Render(a) => run_render(a),
         Bench::Perceive(a) => super::bench_perceive::run(a),
+        Bench::Estimate(a) => super::bench_estimate::run(a),
+        Bench::Tpe(a) => super::bench_tpe::run(a),
+        Bench::Train(a) => super::bench_train::run(a),
     }
 }
 
 /// Mesh sizes of the render bench: (name, longitude segments, latitude rings). Triangles are
-/// 2 · segments · (rings − 1): 2048 and 16 200.
-const BENCH_MESHES: [(&str, usize, usize); 2] = [("bumpy_2k", 32, 33), ("bumpy_16k", 90, 91)];
+/// 2 · segments · (rings − 1): 2048, 5000 and 16 200 (the pose estimator's coarse and fine
+/// meshes are ~2k and ~5k).
+const BENCH_MESHES: [(&str, usize, usize); 3] = [
+    ("bumpy_2k", 32, 33),
+    ("bumpy_5k", 50, 51),
+    ("bumpy_16k", 90, 91),
+];
+/// Colour pixels of the two paths within this many levels (every channel) count as agreeing.
+const COLOR_AGREEMENT_LEVELS: u8 = 2;
 /// Mean radius of the bench meshes (metres): a 10 cm object, as the demo objects are.
 const BENCH_RADIUS_M: f32 = 0.05;
 /// Camera distance (metres) and its spread, as in the demo captures.
@@ -72,6 +91,9 @@ pub struct RenderArgs {
     /// Never cull back faces (by default they are culled for closed meshes, as these are).
     #[arg(long)]
     pub no_cull: bool,
+    /// Only these meshes (bumpy_2k, bumpy_5k, bumpy_16k; repeatable). Default: all.
+    #[arg(long = "mesh")]
+    pub meshes: Vec<String>,
     /// Print JSON instead of the table.
     #[arg(long)]
     pub json: bool,
@@ -106,9 +128,22 @@ struct MeshReport {
     record_ms: f64,
     device_ms: f64,
     readback_ms: f64,
-    /// Median warm call with colour.
+    /// Median warm call with colour, on the path a default renderer takes here.
     color_warm_ms: f64,
     color_tiles_per_s: f64,
+    /// That path: "compute" (CPU adapters with 64-bit atomics) or "raster".
+    color_method: String,
+    /// Median warm colour call on each path (renderers forced to it).
+    color_raster_ms: f64,
+    color_compute_ms: f64,
+    /// Mean process CPU time (all threads, lavapipe's included) per warm colour call on each
+    /// path; steadier than wall time when other work shares the machine. NaN where
+    /// /proc/self/stat cannot be read.
+    color_raster_cpu_ms: f64,
+    color_compute_cpu_ms: f64,
+    /// Fraction of pixels covered on both paths whose colours agree within
+    /// `COLOR_AGREEMENT_LEVELS`.
+    color_agreement: f64,
     /// Sanity figures a cross-check can compare: covered pixels over all tiles, their mean z.
     covered_px: usize,
     mean_depth_m: f64,
@@ -260,8 +295,16 @@ fn run_render(args: RenderArgs) -> anyhow::Result<()> {
     );
     let iterations = args.iterations.max(1);
     let views = bench_views(args.tiles, args.size, args.seed);
+    for name in &args.meshes {
+        anyhow::ensure!(
+            BENCH_MESHES.iter().any(|m| m.0 == name),
+            "--mesh {name}: not one of {:?}",
+            BENCH_MESHES.map(|m| m.0)
+        );
+    }
     let meshes: Vec<(&str, Mesh)> = BENCH_MESHES
         .iter()
+        .filter(|m| args.meshes.is_empty() || args.meshes.iter().any(|n| n == m.0))
         .map(|&(name, seg, rings)| (name, bumpy_sphere(seg, rings, BENCH_RADIUS_M)))
         .collect();
     if let Some(dir) = &args.export_meshes {
@@ -277,8 +320,24 @@ fn run_render(args: RenderArgs) -> anyhow::Result<()> {
         },
         ..RenderConfig::default()
     };
-    let mut renderer = Renderer::new(config).context("opening the renderer")?;
+    let mut renderer = Renderer::new(config.clone()).context("opening the renderer")?;
     let renderer_new_ms = t0.elapsed().as_secs_f64() * 1e3;
+    // Colour on each path, whichever the default renderer would take.
+    let forced = |method| {
+        Renderer::new(RenderConfig {
+            depth_method: method,
+            color_method: method,
+            ..config.clone()
+        })
+        .with_context(|| format!("opening a renderer forced to {method:?}"))
+    };
+    let mut raster_renderer = forced(DepthMethod::Raster)?;
+    let mut compute_renderer = forced(DepthMethod::Compute)?;
+    let default_color_method = if renderer.color_on_compute() {
+        "compute"
+    } else {
+        "raster"
+    };
     let mut reports = Vec::new();
     let mut out = Renders::default();
     for (name, mesh) in &meshes {
@@ -314,7 +373,6 @@ fn run_render(args: RenderArgs) -> anyhow::Result<()> {
         };
         let mut draw_only = Vec::new();
         let mut draw_copy = Vec::new();
-        let mut colour = Vec::new();
         for _ in 0..iterations {
             draw_only.push(timed(
                 &mut renderer,
@@ -327,13 +385,18 @@ fn run_render(args: RenderArgs) -> anyhow::Result<()> {
                 stage(ProfileStage::DrawAndCopy),
             )?);
         }
-        // One untimed colour call allocates the colour target before timing.
-        timed(&mut renderer, &mut out, RenderOptions::default())?;
-        for _ in 0..iterations {
-            colour.push(timed(&mut renderer, &mut out, RenderOptions::default())?);
-        }
+        let color = color_on_both_paths(
+            [&mut raster_renderer, &mut compute_renderer],
+            mesh,
+            &views,
+            iterations,
+        )?;
+        let color_warm_ms = if default_color_method == "compute" {
+            color.compute_ms
+        } else {
+            color.raster_ms
+        };
         let warm_ms = median(warm);
-        let color_warm_ms = median(colour);
         reports.push(MeshReport {
             name: name.to_string(),
             triangles: gpu.triangle_count(),
@@ -348,6 +411,12 @@ fn run_render(args: RenderArgs) -> anyhow::Result<()> {
             readback_ms: median(rb),
             color_warm_ms,
             color_tiles_per_s: args.tiles as f64 / (color_warm_ms / 1e3),
+            color_method: default_color_method.to_string(),
+            color_raster_ms: color.raster_ms,
+            color_compute_ms: color.compute_ms,
+            color_raster_cpu_ms: color.cpu_ms[0],
+            color_compute_cpu_ms: color.cpu_ms[1],
+            color_agreement: color.agreement,
             covered_px: covered.len(),
             mean_depth_m,
         });
@@ -370,6 +439,77 @@ fn run_render(args: RenderArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Warm colour timings of both paths and how well their pixels agree.
+struct ColorPaths {
+    raster_ms: f64,
+    compute_ms: f64,
+    /// Raster, compute.
+    cpu_ms: [f64; 2],
+    agreement: f64,
+}
+
+/// This process's CPU time so far (user + system, all threads), in ms; None off Linux.
+fn process_cpu_ms() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are the 14th and 15th.
+    let rest = stat.get(stat.rfind(')')? + 2..)?;
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
+    // The kernel reports in USER_HZ, 100 on every Linux target we run on.
+    Some(ticks * 10.0)
+}
+
+/// Times `iterations` warm colour calls on each renderer (raster-forced, compute-forced),
+/// interleaved so that a busy machine slows both alike; compares the last results.
+fn color_on_both_paths(
+    renderers: [&mut Renderer; 2],
+    mesh: &Mesh,
+    views: &[View],
+    iterations: usize,
+) -> anyhow::Result<ColorPaths> {
+    let [raster, compute] = renderers;
+    let gpu: [GpuMesh; 2] = [raster.upload(mesh)?, compute.upload(mesh)?];
+    let mut outs = [Renders::default(), Renders::default()];
+    let mut times = [Vec::new(), Vec::new()];
+    let mut cpu_ms = [0.0; 2];
+    let opts = RenderOptions::default();
+    // One untimed call each allocates the targets and buffers.
+    for round in 0..=iterations {
+        for (k, r) in [&mut *raster, &mut *compute].into_iter().enumerate() {
+            let (t, cpu) = (Instant::now(), process_cpu_ms());
+            r.render_into(&gpu[k], views, opts, &mut outs[k])?;
+            if round > 0 {
+                times[k].push(t.elapsed().as_secs_f64() * 1e3);
+                cpu_ms[k] += match (cpu, process_cpu_ms()) {
+                    (Some(a), Some(b)) => (b - a) / iterations as f64,
+                    _ => f64::NAN,
+                };
+            }
+        }
+    }
+    let [a, b] = &outs;
+    let (mut both, mut close) = (0usize, 0usize);
+    for i in 0..a.len() {
+        for (p, q) in a.color(i).iter().zip(b.color(i)) {
+            if p[3] == 255 && q[3] == 255 {
+                both += 1;
+                close += p
+                    .iter()
+                    .zip(q)
+                    .all(|(x, y)| x.abs_diff(*y) <= COLOR_AGREEMENT_LEVELS)
+                    as usize;
+            }
+        }
+    }
+    let [raster_ms, compute_ms] = times.map(median);
+    Ok(ColorPaths {
+        raster_ms,
+        compute_ms,
+        cpu_ms,
+        agreement: close as f64 / both.max(1) as f64,
+    })
+}
+
 fn print_table(r: &RenderReport) {
     println!("adapter: {}", r.adapter);
     println!(
@@ -383,7 +523,7 @@ fn print_table(r: &RenderReport) {
         r.renderer_new_ms
     );
     println!(
-        "{:<10} {:>9} {:>9} {:>9} {:>9} {:>10} | {:>9} {:>9} {:>9} | {:>9} {:>10}",
+        "{:<10} {:>9} {:>9} {:>9} {:>9} {:>10} | {:>9} {:>9} {:>9} | {:>9} {:>10} | {:>9} {:>9} {:>7}",
         "mesh",
         "triangles",
         "upload",
@@ -394,11 +534,14 @@ fn print_table(r: &RenderReport) {
         "+copy",
         "+readback",
         "colour",
-        "tiles/s"
+        "tiles/s",
+        "c.raster",
+        "c.compute",
+        "agree"
     );
     for m in &r.meshes {
         println!(
-            "{:<10} {:>9} {:>7.1}ms {:>7.1}ms {:>7.1}ms {:>10.0} | {:>7.1}ms {:>7.1}ms {:>7.1}ms | {:>7.1}ms {:>10.0}",
+            "{:<10} {:>9} {:>7.1}ms {:>7.1}ms {:>7.1}ms {:>10.0} | {:>7.1}ms {:>7.1}ms {:>7.1}ms | {:>7.1}ms {:>10.0} | {:>7.1}ms {:>7.1}ms {:>6.2}%",
             m.name,
             m.triangles,
             m.upload_ms,
@@ -409,10 +552,19 @@ fn print_table(r: &RenderReport) {
             m.draw_copy_ms - m.draw_only_ms,
             m.readback_ms,
             m.color_warm_ms,
-            m.color_tiles_per_s
+            m.color_tiles_per_s,
+            m.color_raster_ms,
+            m.color_compute_ms,
+            m.color_agreement * 100.0
         );
     }
     println!("draw = draw and wait; +copy = atlas to staging buffer; +readback = map and copy out (depth only unless 'colour')");
+    if let Some(m) = r.meshes.first() {
+        println!(
+            "colour = the default path here ({}); c.raster / c.compute = each path forced; agree = pixels within {COLOR_AGREEMENT_LEVELS} levels on both",
+            m.color_method
+        );
+    }
 }
 
 #[cfg(test)]
@@ -421,7 +573,7 @@ mod tests {
 
     #[test]
     fn bench_meshes_have_the_stated_triangle_counts_and_are_closed() {
-        for (seg, rings, want) in [(32, 33, 2048), (90, 91, 16_200)] {
+        for ((_, seg, rings), want) in BENCH_MESHES.into_iter().zip([2048, 5000, 16_200]) {
             let m = bumpy_sphere(seg, rings, BENCH_RADIUS_M);
             assert_eq!(m.triangles.len(), want);
             // Closed: every edge is shared by exactly two triangles, in opposite directions.

@@ -1,17 +1,21 @@
 //! `partpose estimate`: the full pipeline on every (image, object) of a split, written as a BOP
 //! results CSV plus `results.jsonl` (one line per pair: status, reason, stage timings) and the
 //! resolved configuration beside it.
+//!
+//! Also owns the per-thread [`Worker`] (renderer, stage models, caches) and the ROI choice that
+//! `track` and `bench estimate` share.
 
 use super::perceive::jobs_for;
 use super::render::parse_split;
 use super::stages::StageArgs;
-use crate::dataset::{self, Dataset, Estimate, ImageId, MaskKind, Split};
-use crate::geometry::{rotation_error_rad, Pose};
+use crate::dataset::{self, Dataset, DepthImage, Estimate, GtInstance, ImageId, MaskKind, Split};
+use crate::features::FeatureExtractor;
+use crate::geometry::{rotation_error_rad, Intrinsics, Pose};
 use crate::mesh::Mesh;
 use crate::perception::{self, Observation, PerceptionConfig, Reference};
 use crate::pose::{self, Anchor, EstimatorConfig, ObjectModel, RoiFile, RoiParams};
 use crate::render::{RenderConfig, Renderer};
-use crate::segment::MaskChoice;
+use crate::segment::{MaskChoice, Segmenter};
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
@@ -19,11 +23,12 @@ use std::collections::btree_map::Entry;
 use std::collections::BTreeMap;
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 /// Success thresholds of the PartPose paper (DATASET.md), for the summary line.
-const SUCCESS_T_M: f32 = 0.030;
-const SUCCESS_R_RAD: f32 = 0.3;
+pub(super) const SUCCESS_T_M: f32 = 0.030;
+pub(super) const SUCCESS_R_RAD: f32 = 0.3;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -63,6 +68,10 @@ pub struct Args {
     /// Only every N-th (image, object) pair (a quick subset).
     #[arg(long, default_value_t = 1)]
     stride: usize,
+    /// Worker threads, each with its own renderer and stage models; rows keep the order of
+    /// the pairs whatever the number.
+    #[arg(long, default_value_t = 1)]
+    jobs: usize,
     /// Estimator configuration (JSON, any subset of the fields; the rest default).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -74,14 +83,33 @@ pub struct Args {
 }
 
 /// One scene's ground truth by image id.
-type SceneGt = BTreeMap<u32, Vec<dataset::GtInstance>>;
+pub(super) type SceneGt = BTreeMap<u32, Vec<GtInstance>>;
 
 /// How one object's ROI was chosen.
 #[derive(Debug, Clone, Serialize)]
-struct RoiChoice {
-    roi: RoiParams,
-    mask: MaskChoice,
-    source: String,
+pub(super) struct RoiChoice {
+    pub roi: RoiParams,
+    pub mask: MaskChoice,
+    pub source: String,
+}
+
+/// The method flags, as the ROI choice and the anchor need them.
+#[derive(Debug, Clone, Copy, Default)]
+pub(super) struct Method {
+    pub training_free: bool,
+    pub whole_object: bool,
+}
+
+impl Method {
+    pub fn name(&self) -> &'static str {
+        if self.whole_object {
+            "whole-object"
+        } else if self.training_free {
+            "training-free"
+        } else {
+            "partpose"
+        }
+    }
 }
 
 #[derive(Serialize)]
@@ -111,31 +139,42 @@ struct Line {
 #[derive(Serialize)]
 struct ResolvedConfig<'a> {
     method: &'static str,
+    jobs: usize,
     estimator: &'a EstimatorConfig,
     render: RenderConfig,
     rois: &'a BTreeMap<u32, RoiChoice>,
 }
 
-fn method_name(args: &Args) -> &'static str {
-    if args.whole_object {
-        "whole-object"
-    } else if args.training_free {
-        "training-free"
-    } else {
-        "partpose"
-    }
+/// The demo object's rigid-part box as ROI parameters (`--roi demo-rigid`).
+fn demo_rigid(ds: &Dataset, obj_id: u32) -> anyhow::Result<RoiParams> {
+    let demo = crate::dataset::synth::objects::scanned(obj_id)
+        .with_context(|| format!("--roi demo-rigid: object {obj_id} is no demo object"))?;
+    let bounds = ds.model(obj_id)?.bounds;
+    Ok(RoiParams::from_centre_diameter(
+        &bounds,
+        demo.rigid_center,
+        2.0 * demo.rigid_half_size.length(),
+    ))
 }
 
-fn choose_roi(args: &Args, ds: &Dataset, obj_id: u32) -> anyhow::Result<RoiChoice> {
+/// The ROI of one object: the baselines' whole box, `--roi` (file, text or `demo-rigid`), else
+/// `trials/obj_XXXXXX/roi.json` when present, else the whole box.
+pub(super) fn choose_roi(
+    roi: Option<&str>,
+    method: Method,
+    trials: &Path,
+    ds: &Dataset,
+    obj_id: u32,
+) -> anyhow::Result<RoiChoice> {
     let index0 = MaskChoice::Index { index: 0 };
-    if args.whole_object {
+    if method.whole_object {
         return Ok(RoiChoice {
             roi: RoiParams::WHOLE_BOX,
             mask: MaskChoice::Index { index: 2 },
             source: "whole-object baseline (whole box)".into(),
         });
     }
-    if args.training_free {
+    if method.training_free {
         return Ok(RoiChoice {
             roi: RoiParams::WHOLE_BOX,
             mask: index0,
@@ -153,29 +192,20 @@ fn choose_roi(args: &Args, ds: &Dataset, obj_id: u32) -> anyhow::Result<RoiChoic
             source: path.display().to_string(),
         })
     };
-    match &args.roi {
+    match roi {
         Some(text) if Path::new(text).is_file() => from_file(Path::new(text)),
-        Some(text) if text == "demo-rigid" => {
-            let demo = crate::dataset::synth::objects::scanned(obj_id)
-                .with_context(|| format!("--roi demo-rigid: object {obj_id} is no demo object"))?;
-            let bounds = ds.model(obj_id)?.bounds;
-            Ok(RoiChoice {
-                roi: RoiParams::from_centre_diameter(
-                    &bounds,
-                    demo.rigid_center,
-                    2.0 * demo.rigid_half_size.length(),
-                ),
-                mask: index0,
-                source: "the demo object's rigid-part box".into(),
-            })
-        }
+        Some("demo-rigid") => Ok(RoiChoice {
+            roi: demo_rigid(ds, obj_id)?,
+            mask: index0,
+            source: "the demo object's rigid-part box".into(),
+        }),
         Some(text) => Ok(RoiChoice {
             roi: RoiParams::parse(text)?,
             mask: index0,
             source: "--roi".into(),
         }),
         None => {
-            let path = RoiFile::path_for(&args.trials, obj_id);
+            let path = RoiFile::path_for(trials, obj_id);
             if path.is_file() {
                 from_file(&path)
             } else {
@@ -189,28 +219,355 @@ fn choose_roi(args: &Args, ds: &Dataset, obj_id: u32) -> anyhow::Result<RoiChoic
     }
 }
 
-struct Outcome {
-    estimate: pose::PoseEstimate,
-    perception_ms: f64,
-    p_camera: glam::Vec3,
-    mask_px: usize,
+/// Reads `--config` (any subset of the fields) or the defaults.
+pub(super) fn read_config<T: serde::de::DeserializeOwned + Default>(
+    path: Option<&Path>,
+    what: &str,
+) -> anyhow::Result<T> {
+    match path {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read {}", path.display()))?;
+            serde_json::from_str(&text)
+                .with_context(|| format!("invalid {what} config {}", path.display()))
+        }
+        None => Ok(T::default()),
+    }
+}
+
+/// One image's pixels and camera.
+pub(super) struct Loaded {
+    pub rgb: image::RgbImage,
+    pub depth: DepthImage,
+    pub k: Intrinsics,
+}
+
+impl Loaded {
+    pub fn read(ds: &Dataset, id: ImageId) -> anyhow::Result<Loaded> {
+        Ok(Loaded {
+            rgb: ds.load_rgb(id)?,
+            depth: ds.load_depth(id)?,
+            k: ds.intrinsics(id)?,
+        })
+    }
+
+    pub fn obs(&self) -> Observation<'_> {
+        Observation {
+            rgb: &self.rgb,
+            depth: &self.depth,
+            intrinsics: &self.k,
+        }
+    }
+}
+
+/// A full estimate with what the front end found.
+pub(super) struct Outcome {
+    pub estimate: pose::PoseEstimate,
+    pub perception_ms: f64,
+    pub p_camera: glam::Vec3,
+    pub mask_px: usize,
+}
+
+/// How a full estimate finds its anchor.
+#[derive(Debug, Clone, Copy, Default)]
+pub(super) struct AnchorOptions {
+    pub method: Method,
+    /// Ground-truth instance index for `--gt-rigid-mask`; `Some(None)` = asked for but absent.
+    pub gt_rigid_mask: Option<Option<usize>>,
+    pub reference_from: Option<u32>,
+}
+
+/// What one thread owns: a renderer (wgpu resources are per renderer), the stage models, and
+/// caches of references and uploaded meshes.
+pub(super) struct Worker {
+    pub renderer: Renderer,
+    features: Box<dyn FeatureExtractor>,
+    segmenter: Box<dyn Segmenter>,
+    references: BTreeMap<u32, Reference>,
+    models: BTreeMap<u32, ObjectModel>,
+}
+
+impl Worker {
+    pub fn new(stages: &StageArgs, render: RenderConfig) -> anyhow::Result<Worker> {
+        let renderer = Renderer::new(render)?;
+        let (features, segmenter) = stages.build()?;
+        Ok(Worker {
+            renderer,
+            features,
+            segmenter,
+            references: BTreeMap::new(),
+            models: BTreeMap::new(),
+        })
+    }
+
+    pub fn feature_name(&self) -> String {
+        self.features.name()
+    }
+
+    pub fn segmenter_name(&self) -> String {
+        self.segmenter.name()
+    }
+
+    /// Uploads the object's meshes once.
+    pub fn ensure_model(
+        &mut self,
+        ds: &Dataset,
+        obj_id: u32,
+        cfg: &EstimatorConfig,
+    ) -> anyhow::Result<()> {
+        if let Entry::Vacant(slot) = self.models.entry(obj_id) {
+            let path = ds.model_path(obj_id)?;
+            let mesh = Mesh::load(&path)?;
+            slot.insert(ObjectModel::new(&mut self.renderer, obj_id, &mesh, cfg)?);
+        }
+        Ok(())
+    }
+
+    /// The renderer and an uploaded model together (both borrowed from the worker).
+    pub fn model(&mut self, obj_id: u32) -> anyhow::Result<(&mut Renderer, &ObjectModel)> {
+        let model = self
+            .models
+            .get(&obj_id)
+            .with_context(|| format!("object {obj_id} was not uploaded"))?;
+        Ok((&mut self.renderer, model))
+    }
+
+    /// Perception (or the ground-truth rigid mask) and the full estimate on one loaded image.
+    pub fn estimate(
+        &mut self,
+        ds: &Dataset,
+        id: ImageId,
+        img: &Loaded,
+        obj_id: u32,
+        choice: &RoiChoice,
+        cfg: &EstimatorConfig,
+        opts: AnchorOptions,
+    ) -> anyhow::Result<Outcome> {
+        self.ensure_model(ds, obj_id, cfg)?;
+        let obs = img.obs();
+        let t0 = Instant::now();
+        let (p, mask): (glam::Vec3, Vec<bool>) = if let Some(index) = opts.gt_rigid_mask {
+            let index = index.context("--gt-rigid-mask: no ground truth for this object")?;
+            let m = ds.load_mask(id, MaskKind::Rigid, index)?;
+            let mask: Vec<bool> = m.pixels().map(|p| p.0[0] > 127).collect();
+            let pos = crate::roi::position(&mask, &img.depth, &img.k, &Default::default())?;
+            (pos.p_camera, mask)
+        } else {
+            let ref_obj = opts.reference_from.unwrap_or(obj_id);
+            if let Entry::Vacant(slot) = self.references.entry(ref_obj) {
+                slot.insert(perception::load_reference(
+                    ds,
+                    ref_obj,
+                    self.features.as_mut(),
+                )?);
+            }
+            let pcfg = PerceptionConfig {
+                mask_choice: choice.mask,
+                ..Default::default()
+            };
+            let per = perception::perceive(
+                self.features.as_mut(),
+                self.segmenter.as_mut(),
+                &self.references[&ref_obj],
+                obs,
+                &pcfg,
+                None,
+            )?;
+            if opts.method.whole_object {
+                pose::anchor_whole_object(&per.masks, &img.depth, &img.k)?
+            } else {
+                (per.position.p_camera, per.chosen)
+            }
+        };
+        let perception_ms = t0.elapsed().as_secs_f64() * 1000.0;
+        let anchor = Anchor {
+            p_camera: p,
+            mask: Some(&mask),
+        };
+        let (renderer, model) = self.model(obj_id)?;
+        let estimate = pose::estimate(renderer, model, obs, &anchor, &choice.roi, cfg)?;
+        if !pose_is_finite(&estimate.camera_from_object) || !estimate.score.is_finite() {
+            // The CSV refuses non-finite numbers; a per-image failure keeps the batch's CSV valid.
+            anyhow::bail!("the estimate is not finite (score {})", estimate.score);
+        }
+        Ok(Outcome {
+            estimate,
+            perception_ms,
+            p_camera: p,
+            mask_px: mask.iter().filter(|m| **m).count(),
+        })
+    }
+}
+
+pub(super) fn pose_is_finite(p: &Pose) -> bool {
+    p.rotation.is_finite() && p.translation.is_finite()
+}
+
+/// Translation (m) and rotation (rad) error against the truth.
+pub(super) fn pose_errors(est: &Pose, gt: &Pose) -> (f32, f32) {
+    (
+        (est.translation - gt.translation).length(),
+        rotation_error_rad(&est.rotation, &gt.rotation),
+    )
+}
+
+/// The ground truth of `obj_id` in one image: its instance index and pose.
+pub(super) fn gt_of(gt: Option<&SceneGt>, im_id: u32, obj_id: u32) -> Option<(usize, Pose)> {
+    let list = gt?.get(&im_id)?;
+    let index = list.iter().position(|g| g.obj_id == obj_id)?;
+    Some((index, list[index].camera_from_object))
+}
+
+/// Everything a pair needs besides the worker, shared read-only by all threads.
+struct Shared<'a> {
+    ds: &'a Dataset,
+    args: &'a Args,
+    cfg: &'a EstimatorConfig,
+    rois: &'a BTreeMap<u32, RoiChoice>,
+    gts: &'a BTreeMap<(Split, u32), Option<SceneGt>>,
+    method: Method,
+}
+
+/// One pair: its results.jsonl line and, when it succeeded, its CSV row.
+struct PairResult {
+    line: Line,
+    estimate: Option<Estimate>,
+}
+
+fn run_pair(worker: &mut Worker, sh: &Shared<'_>, id: ImageId, obj_id: u32) -> PairResult {
+    let started = Instant::now();
+    let choice = &sh.rois[&obj_id];
+    let gt = gt_of(
+        sh.gts
+            .get(&(id.split, id.scene_id))
+            .and_then(|g| g.as_ref()),
+        id.im_id,
+        obj_id,
+    );
+    let opts = AnchorOptions {
+        method: sh.method,
+        gt_rigid_mask: sh.args.gt_rigid_mask.then_some(gt.map(|(i, _)| i)),
+        reference_from: sh.args.reference_from,
+    };
+    let result = Loaded::read(sh.ds, id)
+        .and_then(|img| worker.estimate(sh.ds, id, &img, obj_id, choice, sh.cfg, opts));
+    let time_s = started.elapsed().as_secs_f64();
+    let mut line = Line {
+        scene_id: id.scene_id,
+        im_id: id.im_id,
+        obj_id,
+        status: "failed",
+        reason: None,
+        method: sh.method.name(),
+        roi: choice.roi,
+        roi_source: choice.source.clone(),
+        score: None,
+        hypotheses: 0,
+        refined: 0,
+        perception_ms: 0.0,
+        p_camera_mm: None,
+        mask_px: None,
+        pose_times: None,
+        time_s,
+        t_err_mm: None,
+        r_err_rad: None,
+    };
+    match result {
+        Ok(out) => {
+            let e = &out.estimate;
+            let errs = gt.map(|(_, g)| pose_errors(&e.camera_from_object, &g));
+            line.status = "ok";
+            line.score = Some(e.score);
+            line.hypotheses = e.hypotheses;
+            line.refined = e.refined;
+            line.perception_ms = out.perception_ms;
+            line.p_camera_mm = Some((out.p_camera * 1000.0).to_array());
+            line.mask_px = Some(out.mask_px);
+            line.pose_times = Some(e.times);
+            line.t_err_mm = errs.map(|(t, _)| t * 1000.0);
+            line.r_err_rad = errs.map(|(_, r)| r);
+            PairResult {
+                estimate: Some(Estimate {
+                    scene_id: id.scene_id,
+                    im_id: id.im_id,
+                    obj_id,
+                    score: e.score,
+                    camera_from_object: e.camera_from_object,
+                    time_s: time_s as f32,
+                }),
+                line,
+            }
+        }
+        Err(err) => {
+            line.reason = Some(format!("{err:#}"));
+            PairResult {
+                line,
+                estimate: None,
+            }
+        }
+    }
+}
+
+/// What a worker thread sends back.
+enum Message {
+    /// The worker could not start (no renderer, no model file): the pairs it would have taken
+    /// are left to the others.
+    Failed(anyhow::Error),
+    Done(usize, Box<PairResult>),
+}
+
+/// Creates the folder of `out` and the results.jsonl file beside it.
+pub(super) fn create_outputs(out: &Path) -> anyhow::Result<(PathBuf, PathBuf)> {
+    if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("cannot create {}", parent.display()))?;
+    }
+    Ok((
+        out.with_extension("jsonl"),
+        out.with_extension("config.json"),
+    ))
+}
+
+pub(super) fn progress_bar(len: usize, quiet: bool, what: &str) -> ProgressBar {
+    if quiet || !std::io::stderr().is_terminal() {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(len as u64).with_style(
+            ProgressStyle::with_template(&format!(
+                "{{bar:40}} {{pos}}/{{len}} {what} {{per_sec}} eta {{eta}}"
+            ))
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        )
+    }
+}
+
+/// BOP's time column is per image: every estimate of an image gets the sum of its pairs'
+/// times (failed pairs cost time too).
+fn set_image_times(estimates: &mut [Estimate], lines: &[(ImageId, f64)]) {
+    let mut per_image: BTreeMap<(u32, u32), f64> = BTreeMap::new();
+    for (id, t) in lines {
+        *per_image.entry((id.scene_id, id.im_id)).or_default() += t;
+    }
+    for e in estimates {
+        if let Some(t) = per_image.get(&(e.scene_id, e.im_id)) {
+            e.time_s = *t as f32;
+        }
+    }
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     if args.stride == 0 {
         anyhow::bail!("--stride must be at least 1");
     }
+    if args.jobs == 0 {
+        anyhow::bail!("--jobs must be at least 1");
+    }
     let ds = Dataset::open(&args.dataset)?;
-    let method = method_name(&args);
-    let cfg: EstimatorConfig = match &args.config {
-        Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("cannot read {}", path.display()))?;
-            serde_json::from_str(&text)
-                .with_context(|| format!("invalid estimator config {}", path.display()))?
-        }
-        None => EstimatorConfig::default(),
+    let method = Method {
+        training_free: args.training_free,
+        whole_object: args.whole_object,
     };
+    let cfg: EstimatorConfig = read_config(args.config.as_deref(), "estimator")?;
     let images = ds.images(args.split, args.scene)?;
     let jobs: Vec<(ImageId, u32)> = jobs_for(&ds, &images, args.obj_id)?
         .into_iter()
@@ -219,7 +576,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut rois: BTreeMap<u32, RoiChoice> = BTreeMap::new();
     for (_, obj) in &jobs {
         if !rois.contains_key(obj) {
-            let choice = choose_roi(&args, &ds, *obj)?;
+            let choice = choose_roi(args.roi.as_deref(), method, &args.trials, &ds, *obj)?;
             if !args.quiet {
                 let m = choice.roi;
                 println!(
@@ -230,23 +587,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             rois.insert(*obj, choice);
         }
     }
-    let render_cfg = RenderConfig::default();
-    let mut renderer = Renderer::new(render_cfg.clone())?;
-    let (mut features, mut segmenter) = args.stages.build()?;
-    let mut references: BTreeMap<u32, Reference> = BTreeMap::new();
-    let mut models: BTreeMap<u32, ObjectModel> = BTreeMap::new();
     let mut gts: BTreeMap<(Split, u32), Option<SceneGt>> = BTreeMap::new();
-
-    let jsonl_path = args.out.with_extension("jsonl");
-    let config_path = args.out.with_extension("config.json");
-    if let Some(parent) = args.out.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent)
-            .with_context(|| format!("cannot create {}", parent.display()))?;
+    for (id, _) in &jobs {
+        if let Entry::Vacant(slot) = gts.entry((id.split, id.scene_id)) {
+            slot.insert(ds.scene_gt(id.split, id.scene_id)?);
+        }
     }
+    let render_cfg = RenderConfig::default();
+    let (jsonl_path, config_path) = create_outputs(&args.out)?;
+    let threads = args.jobs.min(jobs.len()).max(1);
     let resolved = ResolvedConfig {
-        method,
+        method: method.name(),
+        jobs: threads,
         estimator: &cfg,
-        render: render_cfg,
+        render: render_cfg.clone(),
         rois: &rois,
     };
     std::fs::write(
@@ -258,177 +612,99 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         std::fs::File::create(&jsonl_path)
             .with_context(|| format!("cannot create {}", jsonl_path.display()))?,
     );
-    let bar = if args.quiet || !std::io::stderr().is_terminal() {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(jobs.len() as u64).with_style(
-            ProgressStyle::with_template("{bar:40} {pos}/{len} images·objects {per_sec} eta {eta}")
-                .unwrap_or_else(|_| ProgressStyle::default_bar()),
-        )
+    let bar = progress_bar(jobs.len(), args.quiet, "images·objects");
+    let shared = Shared {
+        ds: &ds,
+        args: &args,
+        cfg: &cfg,
+        rois: &rois,
+        gts: &gts,
+        method,
     };
 
     let mut estimates: Vec<Estimate> = Vec::new();
+    let mut times: Vec<(ImageId, f64)> = Vec::new();
     // Per object: (successes, estimated, failed).
     let mut summary: BTreeMap<u32, (usize, usize, usize)> = BTreeMap::new();
     let mut total_ms = Vec::new();
-    let mut image_started: Option<(ImageId, Instant, usize)> = None;
-    for (id, obj_id) in jobs {
-        // BOP's time column is per image: the same value for all estimates of one image.
-        match image_started {
-            Some((prev, t, first)) if prev != id => {
-                let secs = t.elapsed().as_secs_f32();
-                estimates[first..].iter_mut().for_each(|e| e.time_s = secs);
-                image_started = Some((id, Instant::now(), estimates.len()));
-            }
-            None => image_started = Some((id, Instant::now(), estimates.len())),
-            _ => {}
-        }
-        let started = Instant::now();
-        let choice = rois[&obj_id].clone();
-        let gt_key = (id.split, id.scene_id);
-        if let Entry::Vacant(slot) = gts.entry(gt_key) {
-            slot.insert(ds.scene_gt(id.split, id.scene_id)?);
-        }
-        let gt_list = gts[&gt_key].as_ref().and_then(|g| g.get(&id.im_id));
-        let gt_index = gt_list.and_then(|l| l.iter().position(|g| g.obj_id == obj_id));
-        let gt_pose: Option<Pose> = gt_list.zip(gt_index).map(|(l, i)| l[i].camera_from_object);
-        let result = (|| -> anyhow::Result<Outcome> {
-            if let Entry::Vacant(slot) = models.entry(obj_id) {
-                let path = ds.model_path(obj_id)?;
-                let mesh = Mesh::load(&path)?;
-                slot.insert(ObjectModel::new(&mut renderer, obj_id, &mesh, &cfg)?);
-            }
-            let rgb = ds.load_rgb(id)?;
-            let depth = ds.load_depth(id)?;
-            let k = ds.intrinsics(id)?;
-            let obs = Observation {
-                rgb: &rgb,
-                depth: &depth,
-                intrinsics: &k,
-            };
-            let t0 = Instant::now();
-            let (p, mask): (glam::Vec3, Vec<bool>) = if args.gt_rigid_mask {
-                let index = gt_index.context("--gt-rigid-mask: no ground truth for this object")?;
-                let m = ds.load_mask(id, MaskKind::Rigid, index)?;
-                let mask: Vec<bool> = m.pixels().map(|p| p.0[0] > 127).collect();
-                let pos = crate::roi::position(&mask, &depth, &k, &Default::default())?;
-                (pos.p_camera, mask)
-            } else {
-                let ref_obj = args.reference_from.unwrap_or(obj_id);
-                if let Entry::Vacant(slot) = references.entry(ref_obj) {
-                    slot.insert(perception::load_reference(&ds, ref_obj, features.as_mut())?);
-                }
-                let pcfg = PerceptionConfig {
-                    mask_choice: choice.mask,
-                    ..Default::default()
+    let mut worker_error: Option<anyhow::Error> = None;
+    let mut written = 0usize;
+    let next = AtomicUsize::new(0);
+    let (tx, rx) = std::sync::mpsc::channel::<Message>();
+    let io_result = std::thread::scope(|scope| -> anyhow::Result<()> {
+        for _ in 0..threads {
+            let tx = tx.clone();
+            let (shared, jobs, next, stages) = (&shared, &jobs, &next, &args.stages);
+            let render_cfg = render_cfg.clone();
+            scope.spawn(move || {
+                let mut worker = match Worker::new(stages, render_cfg) {
+                    Ok(w) => w,
+                    Err(e) => {
+                        let _ = tx.send(Message::Failed(e));
+                        return;
+                    }
                 };
-                let per = perception::perceive(
-                    features.as_mut(),
-                    segmenter.as_mut(),
-                    &references[&ref_obj],
-                    obs,
-                    &pcfg,
-                    None,
-                )?;
-                if args.whole_object {
-                    pose::anchor_whole_object(&per.masks, &depth, &k)?
+                loop {
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(&(id, obj_id)) = jobs.get(i) else {
+                        break;
+                    };
+                    let r = run_pair(&mut worker, shared, id, obj_id);
+                    if tx.send(Message::Done(i, Box::new(r))).is_err() {
+                        break;
+                    }
+                }
+            });
+        }
+        drop(tx);
+        // Lines are written in pair order as soon as every earlier pair is done, so the
+        // output does not depend on --jobs and a killed run leaves a valid prefix.
+        let mut pending: BTreeMap<usize, Box<PairResult>> = BTreeMap::new();
+        for msg in rx {
+            match msg {
+                Message::Failed(e) => {
+                    worker_error.get_or_insert(e);
+                }
+                Message::Done(i, r) => {
+                    pending.insert(i, r);
+                }
+            }
+            while let Some(r) = pending.remove(&written) {
+                let PairResult { line, estimate } = *r;
+                let entry = summary.entry(line.obj_id).or_default();
+                if line.status == "ok" {
+                    entry.1 += 1;
+                    total_ms.push(line.time_s * 1000.0);
+                    let ok = line
+                        .t_err_mm
+                        .zip(line.r_err_rad)
+                        .is_some_and(|(t, r)| t <= SUCCESS_T_M * 1000.0 && r <= SUCCESS_R_RAD);
+                    entry.0 += ok as usize;
                 } else {
-                    (per.position.p_camera, per.chosen)
+                    entry.2 += 1;
                 }
-            };
-            let perception_ms = t0.elapsed().as_secs_f64() * 1000.0;
-            let model = &models[&obj_id];
-            let anchor = Anchor {
-                p_camera: p,
-                mask: Some(&mask),
-            };
-            let estimate = pose::estimate(&mut renderer, model, obs, &anchor, &choice.roi, &cfg)?;
-            Ok(Outcome {
-                estimate,
-                perception_ms,
-                p_camera: p,
-                mask_px: mask.iter().filter(|m| **m).count(),
-            })
-        })();
-        let time_s = started.elapsed().as_secs_f64();
-        let entry = summary.entry(obj_id).or_default();
-        let line = match result {
-            Ok(out) => {
-                let e = &out.estimate;
-                let errs = gt_pose.map(|g| {
-                    (
-                        (e.camera_from_object.translation - g.translation).length(),
-                        rotation_error_rad(&e.camera_from_object.rotation, &g.rotation),
-                    )
-                });
-                entry.1 += 1;
-                if errs.is_some_and(|(t, r)| t <= SUCCESS_T_M && r <= SUCCESS_R_RAD) {
-                    entry.0 += 1;
-                }
-                total_ms.push(time_s * 1000.0);
-                estimates.push(Estimate {
-                    scene_id: id.scene_id,
-                    im_id: id.im_id,
-                    obj_id,
-                    score: e.score,
-                    camera_from_object: e.camera_from_object,
-                    time_s: time_s as f32,
-                });
-                Line {
-                    scene_id: id.scene_id,
-                    im_id: id.im_id,
-                    obj_id,
-                    status: "ok",
-                    reason: None,
-                    method,
-                    roi: choice.roi,
-                    roi_source: choice.source,
-                    score: Some(e.score),
-                    hypotheses: e.hypotheses,
-                    refined: e.refined,
-                    perception_ms: out.perception_ms,
-                    p_camera_mm: Some((out.p_camera * 1000.0).to_array()),
-                    mask_px: Some(out.mask_px),
-                    pose_times: Some(e.times),
-                    time_s,
-                    t_err_mm: errs.map(|(t, _)| t * 1000.0),
-                    r_err_rad: errs.map(|(_, r)| r),
-                }
+                times.push((jobs[written].0, line.time_s));
+                estimates.extend(estimate);
+                serde_json::to_writer(&mut jsonl, &line)?;
+                jsonl.write_all(b"\n")?;
+                bar.inc(1);
+                written += 1;
             }
-            Err(err) => {
-                entry.2 += 1;
-                Line {
-                    scene_id: id.scene_id,
-                    im_id: id.im_id,
-                    obj_id,
-                    status: "failed",
-                    reason: Some(format!("{err:#}")),
-                    method,
-                    roi: choice.roi,
-                    roi_source: choice.source,
-                    score: None,
-                    hypotheses: 0,
-                    refined: 0,
-                    perception_ms: 0.0,
-                    p_camera_mm: None,
-                    mask_px: None,
-                    pose_times: None,
-                    time_s,
-                    t_err_mm: None,
-                    r_err_rad: None,
-                }
-            }
-        };
-        serde_json::to_writer(&mut jsonl, &line)?;
-        jsonl.write_all(b"\n")?;
-        bar.inc(1);
-    }
-    if let Some((_, t, first)) = image_started {
-        let secs = t.elapsed().as_secs_f32();
-        estimates[first..].iter_mut().for_each(|e| e.time_s = secs);
-    }
+        }
+        Ok(())
+    });
     bar.finish_and_clear();
     jsonl.flush()?;
+    io_result.with_context(|| format!("cannot write {}", jsonl_path.display()))?;
+    if written < jobs.len() {
+        let e = worker_error.unwrap_or_else(|| anyhow::anyhow!("a worker stopped early"));
+        return Err(e.context(format!(
+            "{} of {} pairs were not estimated",
+            jobs.len() - written,
+            jobs.len()
+        )));
+    }
+    set_image_times(&mut estimates, &times);
     dataset::write_results_csv(&args.out, &estimates)?;
     if !args.quiet {
         for (obj, (ok, n, failed)) in &summary {
@@ -442,7 +718,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         if !total_ms.is_empty() {
             let mean = total_ms.iter().sum::<f64>() / total_ms.len() as f64;
             println!(
-                "{method}: {:.0} ms mean, {:.0} ms median per image·object; wrote {}, {} and {}",
+                "{}: {:.0} ms mean, {:.0} ms median per image·object ({threads} thread(s)); wrote {}, {} and {}",
+                method.name(),
                 mean,
                 total_ms[total_ms.len() / 2],
                 args.out.display(),
@@ -452,4 +729,32 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn image_time_is_the_sum_of_its_pairs() {
+        let id = |im_id| ImageId {
+            split: Split::Test,
+            scene_id: 1,
+            im_id,
+        };
+        let est = |im_id, obj_id| Estimate {
+            scene_id: 1,
+            im_id,
+            obj_id,
+            score: 1.0,
+            camera_from_object: Pose::default(),
+            time_s: 0.0,
+        };
+        let mut e = vec![est(0, 1), est(0, 2), est(1, 1)];
+        set_image_times(&mut e, &[(id(0), 0.5), (id(0), 0.25), (id(1), 2.0)]);
+        assert_eq!(
+            e.iter().map(|e| e.time_s).collect::<Vec<_>>(),
+            [0.75, 0.75, 2.0]
+        );
+    }
 }

@@ -4,13 +4,21 @@
 use clap::{Parser, Subcommand};
 
 mod bench;
+mod bench_estimate;
 mod bench_perceive;
+mod bench_tpe;
+mod bench_train;
+mod demo;
 mod estimate;
+mod eval;
+mod grasp;
 mod info;
 mod perceive;
 mod render;
 mod stages;
 mod synth;
+mod track;
+mod train;
 
 #[derive(Parser)]
 #[command(
@@ -35,6 +43,19 @@ pub enum Command {
     Perceive(perceive::Args),
     /// The full pipeline: BOP results CSV plus results.jsonl (status, reasons, timings).
     Estimate(estimate::Args),
+    /// Track one object through a scene: a full estimate, then refinement from the previous
+    /// pose (moved by the camera's motion), re-initialised when lost.
+    Track(track::Args),
+    /// Success rates, errors, plots, overlays and report.md / report.html against scene_gt.
+    Eval(eval::Args),
+    /// One grasp per estimate by the paper's picking rule (grasps.json).
+    Grasp(grasp::Args),
+    /// Learn an object's ROI from the train split's two-view consistency (crash-safe study;
+    /// writes roi.json and history.png).
+    Train(train::Args),
+    /// Everything on the embedded demo data: synth, train, estimate (three methods), track,
+    /// grasps, eval; prints the Table II rows and the report's path. Resumable.
+    Demo(demo::Args),
     /// Benchmarks that print a table.
     Bench(bench::Args),
 }
@@ -47,6 +68,11 @@ pub fn run() -> anyhow::Result<()> {
         Command::Render(args) => render::run(args),
         Command::Perceive(args) => perceive::run(args),
         Command::Estimate(args) => estimate::run(args),
+        Command::Track(args) => track::run(args),
+        Command::Eval(args) => eval::run(args),
+        Command::Grasp(args) => grasp::run(args),
+        Command::Train(args) => train::run(args),
+        Command::Demo(args) => demo::run(args),
         Command::Bench(args) => bench::run(args),
     }
 }

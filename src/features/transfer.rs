@@ -43,9 +43,49 @@ pub fn sample(map: &FeatureMap, g: Vec2) -> Vec<f32> {
     out
 }
 
+/// Counts of flagged pixels over boxes, by a summed-area table.
+struct FlagIntegral {
+    width: usize,
+    height: usize,
+    sums: Vec<u32>,
+}
+
+impl FlagIntegral {
+    fn new(flags: &[bool], width: usize, height: usize) -> Self {
+        let mut sums = vec![0u32; (width + 1) * (height + 1)];
+        for y in 0..height {
+            let mut row = 0u32;
+            for x in 0..width {
+                row += flags[y * width + x] as u32;
+                sums[(y + 1) * (width + 1) + x + 1] = sums[y * (width + 1) + x + 1] + row;
+            }
+        }
+        Self {
+            width,
+            height,
+            sums,
+        }
+    }
+
+    /// Flagged pixels and all pixels in the clamped box [x0, x1) × [y0, y1).
+    fn count(&self, x0: i64, y0: i64, x1: i64, y1: i64) -> (u32, u32) {
+        let cx = |x: i64| x.clamp(0, self.width as i64) as usize;
+        let cy = |y: i64| y.clamp(0, self.height as i64) as usize;
+        let (x0, x1, y0, y1) = (cx(x0), cx(x1), cy(y0), cy(y1));
+        if x1 <= x0 || y1 <= y0 {
+            return (0, 0);
+        }
+        let w = self.width + 1;
+        let n = self.sums[y1 * w + x1] + self.sums[y0 * w + x0]
+            - self.sums[y0 * w + x1]
+            - self.sums[y1 * w + x0];
+        (n, ((x1 - x0) * (y1 - y0)) as u32)
+    }
+}
+
 /// Transfers the keypoint `reference_uv` of the reference map into the test map. With
-/// `candidates` (one flag per test image pixel), only cells centred on a flagged pixel may
-/// receive it; when no cell is flagged, every cell may.
+/// `candidates` (one flag per test image pixel), only cells whose window (one grid step
+/// across) is mostly flagged may receive it; when no cell qualifies, every cell may.
 pub fn transfer(
     reference: &FeatureMap,
     reference_uv: Vec2,
@@ -83,6 +123,11 @@ pub fn transfer(
         if flags.len() != w * h {
             return None;
         }
+        // A cell may receive the keypoint when most pixels of the window it stands for are
+        // flagged: the segmenter seeds there and the ROI's depth is read there, so a lone
+        // flagged pixel in a sensor hole (dark or shiny surfaces) is no place for it.
+        let integral = FlagIntegral::new(flags, w, h);
+        let half = (0.5 * test.step.x.max(test.step.y)).ceil().max(1.0) as i64;
         let cells: Vec<bool> = (0..similarity_map.len())
             .map(|i| {
                 let g = Vec2::new(
@@ -90,11 +135,9 @@ pub fn transfer(
                     (i as u32 / test.grid_width) as f32,
                 );
                 let uv = test.grid_to_image(g).round();
-                let (x, y) = (
-                    uv.x.clamp(0.0, (w - 1) as f32) as usize,
-                    uv.y.clamp(0.0, (h - 1) as f32) as usize,
-                );
-                flags[y * w + x]
+                let (x, y) = (uv.x as i64, uv.y as i64);
+                let (n, total) = integral.count(x - half, y - half, x + half + 1, y + half + 1);
+                total > 0 && 2 * n > total
             })
             .collect();
         cells.iter().any(|&c| c).then_some(cells)
@@ -134,12 +177,63 @@ pub fn transfer(
     };
     let dx = offset(at(bx - 1, by), at(bx + 1, by));
     let dy = offset(at(bx, by - 1), at(bx, by + 1));
-    let uv = test.grid_to_image(Vec2::new(bx as f32 + dx, by as f32 + dy));
+    let peak = Vec2::new(bx as f32 + dx, by as f32 + dy);
+    let plateau = plateau_centre(
+        &similarity_map,
+        (test.grid_width, test.grid_height),
+        (bx, by),
+        allowed.as_deref(),
+    );
+    let uv = test.grid_to_image(plateau.unwrap_or(peak));
     Ok(Transfer {
         uv,
         similarity,
         similarity_map,
     })
+}
+
+/// Cells this close to the best similarity count as equally good matches.
+const PLATEAU_COSINE: f32 = 0.015;
+/// The plateau is looked for within this many cells of the best one.
+const PLATEAU_RADIUS_CELLS: i64 = 6;
+
+/// The similarity-weighted centre of the plateau around the best cell: the cells connected to
+/// it whose similarity is within [`PLATEAU_COSINE`] of the best. Where a part's descriptors
+/// are nearly the same over its surface, the argmax wanders over it with noise, while the
+/// plateau's centre stays where the reference keypoint is — at the part's centre. `None` when
+/// the plateau is the best cell alone.
+fn plateau_centre(
+    map: &[f32],
+    (gw, gh): (u32, u32),
+    (bx, by): (i64, i64),
+    allowed: Option<&[bool]>,
+) -> Option<Vec2> {
+    let (gw, gh) = (gw as i64, gh as i64);
+    let best = map[(by * gw + bx) as usize];
+    let floor = best - PLATEAU_COSINE;
+    let mut seen = std::collections::HashSet::from([(bx, by)]);
+    let mut stack = vec![(bx, by)];
+    let (mut sum, mut weight, mut cells) = (Vec2::ZERO, 0.0f32, 0usize);
+    while let Some((x, y)) = stack.pop() {
+        let wgt = map[(y * gw + x) as usize] - floor;
+        sum += wgt * Vec2::new(x as f32, y as f32);
+        weight += wgt;
+        cells += 1;
+        for (nx, ny) in [(x + 1, y), (x - 1, y), (x, y + 1), (x, y - 1)] {
+            if nx < 0 || ny < 0 || nx >= gw || ny >= gh {
+                continue;
+            }
+            if (nx - bx).abs() > PLATEAU_RADIUS_CELLS || (ny - by).abs() > PLATEAU_RADIUS_CELLS {
+                continue;
+            }
+            let j = (ny * gw + nx) as usize;
+            if map[j] < floor || allowed.is_some_and(|a| !a[j]) || !seen.insert((nx, ny)) {
+                continue;
+            }
+            stack.push((nx, ny));
+        }
+    }
+    (cells > 1 && weight > 0.0).then(|| sum / weight)
 }
 
 #[cfg(test)]

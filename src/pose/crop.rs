@@ -30,7 +30,7 @@ impl Default for CropConfig {
         Self {
             scale: 1.2,
             coarse_px: 64,
-            fine_px: 128,
+            fine_px: 96,
             normal_max_jump_m: 0.01,
         }
     }
@@ -100,6 +100,12 @@ pub struct ObservedCrop {
     /// The observed object mask (whatever the caller passed), false when none.
     pub mask: Vec<bool>,
     pub valid: usize,
+    /// Observed object pixels (mask and depth) within the anchor sphere: the silhouette term
+    /// asks every hypothesis to cover these. The region is fixed by the observation, not by the
+    /// hypothesis, so a hypothesis cannot escape the term by sliding its ROI elsewhere.
+    pub anchored: Vec<bool>,
+    /// The anchor (perception's p, camera frame); `None` until [`ObservedCrop::anchor_at`].
+    pub anchor: Option<Vec3>,
 }
 
 impl ObservedCrop {
@@ -172,9 +178,24 @@ impl ObservedCrop {
             points,
             normals,
             rgb: colours,
+            anchored: vec![false; n * n],
+            anchor: None,
             mask: mask_out,
             valid,
         })
+    }
+}
+
+impl ObservedCrop {
+    /// Marks the observed object pixels within `radius_m` of `centre` (camera frame).
+    pub fn anchor_at(&mut self, centre: Vec3, radius_m: f32) {
+        self.anchor = Some(centre);
+        let r2 = radius_m * radius_m;
+        for (j, a) in self.anchored.iter_mut().enumerate() {
+            *a = self.mask[j]
+                && self.depth_m[j] > 0.0
+                && self.points[j].distance_squared(centre) <= r2;
+        }
     }
 }
 

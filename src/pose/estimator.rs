@@ -4,9 +4,11 @@
 
 use super::crop::{CropConfig, CropWindow, ObservedCrop};
 use super::hypotheses::{hypotheses, viewpoint_rotations};
-use super::refine::{flips, icp, local_search, Hypothesis, RefineConfig, RefineContext};
+use super::refine::{
+    align_laterally, box_turns, icp, local_search, Hypothesis, RefineConfig, RefineContext,
+};
 use super::score::{
-    depth_offset, score_view, score_view_shifted, ScoreBreakdown, ScoreWeights, Sphere,
+    depth_offset, score_view, score_view_sampled, ScoreBreakdown, ScoreWeights, Sphere,
 };
 use super::{PoseError, RoiParams};
 use crate::geometry::{Intrinsics, Pose};
@@ -30,6 +32,10 @@ pub struct EstimatorConfig {
     pub refine_triangles: usize,
     /// Hypotheses refined after the coarse scoring.
     pub keep: usize,
+    /// Kept hypotheses differ in rotation by at least this much (radians): the coarse score's
+    /// best entries are often one rotation with and without its lateral shift, or neighbours of
+    /// one wrong basin, and refining copies wastes the budget the right basin needs.
+    pub keep_min_separation_rad: f32,
     /// The coarse score tolerates more depth error: hypotheses are up to ~30° off.
     pub coarse_score: ScoreWeights,
     pub fine_score: ScoreWeights,
@@ -40,6 +46,8 @@ pub struct EstimatorConfig {
     /// Lateral alignment of coarse hypotheses: a 3×3 grid of render shifts per entry
     /// (pixels of the coarse crop), each grid around the previous one's best; empty = none.
     pub coarse_shift_px: Vec<i32>,
+    /// The coarse shift search scores every this-many-th pixel in x and y.
+    pub coarse_shift_stride: usize,
 }
 
 impl Default for EstimatorConfig {
@@ -47,8 +55,9 @@ impl Default for EstimatorConfig {
         Self {
             crop: CropConfig::default(),
             coarse_triangles: 2000,
-            refine_triangles: 5000,
+            refine_triangles: 2000,
             keep: 8,
+            keep_min_separation_rad: 0.4,
             coarse_score: ScoreWeights {
                 depth_inlier_m: 0.015,
                 free_space_margin_m: 0.015,
@@ -58,6 +67,7 @@ impl Default for EstimatorConfig {
             refine: RefineConfig::default(),
             offset_gate_diameters: 0.5,
             coarse_shift_px: vec![6, 3],
+            coarse_shift_stride: 2,
         }
     }
 }
@@ -202,8 +212,10 @@ pub fn estimate_with(
     let d = roi.diameter(&model.bounds).max(1e-3);
     let fine_window = CropWindow::around(k, p, d, cfg.crop.scale, cfg.crop.fine_px)?;
     let coarse_window = fine_window.resized(k, cfg.crop.coarse_px);
-    let obs_fine = ObservedCrop::new(&fine_window, k, obs.rgb, obs.depth, anchor.mask, &cfg.crop)?;
-    let obs_coarse = ObservedCrop::new(
+    let mut obs_fine =
+        ObservedCrop::new(&fine_window, k, obs.rgb, obs.depth, anchor.mask, &cfg.crop)?;
+    obs_fine.anchor_at(p, cfg.fine_score.roi_radius_scale * d);
+    let mut obs_coarse = ObservedCrop::new(
         &coarse_window,
         k,
         obs.rgb,
@@ -211,6 +223,7 @@ pub fn estimate_with(
         anchor.mask,
         &cfg.crop,
     )?;
+    obs_coarse.anchor_at(p, cfg.coarse_score.roi_radius_scale * d);
     times.crop_ms = ms(started);
 
     // Coarse: every hypothesis in one call.
@@ -262,13 +275,14 @@ pub fn estimate_with(
                     for dx in -1..=1 {
                         let s = [centre[0] + dx * step, centre[1] + dy * step];
                         if s != centre || best.1.score == f32::MIN {
-                            let sc = score_view_shifted(
+                            let sc = score_view_sampled(
                                 &obs_coarse,
                                 &renders,
                                 i,
                                 &moved(s).1,
                                 offset,
                                 s,
+                                cfg.coarse_shift_stride,
                                 &cfg.coarse_score,
                             );
                             if sc.score > best.1.score {
@@ -306,7 +320,7 @@ pub fn estimate_with(
         .flatten()
         .collect();
     scored.sort_by(|a, b| b.score.score.total_cmp(&a.score.score));
-    scored.truncate(cfg.keep.max(1));
+    let mut scored = select_diverse(scored, cfg.keep.max(1), cfg.keep_min_separation_rad);
     let coarse: Vec<(Pose, f32)> = scored.iter().map(|h| (h.pose, h.score.score)).collect();
     times.coarse_ms = ms(t0);
 
@@ -329,16 +343,23 @@ pub fn estimate_with(
     )?;
     times.icp_ms = ms(t0);
     let t1 = Instant::now();
-    let poses: Vec<Pose> = scored.iter().map(|h| h.pose).collect();
-    for (h, s) in scored.iter_mut().zip(ctx.score_all(renderer, &poses)?) {
-        h.score = s;
-    }
+    align_laterally(
+        renderer,
+        &ctx,
+        &mut scored,
+        &cfg.refine.align_shift_px,
+        cfg.refine.align_stride,
+    )?;
     scored.sort_by(|a, b| b.score.score.total_cmp(&a.score.score));
     if cfg.refine.flip_hypotheses > 0 {
         let mut flipped: Vec<Hypothesis> = scored
             .iter()
             .take(cfg.refine.flip_hypotheses)
-            .flat_map(|h| flips(&h.pose, o).map(|pose| Hypothesis { pose, ..*h }))
+            .flat_map(|h| {
+                box_turns(&h.pose, o)
+                    .into_iter()
+                    .map(|pose| Hypothesis { pose, ..*h })
+            })
             .collect();
         icp(
             renderer,
@@ -347,14 +368,20 @@ pub fn estimate_with(
             cfg.refine.flip_icp_iterations,
             &cfg.refine,
         )?;
-        let poses: Vec<Pose> = flipped.iter().map(|h| h.pose).collect();
-        for (h, s) in flipped.iter_mut().zip(ctx.score_all(renderer, &poses)?) {
-            h.score = s;
-        }
-        // The flips join the search whatever their score: a flip's translation is off until
-        // the search's translation steps fix it, so its score here understates it.
+        align_laterally(
+            renderer,
+            &ctx,
+            &mut flipped,
+            &cfg.refine.align_shift_px,
+            cfg.refine.align_stride,
+        )?;
+        flipped.sort_by(|a, b| b.score.score.total_cmp(&a.score.score));
         scored.truncate(cfg.refine.search_hypotheses.max(1));
-        scored.extend(flipped);
+        scored.extend(select_diverse(
+            flipped,
+            cfg.refine.flip_keep,
+            cfg.keep_min_separation_rad,
+        ));
     } else {
         scored.truncate(cfg.refine.search_hypotheses.max(1));
     }
@@ -371,6 +398,45 @@ pub fn estimate_with(
         &cfg.refine,
     )?;
     times.icp_ms += ms(t1);
+    if cfg.refine.final_turns > 0 {
+        // The search ends in the nearest basin; a part that looks alike when turned (a card
+        // front and back, a box end to end) can end in its mirror. Turn the winner once more,
+        // align and search the best turned few, and let the rescoring choose.
+        let poses: Vec<Pose> = scored.iter().map(|h| h.pose).collect();
+        for (h, s) in scored.iter_mut().zip(ctx.score_all(renderer, &poses)?) {
+            h.score = s;
+        }
+        scored.sort_by(|a, b| b.score.score.total_cmp(&a.score.score));
+        let mut turned: Vec<Hypothesis> = box_turns(&scored[0].pose, o)
+            .into_iter()
+            .map(|pose| Hypothesis {
+                pose,
+                step_rad: cfg.refine.search_step_rad,
+                ..scored[0]
+            })
+            .collect();
+        icp(
+            renderer,
+            &ctx,
+            &mut turned,
+            cfg.refine.flip_icp_iterations,
+            &cfg.refine,
+        )?;
+        align_laterally(
+            renderer,
+            &ctx,
+            &mut turned,
+            &cfg.refine.align_shift_px,
+            cfg.refine.align_stride,
+        )?;
+        turned.sort_by(|a, b| b.score.score.total_cmp(&a.score.score));
+        let mut turned =
+            select_diverse(turned, cfg.refine.final_turns, cfg.keep_min_separation_rad);
+        if cfg.refine.search_rounds > 0 {
+            local_search(renderer, &ctx, &mut turned, &cfg.refine)?;
+        }
+        scored.extend(turned);
+    }
     times.refine_ms = ms(t0);
 
     // Rescore at full detail.
@@ -402,6 +468,29 @@ pub fn estimate_with(
     })
 }
 
+/// The best `keep` of `sorted` (best first) whose rotations are pairwise at least `min_rad`
+/// apart; filled up with the best of the rest when there are not enough distinct ones.
+fn select_diverse(sorted: Vec<Hypothesis>, keep: usize, min_rad: f32) -> Vec<Hypothesis> {
+    let mut kept: Vec<Hypothesis> = Vec::with_capacity(keep);
+    let mut rest = Vec::new();
+    for h in sorted {
+        if kept.len() >= keep {
+            break;
+        }
+        let distinct = kept.iter().all(|k| {
+            crate::geometry::rotation_error_rad(&k.pose.rotation, &h.pose.rotation) >= min_rad
+        });
+        if distinct {
+            kept.push(h);
+        } else {
+            rest.push(h);
+        }
+    }
+    let missing = keep.saturating_sub(kept.len());
+    kept.extend(rest.into_iter().take(missing));
+    kept
+}
+
 /// Scores given poses as the final rescoring does (fine crop, full mesh, fine weights), e.g.
 /// the ground truth against an estimate.
 pub fn score_poses(
@@ -416,7 +505,8 @@ pub fn score_poses(
     let k = obs.intrinsics;
     let d = roi.diameter(&model.bounds).max(1e-3);
     let window = CropWindow::around(k, anchor.p_camera, d, cfg.crop.scale, cfg.crop.fine_px)?;
-    let crop = ObservedCrop::new(&window, k, obs.rgb, obs.depth, anchor.mask, &cfg.crop)?;
+    let mut crop = ObservedCrop::new(&window, k, obs.rgb, obs.depth, anchor.mask, &cfg.crop)?;
+    crop.anchor_at(anchor.p_camera, cfg.fine_score.roi_radius_scale * d);
     let ctx = RefineContext {
         obs: &crop,
         mesh: &model.full,

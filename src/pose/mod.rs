@@ -11,6 +11,7 @@ pub mod estimator;
 pub mod hypotheses;
 pub mod refine;
 pub mod score;
+pub mod track;
 
 pub use crop::{CropConfig, CropWindow, ObservedCrop};
 pub use estimator::{
@@ -20,6 +21,7 @@ pub use estimator::{
 pub use hypotheses::{hypotheses, viewpoint_rotations, IN_PLANE_ROTATIONS, VIEWPOINTS};
 pub use refine::RefineConfig;
 pub use score::{ScoreBreakdown, ScoreWeights};
+pub use track::{predict_camera_motion, quality, track_score, track_step, TrackConfig, TrackStep};
 
 use crate::mesh::Bounds;
 use glam::Vec3;

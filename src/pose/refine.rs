@@ -9,7 +9,9 @@
 //! time solvers cannot drive.
 
 use super::crop::{normals_of, ObservedCrop};
-use super::score::{score_view, ScoreBreakdown, ScoreWeights, Sphere};
+use super::score::{
+    score_view, score_view_sampled, score_view_shifted, ScoreBreakdown, ScoreWeights, Sphere,
+};
 use super::PoseError;
 use crate::geometry::Pose;
 use crate::render::{GpuMesh, RenderOptions, Renderer, Renders, View};
@@ -51,15 +53,29 @@ pub struct RefineConfig {
     pub search_hypotheses: usize,
     /// ICP iterations after the search (translation follows the new rotation).
     pub final_icp_iterations: usize,
-    /// After the first ICP, the best this-many hypotheses are also tried turned by half a
-    /// turn about each of the model's three box axes (through the ROI centre), ICP'd and
-    /// added to the search: box-like parts look alike in depth when flipped, and a flip is too
-    /// far for the search's small steps to reach.
+    /// After the first ICP, the best this-many hypotheses are also tried turned by each of the
+    /// 23 other rotations that map the model's bounding box onto itself (quarter and half
+    /// turns about its axes, through the ROI centre), ICP'd, aligned laterally and scored:
+    /// box-like, flat and cylindrical parts look alike in depth under those turns, and they
+    /// are too far for the search's small steps to reach.
     pub flip_hypotheses: usize,
+    /// The best this-many turned hypotheses join the search.
+    pub flip_keep: usize,
+    /// After the search, the winner is turned the same way and the best this-many turned
+    /// poses are aligned and searched too (0 = off).
+    pub final_turns: usize,
     /// ICP iterations given to each flipped hypothesis.
     pub flip_icp_iterations: usize,
     /// The search stops once every step is below this (radians).
     pub search_min_step_rad: f32,
+    /// Lateral alignment after ICP: 3×3 grids of render shifts (pixels of the fine crop), each
+    /// around the previous best. Point-to-plane ICP cannot slide a flat face (a tag, a box
+    /// side) across itself; the score's silhouette and colour terms see that slide, and a
+    /// shifted score needs no new render.
+    pub align_shift_px: Vec<i32>,
+    /// The shift search scores every this-many-th pixel in x and y; the chosen shift is then
+    /// scored in full.
+    pub align_stride: usize,
 }
 
 impl Default for RefineConfig {
@@ -80,9 +96,13 @@ impl Default for RefineConfig {
             search_shrink: 0.5,
             search_hypotheses: 3,
             final_icp_iterations: 1,
-            flip_hypotheses: 1,
+            flip_hypotheses: 2,
+            flip_keep: 3,
+            final_turns: 2,
             flip_icp_iterations: 3,
             search_min_step_rad: 0.02,
+            align_shift_px: vec![16, 8, 4, 2, 1],
+            align_stride: 2,
         }
     }
 }
@@ -145,6 +165,55 @@ impl RefineContext<'_> {
             })
             .collect())
     }
+}
+
+/// Renders the hypotheses once (with colour) and moves each across the image by the render
+/// shift that scores best (grids of `steps_px`, coarse to fine); sets their scores.
+pub fn align_laterally(
+    renderer: &mut Renderer,
+    ctx: &RefineContext<'_>,
+    hyps: &mut [Hypothesis],
+    steps_px: &[i32],
+    stride: usize,
+) -> Result<(), PoseError> {
+    let poses: Vec<Pose> = hyps.iter().map(|h| h.pose).collect();
+    let renders = renderer.render(ctx.mesh, &ctx.views(&poses), RenderOptions::default())?;
+    let k = ctx.obs.window.intrinsics;
+    hyps.par_iter_mut().enumerate().for_each(|(i, h)| {
+        let sphere = ctx.sphere(&h.pose);
+        let z = sphere.centre.z.max(1e-3);
+        let delta = |s: [i32; 2]| Vec3::new(s[0] as f32 * z / k.fx, s[1] as f32 * z / k.fy, 0.0);
+        let score_at = |s: [i32; 2]| {
+            let moved = Sphere {
+                centre: sphere.centre + delta(s),
+                radius: sphere.radius,
+            };
+            (
+                moved,
+                score_view_sampled(ctx.obs, &renders, i, &moved, 0.0, s, stride, ctx.weights),
+            )
+        };
+        let mut best = ([0i32, 0i32], score_at([0, 0]).1);
+        for &step in steps_px.iter().filter(|s| **s > 0) {
+            let centre = best.0;
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    if dx == 0 && dy == 0 {
+                        continue;
+                    }
+                    let s = [centre[0] + dx * step, centre[1] + dy * step];
+                    let (_, sc) = score_at(s);
+                    if sc.score > best.1.score {
+                        best = (s, sc);
+                    }
+                }
+            }
+        }
+        h.pose.translation += delta(best.0);
+        let (moved, _) = score_at(best.0);
+        h.score = score_view_shifted(ctx.obs, &renders, i, &moved, 0.0, best.0, ctx.weights);
+    });
+    Ok(())
 }
 
 /// `n` ICP iterations for all hypotheses (one depth render per iteration).
@@ -328,16 +397,35 @@ fn solve6(mut a: [[f64; 6]; 6], mut b: [f64; 6]) -> Option<[f64; 6]> {
     Some(x)
 }
 
-/// The pose turned by half a turn about each of the model's x, y and z axes through the ROI
-/// centre.
-pub fn flips(pose: &Pose, roi_centre_model: Vec3) -> [Pose; 3] {
+/// The pose turned by each of the 23 non-identity rotations of the cube group (signed
+/// permutations with determinant +1) about the model's axes through the ROI centre.
+pub fn box_turns(pose: &Pose, roi_centre_model: Vec3) -> Vec<Pose> {
     let c = pose.transform_point(roi_centre_model);
-    [Vec3::X, Vec3::Y, Vec3::Z].map(|axis| {
-        let d = pose.rotation
-            * Mat3::from_axis_angle(axis, std::f32::consts::PI)
-            * pose.rotation.transpose();
-        rotate_about(pose, c, d)
-    })
+    let mut out = Vec::with_capacity(23);
+    let perms = [
+        [0, 1, 2],
+        [0, 2, 1],
+        [1, 0, 2],
+        [1, 2, 0],
+        [2, 0, 1],
+        [2, 1, 0],
+    ];
+    for perm in perms {
+        for signs in 0..8u32 {
+            let mut cols = [Vec3::ZERO; 3];
+            for (col, &axis) in perm.iter().enumerate() {
+                let sign = if signs & (1 << col) != 0 { -1.0 } else { 1.0 };
+                cols[col] = Vec3::AXES[axis] * sign;
+            }
+            let turn = Mat3::from_cols(cols[0], cols[1], cols[2]);
+            if (turn.determinant() - 1.0).abs() > 1e-3 || turn == Mat3::IDENTITY {
+                continue;
+            }
+            let d = pose.rotation * turn * pose.rotation.transpose();
+            out.push(rotate_about(pose, c, d));
+        }
+    }
+    out
 }
 
 /// The score-driven rotation search: each round renders, for every hypothesis, ±step about the

@@ -1,7 +1,7 @@
 //! The classical render-and-compare score of one hypothesis on a crop: depth agreement and
 //! colour agreement inside the ROI sphere, minus free-space violations (the render sits in
-//! front of what the sensor sees) and missed silhouette (observed object pixels inside the
-//! ROI that the render leaves empty).
+//! front of what the sensor sees) and missed silhouette (observed object pixels around the
+//! anchor that the render leaves empty).
 //!
 //! Colour is compared as chromaticity (rgb / sum) after a per-hypothesis white balance (a gain
 //! per channel fitted over the depth inliers): raw rgb lets shading decide, and the capture's
@@ -30,6 +30,13 @@ pub struct ScoreWeights {
     pub dark_sum: f32,
     /// The compared region is the sphere of this many ROI diameters around the ROI centre.
     pub roi_radius_scale: f32,
+    /// Anchor prior: the ROI centre should project near the anchor p (hypotheses are built
+    /// that way, and p is the centre of the observed part). Free up to `anchor_tolerance` ROI
+    /// diameters of offset across the ray; beyond, `anchor` × 100 × excess² is subtracted.
+    /// Without it a flat or box-like part slides along itself (depth cannot see that) to
+    /// wherever a wrong rotation agrees best.
+    pub anchor: f32,
+    pub anchor_tolerance: f32,
 }
 
 impl Default for ScoreWeights {
@@ -40,10 +47,12 @@ impl Default for ScoreWeights {
             depth: 1.0,
             colour: 1.5,
             free_space: 1.0,
-            silhouette: 0.5,
+            silhouette: 2.0,
             colour_tolerance: 0.12,
             dark_sum: 0.08,
             roi_radius_scale: 0.6,
+            anchor: 3.0,
+            anchor_tolerance: 0.15,
         }
     }
 }
@@ -60,6 +69,8 @@ pub struct ScoreBreakdown {
     pub colour: f32,
     pub free_space: u32,
     pub missed: u32,
+    /// The anchor prior's penalty (score units).
+    pub anchor_penalty: f32,
 }
 
 /// The ROI sphere in the camera frame.
@@ -142,6 +153,24 @@ pub fn score_view_shifted(
     shift_px: [i32; 2],
     w: &ScoreWeights,
 ) -> ScoreBreakdown {
+    score_view_sampled(obs, renders, i, sphere, offset_m, shift_px, 1, w)
+}
+
+/// As [`score_view_shifted`] on every `stride`-th pixel in x and y (the score stays on the
+/// same scale): for searches over many shifts, where the ranking needs far fewer pixels than
+/// the final score.
+#[allow(clippy::too_many_arguments)]
+pub fn score_view_sampled(
+    obs: &ObservedCrop,
+    renders: &Renders,
+    i: usize,
+    sphere: &Sphere,
+    offset_m: f32,
+    shift_px: [i32; 2],
+    stride: usize,
+    w: &ScoreWeights,
+) -> ScoreBreakdown {
+    let stride = stride.max(1);
     let k = &obs.window.intrinsics;
     let n = k.width as usize;
     let rd = renders.depth_m(i);
@@ -156,7 +185,12 @@ pub fn score_view_shifted(
     let (mut sum_o, mut sum_r) = ([0.0f32; 3], [0.0f32; 3]);
     let (sx, sy) = (shift_px[0] as i64, shift_px[1] as i64);
     let side = n as i64;
-    for j in 0..rd.len() {
+    let sampled = (0..n)
+        .step_by(stride)
+        .flat_map(|y| (0..n).step_by(stride).map(move |x| y * n + x));
+    let mut counted = 0usize;
+    for j in sampled {
+        counted += 1;
         // Observation pixel j meets render pixel j − shift.
         let (rx, ry) = ((j % n) as i64 - sx, (j / n) as i64 - sy);
         let z = if rx >= 0 && ry >= 0 && rx < side && ry < side {
@@ -166,7 +200,7 @@ pub fn score_view_shifted(
         };
         let zo = obs.depth_m[j];
         if z <= 0.0 {
-            if obs.mask[j] && zo > 0.0 && sphere.contains(obs.points[j]) {
+            if obs.anchored[j] {
                 out.missed += 1;
             }
             continue;
@@ -229,11 +263,19 @@ pub fn score_view_shifted(
             out.colour += weight * (1.0 - l1 / w.colour_tolerance).max(0.0);
         }
     }
-    let norm = (n * n) as f32;
+    if let Some(p) = obs.anchor {
+        let ray = p.normalize_or_zero();
+        let off = sphere.centre - ray * sphere.centre.dot(ray);
+        let d = sphere.radius / w.roi_radius_scale.max(1e-6);
+        let excess = (off.length() / d.max(1e-6) - w.anchor_tolerance).max(0.0);
+        out.anchor_penalty = w.anchor * 100.0 * excess * excess;
+    }
+    let norm = counted.max(1) as f32;
     out.score = (w.depth * out.depth + w.colour * out.colour
         - w.free_space * out.free_space as f32
         - w.silhouette * out.missed as f32)
         / norm
-        * 100.0;
+        * 100.0
+        - out.anchor_penalty;
     out
 }

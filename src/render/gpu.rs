@@ -1,10 +1,14 @@
 //! The wgpu batched renderer: a headless device (a real GPU where there is one, Mesa lavapipe
 //! otherwise), one atlas of tiles per call, one submission and one readback.
 //!
-//! Colour calls use the graphics pipeline (a viewport and scissor per tile). Depth-only calls
-//! on CPU rasterisers go to a compute-shader rasteriser instead (`shaders/depth_compute.wgsl`,
+//! On GPUs calls use the graphics pipeline (a viewport and scissor per tile). On CPU
+//! rasterisers they go to a compute-shader rasteriser instead (`shaders/depth_compute.wgsl`,
 //! see [`DepthMethod`]): lavapipe's fixed-function front end costs ~0.5 µs per triangle and
-//! view, which dominates when 252 small views are drawn.
+//! view, which dominates when 252 small views are drawn. Colour calls there shade every
+//! covered pixel centre as the graphics path's fragment shader does (vertex colour,
+//! base-colour texture, head light) and keep the nearest with one 64-bit atomicMax of
+//! (1/z, RGBA8) (`shaders/color_compute.wgsl`); devices without 64-bit atomics draw colour
+//! with the graphics pipeline.
 //!
 //! Owns device selection, pipelines, the reusable atlas/staging/view buffers and the
 //! projection from pinhole intrinsics. Owns no mesh loading (see [`crate::mesh`]).
@@ -30,6 +34,13 @@ const COLOR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8UnormSrgb;
 const ZBUFFER_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 const SHADER_SOURCE: &str = include_str!("../../shaders/render.wgsl");
 const COMPUTE_SHADER_SOURCE: &str = include_str!("../../shaders/depth_compute.wgsl");
+/// Appended to [`COMPUTE_SHADER_SOURCE`] for colour calls: it uses that file's setup.
+const COLOR_SHADER_SOURCE: &str = include_str!("../../shaders/color_compute.wgsl");
+/// What compute colour needs: one 64-bit atomicMax keeps depth and colour together.
+const INT64_ATOMICS: wgpu::Features =
+    wgpu::Features::SHADER_INT64.union(wgpu::Features::SHADER_INT64_ATOMIC_MIN_MAX);
+/// Bytes per pixel of the compute colour buffer (1/z bits and RGBA8 in one u64).
+const DEPTH_COLOR_BYTES: u64 = 8;
 /// Pixels per parallel task when decoding the compute rasteriser's output.
 const PARALLEL_CHUNK: usize = 1 << 16;
 /// Invocations per workgroup of the compute rasteriser (`@workgroup_size` in the shader).
@@ -123,6 +134,8 @@ pub struct RenderConfig {
     pub cull_views_outside_frustum: bool,
     /// How depth-only calls rasterise.
     pub depth_method: DepthMethod,
+    /// How colour calls rasterise (the same choices; textured meshes included).
+    pub color_method: DepthMethod,
 }
 
 /// When to skip back-facing triangles. Safe only for closed meshes seen from outside, where
@@ -137,8 +150,10 @@ pub enum BackFaceCulling {
     Never,
 }
 
-/// How depth-only calls are drawn. Both give the same depth (within float rounding) and
-/// masks that differ only where a pixel centre lies exactly on a silhouette edge.
+/// How calls are drawn ([`RenderConfig::depth_method`] for depth-only calls,
+/// [`RenderConfig::color_method`] for colour calls). Both give the same depth (within float
+/// rounding), masks that differ only where a pixel centre lies exactly on a silhouette edge,
+/// and colour within a level or two (the sRGB encoding is the shader's, not the target's).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum DepthMethod {
@@ -147,8 +162,9 @@ pub enum DepthMethod {
     Auto,
     /// The graphics pipeline (viewport and scissor per tile).
     Raster,
-    /// A compute-shader rasteriser (one invocation per triangle and view, atomic depth).
-    /// Falls back to `Raster` for a call where a mesh reaches a view's near plane.
+    /// A compute-shader rasteriser (one invocation per triangle and view, atomic depth; for
+    /// colour, atomic depth and colour together). Falls back to `Raster` for a call where a
+    /// mesh reaches a view's near plane, and for colour on devices without 64-bit atomics.
     Compute,
 }
 
@@ -163,6 +179,7 @@ impl Default for RenderConfig {
             cull_back_faces: BackFaceCulling::Auto,
             cull_views_outside_frustum: true,
             depth_method: DepthMethod::Auto,
+            color_method: DepthMethod::Auto,
         }
     }
 }
@@ -295,8 +312,10 @@ pub struct GpuMesh {
     indices: wgpu::Buffer,
     index_count: u32,
     material: wgpu::BindGroup,
-    /// Positions and indices as storage, for the compute rasteriser.
+    /// Positions, indices and attributes as storage, for the compute rasteriser.
     geometry: wgpu::BindGroup,
+    /// Has a base-colour texture (the compute shading samples it only then).
+    textured: bool,
     /// Bounding sphere in the object frame, for skipping views that cannot see the mesh.
     center: Vec3,
     radius: f32,
@@ -318,6 +337,8 @@ impl GpuMesh {
     }
 }
 
+/// Per-vertex attributes, a vertex buffer for the graphics path and storage for the compute
+/// shading, which reads them as 6 words (`ATTRIBUTE_WORDS` in `depth_compute.wgsl`).
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
 struct VertexAttributes {
@@ -325,6 +346,8 @@ struct VertexAttributes {
     color: [u8; 4],
     uv: [f32; 2],
 }
+
+const _: () = assert!(std::mem::size_of::<VertexAttributes>() == 24);
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -342,7 +365,9 @@ struct ComputeParams {
     cull_back_faces: u32,
     near_m: f32,
     far_m: f32,
-    _pad1: [f32; 2],
+    ambient: f32,
+    diffuse: f32,
+    _pad: [u32; 4],
 }
 
 #[repr(C)]
@@ -471,16 +496,29 @@ pub struct Renderer {
     compute: ComputeRaster,
 }
 
-/// The compute rasteriser's pipeline and its reusable buffers.
+/// The compute rasteriser's pipelines and its reusable buffers.
 struct ComputeRaster {
     pipeline: wgpu::ComputePipeline,
     frame_layout: wgpu::BindGroupLayout,
     geometry_layout: wgpu::BindGroupLayout,
     params: wgpu::Buffer,
     depth_bits: Option<wgpu::Buffer>,
-    /// Views + params + depth; rebuilt when either buffer is replaced.
+    /// Views + params + depth; dropped when any of its buffers is replaced.
     frame_group: Option<wgpu::BindGroup>,
+    /// None where the device has no 64-bit atomics (colour then takes the raster path).
+    color: Option<ComputeColor>,
     max_storage_bytes: u64,
+}
+
+/// The compute rasteriser's colour pass (`rasterize_color` in `shaders/color_compute.wgsl`).
+struct ComputeColor {
+    /// Indexed by whether the mesh is textured (the shader's `TEXTURED` constant).
+    pipelines: [wgpu::ComputePipeline; 2],
+    frame_layout: wgpu::BindGroupLayout,
+    /// Per pixel, (1/z bits << 32) | RGBA8.
+    depth_color: Option<wgpu::Buffer>,
+    /// Views + params + depth_color; dropped likewise.
+    frame_group: Option<wgpu::BindGroup>,
 }
 
 fn storage_entry(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
@@ -496,8 +534,30 @@ fn storage_entry(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
     }
 }
 
+fn buffer_entry(binding: u32, buffer: &wgpu::Buffer) -> wgpu::BindGroupEntry<'_> {
+    wgpu::BindGroupEntry {
+        binding,
+        resource: buffer.as_entire_binding(),
+    }
+}
+
+fn uniform_entry(binding: u32, visibility: wgpu::ShaderStages) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility,
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Uniform,
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    }
+}
+
 impl ComputeRaster {
-    fn new(device: &wgpu::Device) -> ComputeRaster {
+    /// `material_layout` is the graphics path's (texture + sampler), visible to compute too,
+    /// so that one material bind group per mesh serves both paths.
+    fn new(device: &wgpu::Device, material_layout: &wgpu::BindGroupLayout) -> ComputeRaster {
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("depth_compute.wgsl"),
             source: wgpu::ShaderSource::Wgsl(COMPUTE_SHADER_SOURCE.into()),
@@ -506,35 +566,79 @@ impl ComputeRaster {
             label: Some("compute frame"),
             entries: &[
                 storage_entry(0, true),
-                wgpu::BindGroupLayoutEntry {
-                    binding: 1,
-                    visibility: wgpu::ShaderStages::COMPUTE,
-                    ty: wgpu::BindingType::Buffer {
-                        ty: wgpu::BufferBindingType::Uniform,
-                        has_dynamic_offset: false,
-                        min_binding_size: None,
-                    },
-                    count: None,
-                },
+                uniform_entry(1, wgpu::ShaderStages::COMPUTE),
                 storage_entry(2, false),
             ],
         });
         let geometry_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("compute geometry"),
-            entries: &[storage_entry(0, true), storage_entry(1, true)],
+            entries: &[
+                storage_entry(0, true),
+                storage_entry(1, true),
+                storage_entry(2, true),
+            ],
         });
-        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("compute raster"),
-            bind_group_layouts: &[Some(&frame_layout), Some(&geometry_layout)],
-            immediate_size: 0,
-        });
-        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some("compute raster"),
-            layout: Some(&layout),
-            module: &module,
-            entry_point: Some("rasterize"),
-            compilation_options: Default::default(),
-            cache: None,
+        let pipeline = |module: &wgpu::ShaderModule,
+                        layouts: &[Option<&wgpu::BindGroupLayout>],
+                        entry,
+                        constants: &[(&str, f64)]| {
+            let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: Some(entry),
+                bind_group_layouts: layouts,
+                immediate_size: 0,
+            });
+            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(entry),
+                layout: Some(&layout),
+                module,
+                entry_point: Some(entry),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants,
+                    ..Default::default()
+                },
+                cache: None,
+            })
+        };
+        let depth_pipeline = pipeline(
+            &module,
+            &[Some(&frame_layout), Some(&geometry_layout)],
+            "rasterize",
+            &[],
+        );
+        let color = device.features().contains(INT64_ATOMICS).then(|| {
+            let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some("depth_compute.wgsl + color_compute.wgsl"),
+                source: wgpu::ShaderSource::Wgsl(
+                    format!("{COMPUTE_SHADER_SOURCE}\n{COLOR_SHADER_SOURCE}").into(),
+                ),
+            });
+            let frame_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                label: Some("compute colour frame"),
+                entries: &[
+                    storage_entry(0, true),
+                    uniform_entry(1, wgpu::ShaderStages::COMPUTE),
+                    storage_entry(5, false),
+                ],
+            });
+            let layouts = [
+                Some(&frame_layout),
+                Some(&geometry_layout),
+                Some(material_layout),
+            ];
+            let pipelines = [0.0, 1.0].map(|textured| {
+                pipeline(
+                    &module,
+                    &layouts,
+                    "rasterize_color",
+                    &[("TEXTURED", textured)],
+                )
+            });
+            ComputeColor {
+                pipelines,
+                frame_layout,
+                depth_color: None,
+                frame_group: None,
+            }
         });
         let params = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("compute params"),
@@ -544,15 +648,24 @@ impl ComputeRaster {
         });
         let limits = device.limits();
         ComputeRaster {
-            pipeline,
+            pipeline: depth_pipeline,
             frame_layout,
             geometry_layout,
             params,
             depth_bits: None,
             frame_group: None,
+            color,
             max_storage_bytes: limits
                 .max_storage_buffer_binding_size
                 .min(limits.max_buffer_size),
+        }
+    }
+
+    /// Forgets the bind groups (a buffer they name was replaced).
+    fn invalidate_groups(&mut self) {
+        self.frame_group = None;
+        if let Some(c) = self.color.as_mut() {
+            c.frame_group = None;
         }
     }
 }
@@ -627,7 +740,8 @@ impl Renderer {
             }
             let desc = wgpu::DeviceDescriptor {
                 label: Some("partpose render"),
-                required_features: wgpu::Features::empty(),
+                // 64-bit atomics let colour calls use the compute rasteriser.
+                required_features: adapter.features() & INT64_ATOMICS,
                 required_limits: adapter.limits(),
                 ..Default::default()
             };
@@ -685,7 +799,7 @@ impl Renderer {
             entries: &[
                 wgpu::BindGroupLayoutEntry {
                     binding: 0,
-                    visibility: wgpu::ShaderStages::FRAGMENT,
+                    visibility: wgpu::ShaderStages::FRAGMENT | wgpu::ShaderStages::COMPUTE,
                     ty: wgpu::BindingType::Texture {
                         sample_type: wgpu::TextureSampleType::Float { filterable: true },
                         view_dimension: wgpu::TextureViewDimension::D2,
@@ -695,7 +809,7 @@ impl Renderer {
                 },
                 wgpu::BindGroupLayoutEntry {
                     binding: 1,
-                    visibility: wgpu::ShaderStages::FRAGMENT,
+                    visibility: wgpu::ShaderStages::FRAGMENT | wgpu::ShaderStages::COMPUTE,
                     ty: wgpu::BindingType::Sampler(wgpu::SamplerBindingType::Filtering),
                     count: None,
                 },
@@ -793,7 +907,7 @@ impl Renderer {
         };
         let depth_pipeline = [depth_pipeline(false), depth_pipeline(true)];
         let color_pipeline = [color_pipeline(false), color_pipeline(true)];
-        let compute = ComputeRaster::new(&device);
+        let compute = ComputeRaster::new(&device, &material_layout);
         let sampler = device.create_sampler(&wgpu::SamplerDescriptor {
             label: Some("base colour"),
             address_mode_u: wgpu::AddressMode::Repeat,
@@ -903,6 +1017,18 @@ impl Renderer {
         describe(&self.adapter_info)
     }
 
+    /// Whether colour calls go to the compute rasteriser (when their views keep the mesh
+    /// beyond the near plane): [`RenderConfig::color_method`] allows it and the device has
+    /// 64-bit atomics.
+    pub fn color_on_compute(&self) -> bool {
+        let wanted = match self.config.color_method {
+            DepthMethod::Raster => false,
+            DepthMethod::Compute => true,
+            DepthMethod::Auto => self.is_cpu(),
+        };
+        wanted && self.compute.color.is_some()
+    }
+
     /// Whether rendering runs on a CPU rasteriser (lavapipe).
     pub fn is_cpu(&self) -> bool {
         self.adapter_info.device_type == wgpu::DeviceType::Cpu
@@ -996,7 +1122,7 @@ impl Renderer {
         let attributes = buffer(
             "attributes",
             bytemuck::cast_slice(&attributes),
-            wgpu::BufferUsages::VERTEX,
+            wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::STORAGE,
         );
         let index_buffer = buffer(
             "indices",
@@ -1035,6 +1161,10 @@ impl Renderer {
                     binding: 1,
                     resource: index_buffer.as_entire_binding(),
                 },
+                wgpu::BindGroupEntry {
+                    binding: 2,
+                    resource: attributes.as_entire_binding(),
+                },
             ],
         });
         if let Some(e) = pollster::block_on(scope.pop()) {
@@ -1050,6 +1180,7 @@ impl Renderer {
             index_count: indices.len() as u32,
             material,
             geometry,
+            textured: texture_view.is_some(),
             center,
             radius,
             triangle_count: mesh.triangles.len(),
@@ -1154,7 +1285,7 @@ impl Renderer {
             },
         )?;
 
-        if !opts.color && self.use_compute(mesh, views) {
+        if self.use_compute(mesh, views, opts.color) {
             return self.render_compute(mesh, views, opts, out, started);
         }
         let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
@@ -1357,11 +1488,16 @@ impl Renderer {
         }
     }
 
-    /// Whether a depth-only call goes to the compute rasteriser: the method allows it, the
-    /// output fits one storage buffer, the dispatch fits, and no view has the mesh reaching
-    /// its near plane (the compute path does not clip).
-    fn use_compute(&self, mesh: &GpuMesh, views: &[View]) -> bool {
-        let wanted = match self.config.depth_method {
+    /// Whether a call goes to the compute rasteriser: the method for its kind allows it, for
+    /// colour the device has 64-bit atomics, the output fits one storage buffer, the dispatch fits,
+    /// and no view has the mesh reaching its near plane (the compute path does not clip).
+    fn use_compute(&self, mesh: &GpuMesh, views: &[View], color: bool) -> bool {
+        let method = if color {
+            self.config.color_method
+        } else {
+            self.config.depth_method
+        };
+        let wanted = match method {
             DepthMethod::Raster => false,
             DepthMethod::Compute => true,
             DepthMethod::Auto => self.is_cpu(),
@@ -1372,7 +1508,13 @@ impl Renderer {
             * views[0].intrinsics.height as u64
             * BYTES_PER_TEXEL as u64;
         let triangles = (mesh.index_count / 3) as u64;
+        let bytes = if color {
+            bytes / BYTES_PER_TEXEL as u64 * DEPTH_COLOR_BYTES
+        } else {
+            bytes
+        };
         wanted
+            && (!color || self.compute.color.is_some())
             && bytes <= self.compute.max_storage_bytes
             && triangles.div_ceil(COMPUTE_WORKGROUP as u64) <= max_groups
             && (views.len() as u64) <= max_groups
@@ -1391,8 +1533,9 @@ impl Renderer {
             })
     }
 
-    /// Depth-only call on the compute rasteriser: clear, one dispatch over (triangles × views),
-    /// one copy into the staging buffer, one readback. Tiles are stored tightly, view-major.
+    /// A call on the compute rasteriser: clear, one dispatch over (triangles × views) (depth,
+    /// or depth and colour together), one copy into the staging buffer, one readback. Tiles
+    /// are stored tightly, view-major.
     fn render_compute(
         &mut self,
         mesh: &GpuMesh,
@@ -1402,56 +1545,54 @@ impl Renderer {
         started: Instant,
     ) -> Result<(), RenderError> {
         let (tw, th) = (views[0].intrinsics.width, views[0].intrinsics.height);
-        let bytes = views.len() as u64 * tw as u64 * th as u64 * BYTES_PER_TEXEL as u64;
+        let pixels = views.len() * tw as usize * th as usize;
+        let bytes = pixels as u64
+            * if opts.color {
+                DEPTH_COLOR_BYTES
+            } else {
+                BYTES_PER_TEXEL as u64
+            };
         let cull = self.culls(mesh);
         let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
         self.ensure_views_capacity(views.len());
         self.ensure_staging(bytes);
-        let too_small = self
-            .compute
-            .depth_bits
-            .as_ref()
-            .is_none_or(|b| b.size() < bytes);
-        if too_small {
-            self.allocations += 1;
-            self.compute.depth_bits = Some(self.device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("compute depth"),
-                size: bytes,
-                usage: wgpu::BufferUsages::STORAGE
-                    | wgpu::BufferUsages::COPY_SRC
-                    | wgpu::BufferUsages::COPY_DST,
-                mapped_at_creation: false,
-            }));
-            self.compute.frame_group = None;
-        }
-        let (Some(depth_bits), Some(staging)) =
-            (self.compute.depth_bits.as_ref(), self.staging.as_ref())
-        else {
-            return Err(RenderError::Gpu {
-                stage: "compute buffers",
-                reason: "depth or staging buffer missing".into(),
-            });
+        self.ensure_compute_buffer(bytes, opts.color);
+        let missing = || RenderError::Gpu {
+            stage: "compute buffers",
+            reason: "output or staging buffer missing".into(),
         };
-        let frame_group = self.compute.frame_group.get_or_insert_with(|| {
-            self.device.create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some("compute frame"),
-                layout: &self.compute.frame_layout,
-                entries: &[
-                    wgpu::BindGroupEntry {
-                        binding: 0,
-                        resource: self.views_buffer.as_entire_binding(),
-                    },
-                    wgpu::BindGroupEntry {
-                        binding: 1,
-                        resource: self.compute.params.as_entire_binding(),
-                    },
-                    wgpu::BindGroupEntry {
-                        binding: 2,
-                        resource: depth_bits.as_entire_binding(),
-                    },
-                ],
-            })
-        });
+        let staging = self.staging.as_ref().ok_or_else(missing)?;
+        // The output buffer, its bind group and the pipeline of this kind of call.
+        let (output, frame_group, pipeline) = if opts.color {
+            let color = self.compute.color.as_mut().ok_or_else(missing)?;
+            let output = color.depth_color.as_ref().ok_or_else(missing)?;
+            let group = color.frame_group.get_or_insert_with(|| {
+                self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                    label: Some("compute colour frame"),
+                    layout: &color.frame_layout,
+                    entries: &[
+                        buffer_entry(0, &self.views_buffer),
+                        buffer_entry(1, &self.compute.params),
+                        buffer_entry(5, output),
+                    ],
+                })
+            });
+            (output, &*group, &color.pipelines[mesh.textured as usize])
+        } else {
+            let output = self.compute.depth_bits.as_ref().ok_or_else(missing)?;
+            let group = self.compute.frame_group.get_or_insert_with(|| {
+                self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                    label: Some("compute frame"),
+                    layout: &self.compute.frame_layout,
+                    entries: &[
+                        buffer_entry(0, &self.views_buffer),
+                        buffer_entry(1, &self.compute.params),
+                        buffer_entry(2, output),
+                    ],
+                })
+            });
+            (output, &*group, &self.compute.pipeline)
+        };
         self.view_scratch.clear();
         for v in views {
             let camera_from_object = v.camera_from_object.to_mat4();
@@ -1478,27 +1619,32 @@ impl Renderer {
                 cull_back_faces: cull as u32,
                 near_m: self.config.near_m,
                 far_m: self.config.far_m,
-                _pad1: [0.0; 2],
+                ambient: self.config.ambient,
+                diffuse: self.config.diffuse,
+                _pad: [0; 4],
             }),
         );
         let mut encoder = self
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                label: Some("compute depth batch"),
+                label: Some("compute batch"),
             });
-        encoder.clear_buffer(depth_bits, 0, Some(bytes));
+        encoder.clear_buffer(output, 0, Some(bytes));
         {
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
                 label: Some("rasterize"),
                 timestamp_writes: None,
             });
-            pass.set_pipeline(&self.compute.pipeline);
-            pass.set_bind_group(0, &*frame_group, &[]);
+            pass.set_pipeline(pipeline);
+            pass.set_bind_group(0, frame_group, &[]);
             pass.set_bind_group(1, &mesh.geometry, &[]);
+            if opts.color {
+                pass.set_bind_group(2, &mesh.material, &[]);
+            }
             pass.dispatch_workgroups(triangles.div_ceil(COMPUTE_WORKGROUP), views.len() as u32, 1);
         }
         if opts.stage != ProfileStage::DrawOnly {
-            encoder.copy_buffer_to_buffer(depth_bits, 0, staging, 0, bytes);
+            encoder.copy_buffer_to_buffer(output, 0, staging, 0, bytes);
         }
         let slice = staging.slice(0..bytes);
         let Some(waited) = self.submit_and_map(
@@ -1518,17 +1664,34 @@ impl Renderer {
                 stage: "reading the staging buffer",
                 reason: e.to_string(),
             })?;
-            out.depth_m.resize(bytes as usize / 4, 0.0);
-            // The shader stores 1/z (0 = background); copy, then invert in place in parallel.
-            out.depth_m
-                .copy_from_slice(bytemuck::cast_slice::<u8, f32>(&mapped[..bytes as usize]));
-            out.depth_m
-                .par_chunks_mut(PARALLEL_CHUNK)
-                .for_each(|chunk| {
-                    for z in chunk {
-                        *z = if *z > 0.0 { 1.0 / *z } else { 0.0 };
-                    }
-                });
+            let inverse = |inv: f32| if inv > 0.0 { 1.0 / inv } else { 0.0 };
+            out.depth_m.resize(pixels, 0.0);
+            if opts.color {
+                // 1/z in the high word (0 = background), RGBA8 little-endian in the low one.
+                let src = bytemuck::cast_slice::<u8, u64>(&mapped);
+                out.color.resize(pixels, [0; 4]);
+                out.depth_m
+                    .par_chunks_mut(PARALLEL_CHUNK)
+                    .zip(out.color.par_chunks_mut(PARALLEL_CHUNK))
+                    .zip(src.par_chunks(PARALLEL_CHUNK))
+                    .for_each(|((depth, color), src)| {
+                        for ((z, c), &v) in depth.iter_mut().zip(color).zip(src) {
+                            *z = inverse(f32::from_bits((v >> 32) as u32));
+                            *c = (v as u32).to_le_bytes();
+                        }
+                    });
+            } else {
+                // The shader stores 1/z (0 = background): invert while copying, in parallel.
+                let src = bytemuck::cast_slice::<u8, f32>(&mapped);
+                out.depth_m
+                    .par_chunks_mut(PARALLEL_CHUNK)
+                    .zip(src.par_chunks(PARALLEL_CHUNK))
+                    .for_each(|(depth, src)| {
+                        for (z, &inv) in depth.iter_mut().zip(src) {
+                            *z = inverse(inv);
+                        }
+                    });
+            }
         }
         staging.unmap();
         out.tile_width = tw;
@@ -1536,6 +1699,35 @@ impl Renderer {
         out.count = views.len();
         out.timings.readback_ms = ms(waited, Instant::now());
         Ok(())
+    }
+
+    /// Grows the compute rasteriser's output buffer for this kind of call to `bytes`.
+    fn ensure_compute_buffer(&mut self, bytes: u64, color: bool) {
+        let slot = if color {
+            match self.compute.color.as_mut() {
+                Some(c) => &mut c.depth_color,
+                None => return,
+            }
+        } else {
+            &mut self.compute.depth_bits
+        };
+        if slot.as_ref().is_some_and(|b| b.size() >= bytes) {
+            return;
+        }
+        self.allocations += 1;
+        *slot = Some(self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(if color {
+                "compute depth and colour"
+            } else {
+                "compute depth"
+            }),
+            size: bytes,
+            usage: wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_SRC
+                | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        }));
+        self.compute.invalidate_groups();
     }
 
     /// Submits the recorded work, checks it for validation errors and records the timings.
@@ -1664,6 +1856,8 @@ impl Renderer {
         self.allocations += 1;
         self.views_capacity = count.next_power_of_two();
         self.views_buffer = Self::create_views_buffer(&self.device, self.views_capacity);
+        // The compute bind groups name the old buffer too.
+        self.compute.invalidate_groups();
         self.frame_group = Self::create_frame_group(
             &self.device,
             &self.frame_layout,

@@ -103,19 +103,32 @@ struct Plane {
 
 /// Every n-th valid pixel takes part in the plane fit (a prime, so rows do not alias).
 const PLANE_SAMPLE_STRIDE: usize = 37;
+/// RANSAC scores each hypothesis on this many of the sampled points (spread evenly); the
+/// winner is then refitted to its inliers among all of them. A plane that holds most of the
+/// image is found as surely on a few hundred points, at a fraction of the cost.
+const PLANE_SCORE_POINTS: usize = 400;
 
-/// The dominant plane of the point cloud by RANSAC on a subsample (deterministic).
-fn support_plane(points: &[Vec3], valid: &[bool], cfg: &RegionConfig) -> Option<Plane> {
-    let sample: Vec<Vec3> = points
+/// The valid depth pixels of the plane-fit sample, as camera-frame points.
+fn plane_sample(depth: &DepthImage, k: &Intrinsics) -> Vec<Vec3> {
+    let w = depth.width as usize;
+    depth
+        .depth_m
         .iter()
-        .zip(valid)
         .enumerate()
-        .filter(|(i, (_, &ok))| ok && i % PLANE_SAMPLE_STRIDE == 0)
-        .map(|(_, (p, _))| *p)
-        .collect();
+        .step_by(PLANE_SAMPLE_STRIDE)
+        .filter(|(_, z)| **z > 0.0 && z.is_finite())
+        .map(|(i, &z)| k.unproject(Vec2::new((i % w) as f32, (i / w) as f32), z))
+        .collect()
+}
+
+/// The dominant plane of the depth image by RANSAC on a subsample (deterministic), refitted
+/// by least squares to its inliers.
+fn support_plane(depth: &DepthImage, k: &Intrinsics, cfg: &RegionConfig) -> Option<Plane> {
+    let sample = plane_sample(depth, k);
     if sample.len() < 50 {
         return None;
     }
+    let score_stride = sample.len().div_ceil(PLANE_SCORE_POINTS).max(1);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut best: Option<(usize, Plane)> = None;
     for _ in 0..cfg.plane_iterations {
@@ -133,121 +146,202 @@ fn support_plane(points: &[Vec3], valid: &[bool], cfg: &RegionConfig) -> Option<
         };
         let inliers = sample
             .iter()
+            .step_by(score_stride)
             .filter(|p| (plane.normal.dot(**p) - plane.offset).abs() < cfg.plane_inlier_m)
             .count();
         if best.map(|(k, _)| inliers > k).unwrap_or(true) {
             best = Some((inliers, plane));
         }
     }
+    let (_, plane) = best?;
+    let inliers: Vec<Vec3> = sample
+        .iter()
+        .copied()
+        .filter(|p| (plane.normal.dot(*p) - plane.offset).abs() < cfg.plane_inlier_m)
+        .collect();
+    let mut plane = refit(&inliers, plane.normal).unwrap_or(plane);
     // Orient the normal towards the camera so that "above the table" is positive.
-    best.map(|(_, mut p)| {
-        if p.offset > 0.0 {
-            p.normal = -p.normal;
-            p.offset = -p.offset;
-        }
-        p
+    if plane.offset > 0.0 {
+        plane.normal = -plane.normal;
+        plane.offset = -plane.offset;
+    }
+    Some(plane)
+}
+
+/// Least-squares plane through points: the normal is the direction of least spread of their
+/// covariance, found by inverse iteration (the power method on the inverse covariance)
+/// started from the hypothesis's normal, which is already close.
+fn refit(points: &[Vec3], initial: Vec3) -> Option<Plane> {
+    if points.len() < 3 {
+        return None;
+    }
+    let n = points.len() as f64;
+    let mean = points
+        .iter()
+        .fold(glam::DVec3::ZERO, |acc, p| acc + p.as_dvec3())
+        / n;
+    let mut cov = glam::DMat3::ZERO;
+    for p in points {
+        let d = p.as_dvec3() - mean;
+        cov += glam::DMat3::from_cols(d * d.x, d * d.y, d * d.z);
+    }
+    // Shift by a small multiple of the trace so the inverse exists for an exact plane.
+    let shift = 1e-9 * (cov.x_axis.x + cov.y_axis.y + cov.z_axis.z + 1e-12);
+    let m = cov + glam::DMat3::from_diagonal(glam::DVec3::splat(shift));
+    if m.determinant().abs() < 1e-300 {
+        return None;
+    }
+    let inv = m.inverse();
+    let mut v = initial.as_dvec3();
+    for _ in 0..8 {
+        v = (inv * v).normalize();
+    }
+    if !v.is_finite() {
+        return None;
+    }
+    let normal = v.as_vec3();
+    Some(Plane {
+        normal,
+        offset: normal.dot(mean.as_vec3()),
     })
 }
 
 /// Half-size of the window that smooths depth before normals are taken (pixels).
 const SMOOTH_RADIUS: usize = 3;
+/// Normals come from smoothed points this many pixels apart on each side.
+const NORMAL_SPAN: usize = 4;
 
-/// The mean of the valid depth readings in a square window around each valid pixel (0 where
-/// the pixel has no reading), by summed-area tables.
-fn smoothed_depth(depth: &DepthImage, r: usize) -> Vec<f32> {
-    let (w, h) = (depth.width as usize, depth.height as usize);
-    let mut sum = vec![0.0f64; (w + 1) * (h + 1)];
-    let mut count = vec![0u32; (w + 1) * (h + 1)];
-    for y in 0..h {
-        let (mut row_sum, mut row_count) = (0.0f64, 0u32);
-        for x in 0..w {
-            let z = depth.depth_m[y * w + x];
-            if z > 0.0 && z.is_finite() {
-                row_sum += z as f64;
-                row_count += 1;
-            }
-            let at = (y + 1) * (w + 1) + x + 1;
-            sum[at] = sum[at - (w + 1)] + row_sum;
-            count[at] = count[at - (w + 1)] + row_count;
-        }
-    }
-    let mut out = vec![0.0f32; w * h];
-    for y in 0..h {
-        for x in 0..w {
-            if depth.depth_m[y * w + x] <= 0.0 {
-                continue;
-            }
-            let (x0, x1) = (x.saturating_sub(r), (x + r + 1).min(w));
-            let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
-            let s = |xx: usize, yy: usize| (sum[yy * (w + 1) + xx], count[yy * (w + 1) + xx]);
-            let (a, b, c, d) = (s(x1, y1), s(x0, y1), s(x1, y0), s(x0, y0));
-            let n = a.1 + d.1 - b.1 - c.1;
-            if n > 0 {
-                out[y * w + x] = ((a.0 + d.0 - b.0 - c.0) / n as f64) as f32;
-            }
-        }
-    }
-    out
+/// Depth as a point cloud, with points, smoothed depth and normals computed where they are
+/// asked for: region growing visits a small part of the image.
+struct Cloud<'a> {
+    depth: &'a DepthImage,
+    k: &'a Intrinsics,
+    width: usize,
+    height: usize,
+    /// Summed-area tables of valid depth and of the valid count, `(w+1)·(h+1)`.
+    sum: Vec<f64>,
+    count: Vec<u32>,
+    /// Memoised normals; NaN until computed, zero where none can be had.
+    normals: Vec<Vec3>,
 }
 
-/// Per-pixel camera-frame points and validity from depth.
-fn points_of(depth: &DepthImage, k: &Intrinsics) -> (Vec<Vec3>, Vec<bool>) {
-    let (w, h) = (depth.width as usize, depth.height as usize);
-    let mut points = vec![Vec3::ZERO; w * h];
-    let mut valid = vec![false; w * h];
-    for y in 0..h {
-        for x in 0..w {
-            let z = depth.depth_m[y * w + x];
-            if z > 0.0 && z.is_finite() {
-                points[y * w + x] = k.unproject(Vec2::new(x as f32, y as f32), z);
-                valid[y * w + x] = true;
+impl<'a> Cloud<'a> {
+    fn new(depth: &'a DepthImage, k: &'a Intrinsics) -> Self {
+        let (w, h) = (depth.width as usize, depth.height as usize);
+        let mut sum = vec![0.0f64; (w + 1) * (h + 1)];
+        let mut count = vec![0u32; (w + 1) * (h + 1)];
+        for y in 0..h {
+            let (mut row_sum, mut row_count) = (0.0f64, 0u32);
+            for x in 0..w {
+                let z = depth.depth_m[y * w + x];
+                if z > 0.0 && z.is_finite() {
+                    row_sum += z as f64;
+                    row_count += 1;
+                }
+                let at = (y + 1) * (w + 1) + x + 1;
+                sum[at] = sum[at - (w + 1)] + row_sum;
+                count[at] = count[at - (w + 1)] + row_count;
             }
         }
+        Self {
+            depth,
+            k,
+            width: w,
+            height: h,
+            sum,
+            count,
+            normals: vec![Vec3::NAN; w * h],
+        }
     }
-    (points, valid)
-}
 
-/// Per-pixel camera-frame points, validity and normals from depth.
-fn cloud(depth: &DepthImage, k: &Intrinsics) -> (Vec<Vec3>, Vec<bool>, Vec<Vec3>) {
-    let (w, h) = (depth.width as usize, depth.height as usize);
-    let (points, valid) = points_of(depth, k);
-    // Normals from depth smoothed over a small window and differences a few pixels apart:
-    // per-pixel differences of raw depth are dominated by sensor noise.
-    let smooth = smoothed_depth(depth, SMOOTH_RADIUS);
-    let smooth_point = |i: usize| k.unproject(Vec2::new((i % w) as f32, (i / w) as f32), smooth[i]);
-    const SPAN: usize = 4;
-    let mut normals = vec![Vec3::ZERO; w * h];
-    for y in SPAN..h.saturating_sub(SPAN) {
-        for x in SPAN..w.saturating_sub(SPAN) {
-            let i = y * w + x;
-            let (l, r, u, d) = (i - SPAN, i + SPAN, i - SPAN * w, i + SPAN * w);
-            if valid[i] && [l, r, u, d].iter().all(|&j| smooth[j] > 0.0) {
-                let n =
-                    (smooth_point(r) - smooth_point(l)).cross(smooth_point(d) - smooth_point(u));
-                if n.length_squared() > 0.0 {
-                    normals[i] = -n.normalize();
+    fn valid(&self, i: usize) -> bool {
+        let z = self.depth.depth_m[i];
+        z > 0.0 && z.is_finite()
+    }
+
+    fn point(&self, i: usize) -> Vec3 {
+        let (x, y) = (i % self.width, i / self.width);
+        self.k
+            .unproject(Vec2::new(x as f32, y as f32), self.depth.depth_m[i])
+    }
+
+    /// Mean valid depth in the window of radius `SMOOTH_RADIUS` around a valid pixel.
+    fn smoothed(&self, i: usize) -> f32 {
+        if !self.valid(i) {
+            return 0.0;
+        }
+        let (w, r) = (self.width, SMOOTH_RADIUS);
+        let (x, y) = (i % w, i / w);
+        let (x0, x1) = (x.saturating_sub(r), (x + r + 1).min(w));
+        let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(self.height));
+        let at = |xx: usize, yy: usize| yy * (w + 1) + xx;
+        let n = self.count[at(x1, y1)] + self.count[at(x0, y0)]
+            - self.count[at(x0, y1)]
+            - self.count[at(x1, y0)];
+        let s = self.sum[at(x1, y1)] + self.sum[at(x0, y0)]
+            - self.sum[at(x0, y1)]
+            - self.sum[at(x1, y0)];
+        if n > 0 {
+            (s / n as f64) as f32
+        } else {
+            0.0
+        }
+    }
+
+    /// The surface normal at a pixel (towards the camera), from depth smoothed over a small
+    /// window and differences a few pixels apart: per-pixel differences of raw depth are
+    /// dominated by sensor noise. Zero where it cannot be had.
+    fn normal(&mut self, i: usize) -> Vec3 {
+        let cached = self.normals[i];
+        if !cached.x.is_nan() {
+            return cached;
+        }
+        let (w, s) = (self.width, NORMAL_SPAN);
+        let (x, y) = (i % w, i / w);
+        let mut n = Vec3::ZERO;
+        if self.valid(i) && x >= s && y >= s && x + s < w && y + s < self.height {
+            let (l, r, u, d) = (i - s, i + s, i - s * w, i + s * w);
+            let z = [l, r, u, d].map(|j| self.smoothed(j));
+            if z.iter().all(|&v| v > 0.0) {
+                let p = |j: usize, z: f32| {
+                    self.k
+                        .unproject(Vec2::new((j % w) as f32, (j / w) as f32), z)
+                };
+                let c = (p(r, z[1]) - p(l, z[0])).cross(p(d, z[3]) - p(u, z[2]));
+                if c.length_squared() > 0.0 {
+                    n = -c.normalize();
                 }
             }
         }
+        self.normals[i] = n;
+        n
     }
-    (points, valid, normals)
 }
 
 /// Pixels standing above the dominant support plane by the loosest level's margin; `None` when
 /// no plane is found (then nothing is excluded).
 pub fn foreground(depth: &DepthImage, k: &Intrinsics, cfg: &RegionConfig) -> Option<Vec<bool>> {
-    let (points, valid) = points_of(depth, k);
-    let plane = support_plane(&points, &valid, cfg)?;
+    let plane = support_plane(depth, k, cfg)?;
     let margin = cfg
         .levels
         .iter()
         .map(|l| l.plane_margin_m)
         .fold(f32::INFINITY, f32::min);
+    let w = depth.width as usize;
     Some(
-        points
+        depth
+            .depth_m
             .iter()
-            .zip(&valid)
-            .map(|(p, &ok)| ok && plane.normal.dot(*p) - plane.offset > margin)
+            .enumerate()
+            .map(|(i, &z)| {
+                z > 0.0
+                    && z.is_finite()
+                    && plane
+                        .normal
+                        .dot(k.unproject(Vec2::new((i % w) as f32, (i / w) as f32), z))
+                        - plane.offset
+                        > margin
+            })
             .collect(),
     )
 }
@@ -292,10 +386,10 @@ impl Segmenter for RegionGrowing {
                 ),
             });
         }
-        let (points, valid, normals) = cloud(depth, k);
-        let plane = support_plane(&points, &valid, cfg);
-        let height = |i: usize| match plane {
-            Some(p) => p.normal.dot(points[i]) - p.offset,
+        let mut cloud = Cloud::new(depth, k);
+        let plane = support_plane(depth, k, cfg);
+        let height = |cloud: &Cloud, i: usize| match plane {
+            Some(p) => p.normal.dot(cloud.point(i)) - p.offset,
             None => f32::INFINITY,
         };
         // Seed: the pixel nearest the prompt that stands clearly above the support plane (by
@@ -317,7 +411,7 @@ impl Segmenter for RegionGrowing {
                 }
                 let i = (y * wi + x) as usize;
                 let d = dx * dx + dy * dy;
-                if valid[i] && height(i) > seed_margin && d < best_d {
+                if d < best_d && cloud.valid(i) && height(&cloud, i) > seed_margin {
                     best_d = d;
                     seed = Some(i);
                 }
@@ -334,7 +428,7 @@ impl Segmenter for RegionGrowing {
             (seed % w as usize) as u32,
             (seed / w as usize) as u32,
         );
-        let seed_point = points[seed];
+        let seed_point = cloud.point(seed);
         let mut masks: [Vec<f32>; 3] = Default::default();
         let mut scores = [0.0f32; 3];
         for (level_index, level) in cfg.levels.iter().enumerate() {
@@ -355,19 +449,19 @@ impl Segmenter for RegionGrowing {
                         continue;
                     }
                     let j = (ny * wi + nx) as usize;
-                    if inside[j] || !valid[j] || height(j) <= level.plane_margin_m {
+                    if inside[j] || !cloud.valid(j) || height(&cloud, j) <= level.plane_margin_m {
                         continue;
                     }
-                    let z = points[i].z;
+                    let z = depth.depth_m[i];
                     let step = level.depth_step_m * (z / 0.3).powi(2).max(1.0);
-                    if (points[j].z - z).abs() > step {
+                    if (depth.depth_m[j] - z).abs() > step {
                         continue;
                     }
-                    if points[j].distance(seed_point) > level.max_extent_m {
+                    if cloud.point(j).distance(seed_point) > level.max_extent_m {
                         continue;
                     }
                     if let Some(max_angle) = level.normal_angle_rad {
-                        let (a, b) = (normals[i], normals[j]);
+                        let (a, b) = (cloud.normal(i), cloud.normal(j));
                         if a != Vec3::ZERO && b != Vec3::ZERO && a.dot(b) < max_angle.cos() {
                             continue;
                         }
@@ -388,10 +482,10 @@ impl Segmenter for RegionGrowing {
                     queue.push_back(j);
                 }
             }
-            close_and_fill(
+            close_and_fill_within(
                 &mut inside,
-                w as usize,
-                h as usize,
+                (w as usize, h as usize),
+                (x_min, y_min, x_max, y_max),
                 cfg.close_radius_px as usize,
             );
             masks[level_index] = inside.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
@@ -405,6 +499,33 @@ impl Segmenter for RegionGrowing {
             masks,
             scores,
         })
+    }
+}
+
+/// [`close_and_fill`] on the window around the region's bounding box (inclusive bounds) that
+/// is wide enough to give the same result as on the whole image: everything outside the box
+/// is background, so only a margin for the dilation and one ring of background are needed.
+fn close_and_fill_within(
+    mask: &mut [bool],
+    (w, h): (usize, usize),
+    (x_min, y_min, x_max, y_max): (i64, i64, i64, i64),
+    r: usize,
+) {
+    if x_max < x_min || y_max < y_min {
+        return;
+    }
+    let margin = 2 * r as i64 + 2;
+    let x0 = (x_min - margin).max(0) as usize;
+    let y0 = (y_min - margin).max(0) as usize;
+    let x1 = ((x_max + margin + 1) as usize).min(w);
+    let y1 = ((y_max + margin + 1) as usize).min(h);
+    let (ww, wh) = (x1 - x0, y1 - y0);
+    let mut window: Vec<bool> = (y0..y1)
+        .flat_map(|y| mask[y * w + x0..y * w + x1].iter().copied())
+        .collect();
+    close_and_fill(&mut window, ww, wh, r);
+    for (row, y) in window.chunks_exact(ww).zip(y0..y1) {
+        mask[y * w + x0..y * w + x1].copy_from_slice(row);
     }
 }
 
@@ -482,4 +603,86 @@ fn box_filter(mask: &[bool], w: usize, h: usize, r: usize, grow: bool) -> Vec<bo
     };
     let first = pass(mask, true);
     pass(&first, false)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A tilted table (z = 0.3 + 0.2·x in metres, seen by a 160×120 camera) with a 15 mm
+    /// block on it.
+    fn tilted_table() -> (DepthImage, Intrinsics) {
+        let (w, h) = (160u32, 120u32);
+        let k = Intrinsics::new(300.0, 300.0, 80.0, 60.0, w, h);
+        let mut depth_m = Vec::new();
+        for y in 0..h {
+            for x in 0..w {
+                // Intersect the pixel's ray with the plane z = 0.3 + 0.2·X.
+                let ray = k.unproject(Vec2::new(x as f32, y as f32), 1.0);
+                let z = 0.3 / (1.0 - 0.2 * ray.x);
+                let block = (60..100).contains(&x) && (40..80).contains(&y);
+                depth_m.push(if block { z - 0.015 } else { z });
+            }
+        }
+        (
+            DepthImage {
+                width: w,
+                height: h,
+                depth_m,
+            },
+            k,
+        )
+    }
+
+    #[test]
+    fn support_plane_is_the_table_exactly() {
+        let (depth, k) = tilted_table();
+        let plane = support_plane(&depth, &k, &RegionConfig::default()).unwrap();
+        // z − 0.2·x = 0.3 ⇒ normal ∝ (0.2, 0, −1) towards the camera, offset −0.3/|n|.
+        let n = Vec3::new(0.2, 0.0, -1.0).normalize();
+        assert!(plane.normal.distance(n) < 1e-4, "{:?}", plane.normal);
+        assert!(
+            (plane.offset - (-0.3 * n.z.abs())).abs() < 1e-5,
+            "{}",
+            plane.offset
+        );
+        let fg = foreground(&depth, &k, &RegionConfig::default()).unwrap();
+        assert_eq!(fg.iter().filter(|&&f| f).count(), 40 * 40);
+    }
+
+    #[test]
+    fn windowed_closing_equals_closing_the_whole_image() {
+        let (w, h) = (50usize, 40usize);
+        let mut mask = vec![false; w * h];
+        // A ring with a 1-px gap (closed), a hole inside (filled), touching the left border.
+        for y in 10..30 {
+            for x in 0..25 {
+                let edge = y == 10 || y == 29 || x == 24;
+                mask[y * w + x] = edge && !(x == 24 && y == 20);
+            }
+        }
+        mask[15 * w] = true;
+        let mut whole = mask.clone();
+        close_and_fill(&mut whole, w, h, 2);
+        let mut windowed = mask.clone();
+        close_and_fill_within(&mut windowed, (w, h), (0, 10, 24, 29), 2);
+        assert_eq!(whole, windowed);
+        assert!(windowed[20 * w + 24], "the gap is closed");
+    }
+
+    #[test]
+    fn part_level_stops_at_the_block_edge() {
+        let (depth, k) = tilted_table();
+        let rgb = image::RgbImage::from_pixel(160, 120, image::Rgb([120, 120, 120]));
+        let masks = RegionGrowing::default()
+            .segment(SegmentInput {
+                rgb: &rgb,
+                depth: Some(&depth),
+                intrinsics: Some(&k),
+                prompt: Vec2::new(80.0, 60.0),
+            })
+            .unwrap();
+        let area = masks.masks[0].iter().filter(|&&m| m > 0.5).count();
+        assert_eq!(area, 40 * 40);
+    }
 }

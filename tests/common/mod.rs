@@ -24,3 +24,25 @@ pub fn small_dataset(
     synthesize(dir.path(), &cfg, &|_, _| {}).expect("synthesis");
     dir
 }
+
+/// Synthesises `objects` with `train_patterns` train patterns of `train_views` views each and
+/// no test split (for ROI learning).
+#[allow(dead_code)]
+pub fn train_dataset(
+    objects: &[u32],
+    train_patterns: u32,
+    train_views: u32,
+    noise: bool,
+) -> tempfile::TempDir {
+    let dir = tempfile::tempdir().expect("temporary folder");
+    let mut cfg = SynthConfig {
+        objects: objects.to_vec(),
+        noise,
+        ..SynthConfig::default()
+    };
+    cfg.views.train_patterns = train_patterns;
+    cfg.views.train_views = train_views;
+    cfg.views.test_patterns = 0;
+    synthesize(dir.path(), &cfg, &|_, _| {}).expect("synthesis");
+    dir
+}

@@ -1,0 +1,292 @@
+//! `partpose demo`: every job on the embedded demo data, in the order a user runs them —
+//! synth → train (each object) → estimate (learned ROI, training-free, whole-object) → track
+//! one scene → grasps → eval — then the Table II rows and the report's path.
+//!
+//! Each step runs this same binary as a child process, exactly as a user would type it (the
+//! commands are printed), so the demo exercises the real command lines. Rerunning reuses what
+//! is done: a step is skipped when its output exists, outputs are written under a temporary
+//! name and renamed when complete, and `train` resumes its own study.
+
+use anyhow::{bail, Context};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Output folder (dataset, studies, results, report).
+    #[arg(long)]
+    out: PathBuf,
+    /// A shorter run: fewer trials per object and every `--quick-stride`-th test image.
+    #[arg(long)]
+    quick: bool,
+    /// Trials per object (default 200; 24 with --quick).
+    #[arg(long)]
+    trials: Option<usize>,
+    /// With --quick, estimate every N-th test (image, object) pair.
+    #[arg(long, default_value_t = 9)]
+    quick_stride: usize,
+    /// Worker threads for train and estimate (default: the machine's cores).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Only these objects (default: all of the dataset's).
+    #[arg(long, value_delimiter = ',')]
+    obj_id: Vec<u32>,
+}
+
+/// The three methods of the paper's Table II: (name, extra estimate flags).
+const METHODS: [(&str, &[&str]); 3] = [
+    ("partpose", &[]),
+    ("training_free", &["--training-free"]),
+    ("whole_object", &["--whole-object"]),
+];
+
+fn run_step(label: &str, args: &[String]) -> anyhow::Result<()> {
+    let exe = std::env::current_exe().context("cannot find the partpose binary")?;
+    eprintln!("demo: {label}: partpose {}", args.join(" "));
+    let started = Instant::now();
+    let status = Command::new(&exe)
+        .args(args)
+        .status()
+        .with_context(|| format!("cannot start {}", exe.display()))?;
+    if !status.success() {
+        bail!(
+            "demo step '{label}' failed ({status}): partpose {}",
+            args.join(" ")
+        );
+    }
+    eprintln!(
+        "demo: {label}: done in {:.1} s",
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn s(p: &Path) -> String {
+    p.display().to_string()
+}
+
+/// Runs `partpose estimate`-like steps into a temporary CSV and renames the CSV and its
+/// sidecars (`.jsonl`, `.config.json`) once it succeeded, so a killed run is redone, not kept.
+fn run_to(label: &str, out_csv: &Path, mut args: Vec<String>) -> anyhow::Result<()> {
+    if out_csv.exists() {
+        eprintln!("demo: {label}: {} exists, reused", out_csv.display());
+        return Ok(());
+    }
+    let stem = out_csv
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("results");
+    let tmp = out_csv.with_file_name(format!("{stem}.partial.csv"));
+    args.extend(["--out".into(), s(&tmp)]);
+    run_step(label, &args)?;
+    // The CSV last: its presence marks the step done.
+    for ext in ["jsonl", "config.json", "csv"] {
+        let from = tmp.with_extension(ext);
+        if from.exists() {
+            std::fs::rename(&from, out_csv.with_extension(ext))
+                .with_context(|| format!("cannot rename {}", from.display()))?;
+        }
+    }
+    Ok(())
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let started = Instant::now();
+    let out = &args.out;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let data = out.join("data");
+    let trials_dir = out.join("trials");
+    let results = out.join("results");
+    std::fs::create_dir_all(&results)?;
+    let jobs = args.jobs.unwrap_or_else(|| {
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+    });
+    let trials = args.trials.unwrap_or(if args.quick { 24 } else { 200 });
+    let stride = if args.quick {
+        args.quick_stride.max(1)
+    } else {
+        1
+    };
+
+    // 1. The dataset; `synth` writes synth_config.json last.
+    if data.join("synth_config.json").exists() {
+        eprintln!("demo: synth: {} exists, reused", data.display());
+    } else {
+        run_step("synth", &["synth".into(), "--out".into(), s(&data)])?;
+    }
+    let ds = crate::dataset::Dataset::open(&data)?;
+    let objects: Vec<u32> = if args.obj_id.is_empty() {
+        ds.models().keys().copied().collect()
+    } else {
+        args.obj_id.clone()
+    };
+
+    // 2. One study per object (train resumes and stops at --trials completed trials).
+    for &obj in &objects {
+        let study = trials_dir.join(format!("obj_{obj:06}"));
+        run_step(
+            &format!("train object {obj}"),
+            &[
+                "train".into(),
+                "--dataset".into(),
+                s(&data),
+                "--obj-id".into(),
+                obj.to_string(),
+                "--study".into(),
+                s(&study),
+                "--trials".into(),
+                trials.to_string(),
+                "--jobs".into(),
+                jobs.to_string(),
+            ],
+        )?;
+    }
+
+    // 3. The three methods on the test split.
+    let mut csvs = Vec::new();
+    for (name, flags) in METHODS {
+        let csv = results.join(format!("{name}.csv"));
+        let mut a: Vec<String> = vec![
+            "estimate".into(),
+            "--dataset".into(),
+            s(&data),
+            "--split".into(),
+            "test".into(),
+            "--trials".into(),
+            s(&trials_dir),
+            "--stride".into(),
+            stride.to_string(),
+            "--jobs".into(),
+            jobs.to_string(),
+        ];
+        if args.obj_id.len() == 1 {
+            a.extend(["--obj-id".into(), args.obj_id[0].to_string()]);
+        }
+        a.extend(flags.iter().map(|f| f.to_string()));
+        run_to(&format!("estimate {name}"), &csv, a)?;
+        csvs.push(csv);
+    }
+
+    // 4. Tracking through the first test scene of the first object.
+    let first_obj = objects
+        .first()
+        .copied()
+        .context("the dataset has no objects")?;
+    let scene = ds
+        .scenes(crate::dataset::Split::Test)
+        .into_iter()
+        .find(|sc| {
+            ds.scene_gt(crate::dataset::Split::Test, *sc)
+                .ok()
+                .flatten()
+                .is_some_and(|gt| gt.values().flatten().any(|g| g.obj_id == first_obj))
+        })
+        .context("no test scene shows the first object")?;
+    run_to(
+        "track",
+        &results.join("track.csv"),
+        vec![
+            "track".into(),
+            "--dataset".into(),
+            s(&data),
+            "--split".into(),
+            "test".into(),
+            "--scene".into(),
+            scene.to_string(),
+            "--obj-id".into(),
+            first_obj.to_string(),
+            "--trials".into(),
+            s(&trials_dir),
+            "--motion".into(),
+            "camera".into(),
+        ],
+    )?;
+
+    // 5. Grasps from the learned-ROI estimates.
+    let grasps = out.join("grasps.json");
+    if grasps.exists() {
+        eprintln!("demo: grasp: {} exists, reused", grasps.display());
+    } else {
+        run_step(
+            "grasp",
+            &[
+                "grasp".into(),
+                "--dataset".into(),
+                s(&data),
+                "--results".into(),
+                s(&csvs[0]),
+                "--roi".into(),
+                s(&trials_dir),
+                "--out".into(),
+                s(&grasps),
+            ],
+        )?;
+    }
+
+    // 6. The report (always redone: it is cheap and reflects whatever is there now).
+    let report = out.join("report");
+    let mut a: Vec<String> = vec![
+        "eval".into(),
+        "--dataset".into(),
+        s(&data),
+        "--split".into(),
+        "test".into(),
+        "--results".into(),
+    ];
+    a.extend(csvs.iter().map(|c| s(c)));
+    a.extend(["--roi".into(), s(&trials_dir)]);
+    for &obj in &objects {
+        a.extend([
+            "--study".into(),
+            s(&trials_dir.join(format!("obj_{obj:06}"))),
+        ]);
+    }
+    a.extend(["--out".into(), s(&report)]);
+    run_step("eval", &a)?;
+
+    print_table(&report.join("summary.json"), &objects)?;
+    println!(
+        "report: {}  ({:.1} min in all)",
+        report.join("report.html").display(),
+        started.elapsed().as_secs_f64() / 60.0
+    );
+    Ok(())
+}
+
+/// Prints the paper's Table II rows (success per object and method) from summary.json.
+fn print_table(summary: &Path, objects: &[u32]) -> anyhow::Result<()> {
+    let text = std::fs::read_to_string(summary)
+        .with_context(|| format!("cannot read {}", summary.display()))?;
+    let v: serde_json::Value = serde_json::from_str(&text)
+        .with_context(|| format!("{} is not JSON", summary.display()))?;
+    let methods = v["methods"]
+        .as_object()
+        .with_context(|| format!("{}: no field 'methods'", summary.display()))?;
+    let mut header = format!("{:<16}", "method");
+    for obj in objects {
+        header.push_str(&format!(" {:>11}", format!("obj {obj}")));
+    }
+    header.push_str(&format!(" {:>11}", "all"));
+    println!("{header}");
+    println!("{:<16} (success: t ≤ 30 mm and r ≤ 0.3 rad, %)", "");
+    for (name, m) in methods {
+        let mut row = format!("{name:<16}");
+        for obj in objects {
+            let rate = m["objects"][obj.to_string()]["success"].as_f64();
+            row.push_str(&match rate {
+                Some(r) => format!(" {:>11.1}", r * 100.0),
+                None => format!(" {:>11}", "-"),
+            });
+        }
+        let all = m["all"]["success"].as_f64();
+        row.push_str(&match all {
+            Some(r) => format!(" {:>11.1}", r * 100.0),
+            None => format!(" {:>11}", "-"),
+        });
+        println!("{row}");
+    }
+    Ok(())
+}

@@ -1,0 +1,1018 @@
+//! The evaluation's outputs: `summary.json`, `instances.csv`, the plots, the overlays and the
+//! report — `report.md` and a self-contained `report.html` (images inlined) with the same
+//! content, laid out like Section IV of the PartPose paper: Table II (rows = methods, columns =
+//! objects, categories and all; translation, rotation, both, picking proxy), errors as
+//! mean ± std, the NOCS-family and symmetry-aware metrics, Table III (knowledge transfer) and
+//! Table IV (w_r) when their runs are given, timings, and the settings used.
+//!
+//! Both formats render one list of [`Block`]s, so they cannot drift apart.
+
+use super::plots::{self, StudyHistory};
+use super::{EvalError, MethodSummary, Metrics, Summary};
+use crate::dataset::Dataset;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// A piece of the report, rendered to Markdown and HTML alike.
+#[derive(Debug, Clone)]
+pub enum Block {
+    Heading(usize, String),
+    Paragraph(String),
+    List(Vec<String>),
+    /// Header, rows; a cell starting with `**` is shown bold (best of its column).
+    Table(Vec<String>, Vec<Vec<String>>),
+    /// Caption and the image's path relative to the output folder.
+    Image(String, String),
+    /// A collapsible block of preformatted text.
+    Details(String, String),
+}
+
+fn pct(v: f64) -> String {
+    format!("{:.1}%", 100.0 * v)
+}
+
+fn pm(mean: Option<f64>, std: Option<f64>, digits: usize) -> String {
+    match (mean, std) {
+        (Some(m), Some(s)) => format!("{m:.digits$} ± {s:.digits$}"),
+        _ => "—".into(),
+    }
+}
+
+fn opt_pct(v: Option<f64>) -> String {
+    v.map(pct).unwrap_or_else(|| "—".into())
+}
+
+/// Marks the largest value of each numeric column (from `first_col`) bold, as the paper
+/// underlines the best method.
+fn bold_best(rows: &mut [Vec<String>], first_col: usize, values: &[Vec<Option<f64>>]) {
+    if rows.len() < 2 {
+        return;
+    }
+    let cols = values.first().map(|v| v.len()).unwrap_or(0);
+    for c in 0..cols {
+        let best = values
+            .iter()
+            .filter_map(|r| r.get(c).copied().flatten())
+            .fold(f64::NEG_INFINITY, f64::max);
+        if !best.is_finite() {
+            continue;
+        }
+        for (r, vals) in rows.iter_mut().zip(values) {
+            if vals.get(c).copied().flatten() == Some(best) {
+                if let Some(cell) = r.get_mut(first_col + c) {
+                    *cell = format!("**{cell}**");
+                }
+            }
+        }
+    }
+}
+
+/// Columns of Table II: every object, then every category, then all.
+struct Columns {
+    objects: Vec<u32>,
+    categories: Vec<String>,
+}
+
+impl Columns {
+    /// Categories in the order of their first object (the paper's Pouch, Cable, String).
+    fn of<'a>(
+        summaries: impl Iterator<Item = &'a MethodSummary> + Clone,
+        info: &std::collections::BTreeMap<u32, super::summary::ObjectInfo>,
+    ) -> Columns {
+        let objects: std::collections::BTreeSet<u32> = summaries
+            .clone()
+            .flat_map(|m| m.objects.keys().copied())
+            .collect();
+        let present: std::collections::BTreeSet<String> = summaries
+            .flat_map(|m| m.categories.keys().cloned())
+            .collect();
+        let mut categories: Vec<String> = Vec::new();
+        for o in info.values() {
+            if let Some(c) = &o.category {
+                if present.contains(c) && !categories.contains(c) {
+                    categories.push(c.clone());
+                }
+            }
+        }
+        Columns {
+            objects: objects.into_iter().collect(),
+            categories,
+        }
+    }
+
+    fn header(&self, first: &str) -> Vec<String> {
+        let mut h = vec![first.to_string()];
+        h.extend(self.objects.iter().map(|o| format!("obj {o}")));
+        h.extend(self.categories.iter().cloned());
+        h.push("All".into());
+        h
+    }
+
+    fn values(&self, m: &MethodSummary, f: &dyn Fn(&Metrics) -> Option<f64>) -> Vec<Option<f64>> {
+        let mut v: Vec<Option<f64>> = self
+            .objects
+            .iter()
+            .map(|o| m.objects.get(o).and_then(f))
+            .collect();
+        v.extend(
+            self.categories
+                .iter()
+                .map(|c| m.categories.get(c).and_then(f)),
+        );
+        v.push(f(&m.all));
+        v
+    }
+}
+
+/// One Table II block: a row per (name, summary), a column per object / category / all.
+fn rate_table(
+    rows_in: &[(String, &MethodSummary)],
+    cols: &Columns,
+    first: &str,
+    f: &dyn Fn(&Metrics) -> Option<f64>,
+) -> Block {
+    let mut rows = Vec::new();
+    let mut values = Vec::new();
+    for (name, m) in rows_in {
+        let v = cols.values(m, f);
+        let mut row = vec![name.clone()];
+        row.extend(v.iter().map(|x| opt_pct(*x)));
+        rows.push(row);
+        values.push(v);
+    }
+    bold_best(&mut rows, 1, &values);
+    Block::Table(cols.header(first), rows)
+}
+
+fn object_legend(summary: &Summary, objects: &[u32]) -> String {
+    let parts: Vec<String> = objects
+        .iter()
+        .map(|o| {
+            let info = summary.objects.get(o);
+            let cat = info
+                .and_then(|i| i.category.clone())
+                .unwrap_or_else(|| "—".into());
+            let n = summary
+                .methods
+                .values()
+                .filter_map(|m| m.objects.get(o))
+                .map(|m| m.n)
+                .max()
+                .unwrap_or(0);
+            format!("obj {o} = {cat} (n = {n})")
+        })
+        .collect();
+    format!("Objects: {}.", parts.join("; "))
+}
+
+/// Everything the report needs besides the summary.
+pub struct ReportInputs<'a> {
+    pub studies: &'a [StudyHistory],
+    /// The command line that produced the report, for the settings section.
+    pub command: String,
+    pub overlays: bool,
+}
+
+/// Writes summary.json, instances.csv, plots, overlays, report.md and report.html into `out`.
+/// Returns the path of report.html.
+pub fn write_all(
+    ds: &Dataset,
+    summary: &Summary,
+    inputs: &ReportInputs,
+    out: &Path,
+) -> Result<PathBuf, EvalError> {
+    std::fs::create_dir_all(out.join("plots")).map_err(|e| EvalError::write("folder", e, out))?;
+    let summary_path = out.join("summary.json");
+    let json = serde_json::to_string_pretty(summary)
+        .map_err(|e| EvalError::write("summary.json", e, &summary_path))?;
+    std::fs::write(&summary_path, json + "\n")
+        .map_err(|e| EvalError::write("summary.json", e, &summary_path))?;
+    write_instances_csv(summary, &out.join("instances.csv"))?;
+
+    let mut images: Vec<(String, String)> = Vec::new();
+    let methods: Vec<String> = summary.method_order.clone();
+    let label = |o: u32| format!("obj {o}");
+    let panels = vec![
+        (
+            "Translation success (≤ 30 mm)".to_string(),
+            plots::success_groups(summary, &label, &|m| m.success_t),
+        ),
+        (
+            "Rotation success (≤ 0.3 rad)".to_string(),
+            plots::success_groups(summary, &label, &|m| m.success_r),
+        ),
+        (
+            "Success (both)".to_string(),
+            plots::success_groups(summary, &label, &|m| m.success),
+        ),
+    ];
+    plots::grouped_bars(&out.join("plots/success.png"), &methods, &panels)?;
+    images.push((
+        "Success rate per object, category and method".into(),
+        "plots/success.png".into(),
+    ));
+    let series =
+        |f: &dyn Fn(&super::InstanceEval) -> Option<f64>| -> Vec<(String, Vec<f64>, usize)> {
+            summary
+                .method_order
+                .iter()
+                .filter_map(|n| summary.methods.get(n).map(|m| (n, m)))
+                .map(|(n, m)| {
+                    (
+                        n.clone(),
+                        m.instances.iter().filter_map(f).collect(),
+                        m.all.n,
+                    )
+                })
+                .collect()
+        };
+    let cfg = &summary.config;
+    plots::error_cdf(
+        &out.join("plots/cdf_translation.png"),
+        "Translation error, cumulative (all objects)",
+        "translation error [mm]",
+        &series(&|i| i.te_m.map(|t| t as f64 * 1000.0)),
+        cfg.cdf_max_t_mm as f64,
+        cfg.success_t_m as f64 * 1000.0,
+    )?;
+    plots::error_cdf(
+        &out.join("plots/cdf_rotation.png"),
+        "Rotation error, cumulative (all objects)",
+        "rotation error [rad]",
+        &series(&|i| i.re_rad.map(|r| r as f64)),
+        cfg.cdf_max_r_rad as f64,
+        cfg.success_r_rad as f64,
+    )?;
+    images.push((
+        "Translation error CDF (the curve ends below 100 % by the share of missing estimates)"
+            .into(),
+        "plots/cdf_translation.png".into(),
+    ));
+    images.push(("Rotation error CDF".into(), "plots/cdf_rotation.png".into()));
+    if !inputs.studies.is_empty() {
+        plots::history(&out.join("plots/history.png"), inputs.studies)?;
+    }
+    let overlays = if inputs.overlays {
+        super::overlays::write_overlays(ds, summary, out)?
+    } else {
+        Vec::new()
+    };
+    let blocks = build_blocks(summary, inputs, &images, &overlays, out);
+    let md = render_markdown(&blocks);
+    let md_path = out.join("report.md");
+    std::fs::write(&md_path, md).map_err(|e| EvalError::write("report.md", e, &md_path))?;
+    let html = render_html(&blocks, out, "Pose estimation report")?;
+    let html_path = out.join("report.html");
+    std::fs::write(&html_path, html).map_err(|e| EvalError::write("report.html", e, &html_path))?;
+    Ok(html_path)
+}
+
+fn write_instances_csv(summary: &Summary, path: &Path) -> Result<(), EvalError> {
+    let mut s = String::from(
+        "method,scene_id,im_id,obj_id,gt_index,estimated,score,te_mm,re_rad,success_t,success_r,success,iou,add_mm,add_s_mm,mssd_mm,picking\n",
+    );
+    let f = |v: Option<f32>, scale: f32| v.map(|x| format!("{}", x * scale)).unwrap_or_default();
+    let groups = [
+        (&summary.method_order, &summary.methods, ""),
+        (&summary.transfer_order, &summary.transfer, "transfer:"),
+        (&summary.w_r_order, &summary.w_r, "w_r="),
+    ];
+    for (order, map, prefix) in groups {
+        for name in order {
+            let Some(m) = map.get(name) else { continue };
+            for i in &m.instances {
+                let _ = writeln!(
+                    s,
+                    "{prefix}{name},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                    i.scene_id,
+                    i.im_id,
+                    i.obj_id,
+                    i.gt_index,
+                    i.est.is_some(),
+                    f(i.score, 1.0),
+                    f(i.te_m, 1000.0),
+                    f(i.re_rad, 1.0),
+                    i.success_t,
+                    i.success_r,
+                    i.success,
+                    f(i.iou, 1.0),
+                    f(i.add_m, 1000.0),
+                    f(i.add_s_m, 1000.0),
+                    f(i.mssd_m, 1000.0),
+                    i.picking.map(|p| p.to_string()).unwrap_or_default()
+                );
+            }
+        }
+    }
+    std::fs::write(path, s).map_err(|e| EvalError::write("instances.csv", e, path))
+}
+
+fn method_rows<'a>(
+    order: &[String],
+    map: &'a std::collections::BTreeMap<String, MethodSummary>,
+) -> Vec<(String, &'a MethodSummary)> {
+    order
+        .iter()
+        .filter_map(|n| map.get(n).map(|m| (n.clone(), m)))
+        .collect()
+}
+
+fn axis_name(i: usize) -> &'static str {
+    ["x", "y", "z"].get(i).copied().unwrap_or("?")
+}
+
+/// The report's content.
+pub fn build_blocks(
+    summary: &Summary,
+    inputs: &ReportInputs,
+    images: &[(String, String)],
+    overlays: &[(String, u32, PathBuf)],
+    out: &Path,
+) -> Vec<Block> {
+    let cfg = &summary.config;
+    let mut b = Vec::new();
+    let rows = method_rows(&summary.method_order, &summary.methods);
+    let cols = Columns::of(rows.iter().map(|(_, m)| *m), &summary.objects);
+    let total_n: usize = rows.iter().map(|(_, m)| m.all.n).max().unwrap_or(0);
+    b.push(Block::Heading(1, "Pose estimation report".into()));
+    let scenes = match (summary.scenes.first(), summary.scenes.last()) {
+        (Some(a), Some(z)) if summary.scenes.len() > 1 => {
+            format!("{} scenes ({a}–{z})", summary.scenes.len())
+        }
+        (Some(a), _) => format!("scene {a}"),
+        _ => "no scenes".into(),
+    };
+    b.push(Block::Paragraph(format!(
+        "Dataset `{}`, split `{}`, {scenes}; {} method(s): {}. An estimate is successful when its \
+         translation error is ≤ {:.0} mm and its rotation error ≤ {} rad (PartPose, IV-C). Rates \
+         are over all n ground-truth instances of the objects each method was run on; an \
+         instance without an estimate counts as a failure.",
+        summary.dataset,
+        summary.split.dir_name(),
+        rows.len(),
+        rows.iter()
+            .map(|(n, m)| format!("**{n}** ({} of n = {} estimated)", m.all.estimated, m.all.n))
+            .collect::<Vec<_>>()
+            .join(", "),
+        cfg.success_t_m * 1000.0,
+        cfg.success_r_rad,
+    )));
+    // Headline: the best method's all-object numbers in one sentence, as the paper's abstract.
+    if let Some((name, m)) = rows
+        .iter()
+        .max_by(|a, b| a.1.all.success.total_cmp(&b.1.all.success))
+    {
+        b.push(Block::Paragraph(format!(
+            "Headline: **{name}** reaches {} translational and {} rotational success ({} both; \
+             picking proxy {}) over {} instances, with errors of {} mm and {} rad.",
+            pct(m.all.success_t),
+            pct(m.all.success_r),
+            pct(m.all.success),
+            opt_pct(m.all.picking),
+            m.all.n,
+            pm(m.all.te_mm_mean, m.all.te_mm_std, 1),
+            pm(m.all.re_rad_mean, m.all.re_rad_std, 2),
+        )));
+    }
+    if !summary.warnings.is_empty() {
+        b.push(Block::Heading(3, "Warnings".into()));
+        b.push(Block::List(summary.warnings.clone()));
+    }
+
+    b.push(Block::Heading(
+        2,
+        "Success rate of pose estimation and picking (Table II)".into(),
+    ));
+    b.push(Block::Paragraph(format!(
+        "{} Category and All columns pool the instances (n-weighted). The best value of each \
+         column is bold.",
+        object_legend(summary, &cols.objects)
+    )));
+    b.push(Block::Heading(3, "Translation".into()));
+    b.push(rate_table(&rows, &cols, "Translation", &|m| {
+        Some(m.success_t)
+    }));
+    b.push(Block::Heading(3, "Rotation".into()));
+    b.push(rate_table(&rows, &cols, "Rotation", &|m| Some(m.success_r)));
+    b.push(Block::Heading(3, "Both (translation and rotation)".into()));
+    b.push(rate_table(&rows, &cols, "Success", &|m| Some(m.success)));
+    b.push(Block::Heading(3, "Picking (proxy)".into()));
+    b.push(rate_table(&rows, &cols, "Picking proxy", &|m| m.picking));
+    b.push(Block::Paragraph(format!(
+        "The picking rate is a **proxy**, not a robot trial: the grasp planned from the \
+         estimated pose (the paper's rule, see Settings) is applied to the true pose; it counts \
+         as a pick when its centre lies inside the rigid part's box shrunk by {:.0} % of each \
+         extent on every side and its closing axis is within {:.0}° of the planned one. A missing \
+         estimate is a failed pick.",
+        cfg.picking.margin_fraction * 100.0,
+        cfg.picking.max_closing_angle_rad.to_degrees()
+    )));
+
+    b.push(Block::Heading(2, "Errors (mean ± std)".into()));
+    b.push(Block::Paragraph(
+        "Over the estimated instances only (population standard deviation); translation in mm, \
+         rotation in rad."
+            .into(),
+    ));
+    {
+        let mut header = vec!["Method".to_string()];
+        for o in &cols.objects {
+            header.push(format!("obj {o} [mm]"));
+            header.push(format!("obj {o} [rad]"));
+        }
+        header.push("All [mm]".into());
+        header.push("All [rad]".into());
+        let rows_e: Vec<Vec<String>> = rows
+            .iter()
+            .map(|(n, m)| {
+                let mut r = vec![n.clone()];
+                for o in &cols.objects {
+                    match m.objects.get(o) {
+                        Some(x) => {
+                            r.push(pm(x.te_mm_mean, x.te_mm_std, 1));
+                            r.push(pm(x.re_rad_mean, x.re_rad_std, 2));
+                        }
+                        None => r.extend(["—".to_string(), "—".to_string()]),
+                    }
+                }
+                r.push(pm(m.all.te_mm_mean, m.all.te_mm_std, 1));
+                r.push(pm(m.all.re_rad_mean, m.all.re_rad_std, 2));
+                r
+            })
+            .collect();
+        b.push(Block::Table(header, rows_e));
+    }
+
+    b.push(Block::Heading(
+        2,
+        "Category-level and symmetry-aware metrics".into(),
+    ));
+    {
+        let mut header = vec!["Method".to_string()];
+        header.extend(
+            cfg.nocs
+                .iter()
+                .map(|t| format!("{}°{}cm", t.rot_deg, t.t_cm)),
+        );
+        header.extend(
+            [
+                "IoU25",
+                "IoU50",
+                "ADD < 0.1d",
+                "ADD-S < 0.1d",
+                "ADD-S mean [mm]",
+                "MSSD AR",
+            ]
+            .map(String::from),
+        );
+        let mut values = Vec::new();
+        let mut rows_n = Vec::new();
+        for (n, m) in &rows {
+            let a = &m.all;
+            let mut v: Vec<Option<f64>> = cfg
+                .nocs
+                .iter()
+                .map(|t| a.nocs.get(&t.name()).copied())
+                .collect();
+            v.extend([Some(a.iou25), Some(a.iou50), Some(a.add), Some(a.add_s)]);
+            let mut r = vec![n.clone()];
+            r.extend(v.iter().map(|x| opt_pct(*x)));
+            r.push(
+                a.add_s_mm_mean
+                    .map(|x| format!("{x:.1}"))
+                    .unwrap_or("—".into()),
+            );
+            r.push(opt_pct(a.mssd_ar));
+            rows_n.push(r);
+            values.push(v);
+        }
+        bold_best(&mut rows_n, 1, &values);
+        b.push(Block::Table(header, rows_n));
+        let symmetric: Vec<String> = summary
+            .objects
+            .iter()
+            .filter(|(_, o)| o.symmetric)
+            .map(|(k, _)| k.to_string())
+            .collect();
+        b.push(Block::Paragraph(format!(
+            "All objects. NOCS thresholds: rotation error ≤ a° and translation error ≤ b cm (plain \
+             rotation error, no symmetry reduction). IoU: exact volume of the intersection of the \
+             model's bounding box at the estimated and at the true pose (convex clipping of the two \
+             oriented boxes), over their union; ≥ 25 % / ≥ 50 %. ADD / ADD-S: mean (closest-)point \
+             distance over {} model vertices, below 10 % of the diameter. MSSD (BOP): average recall \
+             over thresholds 0.05–0.5 × diameter, only for objects whose models_info.json lists \
+             symmetries ({}). The paper itself uses translation and rotation errors only, since the \
+             captured shapes differ from the models.",
+            cfg.model_points,
+            if symmetric.is_empty() {
+                "none here".to_string()
+            } else {
+                format!("objects {}", symmetric.join(", "))
+            }
+        )));
+    }
+
+    if let Some(base) = &summary.transfer_baseline {
+        b.push(Block::Heading(
+            2,
+            "Cross-instance knowledge transfer (Table III)".into(),
+        ));
+        let mut t_rows = vec![("w/o knowledge transfer".to_string(), base)];
+        t_rows.extend(
+            method_rows(&summary.transfer_order, &summary.transfer)
+                .into_iter()
+                .map(|(n, m)| (format!("{n} knowledge transfer"), m)),
+        );
+        let tcols = Columns::of(t_rows.iter().map(|(_, m)| *m), &summary.objects);
+        b.push(Block::Paragraph(format!(
+            "Target objects {}; \"w/o knowledge transfer\" is {} on the same objects. Semantic: the \
+             reference keypoint of another instance of the category (`estimate --reference-from`); \
+             geometric: that instance's learned ROI (`estimate --roi OTHER/roi.json`); combined: both.",
+            tcols
+                .objects
+                .iter()
+                .map(|o| o.to_string())
+                .collect::<Vec<_>>()
+                .join(", "),
+            summary.method_order.first().cloned().unwrap_or_default()
+        )));
+        b.push(Block::Heading(3, "Translation".into()));
+        b.push(rate_table(&t_rows, &tcols, "Translation", &|m| {
+            Some(m.success_t)
+        }));
+        b.push(Block::Heading(3, "Rotation".into()));
+        b.push(rate_table(&t_rows, &tcols, "Rotation", &|m| {
+            Some(m.success_r)
+        }));
+    }
+
+    if !summary.w_r.is_empty() {
+        b.push(Block::Heading(
+            2,
+            "Robustness to the rotational weight w_r (Table IV)".into(),
+        ));
+        let list = method_rows(&summary.w_r_order, &summary.w_r);
+        let mut header = vec!["w_r".to_string()];
+        header.extend(list.iter().map(|(n, _)| n.clone()));
+        let row = |name: &str, f: &dyn Fn(&Metrics) -> String| {
+            let mut r = vec![name.to_string()];
+            r.extend(list.iter().map(|(_, m)| f(&m.all)));
+            r
+        };
+        let table_rows = vec![
+            row("Trans. success", &|m| pct(m.success_t)),
+            row("Rot. success", &|m| pct(m.success_r)),
+            row("Success", &|m| pct(m.success)),
+            row("Trans. [mm]", &|m| pm(m.te_mm_mean, m.te_mm_std, 0)),
+            row("Rot. [rad]", &|m| pm(m.re_rad_mean, m.re_rad_std, 1)),
+            row("n", &|m| m.n.to_string()),
+        ];
+        b.push(Block::Table(header, table_rows));
+        let objs: std::collections::BTreeSet<u32> = list
+            .iter()
+            .flat_map(|(_, m)| m.objects.keys().copied())
+            .collect();
+        b.push(Block::Paragraph(format!(
+            "Each column: the ROI learned by `train --w-r W` (w_t = 1.0), then `estimate` with it, \
+             pooled over objects {}. Errors are mean ± std as in the paper's Table IV.",
+            objs.iter().map(|o| o.to_string()).collect::<Vec<_>>().join(", ")
+        )));
+    }
+
+    if !inputs.studies.is_empty() {
+        b.push(Block::Heading(2, "Optimisation history".into()));
+        let list: Vec<String> = inputs
+            .studies
+            .iter()
+            .map(|s| {
+                let best = s.trials.iter().map(|t| t.1).fold(f64::INFINITY, f64::min);
+                format!(
+                    "{}: {} completed trials, {} failed, best objective {:.4} ({})",
+                    s.name,
+                    s.trials.len(),
+                    s.failed,
+                    best,
+                    s.dir.display()
+                )
+            })
+            .collect();
+        b.push(Block::List(list));
+        b.push(Block::Image(
+            "Objective per trial (dots) and best so far (lines)".into(),
+            "plots/history.png".into(),
+        ));
+    }
+
+    b.push(Block::Heading(2, "Timings".into()));
+    {
+        let header = [
+            "Method",
+            "attempts",
+            "failed",
+            "per image·object [s]",
+            "perception [ms]",
+            "pose [ms]",
+            "coarse [ms]",
+            "refine [ms]",
+            "source",
+        ]
+        .map(String::from)
+        .to_vec();
+        let f = |v: Option<f64>, d: usize| v.map(|x| format!("{x:.d$}")).unwrap_or("—".into());
+        let mut reasons = Vec::new();
+        let t_rows: Vec<Vec<String>> = rows
+            .iter()
+            .map(|(n, m)| match &m.timing {
+                Some(t) => {
+                    for (r, c) in &t.failure_reasons {
+                        reasons.push(format!("{n}: {c} × {r}"));
+                    }
+                    vec![
+                        n.clone(),
+                        t.attempts.to_string(),
+                        t.failed.to_string(),
+                        pm(t.time_s_mean, t.time_s_std, 2),
+                        f(t.perception_ms_mean, 0),
+                        pm(t.pose_ms_mean, t.pose_ms_std, 0),
+                        f(t.coarse_ms_mean, 0),
+                        f(t.refine_ms_mean, 0),
+                        t.source.clone(),
+                    ]
+                }
+                None => vec![n.clone(), "—".into()],
+            })
+            .collect();
+        b.push(Block::Table(header, t_rows));
+        if !reasons.is_empty() {
+            b.push(Block::Paragraph("Most frequent failure reasons:".into()));
+            b.push(Block::List(reasons));
+        }
+    }
+
+    b.push(Block::Heading(2, "Plots".into()));
+    for (caption, path) in images {
+        b.push(Block::Image(caption.clone(), path.clone()));
+    }
+    if !overlays.is_empty() {
+        b.push(Block::Heading(2, "Overlays".into()));
+        b.push(Block::Paragraph(
+            "Per method and object, test images cropped around the true ROI: the estimated pose's \
+             silhouette contour (green: successful, red: not), the ROI sphere at the estimated pose \
+             (yellow) and the true ROI centre (white cross). Failures first."
+                .into(),
+        ));
+        for (method, obj, path) in overlays {
+            let rel = path.strip_prefix(out).unwrap_or(path).display().to_string();
+            b.push(Block::Image(format!("{method}, object {obj}"), rel));
+        }
+    }
+
+    b.push(Block::Heading(2, "Settings".into()));
+    let mut settings = vec![
+        format!("Command: `{}`", inputs.command),
+        format!(
+            "Success: translation ≤ {} mm, rotation ≤ {} rad; with several estimates for one \
+             (image, object) the highest score is evaluated.",
+            cfg.success_t_m * 1000.0,
+            cfg.success_r_rad
+        ),
+    ];
+    for (n, m) in &rows {
+        let method = m
+            .estimate_config
+            .as_ref()
+            .and_then(|c| c.get("method"))
+            .and_then(|v| v.as_str())
+            .unwrap_or("?");
+        let mut rois = Vec::new();
+        if let Some(r) = m
+            .estimate_config
+            .as_ref()
+            .and_then(|c| c.get("rois"))
+            .and_then(|r| r.as_object())
+        {
+            for (obj, choice) in r {
+                let roi = choice.get("roi");
+                let get = |k: &str| {
+                    roi.and_then(|x| x.get(k))
+                        .and_then(|v| v.as_f64())
+                        .unwrap_or(f64::NAN)
+                };
+                rois.push(format!(
+                    "obj {obj}: m = ({:.3}, {:.3}, {:.3}, {:.3})",
+                    get("mx"),
+                    get("my"),
+                    get("mz"),
+                    get("md")
+                ));
+            }
+        }
+        settings.push(format!(
+            "**{n}**: {} — estimate method `{method}`{}{}; {} estimates matched no ground truth.",
+            m.csvs.join(", "),
+            if rois.is_empty() { "" } else { "; ROI " },
+            rois.join(", "),
+            m.unmatched_estimates
+        ));
+    }
+    for (obj, o) in &summary.objects {
+        match (&o.rigid_part, &o.grasp) {
+            (Some(r), Some(g)) => settings.push(format!(
+                "Grasp, obj {obj}: rigid part = mesh inside the ROI sphere (⌀ {:.0} mm) from {}; box \
+                 {:.0} × {:.0} × {:.0} mm; close along model {} ({:.0} mm opening incl. clearance{}), \
+                 approach along {}.",
+                r.roi_diameter_m * 1000.0,
+                r.source,
+                r.bounds.size.x * 1000.0,
+                r.bounds.size.y * 1000.0,
+                r.bounds.size.z * 1000.0,
+                axis_name(g.closing_axis),
+                g.opening_m * 1000.0,
+                if g.fits { "" } else { ", exceeds the gripper's stroke" },
+                axis_name(g.approach_axis)
+            )),
+            _ => settings.push(format!(
+                "Grasp, obj {obj}: none ({})",
+                o.grasp_problem.clone().unwrap_or_default()
+            )),
+        }
+    }
+    settings.push(format!(
+        "Ground-truth instances evaluated (largest method): {total_n}."
+    ));
+    b.push(Block::List(settings));
+    b.push(Block::Details(
+        "Evaluation configuration (JSON)".into(),
+        serde_json::to_string_pretty(cfg).unwrap_or_default(),
+    ));
+    for (n, m) in &rows {
+        if let Some(c) = &m.estimate_config {
+            b.push(Block::Details(
+                format!("{n}: estimate configuration (JSON)"),
+                serde_json::to_string_pretty(c).unwrap_or_default(),
+            ));
+        }
+    }
+    b.push(Block::Paragraph(
+        "Outputs beside this report: summary.json (every number above), instances.csv (one row \
+         per ground-truth instance and method), plots/, overlays/."
+            .into(),
+    ));
+    b
+}
+
+fn md_cell(s: &str) -> String {
+    s.replace('|', "\\|")
+}
+
+pub fn render_markdown(blocks: &[Block]) -> String {
+    let mut s = String::new();
+    for block in blocks {
+        match block {
+            Block::Heading(level, t) => {
+                let _ = writeln!(s, "{} {t}\n", "#".repeat(*level));
+            }
+            Block::Paragraph(t) => {
+                let _ = writeln!(s, "{t}\n");
+            }
+            Block::List(items) => {
+                for i in items {
+                    let _ = writeln!(s, "- {i}");
+                }
+                s.push('\n');
+            }
+            Block::Table(header, rows) => {
+                let _ = writeln!(
+                    s,
+                    "| {} |",
+                    header
+                        .iter()
+                        .map(|h| md_cell(h))
+                        .collect::<Vec<_>>()
+                        .join(" | ")
+                );
+                let _ = writeln!(s, "|{}", "---|".repeat(header.len()));
+                for r in rows {
+                    let cells: Vec<String> = r
+                        .iter()
+                        .map(|c| {
+                            if let Some(inner) = c.strip_prefix("**") {
+                                format!("**{}**", md_cell(inner.trim_end_matches("**")))
+                            } else {
+                                md_cell(c)
+                            }
+                        })
+                        .collect();
+                    let _ = writeln!(s, "| {} |", cells.join(" | "));
+                }
+                s.push('\n');
+            }
+            Block::Image(caption, path) => {
+                let _ = writeln!(s, "![{caption}]({path})\n\n*{caption}*\n");
+            }
+            Block::Details(summary, text) => {
+                let _ = writeln!(
+                    s,
+                    "<details><summary>{summary}</summary>\n\n```json\n{text}\n```\n\n</details>\n"
+                );
+            }
+        }
+    }
+    s
+}
+
+fn escape(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+}
+
+/// Inline Markdown of our own text: `**bold**` and `` `code` ``, after HTML escaping.
+fn inline(s: &str) -> String {
+    let e = escape(s);
+    let mut out = String::new();
+    let mut bold = false;
+    let mut code = false;
+    let mut rest = e.as_str();
+    while let Some(pos) = rest.find(['*', '`']) {
+        out.push_str(&rest[..pos]);
+        let tail = &rest[pos..];
+        if let Some(t) = tail.strip_prefix("**") {
+            out.push_str(if bold { "</b>" } else { "<b>" });
+            bold = !bold;
+            rest = t;
+        } else if let Some(t) = tail.strip_prefix('`') {
+            out.push_str(if code { "</code>" } else { "<code>" });
+            code = !code;
+            rest = t;
+        } else {
+            out.push('*');
+            rest = &tail[1..];
+        }
+    }
+    out.push_str(rest);
+    if bold {
+        out.push_str("</b>");
+    }
+    if code {
+        out.push_str("</code>");
+    }
+    out
+}
+
+const BASE64: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+
+/// Standard base64 (RFC 4648, padded), for inlining images into the HTML.
+pub fn base64(data: &[u8]) -> String {
+    let mut out = String::with_capacity(data.len().div_ceil(3) * 4);
+    for chunk in data.chunks(3) {
+        let b = [
+            chunk[0],
+            *chunk.get(1).unwrap_or(&0),
+            *chunk.get(2).unwrap_or(&0),
+        ];
+        let n = (b[0] as u32) << 16 | (b[1] as u32) << 8 | b[2] as u32;
+        for i in 0..4 {
+            if i <= chunk.len() {
+                out.push(BASE64[(n >> (18 - 6 * i) & 63) as usize] as char);
+            } else {
+                out.push('=');
+            }
+        }
+    }
+    out
+}
+
+const CSS: &str = "body{font-family:DejaVu Sans,Helvetica,Arial,sans-serif;max-width:1180px;margin:24px auto;padding:0 16px;color:#222;line-height:1.45}\
+h1{border-bottom:2px solid #333}h2{margin-top:2em;border-bottom:1px solid #bbb}\
+table{border-collapse:collapse;margin:8px 0 16px;font-size:13px}th,td{border:1px solid #ccc;padding:3px 8px;text-align:right}\
+th{background:#f0f0f0}td:first-child,th:first-child{text-align:left}tr:nth-child(even){background:#fafafa}\
+figure{margin:12px 0}figure img{max-width:100%;border:1px solid #ddd}figcaption{font-size:13px;color:#555}\
+code{background:#f4f4f4;padding:0 3px}pre{background:#f7f7f7;padding:8px;overflow:auto;font-size:12px}";
+
+/// The HTML page, images inlined as data URIs so the file travels alone.
+pub fn render_html(blocks: &[Block], out: &Path, title: &str) -> Result<String, EvalError> {
+    let mut s = format!(
+        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{}</title><style>{CSS}</style></head><body>\n",
+        escape(title)
+    );
+    for block in blocks {
+        match block {
+            Block::Heading(level, t) => {
+                let _ = writeln!(s, "<h{level}>{}</h{level}>", inline(t));
+            }
+            Block::Paragraph(t) => {
+                let _ = writeln!(s, "<p>{}</p>", inline(t));
+            }
+            Block::List(items) => {
+                s.push_str("<ul>");
+                for i in items {
+                    let _ = write!(s, "<li>{}</li>", inline(i));
+                }
+                s.push_str("</ul>\n");
+            }
+            Block::Table(header, rows) => {
+                s.push_str("<table><thead><tr>");
+                for h in header {
+                    let _ = write!(s, "<th>{}</th>", inline(h));
+                }
+                s.push_str("</tr></thead><tbody>");
+                for r in rows {
+                    s.push_str("<tr>");
+                    for c in r {
+                        let _ = write!(s, "<td>{}</td>", inline(c));
+                    }
+                    s.push_str("</tr>");
+                }
+                s.push_str("</tbody></table>\n");
+            }
+            Block::Image(caption, path) => {
+                let full = out.join(path);
+                let bytes = std::fs::read(&full).map_err(|e| EvalError::Input {
+                    what: "image for report.html".into(),
+                    reason: e.to_string(),
+                    path: full.clone(),
+                })?;
+                let _ = writeln!(
+                    s,
+                    "<figure><img alt=\"{}\" src=\"data:image/png;base64,{}\"><figcaption>{}</figcaption></figure>",
+                    escape(caption),
+                    base64(&bytes),
+                    inline(caption)
+                );
+            }
+            Block::Details(summary, text) => {
+                let _ = writeln!(
+                    s,
+                    "<details><summary>{}</summary><pre>{}</pre></details>",
+                    escape(summary),
+                    escape(text)
+                );
+            }
+        }
+    }
+    s.push_str("</body></html>\n");
+    Ok(s)
+}
+
+/// Table II as plain text for the terminal: one line per method with translation / rotation /
+/// both success per object and all.
+pub fn console_table(summary: &Summary) -> String {
+    let rows = method_rows(&summary.method_order, &summary.methods);
+    let cols = Columns::of(rows.iter().map(|(_, m)| *m), &summary.objects);
+    let width = rows.iter().map(|(n, _)| n.len()).max().unwrap_or(6).max(6);
+    let mut s = String::new();
+    for (title, f) in [
+        (
+            "Translation",
+            (|m: &Metrics| m.success_t) as fn(&Metrics) -> f64,
+        ),
+        ("Rotation", |m: &Metrics| m.success_r),
+        ("Success", |m: &Metrics| m.success),
+    ] {
+        let header = cols.header(title);
+        let _ = write!(s, "{:<width$}", header[0]);
+        for h in &header[1..] {
+            let _ = write!(s, " {h:>12}");
+        }
+        s.push('\n');
+        for (n, m) in &rows {
+            let _ = write!(s, "{n:<width$}");
+            for v in cols.values(m, &|x| Some(f(x))) {
+                let _ = write!(s, " {:>12}", opt_pct(v));
+            }
+            s.push('\n');
+        }
+        s.push('\n');
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn base64_matches_rfc4648_vectors() {
+        for (input, want) in [
+            ("", ""),
+            ("f", "Zg=="),
+            ("fo", "Zm8="),
+            ("foo", "Zm9v"),
+            ("foob", "Zm9vYg=="),
+            ("fooba", "Zm9vYmE="),
+            ("foobar", "Zm9vYmFy"),
+        ] {
+            assert_eq!(base64(input.as_bytes()), want);
+        }
+    }
+
+    #[test]
+    fn inline_markup_becomes_tags_and_html_is_escaped() {
+        assert_eq!(
+            inline("**best** <b> `code` 5*3"),
+            "<b>best</b> &lt;b&gt; <code>code</code> 5*3"
+        );
+    }
+}

@@ -1,0 +1,170 @@
+//! Black-box optimisation of the ROI parameters: the search space, the samplers (TPE with
+//! Optuna 5's semantics, and random search), the crash-safe study loop and its journal.
+//!
+//! Owns proposing parameters and recording trials; it knows nothing about poses or images —
+//! the objective is a closure handed to [`Study::optimize`]. The journal is Optuna's
+//! `JournalFileBackend` format, so `optuna.load_study` and optuna-dashboard open our studies.
+//!
+//! ```no_run
+//! use partpose::optimize::{SamplerKind, SearchSpace, Study, TrialOutcome};
+//! let space = SearchSpace::new(["x", "y"]);
+//! let mut study = Study::open("trials/demo".as_ref(), "demo", &space, SamplerKind::Tpe, 0)?;
+//! study.optimize(50, 1, |p| {
+//!     let v = (p["x"] - 0.3).powi(2) + (p["y"] - 0.7).powi(2);
+//!     Ok(TrialOutcome { value: v, user_attrs: Default::default() })
+//! }, |_t| {})?;
+//! println!("{:?}", study.best().map(|t| &t.params));
+//! # Ok::<(), partpose::optimize::OptimizeError>(())
+//! ```
+
+mod journal;
+mod sampler;
+mod space;
+mod study;
+mod tpe;
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+pub use journal::{JournalConfig, JOURNAL_FILE, OWNER_LOCK_FILE};
+pub use sampler::{RandomSampler, Sampler};
+pub use space::SearchSpace;
+pub use study::{Study, StudyConfig, FAIL_REASON_ATTR, INTERRUPTED_REASON};
+pub use tpe::{TpeConfig, TpeSampler};
+
+/// Which sampler proposes the parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SamplerKind {
+    Tpe,
+    Random,
+}
+
+impl SamplerKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            SamplerKind::Tpe => "tpe",
+            SamplerKind::Random => "random",
+        }
+    }
+}
+
+impl std::str::FromStr for SamplerKind {
+    type Err = String;
+
+    /// `tpe` or `random` (what `--sampler` takes).
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "tpe" => Ok(SamplerKind::Tpe),
+            "random" => Ok(SamplerKind::Random),
+            other => Err(format!(
+                "unknown sampler {other:?} (expected tpe or random)"
+            )),
+        }
+    }
+}
+
+impl std::fmt::Display for SamplerKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A trial's state, with Optuna's integer codes (`TrialState` in optuna/trial/_state.py).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum TrialState {
+    Running,
+    Complete,
+    Pruned,
+    Fail,
+    Waiting,
+}
+
+impl TrialState {
+    /// Optuna's integer code as written in the journal.
+    pub fn code(self) -> u64 {
+        match self {
+            TrialState::Running => 0,
+            TrialState::Complete => 1,
+            TrialState::Pruned => 2,
+            TrialState::Fail => 3,
+            TrialState::Waiting => 4,
+        }
+    }
+
+    pub fn from_code(code: u64) -> Option<TrialState> {
+        Some(match code {
+            0 => TrialState::Running,
+            1 => TrialState::Complete,
+            2 => TrialState::Pruned,
+            3 => TrialState::Fail,
+            4 => TrialState::Waiting,
+            _ => return None,
+        })
+    }
+
+    pub fn is_finished(self) -> bool {
+        matches!(
+            self,
+            TrialState::Complete | TrialState::Pruned | TrialState::Fail
+        )
+    }
+}
+
+/// One trial as recorded: what was tried, and how it went.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FrozenTrial {
+    /// Position within the study (0, 1, …), as Optuna numbers trials.
+    pub number: usize,
+    /// Parameter values (internal representation; for our [0,1] floats the value itself).
+    pub params: BTreeMap<String, f64>,
+    pub state: TrialState,
+    /// The objective value (COMPLETE trials; minimised).
+    pub value: Option<f64>,
+    pub user_attrs: BTreeMap<String, serde_json::Value>,
+    /// Journal-wide trial id (Optuna's `trial_id`; differs from `number` when the journal
+    /// holds several studies).
+    pub trial_id: usize,
+    /// ISO-8601 UTC start and completion times, as written in the journal.
+    pub datetime_start: Option<String>,
+    pub datetime_complete: Option<String>,
+}
+
+/// What an objective returns for a successful evaluation.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TrialOutcome {
+    pub value: f64,
+    pub user_attrs: BTreeMap<String, serde_json::Value>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum OptimizeError {
+    #[error("{action} {path}: {source}")]
+    Io {
+        action: &'static str,
+        source: std::io::Error,
+        path: PathBuf,
+    },
+    #[error("corrupt journal line {line}: {reason} ({path})")]
+    Corrupt {
+        line: usize,
+        reason: String,
+        path: PathBuf,
+    },
+    #[error("the study is in use by another process (lock {path} is held)")]
+    Locked { path: PathBuf },
+    #[error("invalid search space: {reason}")]
+    InvalidSpace { reason: String },
+    #[error("{count} trials in a row failed, last: {last_reason} ({path})")]
+    TooManyFailures {
+        count: usize,
+        last_reason: String,
+        path: PathBuf,
+    },
+    #[error("incompatible study: {reason} ({path})")]
+    Incompatible { reason: String, path: PathBuf },
+    #[error("study {study_name:?} was deleted from the journal by another writer ({path})")]
+    StudyDeleted { study_name: String, path: PathBuf },
+}
