@@ -121,9 +121,14 @@ impl Default for ObjectiveConfig {
 
 /// The "train estimator": what one trial runs on each of its ~40 views. The full estimator
 /// takes about a second per view on a 2-core CPU; 200 trials × 40 views must fit in minutes,
-/// so this one uses small crops, decimated meshes, fewer kept hypotheses, no flips and two
-/// search rounds (~0.1 s per view). It only has to rank ROIs as the full one would, not to be
-/// as accurate; `partpose bench train --rank-rois` measures that.
+/// so this one uses small crops, lighter meshes, two search rounds and no flips. It only has
+/// to rank ROIs as the full one does, not to be as accurate. Measured on demo object 1 (10
+/// train views, demo rigid-part ROI; `partpose bench train --rank-rois 8`): 10/10 views within
+/// 30 mm / 0.3 rad against 10/10 for the full estimator, at ~0.2 s against ~1 s per view; the
+/// rigid ROI's value 0.008 against 0.004 with the full estimator, every other ROI ≥ 0.18 with
+/// both (Spearman 0.52 over 8 ROIs, same best). A cheaper variant (keep 3, 400/1500
+/// triangles) was twice as fast but put the rigid ROI at 0.29, no better than a random one:
+/// the objective then cannot see the ROI, so it is not the default.
 pub fn train_estimator_config() -> EstimatorConfig {
     let full = EstimatorConfig::default();
     EstimatorConfig {
@@ -132,14 +137,14 @@ pub fn train_estimator_config() -> EstimatorConfig {
             fine_px: 64,
             ..full.crop.clone()
         },
-        coarse_triangles: 400,
-        refine_triangles: 1500,
-        keep: 3,
+        coarse_triangles: 1000,
+        refine_triangles: 3000,
+        keep: 6,
         coarse_shift_px: vec![4],
         refine: RefineConfig {
             icp_iterations: 3,
             search_rounds: 2,
-            search_hypotheses: 2,
+            search_hypotheses: 3,
             flip_hypotheses: 0,
             final_icp_iterations: 1,
             ..full.refine.clone()
@@ -976,12 +981,13 @@ mod tests {
 
     #[test]
     fn params_read_by_name_and_refuse_out_of_range() {
-        let mut map: BTreeMap<String, f64> = [("mx", 0.1), ("my", 0.2), ("mz", 0.3), ("md", 0.4)]
+        let mut map: BTreeMap<String, f64> = // Exact in f32, so the round trip through RoiParams is exact too.
+            [("mx", 0.125), ("my", 0.25), ("mz", 0.375), ("md", 0.5)]
             .into_iter()
             .map(|(k, v)| (k.to_string(), v))
             .collect();
         let p = TrialParams::from_map(&map, false).unwrap();
-        assert_eq!((p.roi.my, p.mask_weights), (0.2, None));
+        assert_eq!((p.roi.my, p.mask_weights), (0.25, None));
         assert_eq!(p.to_map(), map);
         let e = TrialParams::from_map(&map, true).unwrap_err().to_string();
         assert!(e.contains("`w1` is missing"), "{e}");

@@ -406,8 +406,8 @@ fn grasp_on_a_box_closes_across_its_shortest_axis() {
     assert_eq!(first["frame"], "world");
     let o_g = mat4(&first["object_from_gripper"]);
     // Grasp point: the box centre; the gripper's x (closing) is the model's ±z.
-    for i in 0..3 {
-        assert!(o_g[i][3].abs() < 1e-4);
+    for row in &o_g[..3] {
+        assert!(row[3].abs() < 1e-4);
     }
     assert!(close(o_g[2][0].abs(), 1.0, 1e-6));
     // world_from_gripper = world_from_camera · camera_from_object · object_from_gripper, with

@@ -453,8 +453,10 @@ fn parallel_workers_stop_at_exactly_the_requested_complete_count() {
 #[test]
 fn a_broken_objective_stops_with_an_error_instead_of_looping() {
     let dir = tempfile::tempdir().unwrap();
-    let mut config = StudyConfig::default();
-    config.max_consecutive_failures = 4;
+    let config = StudyConfig {
+        max_consecutive_failures: 4,
+        ..StudyConfig::default()
+    };
     let mut study =
         Study::open_with(dir.path(), "ours", &space(), SamplerKind::Tpe, 1, config).unwrap();
     let err = study
@@ -534,12 +536,24 @@ study.optimize(lambda t: t.suggest_float("z", 0.0, 1.0), n_trials=40)
         .arg(&journal)
         .spawn()
         .expect("python3 runs");
+    // Start once Optuna has created its study, so the two really write at the same time.
+    let t0 = Instant::now();
+    while !std::fs::read_to_string(&journal)
+        .unwrap()
+        .contains("\"theirs\"")
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "optuna never started"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
     study
         .optimize(
             40,
             2,
             |p| {
-                std::thread::sleep(Duration::from_millis(3));
+                std::thread::sleep(Duration::from_millis(10));
                 ok(p)
             },
             |_| {},
@@ -547,6 +561,19 @@ study.optimize(lambda t: t.suggest_float("z", 0.0, 1.0), n_trials=40)
         .unwrap();
     assert!(child.wait().unwrap().success());
     drop(study);
+    // The writers' lines interleave (each worker id starts with its process's uuid).
+    let text = std::fs::read_to_string(&journal).unwrap();
+    let owners: Vec<String> = text
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<Value>(l).unwrap()["worker_id"]
+                .as_str()
+                .unwrap()[..36]
+                .to_string()
+        })
+        .collect();
+    let switches = owners.windows(2).filter(|w| w[0] != w[1]).count();
+    assert!(switches >= 4, "only {switches} switches between writers");
     let counts = run_python(
         r#"
 import json, sys, optuna

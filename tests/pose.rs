@@ -93,7 +93,7 @@ fn run_case(
         gt_terms: gt_score,
         turned_best_rad: pose::refine::box_turns(&est, glam::Vec3::ZERO)
             .iter()
-            .map(|p| rerr(p))
+            .map(rerr)
             .fold(f32::MAX, f32::min),
         t_err_m: (e.camera_from_object.translation - gt_pose.translation).length(),
         r_err_rad: rerr(&e.camera_from_object),

@@ -99,15 +99,14 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
     let mut times: Vec<PairTimes> = Vec::new();
     let mut failed = 0usize;
     for (n, (id, obj_id)) in jobs.iter().copied().enumerate() {
-        if !rois.contains_key(&obj_id) {
-            let choice = choose_roi(
+        if let std::collections::btree_map::Entry::Vacant(e) = rois.entry(obj_id) {
+            e.insert(choose_roi(
                 args.roi.as_deref(),
                 Method::default(),
                 &args.trials,
                 &ds,
                 obj_id,
-            )?;
-            rois.insert(obj_id, choice);
+            )?);
         }
         if let std::collections::btree_map::Entry::Vacant(e) = gts.entry(id.scene_id) {
             e.insert(ds.scene_gt(id.split, id.scene_id)?);
@@ -122,7 +121,7 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
         let result = (|| -> anyhow::Result<PairTimes> {
             let img = Loaded::read(&ds, id)?;
             worker.ensure_model(&ds, obj_id, &est)?;
-            let out = worker.estimate(&ds, id, &img, obj_id, choice, &est, opts)?;
+            let out = worker.estimate(&ds, &img, obj_id, choice, &est, opts)?;
             // The tracking step from the estimate on the same image: its cost is a fixed
             // number of renders whatever the motion, so this times it without a second load.
             let (renderer, model) = worker.model(obj_id)?;

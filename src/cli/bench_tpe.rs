@@ -184,15 +184,23 @@ struct Timing {
     cpu_us: Option<f64>,
 }
 
-/// This thread's CPU time in ns (Linux: the first field of /proc/thread-self/schedstat).
-/// CPU time, unlike wall time, barely moves when other jobs share the cores.
+/// This thread's CPU time in ns (`CLOCK_THREAD_CPUTIME_ID`, what Python's
+/// `time.thread_time` reads). CPU time, unlike wall time, barely moves when other jobs
+/// share the cores.
+#[cfg(unix)]
 fn thread_cpu_ns() -> Option<u64> {
-    std::fs::read_to_string("/proc/thread-self/schedstat")
-        .ok()?
-        .split_whitespace()
-        .next()?
-        .parse()
-        .ok()
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime only writes the timespec we own.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    (rc == 0).then(|| ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64)
+}
+
+#[cfg(not(unix))]
+fn thread_cpu_ns() -> Option<u64> {
+    None
 }
 
 /// Best value after each trial, and the timings of the last suggestions.

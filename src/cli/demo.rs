@@ -244,49 +244,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             s(&trials_dir.join(format!("obj_{obj:06}"))),
         ]);
     }
+    if stride > 1 {
+        a.push("--attempted-only".into());
+    }
     a.extend(["--out".into(), s(&report)]);
     run_step("eval", &a)?;
 
-    print_table(&report.join("summary.json"), &objects)?;
+    // `eval` printed the Table II rows (translation, rotation and both, per object and
+    // category) above.
     println!(
         "report: {}  ({:.1} min in all)",
         report.join("report.html").display(),
         started.elapsed().as_secs_f64() / 60.0
     );
-    Ok(())
-}
-
-/// Prints the paper's Table II rows (success per object and method) from summary.json.
-fn print_table(summary: &Path, objects: &[u32]) -> anyhow::Result<()> {
-    let text = std::fs::read_to_string(summary)
-        .with_context(|| format!("cannot read {}", summary.display()))?;
-    let v: serde_json::Value = serde_json::from_str(&text)
-        .with_context(|| format!("{} is not JSON", summary.display()))?;
-    let methods = v["methods"]
-        .as_object()
-        .with_context(|| format!("{}: no field 'methods'", summary.display()))?;
-    let mut header = format!("{:<16}", "method");
-    for obj in objects {
-        header.push_str(&format!(" {:>11}", format!("obj {obj}")));
-    }
-    header.push_str(&format!(" {:>11}", "all"));
-    println!("{header}");
-    println!("{:<16} (success: t ≤ 30 mm and r ≤ 0.3 rad, %)", "");
-    for (name, m) in methods {
-        let mut row = format!("{name:<16}");
-        for obj in objects {
-            let rate = m["objects"][obj.to_string()]["success"].as_f64();
-            row.push_str(&match rate {
-                Some(r) => format!(" {:>11.1}", r * 100.0),
-                None => format!(" {:>11}", "-"),
-            });
-        }
-        let all = m["all"]["success"].as_f64();
-        row.push_str(&match all {
-            Some(r) => format!(" {:>11.1}", r * 100.0),
-            None => format!(" {:>11}", "-"),
-        });
-        println!("{row}");
-    }
     Ok(())
 }

@@ -237,6 +237,7 @@ pub(super) fn read_config<T: serde::de::DeserializeOwned + Default>(
 
 /// One image's pixels and camera.
 pub(super) struct Loaded {
+    pub id: ImageId,
     pub rgb: image::RgbImage,
     pub depth: DepthImage,
     pub k: Intrinsics,
@@ -245,6 +246,7 @@ pub(super) struct Loaded {
 impl Loaded {
     pub fn read(ds: &Dataset, id: ImageId) -> anyhow::Result<Loaded> {
         Ok(Loaded {
+            id,
             rgb: ds.load_rgb(id)?,
             depth: ds.load_depth(id)?,
             k: ds.intrinsics(id)?,
@@ -336,7 +338,6 @@ impl Worker {
     pub fn estimate(
         &mut self,
         ds: &Dataset,
-        id: ImageId,
         img: &Loaded,
         obj_id: u32,
         choice: &RoiChoice,
@@ -344,6 +345,7 @@ impl Worker {
         opts: AnchorOptions,
     ) -> anyhow::Result<Outcome> {
         self.ensure_model(ds, obj_id, cfg)?;
+        let id = img.id;
         let obs = img.obs();
         let t0 = Instant::now();
         let (p, mask): (glam::Vec3, Vec<bool>) = if let Some(index) = opts.gt_rigid_mask {
@@ -450,7 +452,7 @@ fn run_pair(worker: &mut Worker, sh: &Shared<'_>, id: ImageId, obj_id: u32) -> P
         reference_from: sh.args.reference_from,
     };
     let result = Loaded::read(sh.ds, id)
-        .and_then(|img| worker.estimate(sh.ds, id, &img, obj_id, choice, sh.cfg, opts));
+        .and_then(|img| worker.estimate(sh.ds, &img, obj_id, choice, sh.cfg, opts));
     let time_s = started.elapsed().as_secs_f64();
     let mut line = Line {
         scene_id: id.scene_id,

@@ -51,6 +51,11 @@ pub struct Args {
     /// Only these objects (comma-separated).
     #[arg(long, value_delimiter = ',')]
     obj_id: Vec<u32>,
+    /// Only the images the first method attempted (the `scene_id`/`im_id` of the
+    /// `results.jsonl` beside its CSVs): for runs on a subset (`estimate --stride`). n is still
+    /// every ground-truth instance in those images.
+    #[arg(long)]
+    attempted_only: bool,
     /// Evaluation configuration (JSON, any subset of the fields; the rest default).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -141,7 +146,35 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let num = |s: &str| s.parse::<f64>().unwrap_or(f64::INFINITY);
         num(&a.name).total_cmp(&num(&b.name))
     });
+    let images = if args.attempted_only {
+        let mut set = std::collections::BTreeSet::new();
+        for csv in &methods[0].csvs {
+            let path = csv.with_extension("jsonl");
+            let text = std::fs::read_to_string(&path).with_context(|| {
+                format!(
+                    "--attempted-only needs {} (written by `partpose estimate`)",
+                    path.display()
+                )
+            })?;
+            for (n, line) in text
+                .lines()
+                .enumerate()
+                .filter(|(_, l)| !l.trim().is_empty())
+            {
+                let v: serde_json::Value = serde_json::from_str(line)
+                    .with_context(|| format!("{} line {}: not JSON", path.display(), n + 1))?;
+                match (v["scene_id"].as_u64(), v["im_id"].as_u64()) {
+                    (Some(s), Some(i)) => set.insert((s as u32, i as u32)),
+                    _ => bail!("{} line {}: no scene_id/im_id", path.display(), n + 1),
+                };
+            }
+        }
+        Some(set)
+    } else {
+        None
+    };
     let request = EvalRequest {
+        images,
         split: args.split,
         methods,
         transfer: named(&args.transfer, "--transfer")?,

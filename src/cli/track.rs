@@ -5,11 +5,11 @@
 
 use super::estimate::{
     choose_roi, create_outputs, gt_of, pose_errors, pose_is_finite, progress_bar, read_config,
-    AnchorOptions, Loaded, Method, RoiChoice, Worker,
+    AnchorOptions, Loaded, Method, Outcome, RoiChoice, Worker,
 };
 use super::render::parse_split;
 use super::stages::StageArgs;
-use crate::dataset::{self, Dataset, DatasetError, Estimate, ImageId, Split};
+use crate::dataset::{self, Dataset, DatasetError, Estimate, Split};
 use crate::geometry::Pose;
 use crate::pose::{self, EstimatorConfig, PoseTimes, TrackConfig, TrackStep};
 use crate::render::RenderConfig;
@@ -140,20 +140,20 @@ struct Tracker<'a> {
 
 impl Tracker<'_> {
     /// A full estimate and the tracking quality of its pose (the reference for the lost test).
-    fn full(
-        &mut self,
-        id: ImageId,
-        img: &Loaded,
-        gt_index: Option<usize>,
-    ) -> anyhow::Result<(pose::PoseEstimate, f64, f32)> {
+    fn full(&mut self, img: &Loaded, gt_index: Option<usize>) -> anyhow::Result<(Outcome, f32)> {
         let opts = AnchorOptions {
             method: Method::default(),
             gt_rigid_mask: self.gt_rigid_mask.then_some(gt_index),
             reference_from: None,
         };
-        let out =
-            self.worker
-                .estimate(self.ds, id, img, self.obj_id, &self.choice, &self.est, opts)?;
+        let out = self
+            .worker
+            .estimate(self.ds, img, self.obj_id, &self.choice, &self.est, opts)?;
+        let q = self.quality_of(img, &out.estimate.camera_from_object)?;
+        Ok((out, q))
+    }
+
+    fn quality_of(&mut self, img: &Loaded, pose: &Pose) -> anyhow::Result<f32> {
         let (renderer, model) = self.worker.model(self.obj_id)?;
         let (_, q) = pose::track_score(
             renderer,
@@ -162,9 +162,9 @@ impl Tracker<'_> {
             &self.choice.roi,
             &self.est,
             &self.track,
-            &out.estimate.camera_from_object,
+            pose,
         )?;
-        Ok((out.estimate, out.perception_ms, q))
+        Ok(q)
     }
 
     fn step(
@@ -194,13 +194,13 @@ impl Tracker<'_> {
 
     fn frame(
         &mut self,
-        id: ImageId,
         img: &Loaded,
         state: Option<&State>,
         cam: Option<Pose>,
         gt_index: Option<usize>,
     ) -> anyhow::Result<Frame> {
         let mut lost = None;
+        let mut suspect: Option<TrackStep> = None;
         if let Some(state) = state {
             match self.step(state, img, cam) {
                 Ok(step) if !self.track.is_lost(&step, state.reference_quality) => {
@@ -221,12 +221,46 @@ impl Tracker<'_> {
                     lost = Some(format!(
                         "quality {:.3} (reference {:.3}, {} rendered px) below the lost thresholds",
                         step.quality, state.reference_quality, step.breakdown.rendered
-                    ))
+                    ));
+                    suspect = Some(step);
                 }
                 Err(e) => lost = Some(format!("tracking step failed: {e:#}")),
             }
         }
-        let (e, perception_ms, q) = self.full(id, img, gt_index)?;
+        let (out, q) = self.full(img, gt_index)?;
+        if let Some(step) = suspect {
+            // The quality also drops when the view changes (less of the part in sight, a
+            // flexible part in front), and the full estimate can then be the wrong one (a
+            // keypoint transferred elsewhere, a flipped part): it replaces the track only when
+            // its own tracking quality is clearly better.
+            let kept = q <= step.quality * (1.0 + self.track.reinit_margin);
+            let verdict = format!(
+                "; the full estimate's quality {q:.3} against the track's {:.3}: {}",
+                step.quality,
+                if kept {
+                    "kept the track"
+                } else {
+                    "re-initialised"
+                }
+            );
+            lost = lost.map(|l| l + &verdict);
+            if kept {
+                return Ok(Frame {
+                    pose: step.camera_from_object,
+                    score: step.breakdown.score,
+                    quality: step.quality,
+                    // Confirmed at this quality: judge the next images against it.
+                    reference_quality: step.quality,
+                    mode: "track",
+                    reinitialised: false,
+                    lost,
+                    perception_ms: Some(out.perception_ms),
+                    pose_times: Some(out.estimate.times),
+                    track_ms: Some(step.total_ms),
+                });
+            }
+        }
+        let e = &out.estimate;
         Ok(Frame {
             pose: e.camera_from_object,
             score: e.score,
@@ -235,7 +269,7 @@ impl Tracker<'_> {
             mode: "estimate",
             reinitialised: lost.is_some(),
             lost,
-            perception_ms: Some(perception_ms),
+            perception_ms: Some(out.perception_ms),
             pose_times: Some(e.times),
             track_ms: None,
         })
@@ -321,7 +355,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let loaded = Loaded::read(&ds, id);
         let keeps_track = loaded.is_err();
         let result = loaded
-            .and_then(|img| tracker.frame(id, &img, state.as_ref(), cam, gt_here.map(|(i, _)| i)));
+            .and_then(|img| tracker.frame(&img, state.as_ref(), cam, gt_here.map(|(i, _)| i)));
         let time_s = started.elapsed().as_secs_f64();
         let mut line = Line {
             scene_id: id.scene_id,

@@ -39,6 +39,8 @@ pub struct EvalRequest {
     /// Only these scenes / objects (all when `None`).
     pub scenes: Option<Vec<u32>>,
     pub objects: Option<Vec<u32>>,
+    /// Only these (scene_id, im_id) images (all when `None`).
+    pub images: Option<BTreeSet<(u32, u32)>>,
 }
 
 /// Run-time statistics from results.jsonl (or the CSV's time column when there is none).
@@ -409,6 +411,13 @@ pub fn evaluate(
         };
         used_scenes.push(scene_id);
         for (im_id, list) in scene {
+            if request
+                .images
+                .as_ref()
+                .is_some_and(|set| !set.contains(&(scene_id, im_id)))
+            {
+                continue;
+            }
             for (index, g) in list.into_iter().enumerate() {
                 gt.push(GtEntry {
                     scene_id,

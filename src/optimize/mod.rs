@@ -2,8 +2,18 @@
 //! Optuna 5's semantics, and random search), the crash-safe study loop and its journal.
 //!
 //! Owns proposing parameters and recording trials; it knows nothing about poses or images —
-//! the objective is a closure handed to [`Study::optimize`]. The journal is Optuna's
-//! `JournalFileBackend` format, so `optuna.load_study` and optuna-dashboard open our studies.
+//! the objective is a closure handed to [`Study::optimize`].
+//!
+//! - [`SearchSpace`]: named floats in [0, 1], stored as Optuna's
+//!   `FloatDistribution(0.0, 1.0)`.
+//! - [`Sampler`]: [`TpeSampler`] (Optuna 5 semantics and defaults, multivariate, constant
+//!   liar) and [`RandomSampler`]; each trial draws from its own ChaCha8 stream keyed by
+//!   (seed, trial number), so a resumed study proposes what an uninterrupted one would.
+//! - [`Study`]: the loop (`jobs` worker threads), crash recovery (RUNNING → FAIL on open).
+//! - journal: `STUDY/journal.jsonl` in Optuna's `JournalFileBackend` format (one operation
+//!   per line, fsynced), so `optuna.load_study` and optuna-dashboard open our studies and we
+//!   open theirs. A trial is written as one `CREATE_TRIAL` carrying its params (Optuna's
+//!   template-trial form), then its user attributes, then its final state.
 //!
 //! ```no_run
 //! use partpose::optimize::{SamplerKind, SearchSpace, Study, TrialOutcome};

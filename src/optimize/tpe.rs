@@ -380,35 +380,54 @@ fn propose(
         }
         cols
     };
-    let mut complete: Vec<&FrozenTrial> = Vec::new();
-    let mut pruned: Vec<&FrozenTrial> = Vec::new();
-    let mut running: Vec<&FrozenTrial> = Vec::new();
-    for t in trials.iter().filter(|t| t.number != number) {
+    // Positions (in `trials`, which is in number order) of the trials TPE looks at.
+    let (mut complete, mut pruned, mut considered) = (Vec::new(), Vec::new(), Vec::new());
+    for (i, t) in trials
+        .iter()
+        .enumerate()
+        .filter(|(_, t)| t.number != number)
+    {
         match t.state {
-            TrialState::Complete if t.value.is_some_and(f64::is_finite) => complete.push(t),
-            TrialState::Pruned => pruned.push(t),
-            TrialState::Running if cfg.constant_liar => running.push(t),
-            _ => {}
+            TrialState::Complete if t.value.is_some_and(f64::is_finite) => complete.push(i),
+            TrialState::Pruned => pruned.push(i),
+            TrialState::Running if cfg.constant_liar => {}
+            _ => continue,
         }
+        considered.push(i);
     }
     // Running trials do not count towards gamma (optuna#4073).
     let n_below = cfg.gamma(complete.len() + pruned.len());
-    // Stable sorts: ties keep trial-number order, as Python's `sorted` does.
-    complete.sort_by(|a, b| {
-        a.value
-            .unwrap_or(f64::INFINITY)
-            .total_cmp(&b.value.unwrap_or(f64::INFINITY))
-    });
     let n_below_complete = n_below.min(complete.len());
-    // Our pruned trials carry no intermediate values, so Optuna ranks them all equal.
+    // The best n_below_complete by value, ties to the lower number (as Python's stable
+    // `sorted` does); only the set matters, so a selection suffices.
+    if n_below_complete > 0 && n_below_complete < complete.len() {
+        let value = |i: usize| trials[i].value.unwrap_or(f64::INFINITY);
+        complete.select_nth_unstable_by(n_below_complete - 1, |&i, &j| {
+            value(i).total_cmp(&value(j)).then(i.cmp(&j))
+        });
+    }
+    let mut is_below = vec![false; trials.len()];
+    for &i in &complete[..n_below_complete] {
+        is_below[i] = true;
+    }
+    // Our pruned trials carry no intermediate values, so Optuna ranks them all equal and
+    // the earliest fill the rest of l(x).
     let n_below_pruned = (n_below - n_below_complete).min(pruned.len());
-    let mut below: Vec<&FrozenTrial> = complete[..n_below_complete].to_vec();
-    below.extend_from_slice(&pruned[..n_below_pruned]);
-    let mut above: Vec<&FrozenTrial> = complete[n_below_complete..].to_vec();
-    above.extend_from_slice(&pruned[n_below_pruned..]);
-    above.extend_from_slice(&running);
-    below.sort_by_key(|t| t.number);
-    above.sort_by_key(|t| t.number);
+    for &i in &pruned[..n_below_pruned] {
+        is_below[i] = true;
+    }
+    // Both sides in trial-number order (the order the weights ramp over).
+    let (below, above): (Vec<&FrozenTrial>, Vec<&FrozenTrial>) = considered
+        .iter()
+        .map(|&i| (&trials[i], is_below[i]))
+        .fold((Vec::new(), Vec::new()), |(mut b, mut a), (t, low)| {
+            if low {
+                b.push(t);
+            } else {
+                a.push(t);
+            }
+            (b, a)
+        });
     let l = Parzen::new(&columns(&below), cfg);
     let g = Parzen::new(&columns(&above), cfg);
 
@@ -594,7 +613,7 @@ fn ndtri(p: f64) -> f64 {
         -3.969_683_028_665_376e1,
         2.209_460_984_245_205e2,
         -2.759_285_104_469_687e2,
-        1.383_577_518_672_690e2,
+        1.383_577_518_672_69e2,
         -3.066_479_806_614_716e1,
         2.506_628_277_459_239,
     ];

@@ -42,6 +42,11 @@ pub struct TrackConfig {
     pub lost_quality: f32,
     /// … or when fewer rendered ROI pixels than this are left (the part left the crop).
     pub lost_min_rendered_px: u32,
+    /// When the track looks lost, the full estimate replaces it only if its quality exceeds
+    /// the tracked pose's by more than this fraction (on the demo, view changes dropped a
+    /// correct track's quality to 0.4 of its reference, where a wrong full estimate scored
+    /// the same as the track; real losses differ by 1.5× and more).
+    pub reinit_margin: f32,
 }
 
 impl Default for TrackConfig {
@@ -56,6 +61,7 @@ impl Default for TrackConfig {
             lost_relative: 0.7,
             lost_quality: 0.15,
             lost_min_rendered_px: 50,
+            reinit_margin: 0.2,
         }
     }
 }
@@ -268,6 +274,7 @@ mod tests {
             colour: 0.0,
             free_space: 20,
             missed: 0,
+            ..Default::default()
         };
         // (160 − 20) / 200.
         assert!((quality(&b, &w) - 0.7).abs() < 1e-6);
