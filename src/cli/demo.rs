@@ -1,6 +1,7 @@
 //! `partpose demo`: every job on the embedded demo data, in the order a user runs them —
-//! synth → train (each object) → estimate (learned ROI, training-free, whole-object) → track
-//! one scene → grasps → eval — then the Table II rows and the report's path.
+//! synth → train (each object) → estimate (learned ROI, training-free, whole-object) →
+//! knowledge transfer between the two instances of each category (semantic, geometric,
+//! combined) → track one scene → grasps → eval — then the Table II rows and the report's path.
 //!
 //! Each step runs this same binary as a child process, exactly as a user would type it (the
 //! commands are printed), so the demo exercises the real command lines. Rerunning reuses what
@@ -170,6 +171,64 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         csvs.push(csv);
     }
 
+    // 3b. Knowledge transfer (Table III), per object from the other instance of its
+    // category: semantic (its reference keypoint), geometric (its learned ROI), combined.
+    let categories = crate::eval::summary::read_categories(&ds);
+    let mut transfer: Vec<(String, PathBuf)> = Vec::new();
+    for &obj in &objects {
+        let Some(cat) = categories.get(&obj) else {
+            continue;
+        };
+        let Some(&other) = categories
+            .iter()
+            .find(|(o, c)| **o != obj && *c == cat)
+            .map(|(o, _)| o)
+        else {
+            continue;
+        };
+        let other_roi = trials_dir.join(format!("obj_{other:06}")).join("roi.json");
+        let variants: [(&str, Vec<String>); 3] = [
+            (
+                "semantic",
+                vec!["--reference-from".into(), other.to_string()],
+            ),
+            ("geometric", vec!["--roi".into(), s(&other_roi)]),
+            (
+                "combined",
+                vec![
+                    "--reference-from".into(),
+                    other.to_string(),
+                    "--roi".into(),
+                    s(&other_roi),
+                ],
+            ),
+        ];
+        for (name, extra) in variants {
+            let csv = results
+                .join("transfer")
+                .join(format!("{name}_obj_{obj:06}.csv"));
+            std::fs::create_dir_all(results.join("transfer"))?;
+            let mut a: Vec<String> = vec![
+                "estimate".into(),
+                "--dataset".into(),
+                s(&data),
+                "--split".into(),
+                "test".into(),
+                "--obj-id".into(),
+                obj.to_string(),
+                "--trials".into(),
+                s(&trials_dir),
+                "--stride".into(),
+                stride.to_string(),
+                "--jobs".into(),
+                jobs.to_string(),
+            ];
+            a.extend(extra);
+            run_to(&format!("transfer {name} to object {obj}"), &csv, a)?;
+            transfer.push((name.to_string(), csv));
+        }
+    }
+
     // 4. Tracking through the first test scene of the first object.
     let first_obj = objects
         .first()
@@ -243,6 +302,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "--study".into(),
             s(&trials_dir.join(format!("obj_{obj:06}"))),
         ]);
+    }
+    for (name, csv) in &transfer {
+        a.extend(["--transfer".into(), format!("{name}={}", s(csv))]);
     }
     if stride > 1 {
         a.push("--attempted-only".into());
