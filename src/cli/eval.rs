@@ -7,6 +7,7 @@
 //! `--w-r 0.01=a.csv --w-r 0.1=b.csv --w-r 1.0=c.csv`; `--study NAME=DIR` (or just `DIR`)
 //! adds a study's optimisation history.
 
+use super::estimate::read_config;
 use super::render::parse_split;
 use crate::dataset::{Dataset, Split};
 use crate::eval::plots::read_study;
@@ -107,15 +108,7 @@ fn named(list: &[String], flag: &str) -> anyhow::Result<Vec<MethodInput>> {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let ds = Dataset::open(&args.dataset)?;
-    let cfg: EvalConfig = match &args.config {
-        Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("cannot read {}", path.display()))?;
-            serde_json::from_str(&text)
-                .with_context(|| format!("invalid evaluation config {}", path.display()))?
-        }
-        None => EvalConfig::default(),
-    };
+    let cfg: EvalConfig = read_config(args.config.as_deref(), "evaluation")?;
     if !args.names.is_empty() && args.names.len() != args.results.len() {
         bail!(
             "--names gives {} names for {} --results files",

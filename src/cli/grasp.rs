@@ -1,6 +1,7 @@
 //! `partpose grasp`: one grasp per estimate of a BOP results CSV by the paper's picking rule,
 //! written as JSON (4×4 row-major matrices with millimetre translations, opening width).
 
+use super::estimate::read_config;
 use super::render::parse_split;
 use crate::dataset::{read_results_csv, Dataset, Split};
 use crate::grasp::{grasps_for_estimates, GraspConfig, RoiSpec};
@@ -33,15 +34,7 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let ds = Dataset::open(&args.dataset)?;
-    let cfg: GraspConfig = match &args.config {
-        Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("cannot read {}", path.display()))?;
-            serde_json::from_str(&text)
-                .with_context(|| format!("invalid gripper config {}", path.display()))?
-        }
-        None => GraspConfig::default(),
-    };
+    let cfg: GraspConfig = read_config(args.config.as_deref(), "gripper")?;
     let estimates = read_results_csv(&args.results)?;
     let spec = args.roi.as_deref().map(RoiSpec::parse).transpose()?;
     let file = grasps_for_estimates(

@@ -74,15 +74,7 @@ pub fn study_name(obj_id: u32) -> String {
 
 /// Reads a TrainConfig file, or the defaults.
 pub fn load_config(path: Option<&Path>) -> anyhow::Result<TrainConfig> {
-    Ok(match path {
-        Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("cannot read {}", path.display()))?;
-            serde_json::from_str(&text)
-                .with_context(|| format!("invalid train config {}", path.display()))?
-        }
-        None => TrainConfig::default(),
-    })
+    super::estimate::read_config(path, "train")
 }
 
 /// One parallel worker's renderer and the object's meshes on it.
