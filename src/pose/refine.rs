@@ -183,17 +183,14 @@ pub fn align_laterally(
         let sphere = ctx.sphere(&h.pose);
         let z = sphere.centre.z.max(1e-3);
         let delta = |s: [i32; 2]| Vec3::new(s[0] as f32 * z / k.fx, s[1] as f32 * z / k.fy, 0.0);
-        let score_at = |s: [i32; 2]| {
-            let moved = Sphere {
-                centre: sphere.centre + delta(s),
-                radius: sphere.radius,
-            };
-            (
-                moved,
-                score_view_sampled(ctx.obs, &renders, i, &moved, 0.0, s, stride, ctx.weights),
-            )
+        let moved = |s: [i32; 2]| Sphere {
+            centre: sphere.centre + delta(s),
+            radius: sphere.radius,
         };
-        let mut best = ([0i32, 0i32], score_at([0, 0]).1);
+        let score_at = |s: [i32; 2]| {
+            score_view_sampled(ctx.obs, &renders, i, &moved(s), 0.0, s, stride, ctx.weights)
+        };
+        let mut best = ([0i32, 0i32], score_at([0, 0]));
         for &step in steps_px.iter().filter(|s| **s > 0) {
             let centre = best.0;
             for dy in -1..=1 {
@@ -202,7 +199,7 @@ pub fn align_laterally(
                         continue;
                     }
                     let s = [centre[0] + dx * step, centre[1] + dy * step];
-                    let (_, sc) = score_at(s);
+                    let sc = score_at(s);
                     if sc.score > best.1.score {
                         best = (s, sc);
                     }
@@ -210,8 +207,15 @@ pub fn align_laterally(
             }
         }
         h.pose.translation += delta(best.0);
-        let (moved, _) = score_at(best.0);
-        h.score = score_view_shifted(ctx.obs, &renders, i, &moved, 0.0, best.0, ctx.weights);
+        h.score = score_view_shifted(
+            ctx.obs,
+            &renders,
+            i,
+            &moved(best.0),
+            0.0,
+            best.0,
+            ctx.weights,
+        );
     });
     Ok(())
 }
