@@ -521,14 +521,19 @@ fn optuna_and_we_write_one_journal_at_the_same_time_without_mixing_lines() {
     let mut study = Study::open(dir.path(), "ours", &space(), SamplerKind::Random, 6).unwrap();
     // Optuna writes its own study into the same file, through its default symlink lock.
     let writer = r#"
-import sys, optuna
+import sys, time, optuna
 from optuna.storages import JournalStorage
 from optuna.storages.journal import JournalFileBackend
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 storage = JournalStorage(JournalFileBackend(sys.argv[1]))
 study = optuna.create_study(study_name="theirs", storage=storage,
                             sampler=optuna.samplers.RandomSampler(seed=0))
-study.optimize(lambda t: t.suggest_float("z", 0.0, 1.0), n_trials=40)
+# Each trial takes a while, so Optuna is still writing for the whole of our run (on a loaded
+# machine its 40 quick trials could otherwise finish before ours begin).
+def objective(t):
+    time.sleep(0.02)
+    return t.suggest_float("z", 0.0, 1.0)
+study.optimize(objective, n_trials=40)
 "#;
     let mut child = Command::new(python())
         .arg("-c")
