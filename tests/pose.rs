@@ -65,25 +65,115 @@ fn run_case(
     let rgb = ds.load_rgb(id).unwrap();
     let depth = ds.load_depth(id).unwrap();
     let k = ds.intrinsics(id).unwrap();
-    let m = ds.load_mask(id, MaskKind::Rigid, index).unwrap();
-    let mask: Vec<bool> = m.pixels().map(|p| p.0[0] > 127).collect();
-    let pos = partpose::roi::position(&mask, &depth, &k, &Default::default()).unwrap();
     let obs = Observation {
         rgb: &rgb,
         depth: &depth,
         intrinsics: &k,
     };
+    // Diagnostics: PARTPOSE_PERCEIVE takes the anchor from the built-in perception instead of
+    // the ground-truth rigid mask.
+    let (mask, p_camera) = if std::env::var("PARTPOSE_PERCEIVE").is_ok() {
+        let mut features = partpose::features::BuiltinFeatures::default();
+        let mut segmenter = partpose::segment::RegionGrowing::default();
+        let reference =
+            partpose::perception::load_reference(ds, model.obj_id, &mut features).unwrap();
+        let per = partpose::perception::perceive(
+            &mut features,
+            &mut segmenter,
+            &reference,
+            obs,
+            &Default::default(),
+            None,
+        )
+        .unwrap();
+        let m = ds.load_mask(id, MaskKind::Rigid, index).unwrap();
+        let gt_mask: Vec<bool> = m.pixels().map(|p| p.0[0] > 127).collect();
+        let gt_pos = partpose::roi::position(&gt_mask, &depth, &k, &Default::default()).unwrap();
+        println!(
+            "      perception p − gt-mask p (mm): {:?}",
+            (per.position.p_camera - gt_pos.p_camera) * 1000.0
+        );
+        match std::env::var("PARTPOSE_MIX").as_deref() {
+            Ok("gt_p") => (per.chosen, gt_pos.p_camera),
+            Ok("gt_mask") => (gt_mask, per.position.p_camera),
+            _ => (per.chosen, per.position.p_camera),
+        }
+    } else {
+        let m = ds.load_mask(id, MaskKind::Rigid, index).unwrap();
+        let mask: Vec<bool> = m.pixels().map(|p| p.0[0] > 127).collect();
+        let pos = partpose::roi::position(&mask, &depth, &k, &Default::default()).unwrap();
+        (mask, pos.p_camera)
+    };
     // Diagnostics: an anchor error as perception makes (PARTPOSE_SHIFT_MM along camera x).
-    let shift_m: f32 =
-        std::env::var("PARTPOSE_SHIFT_MM").map_or(0.0, |s| s.parse::<f32>().unwrap() / 1000.0);
+    // `x` or `x,y,z` in millimetres.
+    let shift_m: glam::Vec3 = std::env::var("PARTPOSE_SHIFT_MM").map_or(glam::Vec3::ZERO, |s| {
+        let v: Vec<f32> = s
+            .split(',')
+            .map(|x| x.parse::<f32>().unwrap() / 1000.0)
+            .collect();
+        if v.len() == 3 {
+            glam::Vec3::new(v[0], v[1], v[2])
+        } else {
+            glam::Vec3::X * v[0]
+        }
+    });
     let anchor = Anchor {
-        p_camera: pos.p_camera + glam::Vec3::X * shift_m,
+        p_camera: p_camera + shift_m,
         mask: Some(&mask),
     };
     let e = pose::estimate(renderer, model, obs, &anchor, roi, cfg).unwrap();
     let gt_score =
         pose::score_poses(renderer, model, obs, &anchor, roi, cfg, &[gt_pose]).unwrap()[0];
     let rerr = |p: &Pose| rotation_error_rad(&p.rotation, &gt_pose.rotation);
+    if std::env::var("PARTPOSE_COARSE").is_ok() {
+        for (p, s) in &e.coarse {
+            println!(
+                "      coarse r {:5.2} t {:6.1} mm score {s:6.2}",
+                rerr(p),
+                (p.translation - gt_pose.translation).length() * 1000.0
+            );
+        }
+    }
+    // Diagnostics: PARTPOSE_LINE prints the score along the straight path from the refined
+    // candidate nearest the truth to the truth (is there a barrier, or did the search stop?).
+    if std::env::var("PARTPOSE_LINE").is_ok() {
+        if let Some((near, _)) = e
+            .candidates
+            .iter()
+            .min_by(|a, b| rerr(&a.0).total_cmp(&rerr(&b.0)))
+        {
+            let (qa, qb) = (
+                glam::Quat::from_mat3(&near.rotation),
+                glam::Quat::from_mat3(&gt_pose.rotation),
+            );
+            let path: Vec<Pose> = (0..=10)
+                .map(|i| {
+                    let f = i as f32 / 10.0;
+                    Pose::new(
+                        glam::Mat3::from_quat(qa.slerp(qb, f)),
+                        near.translation.lerp(gt_pose.translation, f),
+                    )
+                })
+                .collect();
+            let line = pose::score_poses(renderer, model, obs, &anchor, roi, cfg, &path).unwrap();
+            let o = roi.centre(&model.bounds);
+            println!(
+                "      ROI centre error of the estimate (mm): {:?}",
+                (e.camera_from_object.transform_point(o) - gt_pose.transform_point(o)) * 1000.0
+            );
+            let sweeps = pose::refine::axis_sweeps(&e.camera_from_object, o, 12);
+            let best = sweeps.iter().map(rerr).fold(f32::MAX, f32::min);
+            println!("      best axis sweep of the estimate: r {best:.3}");
+            let d = (near.translation - gt_pose.translation) * 1000.0;
+            println!(
+                "      line from near candidate (dt mm {d:?}, r {:.3}):",
+                rerr(near)
+            );
+            for b in line {
+                println!("        {b:?}");
+            }
+        }
+    }
     let est = e.camera_from_object;
     let rel = est.rotation.transpose() * gt_pose.rotation;
     let (axis, angle) = glam::Quat::from_mat3(&rel).to_axis_angle();
@@ -133,7 +223,8 @@ fn setup(root: &Path, obj_id: u32, cfg: &EstimatorConfig) -> (Dataset, Renderer,
     let ds = Dataset::open(root).unwrap();
     let mut renderer = Renderer::new(RenderConfig::default()).unwrap();
     let mesh = Mesh::load(&ds.model_path(obj_id).unwrap()).unwrap();
-    let model = ObjectModel::new(&mut renderer, obj_id, &mesh, cfg).unwrap();
+    let roi = rigid_roi(&ds, obj_id);
+    let model = ObjectModel::for_roi(&mut renderer, obj_id, &mesh, Some(&roi), cfg).unwrap();
     (ds, renderer, model)
 }
 
@@ -158,6 +249,13 @@ fn diagnose() {
         .into_iter()
         .filter(|id| id.scene_id > (obj_id - 1) * 5 && id.scene_id <= obj_id * 5)
         .step_by(stride)
+        .filter(|id| {
+            // PARTPOSE_IMAGES: only these `scene/im` pairs (comma-separated).
+            std::env::var("PARTPOSE_IMAGES").map_or(true, |list| {
+                list.split(',')
+                    .any(|s| s == format!("{}/{}", id.scene_id, id.im_id))
+            })
+        })
         .collect();
     let mut ok = 0;
     for id in &images {

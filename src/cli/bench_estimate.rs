@@ -120,11 +120,11 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
         let choice = &rois[&obj_id];
         let result = (|| -> anyhow::Result<PairTimes> {
             let img = Loaded::read(&ds, id)?;
-            worker.ensure_model(&ds, obj_id, &est)?;
+            worker.ensure_model(&ds, obj_id, &choice.roi, &est)?;
             let out = worker.estimate(&ds, &img, obj_id, choice, &est, opts)?;
             // The tracking step from the estimate on the same image: its cost is a fixed
             // number of renders whatever the motion, so this times it without a second load.
-            let (renderer, model) = worker.model(obj_id)?;
+            let (renderer, model) = worker.model(obj_id, &choice.roi)?;
             let step = pose::track_step(
                 renderer,
                 model,

@@ -286,7 +286,12 @@ pub(super) struct Worker {
     features: Box<dyn FeatureExtractor>,
     segmenter: Box<dyn Segmenter>,
     references: BTreeMap<u32, Reference>,
-    models: BTreeMap<u32, ObjectModel>,
+    /// Uploaded models by object and the ROI their meshes were cropped to (f32 bits).
+    models: BTreeMap<(u32, [u32; 4]), ObjectModel>,
+}
+
+fn model_key(obj_id: u32, roi: &RoiParams) -> (u32, [u32; 4]) {
+    (obj_id, [roi.mx, roi.my, roi.mz, roi.md].map(f32::to_bits))
 }
 
 impl Worker {
@@ -310,27 +315,38 @@ impl Worker {
         self.segmenter.name()
     }
 
-    /// Uploads the object's meshes once.
+    /// Uploads the object's meshes, cropped to `roi`, once per (object, ROI).
     pub fn ensure_model(
         &mut self,
         ds: &Dataset,
         obj_id: u32,
+        roi: &RoiParams,
         cfg: &EstimatorConfig,
     ) -> anyhow::Result<()> {
-        if let Entry::Vacant(slot) = self.models.entry(obj_id) {
+        if let Entry::Vacant(slot) = self.models.entry(model_key(obj_id, roi)) {
             let path = ds.model_path(obj_id)?;
             let mesh = Mesh::load(&path)?;
-            slot.insert(ObjectModel::new(&mut self.renderer, obj_id, &mesh, cfg)?);
+            slot.insert(ObjectModel::for_roi(
+                &mut self.renderer,
+                obj_id,
+                &mesh,
+                Some(roi),
+                cfg,
+            )?);
         }
         Ok(())
     }
 
     /// The renderer and an uploaded model together (both borrowed from the worker).
-    pub fn model(&mut self, obj_id: u32) -> anyhow::Result<(&mut Renderer, &ObjectModel)> {
+    pub fn model(
+        &mut self,
+        obj_id: u32,
+        roi: &RoiParams,
+    ) -> anyhow::Result<(&mut Renderer, &ObjectModel)> {
         let model = self
             .models
-            .get(&obj_id)
-            .with_context(|| format!("object {obj_id} was not uploaded"))?;
+            .get(&model_key(obj_id, roi))
+            .with_context(|| format!("object {obj_id} with ROI {roi:?} was not uploaded"))?;
         Ok((&mut self.renderer, model))
     }
 
@@ -344,7 +360,7 @@ impl Worker {
         cfg: &EstimatorConfig,
         opts: AnchorOptions,
     ) -> anyhow::Result<Outcome> {
-        self.ensure_model(ds, obj_id, cfg)?;
+        self.ensure_model(ds, obj_id, &choice.roi, cfg)?;
         let id = img.id;
         let obs = img.obs();
         let t0 = Instant::now();
@@ -386,7 +402,7 @@ impl Worker {
             p_camera: p,
             mask: Some(&mask),
         };
-        let (renderer, model) = self.model(obj_id)?;
+        let (renderer, model) = self.model(obj_id, &choice.roi)?;
         let estimate = pose::estimate(renderer, model, obs, &anchor, &choice.roi, cfg)?;
         if !pose_is_finite(&estimate.camera_from_object) || !estimate.score.is_finite() {
             // The CSV refuses non-finite numbers; a per-image failure keeps the batch's CSV valid.

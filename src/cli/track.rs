@@ -154,7 +154,7 @@ impl Tracker<'_> {
     }
 
     fn quality_of(&mut self, img: &Loaded, pose: &Pose) -> anyhow::Result<f32> {
-        let (renderer, model) = self.worker.model(self.obj_id)?;
+        let (renderer, model) = self.worker.model(self.obj_id, &self.choice.roi)?;
         let (_, q) = pose::track_score(
             renderer,
             model,
@@ -179,7 +179,7 @@ impl Tracker<'_> {
             }
             _ => state.camera_from_object,
         };
-        let (renderer, model) = self.worker.model(self.obj_id)?;
+        let (renderer, model) = self.worker.model(self.obj_id, &self.choice.roi)?;
         let step = pose::track_step(
             renderer,
             model,
@@ -340,7 +340,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     tracker
         .worker
-        .ensure_model(&ds, args.obj_id, &tracker.est)?;
+        .ensure_model(&ds, args.obj_id, &tracker.choice.roi, &tracker.est)?;
     let bar = progress_bar(images.len(), args.quiet, "images");
     let mut state: Option<State> = None;
     let mut estimates = Vec::new();

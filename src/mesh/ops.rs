@@ -261,6 +261,58 @@ impl Mesh {
             .extend(other.triangles.iter().map(|t| t.map(|i| i + offset)));
     }
 
+    /// The triangles with a vertex or their centroid inside the sphere (`centre`, `radius`,
+    /// mesh frame), with unused vertices dropped. Attributes and texture are kept.
+    pub fn within_sphere(&self, centre: Vec3, radius: f32) -> Mesh {
+        let n = self.positions.len();
+        let inside = |i: u32| {
+            self.positions
+                .get(i as usize)
+                .is_some_and(|p| p.distance_squared(centre) <= radius * radius)
+        };
+        let kept: Vec<[u32; 3]> = self
+            .triangles
+            .iter()
+            .filter(|t| t.iter().all(|&i| (i as usize) < n))
+            .filter(|t| {
+                let c = (self.positions[t[0] as usize]
+                    + self.positions[t[1] as usize]
+                    + self.positions[t[2] as usize])
+                    / 3.0;
+                t.iter().any(|&i| inside(i)) || c.distance_squared(centre) <= radius * radius
+            })
+            .copied()
+            .collect();
+        let mut map = vec![u32::MAX; n];
+        let mut out = Mesh {
+            texture: self.texture.clone(),
+            ..Mesh::default()
+        };
+        let pick = |v: &Vec<Vec3>, i: usize| v.len() == n && n > 0 && i < n;
+        for t in &kept {
+            let mut tri = [0u32; 3];
+            for (slot, &i) in tri.iter_mut().zip(t) {
+                let i = i as usize;
+                if map[i] == u32::MAX {
+                    map[i] = out.positions.len() as u32;
+                    out.positions.push(self.positions[i]);
+                    if pick(&self.normals, i) {
+                        out.normals.push(self.normals[i]);
+                    }
+                    if pick(&self.colors, i) {
+                        out.colors.push(self.colors[i]);
+                    }
+                    if self.uvs.len() == n {
+                        out.uvs.push(self.uvs[i]);
+                    }
+                }
+                *slot = map[i];
+            }
+            out.triangles.push(tri);
+        }
+        out
+    }
+
     /// Replaces a texture by per-vertex colours sampled at the uvs (times any vertex colours);
     /// no-op without a texture.
     pub fn bake_texture_into_colors(&mut self) {
@@ -439,6 +491,41 @@ fn pad_attribute<T: Copy>(mine: &mut Vec<T>, theirs: &[T], n_self: usize, n_othe
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn within_sphere_keeps_the_triangles_near_the_centre_and_their_attributes() {
+        use super::*;
+        // Two triangles: one around the origin, one 1 m away along x.
+        let mesh = Mesh {
+            positions: vec![
+                Vec3::new(0.0, 0.0, 0.0),
+                Vec3::new(0.01, 0.0, 0.0),
+                Vec3::new(0.0, 0.01, 0.0),
+                Vec3::new(1.0, 0.0, 0.0),
+                Vec3::new(1.01, 0.0, 0.0),
+                Vec3::new(1.0, 0.01, 0.0),
+            ],
+            normals: vec![Vec3::Z; 6],
+            colors: (0..6).map(|i| Vec3::splat(i as f32 / 10.0)).collect(),
+            uvs: Vec::new(),
+            texture: None,
+            triangles: vec![[3, 4, 5], [0, 1, 2]],
+        };
+        let near = mesh.within_sphere(Vec3::ZERO, 0.05);
+        assert_eq!(near.triangles, vec![[0, 1, 2]]);
+        assert_eq!(near.positions, mesh.positions[..3].to_vec());
+        assert_eq!(near.colors, mesh.colors[..3].to_vec());
+        assert_eq!(near.normals.len(), 3);
+        // A sphere around the far triangle keeps only it, renumbered from 0.
+        let far = mesh.within_sphere(Vec3::new(1.0, 0.0, 0.0), 0.05);
+        assert_eq!(far.triangles, vec![[0, 1, 2]]);
+        assert_eq!(far.positions[0], Vec3::new(1.0, 0.0, 0.0));
+        assert_eq!(far.colors[0], Vec3::splat(0.3));
+        assert!(mesh
+            .within_sphere(Vec3::splat(5.0), 0.05)
+            .triangles
+            .is_empty());
+    }
+
     use super::*;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;

@@ -5,7 +5,8 @@
 use super::crop::{CropConfig, CropWindow, ObservedCrop};
 use super::hypotheses::{hypotheses, viewpoint_rotations};
 use super::refine::{
-    align_laterally, box_turns, icp, local_search, Hypothesis, RefineConfig, RefineContext,
+    align_laterally, axis_sweeps, box_turns, icp, local_search, Hypothesis, RefineConfig,
+    RefineContext,
 };
 use super::score::{
     depth_offset, score_view, score_view_sampled, ScoreBreakdown, ScoreWeights, Sphere,
@@ -40,6 +41,12 @@ pub struct EstimatorConfig {
     pub coarse_score: ScoreWeights,
     pub fine_score: ScoreWeights,
     pub refine: RefineConfig,
+    /// The rendered meshes keep only the model within this many ROI diameters of the ROI
+    /// centre (0 = the whole model). The comparison looks inside the ROI sphere only; the
+    /// rest of a deformable object is not where the scan has it, so rendering it there only
+    /// hides the ROI behind a cable or a pouch that is elsewhere, and the triangle budgets of
+    /// the decimated meshes go to the part being compared.
+    pub mesh_crop_diameters: f32,
     /// Depth differences beyond this many ROI diameters are ignored when a coarse hypothesis's
     /// depth offset is estimated.
     pub offset_gate_diameters: f32,
@@ -65,6 +72,7 @@ impl Default for EstimatorConfig {
             },
             fine_score: ScoreWeights::default(),
             refine: RefineConfig::default(),
+            mesh_crop_diameters: 0.75,
             offset_gate_diameters: 0.5,
             coarse_shift_px: vec![6, 3],
             coarse_shift_stride: 2,
@@ -79,25 +87,63 @@ pub struct ObjectModel {
     pub coarse: GpuMesh,
     pub refine: GpuMesh,
     pub full: GpuMesh,
+    /// The ROI the meshes were cropped to (`EstimatorConfig::mesh_crop_diameters`); `None`:
+    /// the whole model, usable with any ROI.
+    pub cropped_for: Option<RoiParams>,
 }
 
 impl ObjectModel {
-    /// Uploads the full mesh and its two decimated copies.
+    /// Uploads the whole mesh and its two decimated copies (any ROI may use them).
     pub fn new(
         renderer: &mut Renderer,
         obj_id: u32,
         mesh: &Mesh,
         cfg: &EstimatorConfig,
     ) -> Result<ObjectModel, PoseError> {
-        let mut flat = mesh.clone();
+        Self::for_roi(renderer, obj_id, mesh, None, cfg)
+    }
+
+    /// As [`ObjectModel::new`], with the meshes cropped to the sphere of
+    /// `cfg.mesh_crop_diameters` ROI diameters around `roi`'s centre when `roi` is given (the
+    /// estimates must then use that ROI). A crop that keeps nothing falls back to the whole
+    /// mesh.
+    pub fn for_roi(
+        renderer: &mut Renderer,
+        obj_id: u32,
+        mesh: &Mesh,
+        roi: Option<&RoiParams>,
+        cfg: &EstimatorConfig,
+    ) -> Result<ObjectModel, PoseError> {
+        let bounds = mesh.bounds();
+        let cropped = roi.filter(|_| cfg.mesh_crop_diameters > 0.0).and_then(|r| {
+            let part = mesh.within_sphere(
+                r.centre(&bounds),
+                cfg.mesh_crop_diameters * r.diameter(&bounds),
+            );
+            (!part.triangles.is_empty()).then_some((*r, part))
+        });
+        let (cropped_for, part) = match cropped {
+            Some((r, part)) => (Some(r), part),
+            None => (None, mesh.clone()),
+        };
+        let mut flat = part.clone();
         // Decimation keeps vertex colours, not textures; bake first so colour survives.
         flat.bake_texture_into_colors();
+        let coarse = flat.simplified(cfg.coarse_triangles);
+        let coarse_gpu = renderer.upload(&coarse)?;
+        // Equal budgets give the same mesh: upload it once.
+        let refine_gpu = if cfg.refine_triangles == cfg.coarse_triangles {
+            coarse_gpu.clone()
+        } else {
+            renderer.upload(&flat.simplified(cfg.refine_triangles))?
+        };
         Ok(ObjectModel {
             obj_id,
-            bounds: mesh.bounds(),
-            coarse: renderer.upload(&flat.simplified(cfg.coarse_triangles))?,
-            refine: renderer.upload(&flat.simplified(cfg.refine_triangles))?,
-            full: renderer.upload(mesh)?,
+            bounds,
+            coarse: coarse_gpu,
+            refine: refine_gpu,
+            full: renderer.upload(&part)?,
+            cropped_for,
         })
     }
 }
@@ -205,6 +251,14 @@ pub fn estimate_with(
     rotations: &[Mat3],
 ) -> Result<PoseEstimate, PoseError> {
     let started = Instant::now();
+    if let Some(model_roi) = model.cropped_for {
+        if model_roi != *roi {
+            return Err(PoseError::ModelRoiMismatch {
+                model: model_roi,
+                asked: *roi,
+            });
+        }
+    }
     let mut times = PoseTimes::default();
     let k = obs.intrinsics;
     let p = anchor.p_camera;
@@ -436,6 +490,76 @@ pub fn estimate_with(
             local_search(renderer, &ctx, &mut turned, &cfg.refine)?;
         }
         scored.extend(turned);
+    }
+    if cfg.refine.polish_keep > 0 && cfg.refine.polish_rounds > 0 {
+        let poses: Vec<Pose> = scored.iter().map(|h| h.pose).collect();
+        for (h, s) in scored.iter_mut().zip(ctx.score_all(renderer, &poses)?) {
+            h.score = s;
+        }
+        scored.sort_by(|a, b| b.score.score.total_cmp(&a.score.score));
+        let mut polished = select_diverse(
+            scored.clone(),
+            cfg.refine.polish_keep,
+            cfg.keep_min_separation_rad,
+        );
+        if cfg.refine.sweep_hypotheses > 0 && cfg.refine.sweep_steps > 1 {
+            let sources = polished.iter().take(cfg.refine.sweep_hypotheses);
+            let poses: Vec<Pose> = sources
+                .flat_map(|h| axis_sweeps(&h.pose, o, cfg.refine.sweep_steps))
+                .collect();
+            // A turn about an axis through the ROI box's centre also moves the visible part
+            // when the box is lopsided; the shift search and ICP put it back before scoring.
+            let mut swept: Vec<Hypothesis> = poses
+                .into_iter()
+                .map(|pose| Hypothesis {
+                    pose,
+                    score: ScoreBreakdown::default(),
+                    step_rad: cfg.refine.search_step_rad,
+                })
+                .collect();
+            align_laterally(
+                renderer,
+                &ctx,
+                &mut swept,
+                &cfg.refine.align_shift_px,
+                cfg.refine.align_stride,
+            )?;
+            icp(
+                renderer,
+                &ctx,
+                &mut swept,
+                cfg.refine.flip_icp_iterations,
+                &cfg.refine,
+            )?;
+            let poses: Vec<Pose> = swept.iter().map(|h| h.pose).collect();
+            for (h, s) in swept.iter_mut().zip(ctx.score_all(renderer, &poses)?) {
+                h.score = s;
+            }
+            swept.sort_by(|a, b| b.score.score.total_cmp(&a.score.score));
+            polished.extend(select_diverse(
+                swept,
+                cfg.refine.sweep_keep,
+                cfg.keep_min_separation_rad,
+            ));
+        }
+        icp(
+            renderer,
+            &ctx,
+            &mut polished,
+            cfg.refine.flip_icp_iterations,
+            &cfg.refine,
+        )?;
+        let poses: Vec<Pose> = polished.iter().map(|h| h.pose).collect();
+        for (h, s) in polished.iter_mut().zip(ctx.score_all(renderer, &poses)?) {
+            h.score = s;
+            h.step_rad = 0.5 * cfg.refine.search_step_rad;
+        }
+        let search = RefineConfig {
+            search_rounds: cfg.refine.polish_rounds,
+            ..cfg.refine.clone()
+        };
+        local_search(renderer, &ctx, &mut polished, &search)?;
+        scored.extend(polished);
     }
     times.refine_ms = ms(t0);
 

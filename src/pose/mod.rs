@@ -53,6 +53,8 @@ pub enum PoseError {
         want_w: u32,
         want_h: u32,
     },
+    #[error("the object model's meshes were cropped to ROI {model:?} but the estimate asks for ROI {asked:?}")]
+    ModelRoiMismatch { model: RoiParams, asked: RoiParams },
     #[error("no hypothesis survived scoring")]
     NoHypothesis,
     #[error(transparent)]

@@ -64,6 +64,20 @@ pub struct RefineConfig {
     /// After the search, the winner is turned the same way and the best this-many turned
     /// poses are aligned and searched too (0 = off).
     pub final_turns: usize,
+    /// Axis sweeps: the best this-many distinct candidates are turned about each of the
+    /// model's three axes through the ROI centre by every multiple of 2π / `sweep_steps`, and
+    /// the best `sweep_keep` of those (scored only) are polished with the rest. A cap or a
+    /// round plug looks the same in depth at any turn about its axis, and only small marks
+    /// (a tab, a printed dot) tell the turn; the box turns try quarter turns only.
+    pub sweep_hypotheses: usize,
+    pub sweep_steps: usize,
+    pub sweep_keep: usize,
+    /// Before the rescoring, the best this-many distinct candidates (one per rotation basin)
+    /// are each given ICP and a fresh, longer search: the winner's basin has had the most
+    /// refinement, and a turned alternative would otherwise lose on polish, not on fit.
+    pub polish_keep: usize,
+    /// Rounds of that search (its step starts at half of `search_step_rad`).
+    pub polish_rounds: usize,
     /// ICP iterations given to each flipped hypothesis.
     pub flip_icp_iterations: usize,
     /// The search stops once every step is below this (radians).
@@ -99,6 +113,11 @@ impl Default for RefineConfig {
             flip_hypotheses: 2,
             flip_keep: 3,
             final_turns: 2,
+            sweep_hypotheses: 2,
+            sweep_steps: 12,
+            sweep_keep: 2,
+            polish_keep: 3,
+            polish_rounds: 10,
             flip_icp_iterations: 3,
             search_min_step_rad: 0.02,
             align_shift_px: vec![16, 8, 4, 2, 1],
@@ -432,6 +451,21 @@ pub fn box_turns(pose: &Pose, roi_centre_model: Vec3) -> Vec<Pose> {
     out
 }
 
+/// The pose turned about each of the model's axes through the ROI centre by every non-zero
+/// multiple of 2π / `steps`: 3 · (steps − 1) poses.
+pub fn axis_sweeps(pose: &Pose, roi_centre_model: Vec3, steps: usize) -> Vec<Pose> {
+    let c = pose.transform_point(roi_centre_model);
+    let mut out = Vec::with_capacity(3 * steps.saturating_sub(1));
+    for axis in Vec3::AXES {
+        let axis = pose.rotation * axis;
+        for k in 1..steps {
+            let angle = std::f32::consts::TAU * k as f32 / steps as f32;
+            out.push(rotate_about(pose, c, Mat3::from_axis_angle(axis, angle)));
+        }
+    }
+    out
+}
+
 /// The score-driven rotation search: each round renders, for every hypothesis, ±step about the
 /// camera's three axes through the ROI centre, keeps the best if it beats the current score and
 /// otherwise shrinks that hypothesis's step. `hyps[..].score` must be current on entry.
@@ -445,7 +479,9 @@ pub fn local_search(
         if hyps.iter().all(|h| h.step_rad < cfg.search_min_step_rad) {
             break;
         }
-        let per = 10;
+        // ± rotation about each camera axis, ± translation along each: depth alone does not
+        // settle a flat part's distance when the ICP that would was given to another basin.
+        let per = 12;
         let mut poses = Vec::with_capacity(hyps.len() * per);
         for h in hyps.iter() {
             let c = h.pose.transform_point(ctx.roi_centre_model);
@@ -457,7 +493,7 @@ pub fn local_search(
                     poses.push(rotate_about(&h.pose, c, d));
                 }
             }
-            for axis in [Vec3::X, Vec3::Y] {
+            for axis in [Vec3::X, Vec3::Y, Vec3::Z] {
                 for sign in [1.0f32, -1.0] {
                     let mut p = h.pose;
                     p.translation += axis * sign * step_m;

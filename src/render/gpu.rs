@@ -306,6 +306,7 @@ impl Renders {
 }
 
 /// A mesh uploaded to one [`Renderer`]'s device. Use it only with that renderer.
+#[derive(Clone)]
 pub struct GpuMesh {
     positions: wgpu::Buffer,
     attributes: wgpu::Buffer,
