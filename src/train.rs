@@ -147,6 +147,10 @@ pub fn train_estimator_config() -> EstimatorConfig {
             search_hypotheses: 3,
             flip_hypotheses: 0,
             final_icp_iterations: 1,
+            // The sweeps and the polish cost as much as the rest of a trial's estimate; the
+            // objective ranks ROIs and needs no final millimetre.
+            sweep_hypotheses: 0,
+            polish_keep: 0,
             ..full.refine.clone()
         },
         ..full
@@ -874,11 +878,28 @@ pub fn evaluate(
         used[a] = true;
         used[b] = true;
     }
+    // The estimate job renders the mesh cropped to its ROI; a trial does the same with its own.
+    let cropped =
+        if cfg.estimator.mesh_crop_diameters > 0.0 && model.cropped_for != Some(params.roi) {
+            Some(
+                model
+                    .cropped_to(renderer, &params.roi, &cfg.estimator)
+                    .map_err(|e| error_chain(&e)),
+            )
+        } else {
+            None
+        };
+    let model: Result<&ObjectModel, String> = match &cropped {
+        Some(Ok(m)) => Ok(m),
+        Some(Err(e)) => Err(format!("cannot crop the model to the trial's ROI: {e}")),
+        None => Ok(model),
+    };
     let mut world = vec![None; set.views.len()];
     let mut views = Vec::new();
     for (i, view) in set.views.iter().enumerate().filter(|(i, _)| used[*i]) {
         let t0 = Instant::now();
         let result = (|| -> Result<Pose, String> {
+            let model = model.clone()?;
             let per = view.perception.as_ref().map_err(|e| e.clone())?;
             let (p, blended) = anchor_of(view, per, params, cfg)?;
             let mask = blended.as_deref().unwrap_or(&per.chosen);

@@ -138,7 +138,8 @@ fn evaluate(
 }
 
 /// With `PARTPOSE_DEBUG=DIR`: one line per image, and for images whose keypoint misses the
-/// rigid part an overlay (keypoint red, rigid part outline green, mask 0 blue tint).
+/// rigid part or whose mask 0 has IoU below one half (every image with `PARTPOSE_DEBUG_ALL`)
+/// an overlay (keypoint red, rigid part outline green, mask 0 blue tint).
 #[allow(clippy::too_many_arguments)]
 fn debug_dump(
     dir: &Path,
@@ -164,7 +165,7 @@ fn debug_dump(
         p.similarity,
         inter as f32 / union.max(1) as f32
     );
-    if hit && inter * 2 > union {
+    if hit && inter * 2 > union && std::env::var("PARTPOSE_DEBUG_ALL").is_err() {
         return;
     }
     std::fs::create_dir_all(dir).unwrap();
@@ -214,13 +215,14 @@ fn builtin_front_end_finds_the_rigid_part() {
     let t = evaluate(dir.path(), &|o| o, 1);
     print("same-instance reference, 2 patterns × 9 views", &t);
     // Issue 3 asks for >= 95 % per object on the full demo split, which the built-in front
-    // end reaches on all but the buckle (94.8 %, see the project notes). On these 18 images
-    // per object it misses at most one; the floors allow one miss per object and hold the
-    // averages near what it reaches, so that a regression fails here.
+    // end reaches on every object (lowest: 97.0 % for p on the first pouch; mask 0 median IoU
+    // 0.62 on the second pouch, 0.66 to 0.97 on the others). On these 18 images per object it
+    // misses none; the floors allow one miss per object and hold the averages near what it
+    // reaches (mean of the median IoUs 0.82), so that a regression fails here.
     let (mut on_rigid, mut keypoints, mut iou) = (0.0, 0.0, 0.0);
     for (obj, x) in &t {
         assert!(x.rate(x.keypoint_on_rigid) >= 0.9, "obj {obj}: {x:?}");
-        assert!(x.median_iou() >= 0.5, "obj {obj}: {x:?}");
+        assert!(x.median_iou() >= 0.55, "obj {obj}: {x:?}");
         assert!(x.rate(x.p_on_rigid) >= 0.9, "obj {obj}: {x:?}");
         assert_eq!(x.failures, 0, "obj {obj}: {x:?}");
         on_rigid += x.rate(x.p_on_rigid) / t.len() as f32;
@@ -235,7 +237,7 @@ fn builtin_front_end_finds_the_rigid_part() {
         on_rigid >= 0.97,
         "p on the rigid part in {on_rigid} of images"
     );
-    assert!(iou >= 0.7, "mean of the median mask-0 IoUs {iou}");
+    assert!(iou >= 0.78, "mean of the median mask-0 IoUs {iou}");
 }
 
 #[test]

@@ -90,6 +90,8 @@ pub struct ObjectModel {
     /// The ROI the meshes were cropped to (`EstimatorConfig::mesh_crop_diameters`); `None`:
     /// the whole model, usable with any ROI.
     pub cropped_for: Option<RoiParams>,
+    /// The mesh the model was made from (whole), for crops to other ROIs.
+    source: std::sync::Arc<Mesh>,
 }
 
 impl ObjectModel {
@@ -144,7 +146,19 @@ impl ObjectModel {
             refine: refine_gpu,
             full: renderer.upload(&part)?,
             cropped_for,
+            source: std::sync::Arc::new(mesh.clone()),
         })
+    }
+
+    /// This object's meshes cropped to `roi` (as [`ObjectModel::for_roi`]), e.g. for one
+    /// training trial's ROI.
+    pub fn cropped_to(
+        &self,
+        renderer: &mut Renderer,
+        roi: &RoiParams,
+        cfg: &EstimatorConfig,
+    ) -> Result<ObjectModel, PoseError> {
+        Self::for_roi(renderer, self.obj_id, &self.source, Some(roi), cfg)
     }
 }
 
@@ -528,7 +542,7 @@ pub fn estimate_with(
                 renderer,
                 &ctx,
                 &mut swept,
-                cfg.refine.flip_icp_iterations,
+                cfg.refine.sweep_icp_iterations,
                 &cfg.refine,
             )?;
             let poses: Vec<Pose> = swept.iter().map(|h| h.pose).collect();

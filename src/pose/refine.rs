@@ -72,6 +72,9 @@ pub struct RefineConfig {
     pub sweep_hypotheses: usize,
     pub sweep_steps: usize,
     pub sweep_keep: usize,
+    /// ICP iterations given to each swept pose (after its shift search): a turn through the
+    /// box centre also tilts a part whose axis is off the box's, which ICP corrects.
+    pub sweep_icp_iterations: usize,
     /// Before the rescoring, the best this-many distinct candidates (one per rotation basin)
     /// are each given ICP and a fresh, longer search: the winner's basin has had the most
     /// refinement, and a turned alternative would otherwise lose on polish, not on fit.
@@ -116,9 +119,10 @@ impl Default for RefineConfig {
             sweep_hypotheses: 2,
             sweep_steps: 12,
             sweep_keep: 2,
+            sweep_icp_iterations: 3,
             polish_keep: 3,
             polish_rounds: 10,
-            flip_icp_iterations: 3,
+            flip_icp_iterations: 5,
             search_min_step_rad: 0.02,
             align_shift_px: vec![16, 8, 4, 2, 1],
             align_stride: 2,

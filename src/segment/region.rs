@@ -13,7 +13,6 @@ use crate::geometry::Intrinsics;
 use glam::{Vec2, Vec3};
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
-use std::collections::VecDeque;
 
 /// The tolerances of one growing level.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -30,6 +29,29 @@ pub struct GrowLevel {
     pub plane_margin_m: f32,
     /// Largest extent from the seed point (metres), a guard against leaking.
     pub max_extent_m: f32,
+    /// Whether segments beyond the region's colour and crease edges may join it; `None`
+    /// grows one segment only.
+    #[serde(default)]
+    pub merge: Option<SegmentMerge>,
+}
+
+/// Merging of the segments next to the grown region. A rigid part is often several colours
+/// and surfaces (a cap with a printed band on a neck of another colour, a buckle with knobs)
+/// that a strict level stops at; each segment beyond such an edge is grown by the level's own
+/// rules from its first pixel, and joins when it ends within the level's extent (a flexible
+/// part runs on: a strap, a cable or a pouch body reaches the extent, the image border or
+/// another rejected segment) and is not much larger than the seed's region.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SegmentMerge {
+    /// Largest segment that may join, as a multiple of the seed's region (pixels): a detail
+    /// or a neck is smaller than the part the prompt is on, a body it is fixed to is not.
+    pub max_area_ratio: f32,
+    /// Largest chromaticity + intensity distance of a segment's pixels to its first pixel;
+    /// `None` takes the level's. Tighter than the level's: shading changes gradually, so a
+    /// neck of nearly the body's colour grown with the level's distance runs into the body
+    /// and is rejected, while a segment held to one colour stops at the faint edge between.
+    #[serde(default)]
+    pub color_distance: Option<f32>,
 }
 
 /// Settings of the built-in segmenter.
@@ -48,6 +70,11 @@ pub struct RegionConfig {
     /// Morphological closing radius applied to each grown region (pixels): sensor holes and
     /// printed details inside the part do not make holes in its mask.
     pub close_radius_px: u32,
+    /// A pixel without depth counts as foreground when most of the pixels with depth within
+    /// this radius (pixels) are: dark and shiny surfaces (a black buckle, a glossy housing)
+    /// lose a third of their readings on real sensors, and without this the descriptor and
+    /// the keypoint's candidates see a speckled part as half table. 0 turns it off.
+    pub foreground_fill_radius_px: u32,
 }
 
 impl Default for RegionConfig {
@@ -61,6 +88,10 @@ impl Default for RegionConfig {
                     color_distance: Some(0.25),
                     plane_margin_m: 0.004,
                     max_extent_m: 0.07,
+                    merge: Some(SegmentMerge {
+                        max_area_ratio: 1.0,
+                        color_distance: Some(0.04),
+                    }),
                 },
                 GrowLevel {
                     depth_step_m: 0.005,
@@ -69,6 +100,7 @@ impl Default for RegionConfig {
                     color_distance: None,
                     plane_margin_m: 0.003,
                     max_extent_m: 0.15,
+                    merge: None,
                 },
                 GrowLevel {
                     depth_step_m: 0.006,
@@ -77,6 +109,7 @@ impl Default for RegionConfig {
                     color_distance: None,
                     plane_margin_m: 0.002,
                     max_extent_m: 0.5,
+                    merge: None,
                 },
             ],
             plane_iterations: 200,
@@ -84,6 +117,7 @@ impl Default for RegionConfig {
             seed: 7,
             seed_search_px: 10,
             close_radius_px: 3,
+            foreground_fill_radius_px: 4,
         }
     }
 }
@@ -318,8 +352,10 @@ impl<'a> Cloud<'a> {
     }
 }
 
-/// Pixels standing above the dominant support plane by the loosest level's margin; `None` when
-/// no plane is found (then nothing is excluded).
+/// Pixels standing above the dominant support plane by the loosest level's margin, with
+/// pixels that have no depth taking the majority vote of the readings around them (see
+/// [`RegionConfig::foreground_fill_radius_px`]); `None` when no plane is found (then nothing
+/// is excluded).
 pub fn foreground(depth: &DepthImage, k: &Intrinsics, cfg: &RegionConfig) -> Option<Vec<bool>> {
     let plane = support_plane(depth, k, cfg)?;
     let margin = cfg
@@ -327,23 +363,70 @@ pub fn foreground(depth: &DepthImage, k: &Intrinsics, cfg: &RegionConfig) -> Opt
         .iter()
         .map(|l| l.plane_margin_m)
         .fold(f32::INFINITY, f32::min);
-    let w = depth.width as usize;
-    Some(
-        depth
-            .depth_m
-            .iter()
-            .enumerate()
-            .map(|(i, &z)| {
-                z > 0.0
-                    && z.is_finite()
-                    && plane
-                        .normal
-                        .dot(k.unproject(Vec2::new((i % w) as f32, (i / w) as f32), z))
-                        - plane.offset
-                        > margin
-            })
-            .collect(),
-    )
+    let (w, h) = (depth.width as usize, depth.height as usize);
+    let valid: Vec<bool> = depth
+        .depth_m
+        .iter()
+        .map(|&z| z > 0.0 && z.is_finite())
+        .collect();
+    let mut fg: Vec<bool> = depth
+        .depth_m
+        .iter()
+        .enumerate()
+        .map(|(i, &z)| {
+            valid[i]
+                && plane
+                    .normal
+                    .dot(k.unproject(Vec2::new((i % w) as f32, (i / w) as f32), z))
+                    - plane.offset
+                    > margin
+        })
+        .collect();
+    fill_depth_holes(
+        &mut fg,
+        &valid,
+        (w, h),
+        cfg.foreground_fill_radius_px as usize,
+    );
+    Some(fg)
+}
+
+/// Gives every pixel without depth the majority label of the pixels with depth in the square
+/// of radius `r` around it (background where there are none), by summed-area tables.
+fn fill_depth_holes(fg: &mut [bool], valid: &[bool], (w, h): (usize, usize), r: usize) {
+    if r == 0 || fg.len() != w * h || valid.len() != w * h {
+        return;
+    }
+    let stride = w + 1;
+    let mut valid_sum = vec![0u32; stride * (h + 1)];
+    let mut fg_sum = vec![0u32; stride * (h + 1)];
+    for y in 0..h {
+        let (mut row_valid, mut row_fg) = (0u32, 0u32);
+        for x in 0..w {
+            let i = y * w + x;
+            row_valid += valid[i] as u32;
+            row_fg += fg[i] as u32;
+            let at = (y + 1) * stride + x + 1;
+            valid_sum[at] = valid_sum[at - stride] + row_valid;
+            fg_sum[at] = fg_sum[at - stride] + row_fg;
+        }
+    }
+    let boxed = |t: &[u32], x0: usize, y0: usize, x1: usize, y1: usize| {
+        t[y1 * stride + x1] + t[y0 * stride + x0] - t[y0 * stride + x1] - t[y1 * stride + x0]
+    };
+    for y in 0..h {
+        let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
+        for x in 0..w {
+            let i = y * w + x;
+            if valid[i] {
+                continue;
+            }
+            let (x0, x1) = (x.saturating_sub(r), (x + r + 1).min(w));
+            let n = boxed(&valid_sum, x0, y0, x1, y1);
+            let f = boxed(&fg_sum, x0, y0, x1, y1);
+            fg[i] = n > 0 && 2 * f > n;
+        }
+    }
 }
 
 fn color_of(rgb: &image::RgbImage, x: u32, y: u32) -> Vec3 {
@@ -352,6 +435,165 @@ fn color_of(rgb: &image::RgbImage, x: u32, y: u32) -> Vec3 {
     let sum = r + g + b + 3.0;
     // Chromaticity (lighting-tolerant) and a down-weighted intensity.
     Vec3::new((r + 1.0) / sum, (g + 1.0) / sum, 0.35 * sum / (3.0 * 255.0))
+}
+
+/// Where a pixel stands while one level grows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum State {
+    Unknown,
+    Inside,
+    /// In a segment that was tried and not merged.
+    Rejected,
+}
+
+/// Why a neighbour did not join.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Step {
+    Joins,
+    /// No depth, on the support plane, or a depth jump: another surface.
+    Geometry,
+    /// Beyond the level's extent from the prompt.
+    Extent,
+    /// A colour or crease edge on a continuous surface: where another segment may start.
+    Appearance,
+}
+
+/// The colour tests of one growth: the step between neighbours and the distance to the
+/// segment's first pixel.
+#[derive(Debug, Clone, Copy)]
+struct ColourRule {
+    step: Option<f32>,
+    distance: Option<f32>,
+}
+
+/// One grown segment.
+struct Segment {
+    pixels: Vec<usize>,
+    /// It ended at edges within the level's extent, below the size limit, and met no
+    /// rejected segment.
+    closed: bool,
+}
+
+/// Region growing at one level over the pixels not yet taken.
+struct Grower<'c, 'a> {
+    cloud: &'c mut Cloud<'a>,
+    rgb: &'a image::RgbImage,
+    plane: Option<Plane>,
+    level: &'a GrowLevel,
+    seed_point: Vec3,
+    state: Vec<State>,
+    /// Which growth last reached each pixel (so a segment does not revisit its own pixels).
+    visited: Vec<u32>,
+    visit_id: u32,
+    /// Inclusive bounding box of the claimed pixels: x_min, x_max, y_min, y_max.
+    bounds: (i64, i64, i64, i64),
+}
+
+impl Grower<'_, '_> {
+    fn height(&self, i: usize) -> f32 {
+        match self.plane {
+            Some(p) => p.normal.dot(self.cloud.point(i)) - p.offset,
+            None => f32::INFINITY,
+        }
+    }
+
+    /// Whether neighbour `j` of region pixel `i` joins a segment seeded with `seed_color`.
+    fn step(&mut self, i: usize, j: usize, seed_color: Vec3, colour: ColourRule) -> Step {
+        let level = self.level;
+        let depth = self.cloud.depth;
+        if !self.cloud.valid(j) || self.height(j) <= level.plane_margin_m {
+            return Step::Geometry;
+        }
+        let z = depth.depth_m[i];
+        let step = level.depth_step_m * (z / 0.3).powi(2).max(1.0);
+        if (depth.depth_m[j] - z).abs() > step {
+            return Step::Geometry;
+        }
+        if self.cloud.point(j).distance(self.seed_point) > level.max_extent_m {
+            return Step::Extent;
+        }
+        if let Some(max_angle) = level.normal_angle_rad {
+            let (a, b) = (self.cloud.normal(i), self.cloud.normal(j));
+            if a != Vec3::ZERO && b != Vec3::ZERO && a.dot(b) < max_angle.cos() {
+                return Step::Appearance;
+            }
+        }
+        let w = self.cloud.width;
+        let c = color_of(self.rgb, (j % w) as u32, (j / w) as u32);
+        if let Some(max_step) = colour.step {
+            let here = color_of(self.rgb, (i % w) as u32, (i / w) as u32);
+            if c.distance(here) > max_step {
+                return Step::Appearance;
+            }
+        }
+        if let Some(max_dist) = colour.distance {
+            if c.distance(seed_color) > max_dist {
+                return Step::Appearance;
+            }
+        }
+        Step::Joins
+    }
+
+    /// Grows a segment from `seed` over unknown pixels, up to `limit` pixels; returns it and
+    /// the unknown neighbours it stopped at on an appearance edge.
+    fn grow(
+        &mut self,
+        seed: usize,
+        seed_color: Vec3,
+        colour: ColourRule,
+        limit: Option<usize>,
+    ) -> (Segment, Vec<usize>) {
+        let (w, h) = (self.cloud.width as i64, self.cloud.height as i64);
+        let mut pixels = vec![seed];
+        self.visit_id += 1;
+        let id = self.visit_id;
+        self.visited[seed] = id;
+        let mut frontier = Vec::new();
+        let mut closed = true;
+        let mut k = 0;
+        while k < pixels.len() {
+            let i = pixels[k];
+            k += 1;
+            if limit.is_some_and(|l| pixels.len() > l) {
+                closed = false;
+                break;
+            }
+            let (x, y) = ((i as i64) % w, (i as i64) / w);
+            for (dx, dy) in [(1i64, 0i64), (-1, 0), (0, 1), (0, -1)] {
+                let (nx, ny) = (x + dx, y + dy);
+                if nx < 0 || ny < 0 || nx >= w || ny >= h {
+                    // A segment that runs out of the image may go on: not closed.
+                    closed = false;
+                    continue;
+                }
+                let j = (ny * w + nx) as usize;
+                if self.state[j] == State::Inside || self.visited[j] == id {
+                    continue;
+                }
+                match self.step(i, j, seed_color, colour) {
+                    Step::Joins if self.state[j] == State::Rejected => closed = false,
+                    Step::Joins => {
+                        self.visited[j] = id;
+                        pixels.push(j);
+                    }
+                    Step::Extent => closed = false,
+                    Step::Appearance => frontier.push(j),
+                    Step::Geometry => {}
+                }
+            }
+        }
+        (Segment { pixels, closed }, frontier)
+    }
+
+    fn claim(&mut self, pixels: &[usize]) {
+        let w = self.cloud.width;
+        for &i in pixels {
+            self.state[i] = State::Inside;
+            let (x, y) = ((i % w) as i64, (i / w) as i64);
+            let b = &mut self.bounds;
+            *b = (b.0.min(x), b.1.max(x), b.2.min(y), b.3.max(y));
+        }
+    }
 }
 
 impl Segmenter for RegionGrowing {
@@ -431,57 +673,56 @@ impl Segmenter for RegionGrowing {
         let seed_point = cloud.point(seed);
         let mut masks: [Vec<f32>; 3] = Default::default();
         let mut scores = [0.0f32; 3];
+        let n = (w * h) as usize;
         for (level_index, level) in cfg.levels.iter().enumerate() {
-            let mut inside = vec![false; (w * h) as usize];
-            let mut queue = VecDeque::from([seed]);
-            inside[seed] = true;
-            let mut count = 0usize;
-            let (mut x_min, mut x_max, mut y_min, mut y_max) =
-                (i64::MAX, i64::MIN, i64::MAX, i64::MIN);
-            while let Some(i) = queue.pop_front() {
-                count += 1;
-                let (x, y) = ((i % w as usize) as i64, (i / w as usize) as i64);
-                (x_min, x_max, y_min, y_max) =
-                    (x_min.min(x), x_max.max(x), y_min.min(y), y_max.max(y));
-                for (dx, dy) in [(1i64, 0i64), (-1, 0), (0, 1), (0, -1)] {
-                    let (nx, ny) = (x + dx, y + dy);
-                    if nx < 0 || ny < 0 || nx >= wi || ny >= hi {
+            let mut grower = Grower {
+                cloud: &mut cloud,
+                rgb: input.rgb,
+                plane,
+                level,
+                seed_point,
+                state: vec![State::Unknown; n],
+                visited: vec![0; n],
+                visit_id: 0,
+                bounds: (i64::MAX, i64::MIN, i64::MAX, i64::MIN),
+            };
+            let own = ColourRule {
+                step: level.color_step,
+                distance: level.color_distance,
+            };
+            let (region, mut frontier) = grower.grow(seed, seed_color, own, None);
+            let mut count = region.pixels.len();
+            grower.claim(&region.pixels);
+            if let Some(merge) = level.merge {
+                // Segments across the part's colour or crease edges that close within the
+                // level's extent and are not larger than the seed's segment times the ratio
+                // are details of the same rigid part (a neck of another colour, a printed
+                // band, a knob); one that runs on (a strap, a cable, a pouch body) is not.
+                let limit = (merge.max_area_ratio * count as f32).max(0.0) as usize;
+                while let Some(j) = frontier.pop() {
+                    if grower.state[j] != State::Unknown {
                         continue;
                     }
-                    let j = (ny * wi + nx) as usize;
-                    if inside[j] || !cloud.valid(j) || height(&cloud, j) <= level.plane_margin_m {
-                        continue;
-                    }
-                    let z = depth.depth_m[i];
-                    let step = level.depth_step_m * (z / 0.3).powi(2).max(1.0);
-                    if (depth.depth_m[j] - z).abs() > step {
-                        continue;
-                    }
-                    if cloud.point(j).distance(seed_point) > level.max_extent_m {
-                        continue;
-                    }
-                    if let Some(max_angle) = level.normal_angle_rad {
-                        let (a, b) = (cloud.normal(i), cloud.normal(j));
-                        if a != Vec3::ZERO && b != Vec3::ZERO && a.dot(b) < max_angle.cos() {
-                            continue;
+                    let colour =
+                        color_of(input.rgb, (j % w as usize) as u32, (j / w as usize) as u32);
+                    let rule = ColourRule {
+                        step: level.color_step,
+                        distance: merge.color_distance.or(level.color_distance),
+                    };
+                    let (segment, more) = grower.grow(j, colour, rule, Some(limit));
+                    if segment.closed {
+                        count += segment.pixels.len();
+                        grower.claim(&segment.pixels);
+                        frontier.extend(more);
+                    } else {
+                        for &i in &segment.pixels {
+                            grower.state[i] = State::Rejected;
                         }
                     }
-                    let c = color_of(input.rgb, nx as u32, ny as u32);
-                    if let Some(max_step) = level.color_step {
-                        let here = color_of(input.rgb, x as u32, y as u32);
-                        if c.distance(here) > max_step {
-                            continue;
-                        }
-                    }
-                    if let Some(max_dist) = level.color_distance {
-                        if c.distance(seed_color) > max_dist {
-                            continue;
-                        }
-                    }
-                    inside[j] = true;
-                    queue.push_back(j);
                 }
             }
+            let (x_min, x_max, y_min, y_max) = grower.bounds;
+            let mut inside: Vec<bool> = grower.state.iter().map(|s| *s == State::Inside).collect();
             close_and_fill_within(
                 &mut inside,
                 (w as usize, h as usize),
@@ -668,6 +909,63 @@ mod tests {
         close_and_fill_within(&mut windowed, (w, h), (0, 10, 24, 29), 2);
         assert_eq!(whole, windowed);
         assert!(windowed[20 * w + 24], "the gap is closed");
+    }
+
+    #[test]
+    fn depth_holes_on_the_part_are_foreground() {
+        let (mut depth, k) = tilted_table();
+        // Every third pixel of the block has no reading, as on a dark surface.
+        for y in 40..80 {
+            for x in (60 + y % 3..100).step_by(3) {
+                depth.depth_m[y * 160 + x] = 0.0;
+            }
+        }
+        let fg = foreground(&depth, &k, &RegionConfig::default()).unwrap();
+        // Inside the block every pixel is foreground; at its rim a missing reading takes the
+        // majority of a window that is half table, and the table stays background.
+        let inner = (44..76)
+            .flat_map(|y| (64..96).map(move |x| y * 160 + x))
+            .filter(|&i| fg[i])
+            .count();
+        assert_eq!(inner, 32 * 32);
+        let outside = (0..160 * 120)
+            .filter(|&i| {
+                fg[i] && !((60..100).contains(&(i % 160)) && (40..80).contains(&(i / 160)))
+            })
+            .count();
+        assert_eq!(outside, 0);
+    }
+
+    #[test]
+    fn a_closed_segment_of_another_colour_joins_the_part() {
+        let (depth, k) = tilted_table();
+        // The block's right half is another colour (a cap on a neck); the table is grey.
+        let mut rgb = image::RgbImage::from_pixel(160, 120, image::Rgb([120, 120, 120]));
+        for y in 40..80 {
+            for x in 60..100 {
+                let c = if x < 80 { [200, 40, 40] } else { [40, 40, 200] };
+                rgb.put_pixel(x, y, image::Rgb(c));
+            }
+        }
+        let segment = |cfg: RegionConfig| {
+            let masks = RegionGrowing { config: cfg }
+                .segment(SegmentInput {
+                    rgb: &rgb,
+                    depth: Some(&depth),
+                    intrinsics: Some(&k),
+                    prompt: Vec2::new(70.0, 60.0),
+                })
+                .unwrap();
+            masks.masks[0].iter().filter(|&&m| m > 0.5).count()
+        };
+        assert_eq!(segment(RegionConfig::default()), 40 * 40);
+        let mut single = RegionConfig::default();
+        single.levels[0].merge = None;
+        assert_eq!(
+            segment(single),
+            20 * 40,
+            "without merging it stops at the colour edge"
+        );
     }
 
     #[test]
