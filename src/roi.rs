@@ -101,6 +101,58 @@ pub fn largest_component(mask: &[bool], width: u32, height: u32) -> Vec<usize> {
     best
 }
 
+/// The mask without the pixels farther than `radius_m` from the keypoint's 3D point (its
+/// depth: the median valid reading of the mask within 2 px of it). Pixels without depth are
+/// judged by their image distance at the keypoint's depth. A segmenter's mask can run from a
+/// cap onto the pouch it sits on; a part of known size cannot reach beyond its own diameter,
+/// so a centroid taken over the whole run would be off the part. Returns the mask unchanged
+/// when the keypoint has no depth or is outside the image.
+pub fn within_reach(
+    mask: &[bool],
+    depth: &DepthImage,
+    k: &Intrinsics,
+    keypoint_uv: Vec2,
+    radius_m: f32,
+) -> Vec<bool> {
+    let (w, h) = (depth.width as i64, depth.height as i64);
+    if mask.len() != depth.depth_m.len() || !(radius_m > 0.0) {
+        return mask.to_vec();
+    }
+    let (ku, kv) = (keypoint_uv.x.round() as i64, keypoint_uv.y.round() as i64);
+    let mut near: Vec<f32> = Vec::new();
+    for y in (kv - 2).max(0)..=(kv + 2).min(h - 1) {
+        for x in (ku - 2).max(0)..=(ku + 2).min(w - 1) {
+            let i = (y * w + x) as usize;
+            let z = depth.depth_m[i];
+            if mask[i] && z > 0.0 {
+                near.push(z);
+            }
+        }
+    }
+    if near.is_empty() {
+        return mask.to_vec();
+    }
+    near.sort_by(|a, b| a.total_cmp(b));
+    let zk = near[near.len() / 2];
+    let centre = k.unproject(keypoint_uv, zk);
+    let r_px = radius_m * k.fx / zk;
+    mask.iter()
+        .enumerate()
+        .map(|(i, &m)| {
+            if !m {
+                return false;
+            }
+            let uv = Vec2::new((i as i64 % w) as f32, (i as i64 / w) as f32);
+            let z = depth.depth_m[i];
+            if z > 0.0 {
+                k.unproject(uv, z).distance(centre) <= radius_m
+            } else {
+                uv.distance(keypoint_uv) <= r_px
+            }
+        })
+        .collect()
+}
+
 /// PartPose III-C: the largest region's centroid, its robust mean depth, and `p`.
 pub fn position(
     mask: &[bool],
@@ -160,6 +212,33 @@ pub fn position(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn within_reach_cuts_a_mask_that_runs_past_the_part() {
+        // A strip 40 px long at 0.5 m (f = 100 px: 5 mm per px); keypoint at its left end.
+        let (w, h) = (60u32, 10u32);
+        let k = Intrinsics::new(100.0, 100.0, 30.0, 5.0, w, h);
+        let mut mask = vec![false; (w * h) as usize];
+        let mut depth = vec![0.0f32; (w * h) as usize];
+        for x in 10..50 {
+            mask[5 * 60 + x] = true;
+            depth[5 * 60 + x] = 0.5;
+        }
+        // One reading missing inside the strip, 4 px from the keypoint.
+        depth[5 * 60 + 14] = 0.0;
+        let d = DepthImage {
+            width: w,
+            height: h,
+            depth_m: depth,
+        };
+        let near = within_reach(&mask, &d, &k, Vec2::new(10.0, 5.0), 0.05);
+        // 50 mm at 5 mm per px: x 10..=20 stay, the rest is cut.
+        let kept: Vec<usize> = (0..60).filter(|&x| near[5 * 60 + x]).collect();
+        assert_eq!(kept, (10..=20).collect::<Vec<_>>());
+        // No depth at the keypoint: unchanged.
+        let far = within_reach(&mask, &d, &k, Vec2::new(55.0, 5.0), 0.05);
+        assert_eq!(far, mask);
+    }
 
     fn setup() -> (Vec<bool>, DepthImage, Intrinsics) {
         let (w, h) = (40u32, 30u32);

@@ -839,29 +839,37 @@ impl TrialEvaluation {
     }
 }
 
-/// The anchor of a view for these parameters: the cached mask and p, or, with mask weights,
-/// the blend's mask and its p.
+/// The anchor of a view for these parameters: the cached mask (or, with mask weights, the
+/// blend's mask) cut to the trial's ROI around the keypoint, and its p.
 fn anchor_of(
     view: &TrainView,
     per: &ViewPerception,
     params: &TrialParams,
     cfg: &TrainConfig,
-) -> Result<(Vec3, Option<Vec<bool>>), String> {
-    match (params.mask_weights, &per.masks_u8) {
-        (Some(w), Some(masks)) => {
-            let choice = MaskChoice::Blend { w1: w.w1, w2: w.w2 };
-            let mask = choose_mask(masks, &choice);
-            let p = crate::roi::position(
-                &mask,
-                &view.depth,
-                &view.intrinsics,
-                &cfg.perception.position,
-            )
-            .map_err(|e| error_chain(&e))?;
-            Ok((p.p_camera, Some(mask)))
+    bounds: &crate::mesh::Bounds,
+) -> Result<(Vec3, Vec<bool>), String> {
+    let blended = match (params.mask_weights, &per.masks_u8) {
+        (Some(w), Some(masks)) => Some(choose_mask(
+            masks,
+            &MaskChoice::Blend { w1: w.w1, w2: w.w2 },
+        )),
+        _ => {
+            // The cached p says whether the chosen mask gives a position at all.
+            per.p_camera.clone()?;
+            None
         }
-        _ => per.p_camera.clone().map(|p| (p, None)),
-    }
+    };
+    crate::pose::anchor_from_mask(
+        blended.as_deref().unwrap_or(&per.chosen),
+        per.keypoint_uv,
+        &view.depth,
+        &view.intrinsics,
+        &params.roi,
+        bounds,
+        &cfg.estimator,
+        &cfg.perception.position,
+    )
+    .map_err(|e| error_chain(&e))
 }
 
 /// Estimates every paired view's pose with `params` and scores the pairs' consistency.
@@ -901,8 +909,8 @@ pub fn evaluate(
         let result = (|| -> Result<Pose, String> {
             let model = model.clone()?;
             let per = view.perception.as_ref().map_err(|e| e.clone())?;
-            let (p, blended) = anchor_of(view, per, params, cfg)?;
-            let mask = blended.as_deref().unwrap_or(&per.chosen);
+            let (p, mask) = anchor_of(view, per, params, cfg, &model.bounds)?;
+            let mask = &mask;
             let obs = Observation {
                 rgb: &view.rgb,
                 depth: &view.depth,

@@ -93,10 +93,25 @@ fn run_case(
             "      perception p − gt-mask p (mm): {:?}",
             (per.position.p_camera - gt_pos.p_camera) * 1000.0
         );
+        let (p_near, near) = pose::anchor_from_mask(
+            &per.chosen,
+            per.keypoint_uv,
+            &depth,
+            &k,
+            roi,
+            &model.bounds,
+            cfg,
+            &Default::default(),
+        )
+        .unwrap();
+        println!(
+            "      anchor p − gt-mask p (mm): {:?}",
+            (p_near - gt_pos.p_camera) * 1000.0
+        );
         match std::env::var("PARTPOSE_MIX").as_deref() {
-            Ok("gt_p") => (per.chosen, gt_pos.p_camera),
-            Ok("gt_mask") => (gt_mask, per.position.p_camera),
-            _ => (per.chosen, per.position.p_camera),
+            Ok("gt_p") => (near, gt_pos.p_camera),
+            Ok("gt_mask") => (gt_mask, p_near),
+            _ => (near, p_near),
         }
     } else {
         let m = ds.load_mask(id, MaskKind::Rigid, index).unwrap();

@@ -394,7 +394,17 @@ impl Worker {
             if opts.method.whole_object {
                 pose::anchor_whole_object(&per.masks, &img.depth, &img.k)?
             } else {
-                (per.position.p_camera, per.chosen)
+                let (_, model) = self.model(obj_id, &choice.roi)?;
+                pose::anchor_from_mask(
+                    &per.chosen,
+                    per.keypoint_uv,
+                    &img.depth,
+                    &img.k,
+                    &choice.roi,
+                    &model.bounds,
+                    cfg,
+                    &pcfg.position,
+                )?
             }
         };
         let perception_ms = t0.elapsed().as_secs_f64() * 1000.0;

@@ -47,6 +47,10 @@ pub struct EstimatorConfig {
     /// hides the ROI behind a cable or a pouch that is elsewhere, and the triangle budgets of
     /// the decimated meshes go to the part being compared.
     pub mesh_crop_diameters: f32,
+    /// The anchor's mask keeps only the pixels within this many ROI diameters of the
+    /// keypoint's 3D point (`roi::within_reach`; 0 = the whole mask): the part compared
+    /// cannot reach farther, and a mask that ran onto the flexible part would move p off it.
+    pub anchor_reach_diameters: f32,
     /// Depth differences beyond this many ROI diameters are ignored when a coarse hypothesis's
     /// depth offset is estimated.
     pub offset_gate_diameters: f32,
@@ -73,6 +77,7 @@ impl Default for EstimatorConfig {
             fine_score: ScoreWeights::default(),
             refine: RefineConfig::default(),
             mesh_crop_diameters: 0.75,
+            anchor_reach_diameters: 0.6,
             offset_gate_diameters: 0.5,
             coarse_shift_px: vec![6, 3],
             coarse_shift_stride: 2,
@@ -160,6 +165,32 @@ impl ObjectModel {
     ) -> Result<ObjectModel, PoseError> {
         Self::for_roi(renderer, self.obj_id, &self.source, Some(roi), cfg)
     }
+}
+
+/// The anchor from a segmenter's mask and the keypoint it was prompted with: the mask cut to
+/// `cfg.anchor_reach_diameters` ROI diameters around the keypoint, and its p (PartPose
+/// III-C). With the cut off (or keeping nothing), the mask's own p.
+pub fn anchor_from_mask(
+    mask: &[bool],
+    keypoint_uv: Vec2,
+    depth: &crate::dataset::DepthImage,
+    k: &Intrinsics,
+    roi: &RoiParams,
+    bounds: &Bounds,
+    cfg: &EstimatorConfig,
+    position: &crate::roi::PositionConfig,
+) -> Result<(Vec3, Vec<bool>), crate::roi::RoiError> {
+    if cfg.anchor_reach_diameters > 0.0 {
+        let radius = cfg.anchor_reach_diameters * roi.diameter(bounds);
+        let near = crate::roi::within_reach(mask, depth, k, keypoint_uv, radius);
+        if near.iter().any(|m| *m) {
+            if let Ok(pos) = crate::roi::position(&near, depth, k, position) {
+                return Ok((pos.p_camera, near));
+            }
+        }
+    }
+    let pos = crate::roi::position(mask, depth, k, position)?;
+    Ok((pos.p_camera, mask.to_vec()))
 }
 
 /// Where the ROI is in the image: its camera-frame position and, for the silhouette term, the

@@ -15,8 +15,8 @@ pub mod track;
 
 pub use crop::{CropConfig, CropWindow, ObservedCrop};
 pub use estimator::{
-    anchor_whole_object, estimate, estimate_with, score_poses, Anchor, EstimatorConfig,
-    ObjectModel, PoseEstimate, PoseTimes,
+    anchor_from_mask, anchor_whole_object, estimate, estimate_with, score_poses, Anchor,
+    EstimatorConfig, ObjectModel, PoseEstimate, PoseTimes,
 };
 pub use hypotheses::{hypotheses, viewpoint_rotations, IN_PLANE_ROTATIONS, VIEWPOINTS};
 pub use refine::RefineConfig;
