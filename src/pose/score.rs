@@ -28,6 +28,11 @@ pub struct ScoreWeights {
     pub colour_tolerance: f32,
     /// Pixels darker than this (r + g + b, each in [0, 1]) have no reliable chromaticity.
     pub dark_sum: f32,
+    /// Brightness agreement: after one gain for the whole hypothesis (the light's strength,
+    /// bounded to [0.5, 2]), a relative brightness difference of this much takes a pixel's
+    /// colour agreement to zero (0 = chromaticity only). Chromaticity alone cannot tell a dark
+    /// grey part from a light grey table, and drops dark pixels altogether.
+    pub luminance_tolerance: f32,
     /// The compared region is the sphere of this many ROI diameters around the ROI centre.
     pub roi_radius_scale: f32,
     /// Anchor prior: the ROI centre should project near the anchor p (hypotheses are built
@@ -50,9 +55,10 @@ impl Default for ScoreWeights {
             silhouette: 2.0,
             colour_tolerance: 0.12,
             dark_sum: 0.08,
+            luminance_tolerance: 1.0,
             roi_radius_scale: 0.6,
             anchor: 3.0,
-            anchor_tolerance: 0.15,
+            anchor_tolerance: 0.08,
         }
     }
 }
@@ -227,11 +233,14 @@ pub fn score_view_sampled(
                     c[1] as f32 / 255.0,
                     c[2] as f32 / 255.0,
                 ];
-                if o[0] + o[1] + o[2] > w.dark_sum && r[0] + r[1] + r[2] > w.dark_sum {
+                let lit = o[0] + o[1] + o[2] > w.dark_sum && r[0] + r[1] + r[2] > w.dark_sum;
+                if lit {
                     for ch in 0..3 {
                         sum_o[ch] += o[ch];
                         sum_r[ch] += r[ch];
                     }
+                }
+                if lit || w.luminance_tolerance > 0.0 {
                     pairs.push((weight, o, r));
                 }
             }
@@ -256,11 +265,34 @@ pub fn score_view_sampled(
                 *g = (*g / mean).clamp(0.5, 2.0);
             }
         }
+        // One brightness gain for the hypothesis: the ratio of the summed brightness.
+        let (lum_o, lum_r) = pairs.iter().fold((0.0f32, 0.0f32), |(a, b), (_, o, r)| {
+            (a + o[0] + o[1] + o[2], b + r[0] + r[1] + r[2])
+        });
+        let lum_gain = if lum_r > 0.0 {
+            (lum_o / lum_r).clamp(0.5, 2.0)
+        } else {
+            1.0
+        };
         for (weight, o, r) in pairs {
-            let co = chroma(o);
-            let cr = chroma([r[0] * gain[0], r[1] * gain[1], r[2] * gain[2]]);
-            let l1 = (co[0] - cr[0]).abs() + (co[1] - cr[1]).abs() + (co[2] - cr[2]).abs();
-            out.colour += weight * (1.0 - l1 / w.colour_tolerance).max(0.0);
+            let (so, sr) = (o[0] + o[1] + o[2], r[0] + r[1] + r[2]);
+            let lit = so > w.dark_sum && sr > w.dark_sum;
+            let hue = if lit {
+                let co = chroma(o);
+                let cr = chroma([r[0] * gain[0], r[1] * gain[1], r[2] * gain[2]]);
+                let l1 = (co[0] - cr[0]).abs() + (co[1] - cr[1]).abs() + (co[2] - cr[2]).abs();
+                (1.0 - l1 / w.colour_tolerance).max(0.0)
+            } else {
+                1.0
+            };
+            let brightness = if w.luminance_tolerance > 0.0 {
+                let sr = sr * lum_gain;
+                let rel = (so - sr).abs() / so.max(sr).max(w.dark_sum);
+                (1.0 - rel / w.luminance_tolerance).max(0.0)
+            } else {
+                1.0
+            };
+            out.colour += weight * hue * brightness;
         }
     }
     if let Some(p) = obs.anchor {
