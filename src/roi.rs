@@ -115,7 +115,7 @@ pub fn within_reach(
     radius_m: f32,
 ) -> Vec<bool> {
     let (w, h) = (depth.width as i64, depth.height as i64);
-    if mask.len() != depth.depth_m.len() || !(radius_m > 0.0) {
+    if mask.len() != depth.depth_m.len() || radius_m.is_nan() || radius_m <= 0.0 {
         return mask.to_vec();
     }
     let (ku, kv) = (keypoint_uv.x.round() as i64, keypoint_uv.y.round() as i64);

@@ -864,9 +864,7 @@ fn anchor_of(
         per.keypoint_uv,
         &view.depth,
         &view.intrinsics,
-        &params.roi,
-        bounds,
-        &cfg.estimator,
+        cfg.estimator.anchor_reach_m(&params.roi, bounds),
         &cfg.perception.position,
     )
     .map_err(|e| error_chain(&e))

@@ -98,9 +98,7 @@ fn run_case(
             per.keypoint_uv,
             &depth,
             &k,
-            roi,
-            &model.bounds,
-            cfg,
+            cfg.anchor_reach_m(roi, &model.bounds),
             &Default::default(),
         )
         .unwrap();

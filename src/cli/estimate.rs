@@ -400,9 +400,7 @@ impl Worker {
                     per.keypoint_uv,
                     &img.depth,
                     &img.k,
-                    &choice.roi,
-                    &model.bounds,
-                    cfg,
+                    cfg.anchor_reach_m(&choice.roi, &model.bounds),
                     &pcfg.position,
                 )?
             }

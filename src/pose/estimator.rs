@@ -167,22 +167,27 @@ impl ObjectModel {
     }
 }
 
+impl EstimatorConfig {
+    /// How far from the keypoint the anchor's mask may reach for this ROI (metres; 0 = no
+    /// limit).
+    pub fn anchor_reach_m(&self, roi: &RoiParams, bounds: &Bounds) -> f32 {
+        self.anchor_reach_diameters.max(0.0) * roi.diameter(bounds)
+    }
+}
+
 /// The anchor from a segmenter's mask and the keypoint it was prompted with: the mask cut to
-/// `cfg.anchor_reach_diameters` ROI diameters around the keypoint, and its p (PartPose
-/// III-C). With the cut off (or keeping nothing), the mask's own p.
+/// `reach_m` around the keypoint ([`EstimatorConfig::anchor_reach_m`]), and its p (PartPose
+/// III-C). With no reach (or a cut that keeps no usable region), the mask's own p.
 pub fn anchor_from_mask(
     mask: &[bool],
     keypoint_uv: Vec2,
     depth: &crate::dataset::DepthImage,
     k: &Intrinsics,
-    roi: &RoiParams,
-    bounds: &Bounds,
-    cfg: &EstimatorConfig,
+    reach_m: f32,
     position: &crate::roi::PositionConfig,
 ) -> Result<(Vec3, Vec<bool>), crate::roi::RoiError> {
-    if cfg.anchor_reach_diameters > 0.0 {
-        let radius = cfg.anchor_reach_diameters * roi.diameter(bounds);
-        let near = crate::roi::within_reach(mask, depth, k, keypoint_uv, radius);
+    if reach_m > 0.0 {
+        let near = crate::roi::within_reach(mask, depth, k, keypoint_uv, reach_m);
         if near.iter().any(|m| *m) {
             if let Ok(pos) = crate::roi::position(&near, depth, k, position) {
                 return Ok((pos.p_camera, near));
@@ -501,11 +506,7 @@ pub fn estimate_with(
         // The search ends in the nearest basin; a part that looks alike when turned (a card
         // front and back, a box end to end) can end in its mirror. Turn the winner once more,
         // align and search the best turned few, and let the rescoring choose.
-        let poses: Vec<Pose> = scored.iter().map(|h| h.pose).collect();
-        for (h, s) in scored.iter_mut().zip(ctx.score_all(renderer, &poses)?) {
-            h.score = s;
-        }
-        scored.sort_by(|a, b| b.score.score.total_cmp(&a.score.score));
+        rescore_sorted(renderer, &ctx, &mut scored)?;
         let mut turned: Vec<Hypothesis> = box_turns(&scored[0].pose, o)
             .into_iter()
             .map(|pose| Hypothesis {
@@ -537,11 +538,7 @@ pub fn estimate_with(
         scored.extend(turned);
     }
     if cfg.refine.polish_keep > 0 && cfg.refine.polish_rounds > 0 {
-        let poses: Vec<Pose> = scored.iter().map(|h| h.pose).collect();
-        for (h, s) in scored.iter_mut().zip(ctx.score_all(renderer, &poses)?) {
-            h.score = s;
-        }
-        scored.sort_by(|a, b| b.score.score.total_cmp(&a.score.score));
+        rescore_sorted(renderer, &ctx, &mut scored)?;
         let mut polished = select_diverse(
             scored.clone(),
             cfg.refine.polish_keep,
@@ -576,11 +573,7 @@ pub fn estimate_with(
                 cfg.refine.sweep_icp_iterations,
                 &cfg.refine,
             )?;
-            let poses: Vec<Pose> = swept.iter().map(|h| h.pose).collect();
-            for (h, s) in swept.iter_mut().zip(ctx.score_all(renderer, &poses)?) {
-                h.score = s;
-            }
-            swept.sort_by(|a, b| b.score.score.total_cmp(&a.score.score));
+            rescore_sorted(renderer, &ctx, &mut swept)?;
             polished.extend(select_diverse(
                 swept,
                 cfg.refine.sweep_keep,
@@ -594,9 +587,8 @@ pub fn estimate_with(
             cfg.refine.flip_icp_iterations,
             &cfg.refine,
         )?;
-        let poses: Vec<Pose> = polished.iter().map(|h| h.pose).collect();
-        for (h, s) in polished.iter_mut().zip(ctx.score_all(renderer, &poses)?) {
-            h.score = s;
+        rescore_sorted(renderer, &ctx, &mut polished)?;
+        for h in &mut polished {
             h.step_rad = 0.5 * cfg.refine.search_step_rad;
         }
         let search = RefineConfig {
@@ -635,6 +627,20 @@ pub fn estimate_with(
             .zip(finals.iter().map(|s| s.score))
             .collect(),
     })
+}
+
+/// Scores the hypotheses on the context and sorts them best first.
+fn rescore_sorted(
+    renderer: &mut Renderer,
+    ctx: &RefineContext<'_>,
+    hyps: &mut [Hypothesis],
+) -> Result<(), PoseError> {
+    let poses: Vec<Pose> = hyps.iter().map(|h| h.pose).collect();
+    for (h, s) in hyps.iter_mut().zip(ctx.score_all(renderer, &poses)?) {
+        h.score = s;
+    }
+    hyps.sort_by(|a, b| b.score.score.total_cmp(&a.score.score));
+    Ok(())
 }
 
 /// The best `keep` of `sorted` (best first) whose rotations are pairwise at least `min_rad`
