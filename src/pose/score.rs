@@ -58,7 +58,7 @@ impl Default for ScoreWeights {
             luminance_tolerance: 1.0,
             roi_radius_scale: 0.6,
             anchor: 3.0,
-            anchor_tolerance: 0.08,
+            anchor_tolerance: 0.15,
         }
     }
 }
