@@ -147,10 +147,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
 
     // 3. The three methods on the test split.
-    let mut csvs = Vec::new();
-    for (name, flags) in METHODS {
-        let csv = results.join(format!("{name}.csv"));
-        let mut a: Vec<String> = vec![
+    // What every estimate run of the demo shares.
+    let estimate_args = || -> Vec<String> {
+        vec![
             "estimate".into(),
             "--dataset".into(),
             s(&data),
@@ -162,7 +161,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             stride.to_string(),
             "--jobs".into(),
             jobs.to_string(),
-        ];
+        ]
+    };
+    let mut csvs = Vec::new();
+    for (name, flags) in METHODS {
+        let csv = results.join(format!("{name}.csv"));
+        let mut a = estimate_args();
         if args.obj_id.len() == 1 {
             a.extend(["--obj-id".into(), args.obj_id[0].to_string()]);
         }
@@ -208,21 +212,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 .join("transfer")
                 .join(format!("{name}_obj_{obj:06}.csv"));
             std::fs::create_dir_all(results.join("transfer"))?;
-            let mut a: Vec<String> = vec![
-                "estimate".into(),
-                "--dataset".into(),
-                s(&data),
-                "--split".into(),
-                "test".into(),
-                "--obj-id".into(),
-                obj.to_string(),
-                "--trials".into(),
-                s(&trials_dir),
-                "--stride".into(),
-                stride.to_string(),
-                "--jobs".into(),
-                jobs.to_string(),
-            ];
+            let mut a = estimate_args();
+            a.extend(["--obj-id".into(), obj.to_string()]);
             a.extend(extra);
             run_to(&format!("transfer {name} to object {obj}"), &csv, a)?;
             transfer.push((name.to_string(), csv));

@@ -121,6 +121,23 @@ impl ObjectModel {
         roi: Option<&RoiParams>,
         cfg: &EstimatorConfig,
     ) -> Result<ObjectModel, PoseError> {
+        Self::build(
+            renderer,
+            obj_id,
+            std::sync::Arc::new(mesh.clone()),
+            roi,
+            cfg,
+        )
+    }
+
+    fn build(
+        renderer: &mut Renderer,
+        obj_id: u32,
+        source: std::sync::Arc<Mesh>,
+        roi: Option<&RoiParams>,
+        cfg: &EstimatorConfig,
+    ) -> Result<ObjectModel, PoseError> {
+        let mesh = source.as_ref();
         let bounds = mesh.bounds();
         let cropped = roi.filter(|_| cfg.mesh_crop_diameters > 0.0).and_then(|r| {
             let part = mesh.within_sphere(
@@ -151,7 +168,7 @@ impl ObjectModel {
             refine: refine_gpu,
             full: renderer.upload(&part)?,
             cropped_for,
-            source: std::sync::Arc::new(mesh.clone()),
+            source,
         })
     }
 
@@ -163,7 +180,7 @@ impl ObjectModel {
         roi: &RoiParams,
         cfg: &EstimatorConfig,
     ) -> Result<ObjectModel, PoseError> {
-        Self::for_roi(renderer, self.obj_id, &self.source, Some(roi), cfg)
+        Self::build(renderer, self.obj_id, self.source.clone(), Some(roi), cfg)
     }
 }
 
