@@ -93,6 +93,15 @@ fn run_case(
             "      perception p − gt-mask p (mm): {:?}",
             (per.position.p_camera - gt_pos.p_camera) * 1000.0
         );
+        println!(
+            "      masks {:?} chosen {}",
+            per.masks
+                .masks
+                .iter()
+                .map(|m| m.iter().filter(|x| **x > 0.5).count())
+                .collect::<Vec<_>>(),
+            per.chosen.iter().filter(|x| **x).count()
+        );
         let (p_near, near) = pose::anchor_from_mask(
             &per.chosen,
             per.keypoint_uv,
@@ -130,6 +139,11 @@ fn run_case(
             glam::Vec3::X * v[0]
         }
     });
+    println!(
+        "      anchor mask {} of {}",
+        mask.iter().filter(|m| **m).count(),
+        mask.len()
+    );
     let anchor = Anchor {
         p_camera: p_camera + shift_m,
         mask: Some(&mask),
@@ -187,6 +201,19 @@ fn run_case(
             }
         }
     }
+    if let Ok(dir) = std::env::var("PARTPOSE_DUMP") {
+        dump_crop(
+            Path::new(&dir),
+            id,
+            renderer,
+            model,
+            obs,
+            &anchor,
+            roi,
+            cfg,
+            &[gt_pose, e.camera_from_object],
+        );
+    }
     let est = e.camera_from_object;
     let rel = est.rotation.transpose() * gt_pose.rotation;
     let (axis, angle) = glam::Quat::from_mat3(&rel).to_axis_angle();
@@ -226,6 +253,104 @@ fn run_case(
             })
             .collect(),
     }
+}
+
+/// Diagnostics: writes `DIR/S_I.png`: the observed crop, then per pose its render and its
+/// per-pixel colour agreement (green: agrees, red: depth inlier whose colour disagrees).
+#[allow(clippy::too_many_arguments)]
+fn dump_crop(
+    dir: &Path,
+    id: ImageId,
+    renderer: &mut Renderer,
+    model: &ObjectModel,
+    obs: Observation<'_>,
+    anchor: &Anchor<'_>,
+    roi: &RoiParams,
+    cfg: &EstimatorConfig,
+    poses: &[Pose],
+) {
+    use partpose::render::{RenderOptions, View};
+    let k = obs.intrinsics;
+    let d = roi.diameter(&model.bounds);
+    let window =
+        pose::CropWindow::around(k, anchor.p_camera, d, cfg.crop.scale, cfg.crop.fine_px).unwrap();
+    let mut crop =
+        pose::ObservedCrop::new(&window, k, obs.rgb, obs.depth, anchor.mask, &cfg.crop).unwrap();
+    crop.anchor_at(anchor.p_camera, cfg.fine_score.roi_radius_scale * d);
+    println!(
+        "      crop mask {} anchored {} holes in mask {}",
+        crop.mask.iter().filter(|m| **m).count(),
+        crop.anchored.iter().filter(|m| **m).count(),
+        (0..crop.mask.len())
+            .filter(|&j| crop.mask[j] && crop.depth_m[j] <= 0.0)
+            .count()
+    );
+    let views: Vec<View> = poses
+        .iter()
+        .map(|p| View {
+            camera_from_object: *p,
+            intrinsics: window.intrinsics,
+        })
+        .collect();
+    let r = renderer
+        .render(&model.full, &views, RenderOptions::default())
+        .unwrap();
+    let n = window.intrinsics.width;
+    let mut img = image::RgbImage::new(n * (1 + 2 * poses.len() as u32), n);
+    for (j, c) in crop.rgb.iter().enumerate() {
+        // Anchored pixels (the silhouette term's) tinted blue.
+        let b = if crop.anchored[j] { 0.5 } else { 1.0 };
+        let px = image::Rgb([
+            (c[0] * 255.0 * b) as u8,
+            (c[1] * 255.0 * b) as u8,
+            (c[2] * 255.0 * b + 127.0 * (1.0 - b)) as u8,
+        ]);
+        img.put_pixel(j as u32 % n, j as u32 / n, px);
+    }
+    for i in 0..poses.len() {
+        let (cs, ds) = (r.color(i), r.depth_m(i));
+        for j in 0..(n * n) as usize {
+            let (x, y) = (j as u32 % n, j as u32 / n);
+            let c = cs[j];
+            img.put_pixel(
+                n * (1 + 2 * i as u32) + x,
+                y,
+                image::Rgb([c[0], c[1], c[2]]),
+            );
+            let z = ds[j];
+            let zo = crop.depth_m[j];
+            let px = if z <= 0.0 {
+                if crop.anchored[j] {
+                    [0, 0, 255]
+                } else {
+                    [0, 0, 0]
+                }
+            } else if zo <= 0.0 {
+                [80, 80, 80]
+            } else if (zo - z).abs() > cfg.fine_score.depth_inlier_m {
+                [255, 255, 0]
+            } else {
+                let a = pose::score::pixel_colour_agreement(
+                    crop.rgb[j],
+                    [c[0], c[1], c[2]],
+                    &cfg.fine_score,
+                );
+                [((1.0 - a) * 255.0) as u8, (a * 255.0) as u8, 0]
+            };
+            img.put_pixel(n * (2 + 2 * i as u32) + x, y, image::Rgb(px));
+        }
+    }
+    std::fs::create_dir_all(dir).unwrap();
+    let path = dir.join(format!("{}_{}.png", id.scene_id, id.im_id));
+    image::imageops::resize(
+        &img,
+        img.width() * 3,
+        img.height() * 3,
+        image::imageops::Nearest,
+    )
+    .save(&path)
+    .unwrap();
+    println!("      wrote {}", path.display());
 }
 
 fn success(c: &Case) -> bool {

@@ -187,14 +187,22 @@ impl ObservedCrop {
 }
 
 impl ObservedCrop {
-    /// Marks the observed object pixels within `radius_m` of `centre` (camera frame).
+    /// Marks the observed object pixels within `radius_m` of `centre` (camera frame). A mask
+    /// pixel without a depth reading (a sensor hole on a shiny or dark part) is placed at the
+    /// centre's depth: holes are part of the object the hypotheses must cover, or a hypothesis
+    /// slides off a part with holes onto the table, where every pixel has depth to agree with.
     pub fn anchor_at(&mut self, centre: Vec3, radius_m: f32) {
         self.anchor = Some(centre);
         let r2 = radius_m * radius_m;
+        let k = self.window.intrinsics;
+        let n = k.width as usize;
         for (j, a) in self.anchored.iter_mut().enumerate() {
-            *a = self.mask[j]
-                && self.depth_m[j] > 0.0
-                && self.points[j].distance_squared(centre) <= r2;
+            let q = if self.depth_m[j] > 0.0 {
+                self.points[j]
+            } else {
+                k.unproject(Vec2::new((j % n) as f32, (j / n) as f32), centre.z)
+            };
+            *a = self.mask[j] && q.distance_squared(centre) <= r2;
         }
     }
 }
@@ -265,5 +273,39 @@ mod tests {
         assert!((obs.points[30 * 60 + 30].z - 0.3).abs() < 1e-6);
         let behind = CropWindow::around(&k, Vec3::new(0.0, 0.0, -0.1), 0.05, 1.2, 60);
         assert!(matches!(behind, Err(PoseError::BehindCamera { .. })));
+    }
+
+    #[test]
+    fn anchored_pixels_include_the_masks_sensor_holes() {
+        let k = Intrinsics::new(600.0, 600.0, 319.5, 239.5, 640, 480);
+        let p = Vec3::new(0.0, 0.0, 0.3);
+        let w = CropWindow::around(&k, p, 0.05, 1.2, 60).unwrap();
+        let mut depth = DepthImage {
+            width: 640,
+            height: 480,
+            depth_m: vec![0.3; 640 * 480],
+        };
+        // The object mask: a 40 px square around p, its left half without readings.
+        let mut mask = vec![false; 640 * 480];
+        for v in 220..260 {
+            for u in 300..340 {
+                mask[v * 640 + u] = true;
+                if u < 320 {
+                    depth.depth_m[v * 640 + u] = 0.0;
+                }
+            }
+        }
+        let rgb = image::RgbImage::new(640, 480);
+        let cfg = CropConfig::default();
+        let mut obs = ObservedCrop::new(&w, &k, &rgb, &depth, Some(&mask), &cfg).unwrap();
+        obs.anchor_at(p, 0.06);
+        let anchored = obs.anchored.iter().filter(|a| **a).count();
+        let masked = obs.mask.iter().filter(|m| **m).count();
+        // The window is 120 source px at 60 px: the 40 px square is 20 × 20 crop pixels.
+        assert_eq!(masked, 400);
+        assert_eq!(anchored, 400);
+        // A hole far outside the sphere is not anchored.
+        obs.anchor_at(p + Vec3::new(0.05, 0.0, 0.0), 0.01);
+        assert_eq!(obs.anchored.iter().filter(|a| **a).count(), 0);
     }
 }

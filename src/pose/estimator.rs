@@ -482,6 +482,13 @@ pub fn estimate_with(
                     .map(|pose| Hypothesis { pose, ..*h })
             })
             .collect();
+        align_laterally(
+            renderer,
+            &ctx,
+            &mut flipped,
+            &cfg.refine.align_shift_px,
+            cfg.refine.align_stride,
+        )?;
         icp(
             renderer,
             &ctx,
@@ -532,6 +539,15 @@ pub fn estimate_with(
                 ..scored[0]
             })
             .collect();
+        // Turned about a misplaced ROI centre, the pose is off along the part: align it first
+        // (point-to-plane ICP cannot slide a flat part along itself), then fit it.
+        align_laterally(
+            renderer,
+            &ctx,
+            &mut turned,
+            &cfg.refine.align_shift_px,
+            cfg.refine.align_stride,
+        )?;
         icp(
             renderer,
             &ctx,

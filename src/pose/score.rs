@@ -3,9 +3,12 @@
 //! front of what the sensor sees) and missed silhouette (observed object pixels around the
 //! anchor that the render leaves empty).
 //!
-//! Colour is compared as chromaticity (rgb / sum) after a per-hypothesis white balance (a gain
-//! per channel fitted over the depth inliers): raw rgb lets shading decide, and the capture's
-//! light colour differs from the renderer's white light.
+//! Colour is compared in linear light as chroma: the colour minus its grey component
+//! (rgb − mean(rgb)), after a per-hypothesis white balance (a gain per channel fitted over the
+//! depth inliers). Raw rgb lets shading decide, the capture's light colour differs from the
+//! renderer's white light, and a glossy part adds white highlight to its colour: adding white
+//! leaves linear chroma unchanged, where it drags chromaticity (rgb / sum) towards grey and
+//! makes a shiny red part disagree with its own red render.
 
 use super::crop::ObservedCrop;
 use crate::render::Renders;
@@ -24,15 +27,23 @@ pub struct ScoreWeights {
     pub colour: f32,
     pub free_space: f32,
     pub silhouette: f32,
-    /// Chromaticity L1 difference at which colour agreement reaches zero.
+    /// Relative chroma residual at which colour agreement reaches zero: the observed chroma
+    /// minus the best-scaled rendered chroma (scale within [1/3, 3], for shading), over the
+    /// larger of the two chromas (or `chroma_floor`). 1 = as different as a colour from grey.
     pub colour_tolerance: f32,
-    /// Pixels darker than this (r + g + b, each in [0, 1]) have no reliable chromaticity.
+    /// Chroma magnitude (linear light, [0, 1]) below which a pixel counts as grey: residuals
+    /// are measured against at least this, so grey meets grey through sensor noise.
+    pub chroma_floor: f32,
+    /// Pixels darker than this (r + g + b, each in [0, 1]) do not enter the white balance.
     pub dark_sum: f32,
     /// Brightness agreement: after one gain for the whole hypothesis (the light's strength,
     /// bounded to [0.5, 2]), a relative brightness difference of this much takes a pixel's
     /// colour agreement to zero (0 = chromaticity only). Chromaticity alone cannot tell a dark
     /// grey part from a light grey table, and drops dark pixels altogether.
     pub luminance_tolerance: f32,
+    /// Depth credit of a rendered pixel where the sensor has no reading but the observed
+    /// object mask says object (its colour is compared with this weight too).
+    pub hole_credit: f32,
     /// The compared region is the sphere of this many ROI diameters around the ROI centre.
     pub roi_radius_scale: f32,
     /// Anchor prior: the ROI centre should project near the anchor p (hypotheses are built
@@ -53,9 +64,11 @@ impl Default for ScoreWeights {
             colour: 1.5,
             free_space: 1.0,
             silhouette: 2.0,
-            colour_tolerance: 0.12,
+            colour_tolerance: 0.6,
+            chroma_floor: 0.05,
             dark_sum: 0.08,
             luminance_tolerance: 1.0,
+            hole_credit: 0.5,
             roi_radius_scale: 0.6,
             anchor: 3.0,
             anchor_tolerance: 0.15,
@@ -73,6 +86,9 @@ pub struct ScoreBreakdown {
     pub depth: f32,
     /// Sum of colour agreement over inliers.
     pub colour: f32,
+    /// Its two factors summed alone (diagnostics): chroma and brightness agreement.
+    pub chroma: f32,
+    pub brightness: f32,
     pub free_space: u32,
     pub missed: u32,
     /// The anchor prior's penalty (score units).
@@ -129,9 +145,56 @@ pub fn depth_offset(
     *m
 }
 
+/// sRGB-encoded 8-bit value → linear light.
+fn linear_lut() -> &'static [f32; 256] {
+    static LUT: std::sync::OnceLock<[f32; 256]> = std::sync::OnceLock::new();
+    LUT.get_or_init(|| {
+        let mut t = [0.0f32; 256];
+        for (i, v) in t.iter_mut().enumerate() {
+            let c = i as f32 / 255.0;
+            *v = if c <= 0.04045 {
+                c / 12.92
+            } else {
+                ((c + 0.055) / 1.055).powf(2.4)
+            };
+        }
+        t
+    })
+}
+
+/// Colour agreement of one observed pixel (sRGB in [0, 1]) with one rendered pixel (sRGB,
+/// 8 bits), without white balance: for diagnostics.
+pub fn pixel_colour_agreement(observed: [f32; 3], rendered: [u8; 3], w: &ScoreWeights) -> f32 {
+    let lin = linear_lut();
+    let o = observed.map(|v| lin[(v * 255.0).round().clamp(0.0, 255.0) as usize]);
+    let r = rendered.map(|v| lin[v as usize]);
+    chroma_agreement(o, r, w.chroma_floor, w.colour_tolerance)
+}
+
+/// Chroma: the colour minus its grey component.
 fn chroma(c: [f32; 3]) -> [f32; 3] {
-    let s = c[0] + c[1] + c[2];
-    [c[0] / s, c[1] / s, c[2] / s]
+    let m = (c[0] + c[1] + c[2]) / 3.0;
+    [c[0] - m, c[1] - m, c[2] - m]
+}
+
+fn dot3(a: [f32; 3], b: [f32; 3]) -> f32 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+/// Colour agreement in [0, 1] of observed and rendered linear colours (render already white
+/// balanced): 1 − relative chroma residual / `tolerance`.
+fn chroma_agreement(o: [f32; 3], r: [f32; 3], floor: f32, tolerance: f32) -> f32 {
+    let (co, cr) = (chroma(o), chroma(r));
+    let rr = dot3(cr, cr);
+    // The shading scale that best maps the rendered chroma onto the observed one.
+    let a = if rr > 1e-12 {
+        (dot3(co, cr) / rr).clamp(1.0 / 3.0, 3.0)
+    } else {
+        1.0
+    };
+    let d = [co[0] - a * cr[0], co[1] - a * cr[1], co[2] - a * cr[2]];
+    let scale = dot3(co, co).sqrt().max(a * rr.sqrt()).max(floor);
+    (1.0 - dot3(d, d).sqrt() / scale / tolerance).max(0.0)
 }
 
 /// Scores view `i` of `renders` (tiles the size of the crop, rendered with the crop's
@@ -186,9 +249,13 @@ pub fn score_view_sampled(
         None
     };
     let mut out = ScoreBreakdown::default();
-    // Inlier pixels with usable colour: (weight, observed, rendered).
-    let mut pairs: Vec<(f32, [f32; 3], [f32; 3])> = Vec::new();
-    let (mut sum_o, mut sum_r) = ([0.0f32; 3], [0.0f32; 3]);
+    // Inlier pixels: (weight, observed, rendered) in sRGB, then both in linear light.
+    type Pair = (f32, [f32; 3], [f32; 3], [f32; 3], [f32; 3]);
+    let mut pairs: Vec<Pair> = Vec::new();
+    let lin = linear_lut();
+    let linear = |c: [f32; 3]| c.map(|v| lin[(v * 255.0).round().clamp(0.0, 255.0) as usize]);
+    // Per-channel log ratios observed / rendered of the lit inliers, for the white balance.
+    let mut log_ratios: [Vec<f32>; 3] = Default::default();
     let (sx, sy) = (shift_px[0] as i64, shift_px[1] as i64);
     let side = n as i64;
     let sampled = (0..n)
@@ -217,13 +284,18 @@ pub fn score_view_sampled(
             continue;
         }
         out.rendered += 1;
-        if zo <= 0.0 {
+        let e = zo - z;
+        // A sensor hole inside the observed object mask (a glossy or dark face) counts as a
+        // partial inlier, so that covering the part's holes is worth something: otherwise a
+        // hypothesis gains by sliding off a part with holes onto the table, whose every pixel
+        // has depth to agree with.
+        let hole = zo <= 0.0 && obs.mask[j];
+        if zo <= 0.0 && !hole {
             continue;
         }
-        let e = zo - z;
-        if e.abs() <= w.depth_inlier_m {
+        if hole || e.abs() <= w.depth_inlier_m {
             let r = e / w.depth_inlier_m;
-            let weight = 1.0 - r * r;
+            let weight = if hole { w.hole_credit } else { 1.0 - r * r };
             out.depth += weight;
             if let Some(cs) = colours {
                 let o = obs.rgb[j];
@@ -233,58 +305,55 @@ pub fn score_view_sampled(
                     c[1] as f32 / 255.0,
                     c[2] as f32 / 255.0,
                 ];
-                let lit = o[0] + o[1] + o[2] > w.dark_sum && r[0] + r[1] + r[2] > w.dark_sum;
-                if lit {
+                let (ol, rl) = (
+                    linear(o),
+                    [lin[c[0] as usize], lin[c[1] as usize], lin[c[2] as usize]],
+                );
+                if o[0] + o[1] + o[2] > w.dark_sum && r[0] + r[1] + r[2] > w.dark_sum {
                     for ch in 0..3 {
-                        sum_o[ch] += o[ch];
-                        sum_r[ch] += r[ch];
+                        log_ratios[ch].push((ol[ch] + 0.005).ln() - (rl[ch] + 0.005).ln());
                     }
                 }
-                if lit || w.luminance_tolerance > 0.0 {
-                    pairs.push((weight, o, r));
-                }
+                pairs.push((weight, o, r, ol, rl));
             }
         } else if e > w.free_space_margin_m {
             out.free_space += 1;
         }
     }
     if !pairs.is_empty() {
-        // White balance: per-channel gain, normalised to mean 1 and bounded, so a wrong pose
-        // cannot buy agreement with an extreme tint.
-        let mut gain = [1.0f32; 3];
+        // White balance (linear light): per-channel gain, the median ratio over the lit
+        // inliers (every pixel one vote: a sum would let a small bright print outvote a dark
+        // body), normalised to geometric mean 1 and bounded, so that a wrong pose cannot buy
+        // agreement with an extreme tint.
+        let mut log_gain = [0.0f32; 3];
         for ch in 0..3 {
-            gain[ch] = if sum_r[ch] > 0.0 {
-                sum_o[ch] / sum_r[ch]
-            } else {
-                1.0
-            };
-        }
-        let mean = (gain[0] + gain[1] + gain[2]) / 3.0;
-        if mean > 0.0 {
-            for g in &mut gain {
-                *g = (*g / mean).clamp(0.5, 2.0);
+            let v = &mut log_ratios[ch];
+            if !v.is_empty() {
+                let mid = v.len() / 2;
+                log_gain[ch] = *v.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1;
             }
         }
+        let mean = (log_gain[0] + log_gain[1] + log_gain[2]) / 3.0;
+        let gain = log_gain.map(|g| (g - mean).exp().clamp(0.5, 2.0));
         // One brightness gain for the hypothesis: the ratio of the summed brightness.
-        let (lum_o, lum_r) = pairs.iter().fold((0.0f32, 0.0f32), |(a, b), (_, o, r)| {
-            (a + o[0] + o[1] + o[2], b + r[0] + r[1] + r[2])
-        });
+        let (lum_o, lum_r) = pairs
+            .iter()
+            .fold((0.0f32, 0.0f32), |(a, b), (_, o, r, _, _)| {
+                (a + o[0] + o[1] + o[2], b + r[0] + r[1] + r[2])
+            });
         let lum_gain = if lum_r > 0.0 {
             (lum_o / lum_r).clamp(0.5, 2.0)
         } else {
             1.0
         };
-        for (weight, o, r) in pairs {
+        for (weight, o, r, ol, rl) in pairs {
             let (so, sr) = (o[0] + o[1] + o[2], r[0] + r[1] + r[2]);
-            let lit = so > w.dark_sum && sr > w.dark_sum;
-            let hue = if lit {
-                let co = chroma(o);
-                let cr = chroma([r[0] * gain[0], r[1] * gain[1], r[2] * gain[2]]);
-                let l1 = (co[0] - cr[0]).abs() + (co[1] - cr[1]).abs() + (co[2] - cr[2]).abs();
-                (1.0 - l1 / w.colour_tolerance).max(0.0)
-            } else {
-                1.0
-            };
+            let hue = chroma_agreement(
+                ol,
+                [rl[0] * gain[0], rl[1] * gain[1], rl[2] * gain[2]],
+                w.chroma_floor,
+                w.colour_tolerance,
+            );
             let brightness = if w.luminance_tolerance > 0.0 {
                 let sr = sr * lum_gain;
                 let rel = (so - sr).abs() / so.max(sr).max(w.dark_sum);
@@ -293,6 +362,8 @@ pub fn score_view_sampled(
                 1.0
             };
             out.colour += weight * hue * brightness;
+            out.chroma += weight * hue;
+            out.brightness += weight * brightness;
         }
     }
     if let Some(p) = obs.anchor {
@@ -310,4 +381,30 @@ pub fn score_view_sampled(
         * 100.0
         - out.anchor_penalty;
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn agree(o: [u8; 3], r: [u8; 3]) -> f32 {
+        let o = o.map(|v| v as f32 / 255.0);
+        pixel_colour_agreement(o, r, &ScoreWeights::default())
+    }
+
+    #[test]
+    fn a_glossy_colour_agrees_with_its_render_and_grey_does_not() {
+        // A red print under a white highlight (observed) against its matte render: the
+        // highlight adds white in linear light, which leaves chroma unchanged.
+        assert!(agree([218, 95, 92], [188, 23, 28]) > 0.8);
+        // The same render against a plain white back, and a white render against red.
+        assert!(agree([219, 221, 222], [188, 23, 28]) < 0.05);
+        assert!(agree([218, 95, 92], [200, 200, 205]) < 0.05);
+        // Near-greys of other brightness and tint (within the chroma floor) agree partly, far
+        // more than grey with a colour; blue meets a darker blue.
+        assert!(agree([133, 137, 131], [71, 71, 81]) > 0.3);
+        assert!(agree([147, 165, 199], [91, 123, 174]) > 0.7);
+        // Red against blue.
+        assert_eq!(agree([200, 30, 30], [30, 30, 200]), 0.0);
+    }
 }

@@ -75,6 +75,12 @@ pub struct RegionConfig {
     /// lose a third of their readings on real sensors, and without this the descriptor and
     /// the keypoint's candidates see a speckled part as half table. 0 turns it off.
     pub foreground_fill_radius_px: u32,
+    /// Regions grow over a copy of the depth whose holes take the mean valid reading within
+    /// this radius (pixels), where at least a tenth of that window has a reading: growth
+    /// steps from pixel to pixel, and a glossy face that loses most of its readings would
+    /// otherwise stop it at the first hole (a one-pixel mask). Masks keep the filled pixels;
+    /// positions are still taken from real readings only. 0 turns it off.
+    pub grow_fill_radius_px: u32,
 }
 
 impl Default for RegionConfig {
@@ -118,8 +124,55 @@ impl Default for RegionConfig {
             seed_search_px: 10,
             close_radius_px: 3,
             foreground_fill_radius_px: 4,
+            grow_fill_radius_px: 6,
         }
     }
+}
+
+/// A copy of `depth` whose holes take the mean valid reading within `r` pixels, where at least
+/// a tenth of the window has one (see [`RegionConfig::grow_fill_radius_px`]); `None` when
+/// `r` is 0 or there are no holes.
+fn fill_holes_for_growing(depth: &DepthImage, r: usize) -> Option<DepthImage> {
+    let valid = |z: f32| z > 0.0 && z.is_finite();
+    if r == 0 || depth.depth_m.iter().all(|&z| valid(z)) {
+        return None;
+    }
+    let (w, h) = (depth.width as usize, depth.height as usize);
+    // Summed-area tables of valid depth and of the valid count.
+    let mut sum = vec![0.0f64; (w + 1) * (h + 1)];
+    let mut count = vec![0u32; (w + 1) * (h + 1)];
+    for y in 0..h {
+        let (mut row_sum, mut row_count) = (0.0f64, 0u32);
+        for x in 0..w {
+            let z = depth.depth_m[y * w + x];
+            if valid(z) {
+                row_sum += z as f64;
+                row_count += 1;
+            }
+            let at = (y + 1) * (w + 1) + x + 1;
+            sum[at] = sum[at - (w + 1)] + row_sum;
+            count[at] = count[at - (w + 1)] + row_count;
+        }
+    }
+    let mut out = depth.clone();
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            if valid(depth.depth_m[i]) {
+                continue;
+            }
+            let (x0, x1) = (x.saturating_sub(r), (x + r + 1).min(w));
+            let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
+            let at = |xx: usize, yy: usize| yy * (w + 1) + xx;
+            let n = count[at(x1, y1)] + count[at(x0, y0)] - count[at(x0, y1)] - count[at(x1, y0)];
+            let area = ((x1 - x0) * (y1 - y0)) as u32;
+            if n > 0 && 10 * n >= area {
+                let s = sum[at(x1, y1)] + sum[at(x0, y0)] - sum[at(x0, y1)] - sum[at(x1, y0)];
+                out.depth_m[i] = (s / n as f64) as f32;
+            }
+        }
+    }
+    Some(out)
 }
 
 /// RGB-D region growing.
@@ -628,8 +681,9 @@ impl Segmenter for RegionGrowing {
                 ),
             });
         }
-        let mut cloud = Cloud::new(depth, k);
         let plane = support_plane(depth, k, cfg);
+        let filled = fill_holes_for_growing(depth, cfg.grow_fill_radius_px as usize);
+        let mut cloud = Cloud::new(filled.as_ref().unwrap_or(depth), k);
         let height = |cloud: &Cloud, i: usize| match plane {
             Some(p) => p.normal.dot(cloud.point(i)) - p.offset,
             None => f32::INFINITY,
@@ -653,7 +707,9 @@ impl Segmenter for RegionGrowing {
                 }
                 let i = (y * wi + x) as usize;
                 let d = dx * dx + dy * dy;
-                if d < best_d && cloud.valid(i) && height(&cloud, i) > seed_margin {
+                // A real reading: a filled hole is no seed.
+                let read = depth.depth_m[i] > 0.0 && depth.depth_m[i].is_finite();
+                if d < best_d && read && height(&cloud, i) > seed_margin {
                     best_d = d;
                     seed = Some(i);
                 }
@@ -966,6 +1022,37 @@ mod tests {
             20 * 40,
             "without merging it stops at the colour edge"
         );
+    }
+
+    #[test]
+    fn a_glossy_part_that_lost_most_of_its_readings_still_grows_whole() {
+        let (mut depth, k) = tilted_table();
+        // A highlight patch around the prompt keeps one reading in seven, as a glossy face
+        // does under a structured-light sensor; the prompt pixel itself has none.
+        for y in 46..74 {
+            for x in 66..94 {
+                if (x * 3 + y * 5) % 7 != 0 {
+                    depth.depth_m[y * 160 + x] = 0.0;
+                }
+            }
+        }
+        depth.depth_m[60 * 160 + 80] = 0.0;
+        let rgb = image::RgbImage::from_pixel(160, 120, image::Rgb([120, 120, 120]));
+        let input = SegmentInput {
+            rgb: &rgb,
+            depth: Some(&depth),
+            intrinsics: Some(&k),
+            prompt: Vec2::new(80.0, 60.0),
+        };
+        let masks = RegionGrowing::default().segment(input).unwrap();
+        let area = masks.masks[0].iter().filter(|&&m| m > 0.5).count();
+        assert_eq!(area, 40 * 40);
+        // Without the fill the region stops at the first hole.
+        let mut seg = RegionGrowing::default();
+        seg.config.grow_fill_radius_px = 0;
+        let masks = seg.segment(input).unwrap();
+        let area = masks.masks[0].iter().filter(|&&m| m > 0.5).count();
+        assert!(area < 40 * 40 / 2, "{area}");
     }
 
     #[test]
