@@ -139,11 +139,6 @@ fn run_case(
             glam::Vec3::X * v[0]
         }
     });
-    println!(
-        "      anchor mask {} of {}",
-        mask.iter().filter(|m| **m).count(),
-        mask.len()
-    );
     let anchor = Anchor {
         p_camera: p_camera + shift_m,
         mask: Some(&mask),
