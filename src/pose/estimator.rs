@@ -531,8 +531,17 @@ pub fn estimate_with(
         // front and back, a box end to end) can end in its mirror. Turn the winner once more,
         // align and search the best turned few, and let the rescoring choose.
         rescore_sorted(renderer, &ctx, &mut scored)?;
-        let mut turned: Vec<Hypothesis> = box_turns(&scored[0].pose, o)
+        // Each turn twice: about the winner's ROI centre, and with the ROI centre put back on
+        // the anchor p, as the hypotheses were built (a mirror-image winner often sits off
+        // the part's centre by a centimetre or two, and turning about it keeps the offset).
+        let turns = box_turns(&scored[0].pose, o);
+        let re_anchored: Vec<Pose> = turns
+            .iter()
+            .map(|t| Pose::new(t.rotation, p - t.rotation * o))
+            .collect();
+        let mut turned: Vec<Hypothesis> = turns
             .into_iter()
+            .chain(re_anchored)
             .map(|pose| Hypothesis {
                 pose,
                 step_rad: cfg.refine.search_step_rad,

@@ -75,14 +75,12 @@ pub struct RegionConfig {
     /// lose a third of their readings on real sensors, and without this the descriptor and
     /// the keypoint's candidates see a speckled part as half table. 0 turns it off.
     pub foreground_fill_radius_px: u32,
-    /// When the part's region (mask 0) grows to fewer pixels than `grow_fill_below_px`, the
-    /// levels grow again over a copy of the depth whose holes take the mean valid reading
-    /// within `grow_fill_radius_px` pixels, where at least a tenth of that window has a
-    /// reading: growth steps from pixel to pixel, and a seed amid a glossy face's highlight
-    /// (which loses most of its readings) stops at the first hole. Masks keep the filled
-    /// pixels; positions are still taken from real readings only. 0 turns it off.
+    /// Regions grow over a copy of the depth whose holes take the mean valid reading within
+    /// this radius (pixels), where at least a tenth of that window has a reading: growth
+    /// steps from pixel to pixel, and a glossy face that loses most of its readings would
+    /// otherwise stop it at the first hole (a one-pixel mask). Masks keep the filled pixels;
+    /// positions are still taken from real readings only. 0 turns it off.
     pub grow_fill_radius_px: u32,
-    pub grow_fill_below_px: u32,
 }
 
 impl Default for RegionConfig {
@@ -127,7 +125,6 @@ impl Default for RegionConfig {
             close_radius_px: 3,
             foreground_fill_radius_px: 4,
             grow_fill_radius_px: 6,
-            grow_fill_below_px: 200,
         }
     }
 }
@@ -685,7 +682,8 @@ impl Segmenter for RegionGrowing {
             });
         }
         let plane = support_plane(depth, k, cfg);
-        let mut cloud = Cloud::new(depth, k);
+        let filled = fill_holes_for_growing(depth, cfg.grow_fill_radius_px as usize);
+        let mut cloud = Cloud::new(filled.as_ref().unwrap_or(depth), k);
         let height = |cloud: &Cloud, i: usize| match plane {
             Some(p) => p.normal.dot(cloud.point(i)) - p.offset,
             None => f32::INFINITY,
@@ -729,19 +727,68 @@ impl Segmenter for RegionGrowing {
             (seed / w as usize) as u32,
         );
         let seed_point = cloud.point(seed);
-        let (mut masks, mut scores) = grow_levels(
-            cfg, &mut cloud, input.rgb, plane, seed, seed_color, seed_point,
-        );
-        // A seed amid a glossy face's sensor holes grows a sliver: grow again over the depth
-        // with its holes filled.
-        let area = masks[0].iter().filter(|&&m| m > 0.5).count();
-        if area < cfg.grow_fill_below_px as usize {
-            if let Some(filled) = fill_holes_for_growing(depth, cfg.grow_fill_radius_px as usize) {
-                let mut cloud = Cloud::new(&filled, k);
-                (masks, scores) = grow_levels(
-                    cfg, &mut cloud, input.rgb, plane, seed, seed_color, seed_point,
-                );
+        let mut masks: [Vec<f32>; 3] = Default::default();
+        let mut scores = [0.0f32; 3];
+        let n = (w * h) as usize;
+        for (level_index, level) in cfg.levels.iter().enumerate() {
+            let mut grower = Grower {
+                cloud: &mut cloud,
+                rgb: input.rgb,
+                plane,
+                level,
+                seed_point,
+                state: vec![State::Unknown; n],
+                visited: vec![0; n],
+                visit_id: 0,
+                bounds: (i64::MAX, i64::MIN, i64::MAX, i64::MIN),
+            };
+            let own = ColourRule {
+                step: level.color_step,
+                distance: level.color_distance,
+            };
+            let (region, mut frontier) = grower.grow(seed, seed_color, own, None);
+            let mut count = region.pixels.len();
+            grower.claim(&region.pixels);
+            if let Some(merge) = level.merge {
+                // Segments across the part's colour or crease edges that close within the
+                // level's extent and are not larger than the seed's segment times the ratio
+                // are details of the same rigid part (a neck of another colour, a printed
+                // band, a knob); one that runs on (a strap, a cable, a pouch body) is not.
+                let limit = (merge.max_area_ratio * count as f32).max(0.0) as usize;
+                while let Some(j) = frontier.pop() {
+                    if grower.state[j] != State::Unknown {
+                        continue;
+                    }
+                    let colour =
+                        color_of(input.rgb, (j % w as usize) as u32, (j / w as usize) as u32);
+                    let rule = ColourRule {
+                        step: level.color_step,
+                        distance: merge.color_distance.or(level.color_distance),
+                    };
+                    let (segment, more) = grower.grow(j, colour, rule, Some(limit));
+                    if segment.closed {
+                        count += segment.pixels.len();
+                        grower.claim(&segment.pixels);
+                        frontier.extend(more);
+                    } else {
+                        for &i in &segment.pixels {
+                            grower.state[i] = State::Rejected;
+                        }
+                    }
+                }
             }
+            let (x_min, x_max, y_min, y_max) = grower.bounds;
+            let mut inside: Vec<bool> = grower.state.iter().map(|s| *s == State::Inside).collect();
+            close_and_fill_within(
+                &mut inside,
+                (w as usize, h as usize),
+                (x_min, y_min, x_max, y_max),
+                cfg.close_radius_px as usize,
+            );
+            masks[level_index] = inside.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
+            // A compact region scores higher: the share of its bounding box it fills.
+            let box_area = ((x_max - x_min + 1) * (y_max - y_min + 1)).max(1) as f32;
+            scores[level_index] = count as f32 / box_area;
         }
         Ok(Masks {
             width: w,
@@ -750,83 +797,6 @@ impl Segmenter for RegionGrowing {
             scores,
         })
     }
-}
-
-/// Grows the three levels' masks from `seed` over `cloud`; returns the masks and scores.
-#[allow(clippy::too_many_arguments)]
-fn grow_levels<'a>(
-    cfg: &'a RegionConfig,
-    cloud: &mut Cloud<'a>,
-    rgb: &'a image::RgbImage,
-    plane: Option<Plane>,
-    seed: usize,
-    seed_color: Vec3,
-    seed_point: Vec3,
-) -> ([Vec<f32>; 3], [f32; 3]) {
-    let (w, h) = (rgb.width(), rgb.height());
-    let mut masks: [Vec<f32>; 3] = Default::default();
-    let mut scores = [0.0f32; 3];
-    let n = (w * h) as usize;
-    for (level_index, level) in cfg.levels.iter().enumerate() {
-        let mut grower = Grower {
-            cloud,
-            rgb: rgb,
-            plane,
-            level,
-            seed_point,
-            state: vec![State::Unknown; n],
-            visited: vec![0; n],
-            visit_id: 0,
-            bounds: (i64::MAX, i64::MIN, i64::MAX, i64::MIN),
-        };
-        let own = ColourRule {
-            step: level.color_step,
-            distance: level.color_distance,
-        };
-        let (region, mut frontier) = grower.grow(seed, seed_color, own, None);
-        let mut count = region.pixels.len();
-        grower.claim(&region.pixels);
-        if let Some(merge) = level.merge {
-            // Segments across the part's colour or crease edges that close within the
-            // level's extent and are not larger than the seed's segment times the ratio
-            // are details of the same rigid part (a neck of another colour, a printed
-            // band, a knob); one that runs on (a strap, a cable, a pouch body) is not.
-            let limit = (merge.max_area_ratio * count as f32).max(0.0) as usize;
-            while let Some(j) = frontier.pop() {
-                if grower.state[j] != State::Unknown {
-                    continue;
-                }
-                let colour = color_of(rgb, (j % w as usize) as u32, (j / w as usize) as u32);
-                let rule = ColourRule {
-                    step: level.color_step,
-                    distance: merge.color_distance.or(level.color_distance),
-                };
-                let (segment, more) = grower.grow(j, colour, rule, Some(limit));
-                if segment.closed {
-                    count += segment.pixels.len();
-                    grower.claim(&segment.pixels);
-                    frontier.extend(more);
-                } else {
-                    for &i in &segment.pixels {
-                        grower.state[i] = State::Rejected;
-                    }
-                }
-            }
-        }
-        let (x_min, x_max, y_min, y_max) = grower.bounds;
-        let mut inside: Vec<bool> = grower.state.iter().map(|s| *s == State::Inside).collect();
-        close_and_fill_within(
-            &mut inside,
-            (w as usize, h as usize),
-            (x_min, y_min, x_max, y_max),
-            cfg.close_radius_px as usize,
-        );
-        masks[level_index] = inside.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
-        // A compact region scores higher: the share of its bounding box it fills.
-        let box_area = ((x_max - x_min + 1) * (y_max - y_min + 1)).max(1) as f32;
-        scores[level_index] = count as f32 / box_area;
-    }
-    (masks, scores)
 }
 
 /// [`close_and_fill`] on the window around the region's bounding box (inclusive bounds) that
