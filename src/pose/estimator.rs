@@ -482,27 +482,7 @@ pub fn estimate_with(
                     .map(|pose| Hypothesis { pose, ..*h })
             })
             .collect();
-        align_laterally(
-            renderer,
-            &ctx,
-            &mut flipped,
-            &cfg.refine.align_shift_px,
-            cfg.refine.align_stride,
-        )?;
-        icp(
-            renderer,
-            &ctx,
-            &mut flipped,
-            cfg.refine.flip_icp_iterations,
-            &cfg.refine,
-        )?;
-        align_laterally(
-            renderer,
-            &ctx,
-            &mut flipped,
-            &cfg.refine.align_shift_px,
-            cfg.refine.align_stride,
-        )?;
+        align_fit_align(renderer, &ctx, &mut flipped, cfg)?;
         flipped.sort_by(|a, b| b.score.score.total_cmp(&a.score.score));
         scored.truncate(cfg.refine.search_hypotheses.max(1));
         scored.extend(select_diverse(
@@ -548,29 +528,7 @@ pub fn estimate_with(
                 ..scored[0]
             })
             .collect();
-        // Turned about a misplaced ROI centre, the pose is off along the part: align it first
-        // (point-to-plane ICP cannot slide a flat part along itself), then fit it.
-        align_laterally(
-            renderer,
-            &ctx,
-            &mut turned,
-            &cfg.refine.align_shift_px,
-            cfg.refine.align_stride,
-        )?;
-        icp(
-            renderer,
-            &ctx,
-            &mut turned,
-            cfg.refine.flip_icp_iterations,
-            &cfg.refine,
-        )?;
-        align_laterally(
-            renderer,
-            &ctx,
-            &mut turned,
-            &cfg.refine.align_shift_px,
-            cfg.refine.align_stride,
-        )?;
+        align_fit_align(renderer, &ctx, &mut turned, cfg)?;
         turned.sort_by(|a, b| b.score.score.total_cmp(&a.score.score));
         let mut turned =
             select_diverse(turned, cfg.refine.final_turns, cfg.keep_min_separation_rad);
@@ -706,6 +664,21 @@ fn select_diverse(sorted: Vec<Hypothesis>, keep: usize, min_rad: f32) -> Vec<Hyp
     let missing = keep.saturating_sub(kept.len());
     kept.extend(rest.into_iter().take(missing));
     kept
+}
+
+/// Turned candidates: aligned across the image, fitted by ICP, aligned again. Turned about a
+/// misplaced ROI centre a pose is off along the part, and point-to-plane ICP cannot slide a
+/// flat part along itself, so the alignment comes first.
+fn align_fit_align(
+    renderer: &mut Renderer,
+    ctx: &RefineContext<'_>,
+    hyps: &mut [Hypothesis],
+    cfg: &EstimatorConfig,
+) -> Result<(), PoseError> {
+    let r = &cfg.refine;
+    align_laterally(renderer, ctx, hyps, &r.align_shift_px, r.align_stride)?;
+    icp(renderer, ctx, hyps, r.flip_icp_iterations, r)?;
+    align_laterally(renderer, ctx, hyps, &r.align_shift_px, r.align_stride)
 }
 
 /// Scores given poses as the final rescoring does (fine crop, full mesh, fine weights), e.g.

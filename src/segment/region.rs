@@ -132,28 +132,14 @@ impl Default for RegionConfig {
 /// A copy of `depth` whose holes take the mean valid reading within `r` pixels, where at least
 /// a tenth of the window has one (see [`RegionConfig::grow_fill_radius_px`]); `None` when
 /// `r` is 0 or there are no holes.
-fn fill_holes_for_growing(depth: &DepthImage, r: usize) -> Option<DepthImage> {
+fn fill_holes_for_growing(cloud: &Cloud<'_>, r: usize) -> Option<DepthImage> {
+    let depth = cloud.depth;
     let valid = |z: f32| z > 0.0 && z.is_finite();
     if r == 0 || depth.depth_m.iter().all(|&z| valid(z)) {
         return None;
     }
-    let (w, h) = (depth.width as usize, depth.height as usize);
-    // Summed-area tables of valid depth and of the valid count.
-    let mut sum = vec![0.0f64; (w + 1) * (h + 1)];
-    let mut count = vec![0u32; (w + 1) * (h + 1)];
-    for y in 0..h {
-        let (mut row_sum, mut row_count) = (0.0f64, 0u32);
-        for x in 0..w {
-            let z = depth.depth_m[y * w + x];
-            if valid(z) {
-                row_sum += z as f64;
-                row_count += 1;
-            }
-            let at = (y + 1) * (w + 1) + x + 1;
-            sum[at] = sum[at - (w + 1)] + row_sum;
-            count[at] = count[at - (w + 1)] + row_count;
-        }
-    }
+    let (w, h) = (cloud.width, cloud.height);
+    let (sum, count) = (&cloud.sum, &cloud.count);
     let mut out = depth.clone();
     for y in 0..h {
         for x in 0..w {
@@ -682,7 +668,8 @@ impl Segmenter for RegionGrowing {
             });
         }
         let plane = support_plane(depth, k, cfg);
-        let filled = fill_holes_for_growing(depth, cfg.grow_fill_radius_px as usize);
+        let filled =
+            fill_holes_for_growing(&Cloud::new(depth, k), cfg.grow_fill_radius_px as usize);
         let mut cloud = Cloud::new(filled.as_ref().unwrap_or(depth), k);
         let height = |cloud: &Cloud, i: usize| match plane {
             Some(p) => p.normal.dot(cloud.point(i)) - p.offset,
