@@ -11,6 +11,7 @@ use partpose::dataset::synth::objects;
 use partpose::dataset::{Dataset, MaskKind, Split};
 use partpose::features::BuiltinFeatures;
 use partpose::perception::{self, Observation, PerceptionConfig};
+use partpose::pose::{anchor_from_mask, EstimatorConfig, RoiParams};
 use partpose::segment::RegionGrowing;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -20,6 +21,8 @@ struct Tally {
     n: usize,
     keypoint_on_rigid: usize,
     p_on_rigid: usize,
+    /// p as the pose stage takes it: the mask cut to the rigid ROI's reach around the keypoint.
+    anchor_on_rigid: usize,
     failures: usize,
     ious: Vec<f32>,
 }
@@ -132,6 +135,23 @@ fn evaluate(
             if d.cmple(demo.rigid_half_size + margin).all() {
                 tally.p_on_rigid += 1;
             }
+            let bounds = ds.model(obj).unwrap().bounds;
+            let roi = RoiParams::from_centre_diameter(
+                &bounds,
+                demo.rigid_center,
+                2.0 * demo.rigid_half_size.length(),
+            );
+            let reach = EstimatorConfig::default().anchor_reach_m(&roi, &bounds);
+            let chosen = &p.chosen;
+            if let Ok((anchor, _)) =
+                anchor_from_mask(chosen, p.keypoint_uv, &depth, &k, reach, &cfg.position)
+            {
+                let a_model = inst.camera_from_object.inverse().transform_point(anchor);
+                let d = (a_model - demo.rigid_center).abs();
+                if d.cmple(demo.rigid_half_size + margin).all() {
+                    tally.anchor_on_rigid += 1;
+                }
+            }
         }
     }
     out
@@ -196,14 +216,17 @@ fn debug_dump(
 }
 
 fn print(title: &str, t: &BTreeMap<u32, Tally>) {
-    println!("{title}\nobj   n  keypoint_on_rigid  mask0_median_iou  p_on_rigid  failures");
+    println!(
+        "{title}\nobj   n  keypoint_on_rigid  mask0_median_iou  p_on_rigid  anchor_on_rigid  failures"
+    );
     for (obj, x) in t {
         println!(
-            "{obj:>3} {:>4}  {:>16.1}%  {:>16.2}  {:>9.1}%  {:>8}",
+            "{obj:>3} {:>4}  {:>16.1}%  {:>16.2}  {:>9.1}%  {:>14.1}%  {:>8}",
             x.n,
             100.0 * x.rate(x.keypoint_on_rigid),
             x.median_iou(),
             100.0 * x.rate(x.p_on_rigid),
+            100.0 * x.rate(x.anchor_on_rigid),
             x.failures
         );
     }
@@ -214,18 +237,18 @@ fn builtin_front_end_finds_the_rigid_part() {
     let dir = common::small_dataset(&[1, 2, 3, 4, 5, 6], 2, 9, true);
     let t = evaluate(dir.path(), &|o| o, 1);
     print("same-instance reference, 2 patterns × 9 views", &t);
-    // Issue 3 asks for >= 95 % per object on the full demo split, which the built-in front
-    // end reaches on every object (lowest: 97.0 % for p on the first pouch; mask 0 median IoU
-    // 0.62 on the second pouch, 0.66 to 0.97 on the others). On these 18 images per object it
-    // misses none; the floors allow one miss per object and hold the averages near what it
-    // reaches (mean of the median IoUs 0.82), so that a regression fails here.
+    // Issue 3 asks for >= 95 % per object on the full demo split. p is asserted as the pose
+    // stage takes it (the mask cut to the ROI's reach around the keypoint): growing over
+    // filled sensor holes lets mask 0 run from a glossy cap onto its pouch, which moves the
+    // whole mask's centroid (p_on_rigid, printed) off the cap in some images but not the cut
+    // one. The floors allow one miss per object and hold the averages near what it reaches.
     let (mut on_rigid, mut keypoints, mut iou) = (0.0, 0.0, 0.0);
     for (obj, x) in &t {
         assert!(x.rate(x.keypoint_on_rigid) >= 0.9, "obj {obj}: {x:?}");
         assert!(x.median_iou() >= 0.55, "obj {obj}: {x:?}");
-        assert!(x.rate(x.p_on_rigid) >= 0.9, "obj {obj}: {x:?}");
+        assert!(x.rate(x.anchor_on_rigid) >= 0.9, "obj {obj}: {x:?}");
         assert_eq!(x.failures, 0, "obj {obj}: {x:?}");
-        on_rigid += x.rate(x.p_on_rigid) / t.len() as f32;
+        on_rigid += x.rate(x.anchor_on_rigid) / t.len() as f32;
         keypoints += x.rate(x.keypoint_on_rigid) / t.len() as f32;
         iou += x.median_iou() / t.len() as f32;
     }
