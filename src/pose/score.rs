@@ -41,6 +41,9 @@ pub struct ScoreWeights {
     /// colour agreement to zero (0 = chromaticity only). Chromaticity alone cannot tell a dark
     /// grey part from a light grey table, and drops dark pixels altogether.
     pub luminance_tolerance: f32,
+    /// The rendered colour compared with a pixel is the mean over this many pixels around it
+    /// (0 = the pixel alone).
+    pub render_blur_px: u32,
     /// Depth credit of a rendered pixel where the sensor has no reading but the observed
     /// object mask says object (its colour is compared with this weight too).
     pub hole_credit: f32,
@@ -69,6 +72,7 @@ impl Default for ScoreWeights {
             dark_sum: 0.08,
             luminance_tolerance: 1.0,
             hole_credit: 0.5,
+            render_blur_px: 0,
             roi_radius_scale: 0.6,
             anchor: 3.0,
             anchor_tolerance: 0.15,
@@ -305,10 +309,28 @@ pub fn score_view_sampled(
                     c[1] as f32 / 255.0,
                     c[2] as f32 / 255.0,
                 ];
-                let (ol, rl) = (
-                    linear(o),
-                    [lin[c[0] as usize], lin[c[1] as usize], lin[c[2] as usize]],
-                );
+                let rl = if w.render_blur_px > 0 {
+                    // The render's colour averaged over its covered neighbours: a capture's
+                    // print is blurred by optics and resampling where the render is sharp.
+                    let b = w.render_blur_px as i64;
+                    let (mut acc, mut m) = ([0.0f32; 3], 0.0f32);
+                    for yy in (ry - b).max(0)..=(ry + b).min(side - 1) {
+                        for xx in (rx - b).max(0)..=(rx + b).min(side - 1) {
+                            let q = (yy * side + xx) as usize;
+                            if rd[q] > 0.0 {
+                                let cq = cs[q];
+                                for ch in 0..3 {
+                                    acc[ch] += lin[cq[ch] as usize];
+                                }
+                                m += 1.0;
+                            }
+                        }
+                    }
+                    acc.map(|v| v / m.max(1.0))
+                } else {
+                    [lin[c[0] as usize], lin[c[1] as usize], lin[c[2] as usize]]
+                };
+                let ol = linear(o);
                 if o[0] + o[1] + o[2] > w.dark_sum && r[0] + r[1] + r[2] > w.dark_sum {
                     for ch in 0..3 {
                         log_ratios[ch].push((ol[ch] + 0.005).ln() - (rl[ch] + 0.005).ln());
