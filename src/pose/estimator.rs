@@ -74,7 +74,10 @@ impl Default for EstimatorConfig {
                 free_space_margin_m: 0.015,
                 ..ScoreWeights::default()
             },
-            fine_score: ScoreWeights::default(),
+            fine_score: ScoreWeights {
+                render_blur_px: 1,
+                ..ScoreWeights::default()
+            },
             refine: RefineConfig::default(),
             mesh_crop_diameters: 0.75,
             anchor_reach_diameters: 0.6,
