@@ -265,13 +265,8 @@ fn dump_crop(
     poses: &[Pose],
 ) {
     use partpose::render::{RenderOptions, View};
-    let k = obs.intrinsics;
-    let d = roi.diameter(&model.bounds);
-    let window =
-        pose::CropWindow::around(k, anchor.p_camera, d, cfg.crop.scale, cfg.crop.fine_px).unwrap();
-    let mut crop =
-        pose::ObservedCrop::new(&window, k, obs.rgb, obs.depth, anchor.mask, &cfg.crop).unwrap();
-    crop.anchor_at(anchor.p_camera, cfg.fine_score.roi_radius_scale * d);
+    let crop = pose::fine_crop(obs, anchor, roi, &model.bounds, cfg).unwrap();
+    let window = crop.window;
     println!(
         "      crop mask {} anchored {} holes in mask {}",
         crop.mask.iter().filter(|m| **m).count(),

@@ -97,6 +97,8 @@ pub struct ObservedCrop {
     pub normals: Vec<Vec3>,
     /// Linear-in-file colour in [0, 1].
     pub rgb: Vec<[f32; 3]>,
+    /// The same colour decoded to linear light (sRGB transfer undone), for the colour score.
+    pub rgb_linear: Vec<[f32; 3]>,
     /// The observed object mask (whatever the caller passed), false when none.
     pub mask: Vec<bool>,
     pub valid: usize,
@@ -136,6 +138,8 @@ impl ObservedCrop {
         let mut depth_m = vec![0.0f32; n * n];
         let mut points = vec![Vec3::ZERO; n * n];
         let mut colours = vec![[0.0f32; 3]; n * n];
+        let mut linear = vec![[0.0f32; 3]; n * n];
+        let lut = super::score::linear_lut();
         let mut mask_out = vec![false; n * n];
         let mut valid = 0;
         let mask = mask.filter(|m| m.len() == (fw * fh) as usize);
@@ -154,6 +158,11 @@ impl ObservedCrop {
                     px[0] as f32 / 255.0,
                     px[1] as f32 / 255.0,
                     px[2] as f32 / 255.0,
+                ];
+                linear[i] = [
+                    lut[px[0] as usize],
+                    lut[px[1] as usize],
+                    lut[px[2] as usize],
                 ];
                 if let Some(m) = mask {
                     mask_out[i] = m[src];
@@ -178,6 +187,7 @@ impl ObservedCrop {
             points,
             normals,
             rgb: colours,
+            rgb_linear: linear,
             anchored: vec![false; n * n],
             anchor: None,
             mask: mask_out,

@@ -334,11 +334,9 @@ pub fn estimate_with(
     let p = anchor.p_camera;
     let o = roi.centre(&model.bounds);
     let d = roi.diameter(&model.bounds).max(1e-3);
-    let fine_window = CropWindow::around(k, p, d, cfg.crop.scale, cfg.crop.fine_px)?;
+    let obs_fine = fine_crop(obs, anchor, roi, &model.bounds, cfg)?;
+    let fine_window = obs_fine.window;
     let coarse_window = fine_window.resized(k, cfg.crop.coarse_px);
-    let mut obs_fine =
-        ObservedCrop::new(&fine_window, k, obs.rgb, obs.depth, anchor.mask, &cfg.crop)?;
-    obs_fine.anchor_at(p, cfg.fine_score.roi_radius_scale * d);
     let mut obs_coarse = ObservedCrop::new(
         &coarse_window,
         k,
@@ -684,6 +682,23 @@ fn align_fit_align(
     align_laterally(renderer, ctx, hyps, &r.align_shift_px, r.align_stride)
 }
 
+/// The fine crop around the anchor, with its anchored pixels marked: what refinement and the
+/// final rescoring compare against.
+pub fn fine_crop(
+    obs: Observation<'_>,
+    anchor: &Anchor<'_>,
+    roi: &RoiParams,
+    bounds: &Bounds,
+    cfg: &EstimatorConfig,
+) -> Result<ObservedCrop, PoseError> {
+    let k = obs.intrinsics;
+    let d = roi.diameter(bounds).max(1e-3);
+    let window = CropWindow::around(k, anchor.p_camera, d, cfg.crop.scale, cfg.crop.fine_px)?;
+    let mut crop = ObservedCrop::new(&window, k, obs.rgb, obs.depth, anchor.mask, &cfg.crop)?;
+    crop.anchor_at(anchor.p_camera, cfg.fine_score.roi_radius_scale * d);
+    Ok(crop)
+}
+
 /// Scores given poses as the final rescoring does (fine crop, full mesh, fine weights), e.g.
 /// the ground truth against an estimate.
 pub fn score_poses(
@@ -695,11 +710,8 @@ pub fn score_poses(
     cfg: &EstimatorConfig,
     poses: &[Pose],
 ) -> Result<Vec<ScoreBreakdown>, PoseError> {
-    let k = obs.intrinsics;
     let d = roi.diameter(&model.bounds).max(1e-3);
-    let window = CropWindow::around(k, anchor.p_camera, d, cfg.crop.scale, cfg.crop.fine_px)?;
-    let mut crop = ObservedCrop::new(&window, k, obs.rgb, obs.depth, anchor.mask, &cfg.crop)?;
-    crop.anchor_at(anchor.p_camera, cfg.fine_score.roi_radius_scale * d);
+    let crop = fine_crop(obs, anchor, roi, &model.bounds, cfg)?;
     let ctx = RefineContext {
         obs: &crop,
         mesh: &model.full,

@@ -15,7 +15,7 @@ pub mod track;
 
 pub use crop::{CropConfig, CropWindow, ObservedCrop};
 pub use estimator::{
-    anchor_from_mask, anchor_whole_object, estimate, estimate_with, score_poses, Anchor,
+    anchor_from_mask, anchor_whole_object, estimate, estimate_with, fine_crop, score_poses, Anchor,
     EstimatorConfig, ObjectModel, PoseEstimate, PoseTimes,
 };
 pub use hypotheses::{hypotheses, viewpoint_rotations, IN_PLANE_ROTATIONS, VIEWPOINTS};

@@ -150,7 +150,7 @@ pub fn depth_offset(
 }
 
 /// sRGB-encoded 8-bit value → linear light.
-fn linear_lut() -> &'static [f32; 256] {
+pub(crate) fn linear_lut() -> &'static [f32; 256] {
     static LUT: std::sync::OnceLock<[f32; 256]> = std::sync::OnceLock::new();
     LUT.get_or_init(|| {
         let mut t = [0.0f32; 256];
@@ -257,7 +257,6 @@ pub fn score_view_sampled(
     type Pair = (f32, [f32; 3], [f32; 3], [f32; 3], [f32; 3]);
     let mut pairs: Vec<Pair> = Vec::new();
     let lin = linear_lut();
-    let linear = |c: [f32; 3]| c.map(|v| lin[(v * 255.0).round().clamp(0.0, 255.0) as usize]);
     // Per-channel log ratios observed / rendered of the lit inliers, for the white balance.
     let mut log_ratios: [Vec<f32>; 3] = Default::default();
     let (sx, sy) = (shift_px[0] as i64, shift_px[1] as i64);
@@ -330,7 +329,7 @@ pub fn score_view_sampled(
                 } else {
                     [lin[c[0] as usize], lin[c[1] as usize], lin[c[2] as usize]]
                 };
-                let ol = linear(o);
+                let ol = obs.rgb_linear[j];
                 if o[0] + o[1] + o[2] > w.dark_sum && r[0] + r[1] + r[2] > w.dark_sum {
                     for ch in 0..3 {
                         log_ratios[ch].push((ol[ch] + 0.005).ln() - (rl[ch] + 0.005).ln());

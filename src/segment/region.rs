@@ -668,8 +668,8 @@ impl Segmenter for RegionGrowing {
             });
         }
         let plane = support_plane(depth, k, cfg);
-        let filled =
-            fill_holes_for_growing(&Cloud::new(depth, k), cfg.grow_fill_radius_px as usize);
+        let raw = Cloud::new(depth, k);
+        let filled = fill_holes_for_growing(&raw, cfg.grow_fill_radius_px as usize);
         let mut cloud = Cloud::new(filled.as_ref().unwrap_or(depth), k);
         let height = |cloud: &Cloud, i: usize| match plane {
             Some(p) => p.normal.dot(cloud.point(i)) - p.offset,
@@ -695,8 +695,7 @@ impl Segmenter for RegionGrowing {
                 let i = (y * wi + x) as usize;
                 let d = dx * dx + dy * dy;
                 // A real reading: a filled hole is no seed.
-                let read = depth.depth_m[i] > 0.0 && depth.depth_m[i].is_finite();
-                if d < best_d && read && height(&cloud, i) > seed_margin {
+                if d < best_d && raw.valid(i) && height(&cloud, i) > seed_margin {
                     best_d = d;
                     seed = Some(i);
                 }
