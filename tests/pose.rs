@@ -534,3 +534,65 @@ fn estimate_job_writes_csv_jsonl_and_config() {
         "{stderr}"
     );
 }
+
+/// Success of one estimate run on a dataset: (successes, pairs), from the jsonl's errors
+/// against the ground truth (a failed pair counts as a failure).
+fn run_method(root: &Path, obj_id: u32, method: &[&str], out: &Path) -> (usize, usize) {
+    partpose()
+        .args(["estimate", "--dataset"])
+        .arg(root)
+        .args(["--obj-id", &obj_id.to_string(), "--jobs", "2", "--quiet"])
+        .args(method)
+        .arg("--out")
+        .arg(out)
+        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+        .assert()
+        .success();
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(out.with_file_name(format!(
+        "{}.jsonl",
+        out.file_stem().unwrap().to_string_lossy()
+    )))
+    .unwrap()
+    .lines()
+    .map(|l| serde_json::from_str(l).unwrap())
+    .collect();
+    let ok = lines
+        .iter()
+        .filter(|l| {
+            l["status"] == "ok"
+                && l["t_err_mm"].as_f64().is_some_and(|t| t <= 30.0)
+                && l["r_err_rad"].as_f64().is_some_and(|r| r <= 0.3)
+        })
+        .count();
+    (ok, lines.len())
+}
+
+/// Table II's contrast on a cable object (4) and a strap object (6), with the full built-in
+/// perception: the rigid part's ROI succeeds, FoundationPose's whole-object way does not
+/// (the flexible part is never where the scan has it).
+#[test]
+fn whole_object_baseline_fails_on_cable_and_strap_where_the_rigid_roi_succeeds() {
+    let data = common::small_dataset(&[4, 6], 3, 2, true);
+    let out = tempfile::tempdir().unwrap();
+    for obj_id in [4u32, 6] {
+        let rigid = run_method(
+            data.path(),
+            obj_id,
+            &["--roi", "demo-rigid"],
+            &out.path().join(format!("rigid_{obj_id}.csv")),
+        );
+        let whole = run_method(
+            data.path(),
+            obj_id,
+            &["--whole-object"],
+            &out.path().join(format!("whole_{obj_id}.csv")),
+        );
+        println!("object {obj_id}: rigid {rigid:?}, whole-object {whole:?}");
+        assert_eq!(rigid.1, 6, "3 patterns × 2 views");
+        assert!(rigid.0 >= 5, "object {obj_id}: rigid ROI {rigid:?}");
+        assert!(
+            whole.0 + 3 <= rigid.0,
+            "object {obj_id}: whole-object {whole:?} vs rigid {rigid:?}"
+        );
+    }
+}

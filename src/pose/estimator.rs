@@ -74,8 +74,12 @@ impl Default for EstimatorConfig {
                 free_space_margin_m: 0.015,
                 ..ScoreWeights::default()
             },
+            // A white face takes a tint from its surroundings (a wooden table's warm bounce
+            // light) that is not the print's colour and that one white balance cannot undo:
+            // at the coarse floor, a card's blank back outscored its printed front in place.
             fine_score: ScoreWeights {
                 render_blur_px: 1,
+                chroma_floor: 0.1,
                 ..ScoreWeights::default()
             },
             refine: RefineConfig::default(),

@@ -47,9 +47,15 @@ pub struct RefineConfig {
     /// the rotation step: point-to-plane ICP leaves a box's slide along its faces free, and the
     /// score (silhouette, free space, colour) sees it.
     pub search_step_diameters: f32,
+    /// Moves along the probes' finite-difference gradient tried per round, at 1, 2, …
+    /// steps (0 = axis probes only).
+    pub search_gradient_steps: usize,
     /// The step is multiplied by this when no candidate improves the score.
     pub search_shrink: f32,
-    /// Only this many best hypotheses enter the search.
+    /// Only this many best hypotheses enter the search. Point-to-plane ICP cannot turn a flat
+    /// part about its normal, so a coarse hypothesis 0.3 rad off in that turn ranks below
+    /// mirror images after ICP, though the search climbs from it to the truth: the default
+    /// searches every kept hypothesis.
     pub search_hypotheses: usize,
     /// ICP iterations after the search (translation follows the new rotation).
     pub final_icp_iterations: usize,
@@ -111,7 +117,8 @@ impl Default for RefineConfig {
             search_step_rad: 0.2,
             search_step_diameters: 0.08,
             search_shrink: 0.5,
-            search_hypotheses: 3,
+            search_gradient_steps: 2,
+            search_hypotheses: 8,
             final_icp_iterations: 1,
             flip_hypotheses: 2,
             flip_keep: 3,
@@ -506,14 +513,41 @@ pub fn local_search(
             }
         }
         let scores = ctx.score_all(renderer, &poses)?;
+        // The axis probes are also a finite-difference gradient. A score whose ridge runs
+        // diagonally in pose space (turn and slide together, as a flat part's print asks)
+        // rises along the gradient where no single probe does.
+        let mut grad_poses = Vec::new();
+        for (hi, h) in hyps.iter().enumerate() {
+            let probe: [f32; 12] = std::array::from_fn(|k| scores[hi * per + k].score);
+            let c = h.pose.transform_point(ctx.roi_centre_model);
+            let step_m = cfg.search_step_diameters * 2.0 * ctx.radius_m * h.step_rad
+                / cfg.search_step_rad.max(1e-6);
+            grad_poses.extend(gradient_moves(
+                &h.pose,
+                c,
+                &probe,
+                h.step_rad,
+                step_m,
+                cfg.search_gradient_steps,
+            ));
+        }
+        let grad_scores = if grad_poses.is_empty() {
+            Vec::new()
+        } else {
+            ctx.score_all(renderer, &grad_poses)?
+        };
+        let gper = cfg.search_gradient_steps;
         for (hi, h) in hyps.iter_mut().enumerate() {
-            let best = (0..per)
-                .map(|c| hi * per + c)
-                .max_by(|&a, &b| scores[a].score.total_cmp(&scores[b].score));
+            let probes = (0..per).map(|c| (&poses[hi * per + c], &scores[hi * per + c]));
+            let along =
+                (0..gper).map(|c| (&grad_poses[hi * gper + c], &grad_scores[hi * gper + c]));
+            let best = probes
+                .chain(along)
+                .max_by(|a, b| a.1.score.total_cmp(&b.1.score));
             match best {
-                Some(b) if scores[b].score > h.score.score => {
-                    h.pose = poses[b];
-                    h.score = scores[b];
+                Some((pose, score)) if score.score > h.score.score => {
+                    h.pose = *pose;
+                    h.score = *score;
                 }
                 _ => h.step_rad *= cfg.search_shrink,
             }
@@ -522,9 +556,72 @@ pub fn local_search(
     Ok(())
 }
 
+/// Poses 1, 2, … `steps` steps along the finite-difference gradient of the 12 axis probes
+/// (± rotation about camera x, y, z through `c`, then ± translation along them, in that
+/// order), the gradient measured in step units: a rotation step is `step_rad`, a translation
+/// step `step_m`. A flat gradient gives the pose itself.
+pub fn gradient_moves(
+    pose: &Pose,
+    c: Vec3,
+    probe: &[f32; 12],
+    step_rad: f32,
+    step_m: f32,
+    steps: usize,
+) -> Vec<Pose> {
+    let g: [f32; 6] = std::array::from_fn(|i| 0.5 * (probe[2 * i] - probe[2 * i + 1]));
+    let norm = g.iter().map(|v| v * v).sum::<f32>().sqrt();
+    (1..=steps)
+        .map(|k| {
+            let f = if norm > 1e-9 { k as f32 / norm } else { 0.0 };
+            let omega = Vec3::new(g[0], g[1], g[2]) * f * step_rad;
+            let mut moved = rotate_about(pose, c, exp_so3(omega));
+            moved.translation += Vec3::new(g[3], g[4], g[5]) * f * step_m;
+            moved
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn gradient_moves_follow_a_diagonal_ridge() {
+        // A score that rises along camera x and falls along y, equally per step, and does not
+        // depend on rotation: the move goes one step along (x − y)/√2, then two.
+        let pose = Pose::new(Mat3::IDENTITY, Vec3::new(0.0, 0.0, 0.5));
+        let mut probe = [0.0f32; 12];
+        probe[6] = 1.0; // +x
+        probe[7] = -1.0; // −x
+        probe[8] = -1.0; // +y
+        probe[9] = 1.0; // −y
+        let moves = gradient_moves(&pose, pose.translation, &probe, 0.2, 0.004, 2);
+        assert_eq!(moves.len(), 2);
+        let h = std::f32::consts::FRAC_1_SQRT_2 * 0.004;
+        for (k, m) in moves.iter().enumerate() {
+            let d = m.translation - pose.translation;
+            let want = Vec3::new(h, -h, 0.0) * (k + 1) as f32;
+            assert!((d - want).length() < 1e-6, "{d:?} vs {want:?}");
+            assert!(rotation_angle(&m.rotation) < 1e-6);
+        }
+        // A rotation gradient about z turns the pose about c by one rotation step.
+        let mut probe = [0.0f32; 12];
+        probe[4] = 2.0;
+        let c = Vec3::new(0.01, 0.0, 0.5);
+        let m = gradient_moves(&pose, c, &probe, 0.2, 0.004, 1)[0];
+        assert!((rotation_angle(&m.rotation) - 0.2).abs() < 1e-5);
+        assert!((m.transform_point(pose.inverse().transform_point(c)) - c).length() < 1e-6);
+        // No gradient, no move.
+        let still = gradient_moves(&pose, c, &[0.5; 12], 0.2, 0.004, 1)[0];
+        assert!((still.translation - pose.translation).length() < 1e-7);
+        assert!(rotation_angle(&still.rotation) < 1e-6);
+    }
+
+    fn rotation_angle(r: &Mat3) -> f32 {
+        ((r.x_axis.x + r.y_axis.y + r.z_axis.z - 1.0) * 0.5)
+            .clamp(-1.0, 1.0)
+            .acos()
+    }
 
     #[test]
     fn solve6_solves_a_known_system() {
