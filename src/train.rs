@@ -120,15 +120,16 @@ impl Default for ObjectiveConfig {
 }
 
 /// The "train estimator": what one trial runs on each of its ~40 views. The full estimator
-/// takes about a second per view on a 2-core CPU; 200 trials × 40 views must fit in minutes,
-/// so this one uses small crops, lighter meshes, two search rounds and no flips. It only has
-/// to rank ROIs as the full one does, not to be as accurate. Measured on demo object 1 (10
-/// train views, demo rigid-part ROI; `partpose bench train --rank-rois 8`): 10/10 views within
-/// 30 mm / 0.3 rad against 10/10 for the full estimator, at ~0.2 s against ~1 s per view; the
-/// rigid ROI's value 0.008 against 0.004 with the full estimator, every other ROI ≥ 0.18 with
-/// both (Spearman 0.52 over 8 ROIs, same best). A cheaper variant (keep 3, 400/1500
-/// triangles) was twice as fast but put the rigid ROI at 0.29, no better than a random one:
-/// the objective then cannot see the ROI, so it is not the default.
+/// takes about two seconds per view on a 2-core CPU; 200 trials × 40 views must fit in
+/// minutes, so this one uses small crops, lighter meshes, two search rounds and no flips,
+/// sweeps, polish or final turns. It only has to rank ROIs as the full one does, not to be as
+/// accurate. Measured on demo object 3 (`partpose bench train --obj-id 3 --rank-rois 6`, 5
+/// pairs): the demo rigid-part ROI's value 0.0022 against 0.0037 with the full estimator, every
+/// other ROI ≥ 0.33 with both (Spearman 0.77 over 6 ROIs, same best), at 74 ms per view
+/// (9.9 minutes for 200 trials with one job). The final turns alone (the full estimator's
+/// mirror-image checks) took it to 180 ms per view. A cheaper variant (keep 3, 400/1500
+/// triangles) put the rigid ROI at 0.29, no better than a random one, in an earlier
+/// measurement: the objective then cannot see the ROI.
 pub fn train_estimator_config() -> EstimatorConfig {
     let full = EstimatorConfig::default();
     EstimatorConfig {
@@ -151,6 +152,7 @@ pub fn train_estimator_config() -> EstimatorConfig {
             // objective ranks ROIs and needs no final millimetre.
             sweep_hypotheses: 0,
             polish_keep: 0,
+            final_turns: 0,
             ..full.refine.clone()
         },
         ..full
