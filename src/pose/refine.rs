@@ -493,11 +493,14 @@ pub fn local_search(
         // ± rotation about each camera axis, ± translation along each: depth alone does not
         // settle a flat part's distance when the ICP that would was given to another basin.
         let per = 12;
+        let step_m = |h: &Hypothesis| {
+            cfg.search_step_diameters * 2.0 * ctx.radius_m * h.step_rad
+                / cfg.search_step_rad.max(1e-6)
+        };
         let mut poses = Vec::with_capacity(hyps.len() * per);
         for h in hyps.iter() {
             let c = h.pose.transform_point(ctx.roi_centre_model);
-            let step_m = cfg.search_step_diameters * 2.0 * ctx.radius_m * h.step_rad
-                / cfg.search_step_rad.max(1e-6);
+            let step_m = step_m(h);
             for axis in [Vec3::X, Vec3::Y, Vec3::Z] {
                 for sign in [1.0f32, -1.0] {
                     let d = Mat3::from_axis_angle(axis, sign * h.step_rad);
@@ -519,15 +522,12 @@ pub fn local_search(
         let mut grad_poses = Vec::new();
         for (hi, h) in hyps.iter().enumerate() {
             let probe: [f32; 12] = std::array::from_fn(|k| scores[hi * per + k].score);
-            let c = h.pose.transform_point(ctx.roi_centre_model);
-            let step_m = cfg.search_step_diameters * 2.0 * ctx.radius_m * h.step_rad
-                / cfg.search_step_rad.max(1e-6);
             grad_poses.extend(gradient_moves(
                 &h.pose,
-                c,
+                h.pose.transform_point(ctx.roi_centre_model),
                 &probe,
                 h.step_rad,
-                step_m,
+                step_m(h),
                 cfg.search_gradient_steps,
             ));
         }
