@@ -13,6 +13,7 @@
 use crate::dataset::{Dataset, DatasetError, DepthImage, ImageId, Split};
 use crate::features::FeatureExtractor;
 use crate::geometry::{Intrinsics, Pose};
+use crate::optimize::{best_of, trial_rng, FrozenTrial, Sampler, SearchSpace};
 use crate::perception::{self, Observation, PerceptionConfig, Reference};
 use crate::pose::{
     self, Anchor, CropConfig, EstimatorConfig, MaskWeights, ObjectModel, RefineConfig, RoiParams,
@@ -21,7 +22,7 @@ use crate::render::Renderer;
 use crate::segment::{MaskChoice, Masks, Segmenter};
 use glam::{Quat, Vec2, Vec3};
 use rand::seq::SliceRandom;
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -37,6 +38,8 @@ pub const ROI_PARAMS: [&str; 4] = ["mx", "my", "mz", "md"];
 pub const MASK_PARAMS: [&str; 2] = ["w1", "w2"];
 /// Trial user attributes written by [`TrialEvaluation::user_attrs`].
 pub const ATTR_FAILED_VIEWS: &str = "failed_views";
+/// User attribute with a trial's [`TrialEvaluation::anchor_in_box`] (`[mx, my, mz]`).
+pub const ATTR_ANCHOR_IN_BOX: &str = "anchor_in_box";
 
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
@@ -82,6 +85,9 @@ pub struct TrainConfig {
     /// The front end whose results are cached. With `--train-mask` its `mask_choice` is
     /// replaced per trial by the learned blend.
     pub perception: PerceptionConfig,
+    /// Every this many trials after the sampler's 10 start-up trials, propose an anchored
+    /// trial ([`AnchoredSampler`]); 0 turns anchored proposals off.
+    pub anchor_every: usize,
 }
 
 impl Default for TrainConfig {
@@ -90,7 +96,71 @@ impl Default for TrainConfig {
             objective: ObjectiveConfig::default(),
             estimator: train_estimator_config(),
             perception: PerceptionConfig::default(),
+            anchor_every: 5,
         }
+    }
+}
+
+/// Keypoint-anchored proposals around another sampler.
+///
+/// Hypotheses put the ROI centre at the keypoint region's p, so the ROI is only consistent
+/// across views when its centre lies where p lies on the model. That is a small target in the
+/// 4-D box (on the demo pouches, TPE's 200 trials never hit the cap and settled on
+/// whole-object ROIs). Every trial records where its estimates put p in the model's box
+/// ([`ATTR_ANCHOR_IN_BOX`], a median over views); from trial `after` on, every `every`-th
+/// trial is centred there for the best trial so far, with a uniform diameter, and the inner
+/// sampler proposes all others (and the mask weights). No labels are used: the estimates of
+/// the best ROI so far locate the keypoint on the model, and TPE learns from the result.
+pub struct AnchoredSampler {
+    pub inner: Box<dyn Sampler>,
+    pub seed: u64,
+    pub every: usize,
+    pub after: usize,
+}
+
+impl AnchoredSampler {
+    /// The anchor a trial `number` is centred on, when it is an anchored one.
+    fn anchor(&self, trials: &[FrozenTrial], number: usize) -> Option<[f64; 3]> {
+        if self.every == 0
+            || number < self.after
+            || !(number - self.after).is_multiple_of(self.every)
+        {
+            return None;
+        }
+        let a = best_of(trials)?
+            .user_attrs
+            .get(ATTR_ANCHOR_IN_BOX)?
+            .as_array()?;
+        let v: Vec<f64> = a.iter().filter_map(|x| x.as_f64()).collect();
+        match v[..] {
+            [x, y, z] if v.iter().all(|c| (0.0..=1.0).contains(c)) => Some([x, y, z]),
+            _ => None,
+        }
+    }
+}
+
+impl Sampler for AnchoredSampler {
+    fn sample(
+        &self,
+        space: &SearchSpace,
+        trials: &[FrozenTrial],
+        number: usize,
+    ) -> BTreeMap<String, f64> {
+        let mut params = self.inner.sample(space, trials, number);
+        if let Some([x, y, z]) = self.anchor(trials, number) {
+            // Its own stream, so that the inner sampler's draws stay what they would be.
+            let mut rng = trial_rng(self.seed ^ 0x616e_6368_6f72, number);
+            for (name, v) in [("mx", x), ("my", y), ("mz", z), ("md", rng.random::<f64>())] {
+                if let Some(p) = params.get_mut(name) {
+                    *p = v;
+                }
+            }
+        }
+        params
+    }
+
+    fn name(&self) -> &'static str {
+        self.inner.name()
     }
 }
 
@@ -806,6 +876,8 @@ fn error_chain(e: &dyn std::error::Error) -> String {
 pub struct ViewResult {
     pub image: ImageId,
     pub world_from_object: Option<Pose>,
+    /// Where this view's estimate puts the anchor p on the model (model frame, metres).
+    pub p_model: Option<Vec3>,
     pub failure: Option<String>,
     pub ms: f64,
 }
@@ -817,6 +889,9 @@ pub struct TrialEvaluation {
     pub consistency: Consistency,
     pub views: Vec<ViewResult>,
     pub ms: f64,
+    /// The median over views of [`ViewResult::p_model`] as ROI parameters (`mx`, `my`, `mz`):
+    /// where this trial's estimates say the keypoint's region lies in the model's box.
+    pub anchor_in_box: Option<[f64; 3]>,
 }
 
 impl TrialEvaluation {
@@ -834,6 +909,12 @@ impl TrialEvaluation {
             ("mean_t_m", num(c.mean_t_m)),
             ("mean_r_rad", num(c.mean_r_rad)),
             ("trial_ms", num(self.ms)),
+            (
+                ATTR_ANCHOR_IN_BOX,
+                self.anchor_in_box
+                    .map(|a| serde_json::Value::Array(a.iter().map(|&v| num(v)).collect()))
+                    .unwrap_or(serde_json::Value::Null),
+            ),
         ]
         .into_iter()
         .map(|(k, v)| (k.to_string(), v))
@@ -906,7 +987,7 @@ pub fn evaluate(
     let mut views = Vec::new();
     for (i, view) in set.views.iter().enumerate().filter(|(i, _)| used[*i]) {
         let t0 = Instant::now();
-        let result = (|| -> Result<Pose, String> {
+        let result = (|| -> Result<(Pose, Vec3), String> {
             let model = model.clone()?;
             let per = view.perception.as_ref().map_err(|e| e.clone())?;
             let (p, mask) = anchor_of(view, per, params, cfg, &model.bounds)?;
@@ -922,22 +1003,51 @@ pub fn evaluate(
             };
             let e = pose::estimate(renderer, model, obs, &anchor, &params.roi, &cfg.estimator)
                 .map_err(|e| error_chain(&e))?;
-            Ok(view.world_from_camera.compose(&e.camera_from_object))
+            Ok((
+                view.world_from_camera.compose(&e.camera_from_object),
+                e.camera_from_object.inverse().transform_point(p),
+            ))
         })();
-        world[i] = result.as_ref().ok().copied();
+        world[i] = result.as_ref().ok().map(|r| r.0);
         views.push(ViewResult {
             image: view.id,
-            world_from_object: result.as_ref().ok().copied(),
+            world_from_object: world[i],
+            p_model: result.as_ref().ok().map(|r| r.1),
             failure: result.err(),
             ms: t0.elapsed().as_secs_f64() * 1000.0,
         });
     }
+    let anchor_in_box = model.ok().and_then(|m| {
+        let points: Vec<Vec3> = views.iter().filter_map(|v| v.p_model).collect();
+        let centre = median_point(&points)?;
+        let r = RoiParams::from_centre_diameter(&m.bounds, centre, 0.0);
+        Some([r.mx as f64, r.my as f64, r.mz as f64])
+    });
     TrialEvaluation {
         params: *params,
         consistency: consistency(&world, &set.pairs, &cfg.objective),
         views,
         ms: started.elapsed().as_secs_f64() * 1000.0,
+        anchor_in_box,
     }
+}
+
+/// The per-axis median of `points`, or None when there are none.
+fn median_point(points: &[Vec3]) -> Option<Vec3> {
+    if points.is_empty() {
+        return None;
+    }
+    let axis = |f: fn(&Vec3) -> f32| {
+        let mut v: Vec<f32> = points.iter().map(f).collect();
+        v.sort_by(|a, b| a.total_cmp(b));
+        let n = v.len();
+        if n % 2 == 1 {
+            v[n / 2]
+        } else {
+            0.5 * (v[n / 2 - 1] + v[n / 2])
+        }
+    };
+    Some(Vec3::new(axis(|p| p.x), axis(|p| p.y), axis(|p| p.z)))
 }
 
 #[cfg(test)]
@@ -1034,5 +1144,89 @@ mod tests {
         );
         let blend = MaskChoice::Blend { w1: 0.5, w2: 0.3 };
         assert_eq!(choose_mask(&masks, &blend), vec![true, true, false]);
+    }
+
+    fn trial(number: usize, value: f64, anchor: Option<[f64; 3]>) -> FrozenTrial {
+        let params = [("mx", 0.1), ("my", 0.2), ("mz", 0.3), ("md", 0.9)]
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v))
+            .collect();
+        let mut user_attrs = BTreeMap::new();
+        if let Some(a) = anchor {
+            user_attrs.insert(ATTR_ANCHOR_IN_BOX.to_string(), serde_json::json!(a));
+        }
+        FrozenTrial {
+            number,
+            params,
+            state: crate::optimize::TrialState::Complete,
+            value: Some(value),
+            user_attrs,
+            trial_id: number,
+            datetime_start: None,
+            datetime_complete: None,
+        }
+    }
+
+    #[test]
+    fn anchored_trials_centre_on_the_best_trials_keypoint_location() {
+        let space = SearchSpace::new(param_names(true));
+        let anchored = AnchoredSampler {
+            inner: Box::new(crate::optimize::RandomSampler::new(3)),
+            seed: 3,
+            every: 5,
+            after: 10,
+        };
+        let inner = crate::optimize::RandomSampler::new(3);
+        // Trial 4 is the best; its estimates put p at (0.45, 0.85, 0.6) in the box.
+        let mut trials: Vec<FrozenTrial> = (0..12)
+            .map(|n| trial(n, 0.3 + n as f64 * 0.01, Some([0.9, 0.9, 0.9])))
+            .collect();
+        trials[4] = trial(4, 0.05, Some([0.45, 0.85, 0.6]));
+        for number in [10, 15, 40] {
+            let p = anchored.sample(&space, &trials, number);
+            let free = inner.sample(&space, &trials, number);
+            assert_eq!(
+                (p["mx"], p["my"], p["mz"]),
+                (0.45, 0.85, 0.6),
+                "trial {number}"
+            );
+            assert!((0.0..1.0).contains(&p["md"]) && p["md"] != free["md"]);
+            // The mask weights stay the inner sampler's.
+            assert_eq!((p["w1"], p["w2"]), (free["w1"], free["w2"]));
+            assert_eq!(p, anchored.sample(&space, &trials, number), "seeded");
+        }
+        // Start-up trials, the trials between anchors, and a best trial without a location
+        // are the inner sampler's.
+        for number in [0, 9, 11, 14] {
+            assert_eq!(
+                anchored.sample(&space, &trials, number),
+                inner.sample(&space, &trials, number)
+            );
+        }
+        trials[4] = trial(4, 0.05, None);
+        assert_eq!(
+            anchored.sample(&space, &trials, 15),
+            inner.sample(&space, &trials, 15)
+        );
+        let off = AnchoredSampler {
+            every: 0,
+            ..anchored
+        };
+        assert_eq!(
+            off.sample(&space, &trials, 15),
+            inner.sample(&space, &trials, 15)
+        );
+    }
+
+    #[test]
+    fn the_anchor_location_is_a_per_axis_median() {
+        let pts = [
+            Vec3::new(0.0, 5.0, 1.0),
+            Vec3::new(1.0, 4.0, 100.0),
+            Vec3::new(2.0, 3.0, 2.0),
+        ];
+        assert_eq!(median_point(&pts), Some(Vec3::new(1.0, 4.0, 2.0)));
+        assert_eq!(median_point(&pts[..2]), Some(Vec3::new(0.5, 4.5, 50.5)));
+        assert_eq!(median_point(&[]), None);
     }
 }

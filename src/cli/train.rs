@@ -293,6 +293,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let name = study_name(args.obj_id);
     // Opened first: its lock keeps a second run off this study (and off its cache).
     let mut study = Study::open(&dir, &name, &space, args.sampler, args.seed)?;
+    let after = study.config().tpe.n_startup_trials;
+    study.wrap_sampler(|inner| {
+        Box::new(train::AnchoredSampler {
+            inner,
+            seed: args.seed,
+            every: cfg.anchor_every,
+            after,
+        })
+    });
     // Kept as a JSON string: strings survive the journal exactly, while numbers re-parsed by
     // serde_json without `float_roundtrip` may come back one ULP off.
     let settings = serde_json::to_string(&StudySettings {

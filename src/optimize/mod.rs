@@ -39,9 +39,9 @@ use std::path::PathBuf;
 use serde::{Deserialize, Serialize};
 
 pub use journal::{JournalConfig, JOURNAL_FILE, OWNER_LOCK_FILE};
-pub use sampler::{RandomSampler, Sampler};
+pub use sampler::{trial_rng, RandomSampler, Sampler};
 pub use space::SearchSpace;
-pub use study::{Study, StudyConfig, FAIL_REASON_ATTR, INTERRUPTED_REASON};
+pub use study::{best_of, Study, StudyConfig, FAIL_REASON_ATTR, INTERRUPTED_REASON};
 pub use tpe::{TpeConfig, TpeSampler};
 
 /// Which sampler proposes the parameters.

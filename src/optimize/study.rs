@@ -169,6 +169,14 @@ impl Study {
         })
     }
 
+    /// Replaces the sampler by `wrap(current)`, e.g. to add problem-specific proposals around
+    /// it. The journal's sampler name stays the wrapped one's.
+    pub fn wrap_sampler(&mut self, wrap: impl FnOnce(Box<dyn Sampler>) -> Box<dyn Sampler>) {
+        let placeholder: Box<dyn Sampler> = Box::new(RandomSampler::new(self.seed));
+        let inner = std::mem::replace(&mut self.sampler, placeholder);
+        self.sampler = wrap(inner);
+    }
+
     /// All trials of this study in number order.
     pub fn trials(&self) -> &[FrozenTrial] {
         &self.journal.replay.studies[self.study_id].trials
@@ -404,7 +412,7 @@ fn count_complete(trials: &[FrozenTrial]) -> usize {
 }
 
 /// The COMPLETE trial with the smallest value (the first on ties).
-pub(crate) fn best_of(trials: &[FrozenTrial]) -> Option<&FrozenTrial> {
+pub fn best_of(trials: &[FrozenTrial]) -> Option<&FrozenTrial> {
     trials
         .iter()
         .filter(|t| t.state == TrialState::Complete && t.value.is_some())
