@@ -553,12 +553,29 @@ study.optimize(objective, n_trials=40)
         );
         std::thread::sleep(Duration::from_millis(5));
     }
+    // Each of our trials waits until Optuna has suggested more values than we have finished
+    // trials, so the two writers alternate however the machine schedules them (a loaded
+    // machine once let our 40 trials run between two of Optuna's).
+    let ours_done = AtomicUsize::new(0);
+    let theirs = || {
+        std::fs::read_to_string(&journal)
+            .unwrap()
+            .lines()
+            .filter(|l| serde_json::from_str::<Value>(l).is_ok_and(|v| v["param_name"] == "z"))
+            .count()
+    };
     study
         .optimize(
             40,
             2,
             |p| {
-                std::thread::sleep(Duration::from_millis(10));
+                let t0 = Instant::now();
+                while theirs() <= ours_done.load(Ordering::SeqCst).min(39)
+                    && t0.elapsed() < Duration::from_secs(30)
+                {
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+                ours_done.fetch_add(1, Ordering::SeqCst);
                 ok(p)
             },
             |_| {},

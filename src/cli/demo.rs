@@ -18,9 +18,18 @@ pub struct Args {
     /// Output folder (dataset, studies, results, report).
     #[arg(long)]
     out: PathBuf,
-    /// A shorter run: fewer trials per object and every `--quick-stride`-th test image.
+    /// A shorter run: every `--quick-stride`-th test image, 24 trials per object, and the
+    /// studies start from the ones shipped in `./trials` (200 trials each, learned on this same
+    /// demo data), so no new trial runs unless `--fresh-studies` is given.
     #[arg(long)]
     quick: bool,
+    /// Start each object's study from `DIR/obj_XXXXXX/journal.jsonl` when OUT has none yet
+    /// (default with --quick: ./trials when it exists).
+    #[arg(long)]
+    studies_from: Option<PathBuf>,
+    /// Learn every ROI from scratch, also with --quick.
+    #[arg(long)]
+    fresh_studies: bool,
     /// Trials per object (default 200; 24 with --quick).
     #[arg(long)]
     trials: Option<usize>,
@@ -59,6 +68,28 @@ fn run_step(label: &str, args: &[String]) -> anyhow::Result<()> {
     eprintln!(
         "demo: {label}: done in {:.1} s",
         started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+/// Copies `from/journal.jsonl` to `to/` when `to` has no journal yet, so that `train` continues
+/// that study. Nothing to copy is not an error: the study then starts empty.
+fn seed_study(from: &Path, to: &Path) -> anyhow::Result<()> {
+    let src = from.join(crate::optimize::JOURNAL_FILE);
+    let dst = to.join(crate::optimize::JOURNAL_FILE);
+    if dst.exists() || !src.exists() {
+        return Ok(());
+    }
+    std::fs::create_dir_all(to).with_context(|| format!("cannot create {}", to.display()))?;
+    // Through a temporary name, so that a killed copy never leaves half a journal.
+    let tmp = to.join("journal.jsonl.partial");
+    std::fs::copy(&src, &tmp)
+        .and_then(|_| std::fs::rename(&tmp, &dst))
+        .with_context(|| format!("cannot copy {} to {}", src.display(), dst.display()))?;
+    eprintln!(
+        "demo: study {} starts from {} (--fresh-studies to learn from scratch)",
+        to.display(),
+        src.display()
     );
     Ok(())
 }
@@ -126,8 +157,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
 
     // 2. One study per object (train resumes and stops at --trials completed trials).
+    let seed_studies = match (&args.studies_from, args.quick, args.fresh_studies) {
+        (_, _, true) => None,
+        (Some(dir), _, _) => Some(dir.clone()),
+        (None, true, _) => Some(PathBuf::from("trials")).filter(|d| d.is_dir()),
+        (None, false, _) => None,
+    };
     for &obj in &objects {
         let study = trials_dir.join(format!("obj_{obj:06}"));
+        if let Some(from) = &seed_studies {
+            seed_study(&from.join(format!("obj_{obj:06}")), &study)?;
+        }
         run_step(
             &format!("train object {obj}"),
             &[

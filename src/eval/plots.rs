@@ -352,6 +352,7 @@ pub fn history(path: &Path, studies: &[StudyHistory]) -> Result<(), EvalError> {
         chart
             .configure_mesh()
             .x_desc("trial")
+            .x_label_formatter(&|x| format!("{x:.0}"))
             .y_desc("objective (m + w_r·rad)")
             .label_style((FONT, 14))
             .draw()
