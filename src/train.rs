@@ -101,6 +101,122 @@ impl Default for TrainConfig {
     }
 }
 
+/// Where the reference keypoint lies on the model, found without any pose.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct KeypointOnModel {
+    /// Model frame, metres.
+    pub point: Vec3,
+    /// As ROI parameters (`mx`, `my`, `mz`) of the model's box.
+    pub in_box: [f64; 3],
+    /// The matched render's viewing ray at the point (into the model), scaled to half the box
+    /// diagonal and expressed in box units (0 on a flat axis): a ROI of diameter `md` centred
+    /// up to `md · inward_box` further in still holds the keypoint's surface point.
+    pub inward_box: [f64; 3],
+    /// Cosine similarity of the best match.
+    pub similarity: f32,
+    /// Which of the [`crate::pose::VIEWPOINTS`] renders it came from.
+    pub view: usize,
+}
+
+/// Transfers the reference keypoint, by the same feature similarity as at test time, into
+/// colour renders of the mesh from the 42 icosphere viewpoints (the object's bounding box
+/// filling about 70 % of a 320×240 image), and reads the best match back through that render's
+/// depth into the model frame. None when no render matched a covered pixel.
+pub fn keypoint_on_model(
+    renderer: &mut Renderer,
+    mesh: &crate::mesh::Mesh,
+    reference: &Reference,
+    features: &mut dyn FeatureExtractor,
+) -> Result<Option<KeypointOnModel>, TrainError> {
+    const W: u32 = 320;
+    const H: u32 = 240;
+    let f = 0.9 * W as f32;
+    let k = Intrinsics::new(f, f, (W as f32 - 1.0) / 2.0, (H as f32 - 1.0) / 2.0, W, H);
+    let bounds = mesh.bounds();
+    let centre = bounds.min + 0.5 * bounds.size;
+    let distance = f * bounds.diagonal() / (0.7 * H as f32);
+    let views: Vec<crate::render::View> = crate::pose::viewpoint_rotations()
+        .into_iter()
+        .step_by(crate::pose::IN_PLANE_ROTATIONS)
+        .map(|r| crate::render::View {
+            camera_from_object: Pose::new(r, Vec3::new(0.0, 0.0, distance) - r * centre),
+            intrinsics: k,
+        })
+        .collect();
+    let gpu = renderer.upload(mesh).map_err(pose::PoseError::from)?;
+    let mut best: Option<KeypointOnModel> = None;
+    // A few views per submission keep the atlas small.
+    for (chunk_index, chunk) in views.chunks(8).enumerate() {
+        let renders = renderer
+            .render(&gpu, chunk, crate::render::RenderOptions::default())
+            .map_err(pose::PoseError::from)?;
+        for (i, view) in chunk.iter().enumerate() {
+            let depth = DepthImage {
+                width: W,
+                height: H,
+                depth_m: renders.depth_m(i).to_vec(),
+            };
+            let mask: Vec<bool> = depth.depth_m.iter().map(|z| *z > 0.0).collect();
+            if !mask.iter().any(|m| *m) {
+                continue;
+            }
+            let colour = renders.color(i);
+            let rgb = image::RgbImage::from_fn(W, H, |x, y| {
+                let c = colour[(y * W + x) as usize];
+                image::Rgb([c[0], c[1], c[2]])
+            });
+            let Ok(map) = features.extract(crate::features::FeatureInput {
+                rgb: &rgb,
+                depth: Some(&depth),
+                intrinsics: Some(&k),
+                foreground: Some(&mask),
+            }) else {
+                continue;
+            };
+            let Ok(t) = crate::features::transfer::transfer(
+                &reference.features,
+                reference.keypoint_uv,
+                &map,
+                Some(&mask),
+            ) else {
+                continue;
+            };
+            let (u, v) = (t.uv.x.round() as i64, t.uv.y.round() as i64);
+            if u < 0 || v < 0 || u >= W as i64 || v >= H as i64 {
+                continue;
+            }
+            let z = depth.depth_m[(v as u32 * W + u as u32) as usize];
+            if z <= 0.0 || best.as_ref().is_some_and(|b| b.similarity >= t.similarity) {
+                continue;
+            }
+            let object_from_camera = view.camera_from_object.inverse();
+            let point =
+                object_from_camera.transform_point(k.unproject(Vec2::new(u as f32, v as f32), z));
+            let ray = (point - object_from_camera.translation).normalize_or_zero();
+            let r = RoiParams::from_centre_diameter(&bounds, point, 0.0);
+            let per_box = |c: f32, size: f32| {
+                if size > 0.0 {
+                    (c * 0.5 * bounds.diagonal() / size) as f64
+                } else {
+                    0.0
+                }
+            };
+            best = Some(KeypointOnModel {
+                point,
+                in_box: [r.mx as f64, r.my as f64, r.mz as f64],
+                inward_box: [
+                    per_box(ray.x, bounds.size.x),
+                    per_box(ray.y, bounds.size.y),
+                    per_box(ray.z, bounds.size.z),
+                ],
+                similarity: t.similarity,
+                view: chunk_index * 8 + i,
+            });
+        }
+    }
+    Ok(best)
+}
+
 /// Keypoint-anchored proposals around another sampler.
 ///
 /// Hypotheses put the ROI centre at the keypoint region's p, so the ROI is only consistent
@@ -116,25 +232,47 @@ pub struct AnchoredSampler {
     pub seed: u64,
     pub every: usize,
     pub after: usize,
+    /// The reference keypoint's place on the model ([`keypoint_on_model`]): every other
+    /// anchored trial is centred there.
+    pub keypoint: Option<KeypointOnModel>,
 }
 
 impl AnchoredSampler {
-    /// The anchor a trial `number` is centred on, when it is an anchored one.
-    fn anchor(&self, trials: &[FrozenTrial], number: usize) -> Option<[f64; 3]> {
+    /// The centre of trial `number` for diameter `md`, when it is an anchored trial:
+    /// alternately the keypoint's place on the model (moved in along the matched view's ray by
+    /// a uniform fraction `u` of `md · inward_box`) and the best trial's p, each standing in
+    /// for the other when missing.
+    fn anchor(&self, trials: &[FrozenTrial], number: usize, md: f64, u: f64) -> Option<[f64; 3]> {
         if self.every == 0
             || number < self.after
             || !(number - self.after).is_multiple_of(self.every)
         {
             return None;
         }
-        let a = best_of(trials)?
-            .user_attrs
-            .get(ATTR_ANCHOR_IN_BOX)?
-            .as_array()?;
-        let v: Vec<f64> = a.iter().filter_map(|x| x.as_f64()).collect();
-        match v[..] {
-            [x, y, z] if v.iter().all(|c| (0.0..=1.0).contains(c)) => Some([x, y, z]),
-            _ => None,
+        let from_best = || {
+            let a = best_of(trials)?
+                .user_attrs
+                .get(ATTR_ANCHOR_IN_BOX)?
+                .as_array()?;
+            let v: Vec<f64> = a.iter().filter_map(|x| x.as_f64()).collect();
+            match v[..] {
+                [x, y, z] if v.iter().all(|c| (0.0..=1.0).contains(c)) => Some([x, y, z]),
+                _ => None,
+            }
+        };
+        let from_keypoint = || {
+            self.keypoint.map(|k| {
+                let mut c = k.in_box;
+                for (c, d) in c.iter_mut().zip(k.inward_box) {
+                    *c = (*c + u * md * d).clamp(0.0, 1.0);
+                }
+                c
+            })
+        };
+        if ((number - self.after) / self.every).is_multiple_of(2) {
+            from_keypoint().or_else(from_best)
+        } else {
+            from_best().or_else(from_keypoint)
         }
     }
 }
@@ -147,10 +285,11 @@ impl Sampler for AnchoredSampler {
         number: usize,
     ) -> BTreeMap<String, f64> {
         let mut params = self.inner.sample(space, trials, number);
-        if let Some([x, y, z]) = self.anchor(trials, number) {
-            // Its own stream, so that the inner sampler's draws stay what they would be.
-            let mut rng = trial_rng(self.seed ^ 0x616e_6368_6f72, number);
-            for (name, v) in [("mx", x), ("my", y), ("mz", z), ("md", rng.random::<f64>())] {
+        // Its own stream, so that the inner sampler's draws stay what they would be.
+        let mut rng = trial_rng(self.seed ^ 0x616e_6368_6f72, number);
+        let (md, u) = (rng.random::<f64>(), rng.random::<f64>());
+        if let Some([x, y, z]) = self.anchor(trials, number, md, u) {
+            for (name, v) in [("mx", x), ("my", y), ("mz", z), ("md", md)] {
                 if let Some(p) = params.get_mut(name) {
                     *p = v;
                 }
@@ -1175,6 +1314,7 @@ mod tests {
             seed: 3,
             every: 5,
             after: 10,
+            keypoint: None,
         };
         let inner = crate::optimize::RandomSampler::new(3);
         // Trial 4 is the best; its estimates put p at (0.45, 0.85, 0.6) in the box.
@@ -1208,10 +1348,31 @@ mod tests {
             anchored.sample(&space, &trials, 15),
             inner.sample(&space, &trials, 15)
         );
-        let off = AnchoredSampler {
-            every: 0,
+        // With the keypoint's place known, anchored trials alternate between it (moved in
+        // along its view ray by at most the ROI's radius) and the best trial's p.
+        trials[4] = trial(4, 0.05, Some([0.45, 0.85, 0.6]));
+        let keypoint = KeypointOnModel {
+            point: Vec3::ZERO,
+            in_box: [0.2, 0.3, 1.0],
+            inward_box: [0.0, 0.0, -0.5],
+            similarity: 0.9,
+            view: 0,
+        };
+        let both = AnchoredSampler {
+            keypoint: Some(keypoint),
             ..anchored
         };
+        for number in [10, 20, 30] {
+            let p = both.sample(&space, &trials, number);
+            assert_eq!((p["mx"], p["my"]), (0.2, 0.3), "trial {number}");
+            assert!(p["mz"] <= 1.0 && p["mz"] >= 1.0 - 0.5 * p["md"], "{p:?}");
+        }
+        let p = both.sample(&space, &trials, 15);
+        assert_eq!((p["mx"], p["my"], p["mz"]), (0.45, 0.85, 0.6));
+        trials[4] = trial(4, 0.05, None);
+        let p = both.sample(&space, &trials, 15);
+        assert_eq!((p["mx"], p["my"]), (0.2, 0.3), "the keypoint stands in");
+        let off = AnchoredSampler { every: 0, ..both };
         assert_eq!(
             off.sample(&space, &trials, 15),
             inner.sample(&space, &trials, 15)

@@ -225,3 +225,33 @@ fn a_killed_train_run_resumes_without_losing_trials_and_stops_at_the_total() {
         started.elapsed().as_secs_f64()
     );
 }
+
+/// The anchored proposals start from where the reference keypoint lies on the model, found
+/// without any pose by transferring it into renders of the mesh. On a pouch (object 1) and a
+/// cable appliance (object 4) it must land on the rigid part (the cap, the adapter body).
+#[test]
+fn the_reference_keypoint_is_found_on_the_rigid_part_of_the_model() {
+    let data = common::train_dataset(&[1, 4], 1, 1, true);
+    let ds = Dataset::open(data.path()).unwrap();
+    let mut renderer =
+        partpose::render::Renderer::new(partpose::render::RenderConfig::default()).unwrap();
+    for obj_id in [1u32, 4] {
+        let mut features = partpose::features::BuiltinFeatures::default();
+        let reference = partpose::perception::load_reference(&ds, obj_id, &mut features).unwrap();
+        let mesh = partpose::mesh::Mesh::load(&ds.model_path(obj_id).unwrap()).unwrap();
+        let found = train::keypoint_on_model(&mut renderer, &mesh, &reference, &mut features)
+            .unwrap()
+            .expect("a render matched");
+        let demo = partpose::dataset::synth::objects::scanned(obj_id).unwrap();
+        // Inside the rigid part's box, with 5 mm for the match's grid step.
+        let off = (found.point - demo.rigid_center).abs() - demo.rigid_half_size;
+        assert!(
+            off.max_element() < 0.005,
+            "object {obj_id}: keypoint at {:?} mm, rigid box {:?} ± {:?} mm",
+            found.point * 1000.0,
+            demo.rigid_center * 1000.0,
+            demo.rigid_half_size * 1000.0
+        );
+        assert!(found.in_box.iter().all(|c| (0.0..=1.0).contains(c)));
+    }
+}

@@ -277,6 +277,9 @@ fn write_history(study: &Study, name: &str, path: &Path) -> anyhow::Result<()> {
         .with_context(|| format!("cannot write {}", path.display()))
 }
 
+/// Study attribute holding [`train::KeypointOnModel`] (or null when none was found).
+pub const KEYPOINT_ATTR: &str = "keypoint_on_model";
+
 pub fn run(args: Args) -> anyhow::Result<()> {
     let ds = Dataset::open(&args.dataset)?;
     ds.model(args.obj_id)?;
@@ -293,15 +296,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let name = study_name(args.obj_id);
     // Opened first: its lock keeps a second run off this study (and off its cache).
     let mut study = Study::open(&dir, &name, &space, args.sampler, args.seed)?;
-    let after = study.config().tpe.n_startup_trials;
-    study.wrap_sampler(|inner| {
-        Box::new(train::AnchoredSampler {
-            inner,
-            seed: args.seed,
-            every: cfg.anchor_every,
-            after,
-        })
-    });
     // Kept as a JSON string: strings survive the journal exactly, while numbers re-parsed by
     // serde_json without `float_roundtrip` may come back one ULP off.
     let settings = serde_json::to_string(&StudySettings {
@@ -323,6 +317,45 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         features: format!("{:?}", args.stages.features),
         segment: format!("{:?}", args.stages.segment),
     })?;
+    // Where the reference keypoint lies on the model: found once, kept with the study so that
+    // a resumed run proposes what an uninterrupted one would have.
+    let keypoint = match study.user_attrs().get(KEYPOINT_ATTR) {
+        Some(v) => serde_json::from_value::<Option<train::KeypointOnModel>>(v.clone())
+            .with_context(|| format!("study attribute {KEYPOINT_ATTR} of {}", dir.display()))?,
+        None if cfg.anchor_every > 0 => {
+            let (mut features, _) = args.stages.build()?;
+            let reference = crate::perception::load_reference(&ds, args.obj_id, features.as_mut())?;
+            let mesh = Mesh::load(&ds.model_path(args.obj_id)?)?;
+            let mut renderer = Renderer::new(RenderConfig::default())?;
+            let found =
+                train::keypoint_on_model(&mut renderer, &mesh, &reference, features.as_mut())?;
+            study.set_user_attr(KEYPOINT_ATTR, serde_json::to_value(found)?)?;
+            found
+        }
+        None => None,
+    };
+    if !args.quiet {
+        match &keypoint {
+            Some(k) => println!(
+                "reference keypoint on the model: m = ({:.3}, {:.3}, {:.3}), similarity {:.2} (render {})",
+                k.in_box[0], k.in_box[1], k.in_box[2], k.similarity, k.view
+            ),
+            None if cfg.anchor_every > 0 => {
+                println!("reference keypoint on the model: not found in any render")
+            }
+            None => {}
+        }
+    }
+    let after = study.config().tpe.n_startup_trials;
+    study.wrap_sampler(|inner| {
+        Box::new(train::AnchoredSampler {
+            inner,
+            seed: args.seed,
+            every: cfg.anchor_every,
+            after,
+            keypoint,
+        })
+    });
     let roi_path = dir.join("roi.json");
     let history_path = dir.join("history.png");
 
