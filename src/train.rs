@@ -17,6 +17,7 @@ use crate::optimize::{best_of, trial_rng, FrozenTrial, Sampler, SearchSpace};
 use crate::perception::{self, Observation, PerceptionConfig, Reference};
 use crate::pose::{
     self, Anchor, CropConfig, EstimatorConfig, MaskWeights, ObjectModel, RefineConfig, RoiParams,
+    ScoreWeights,
 };
 use crate::render::Renderer;
 use crate::segment::{MaskChoice, Masks, Segmenter};
@@ -346,6 +347,13 @@ pub fn train_estimator_config() -> EstimatorConfig {
             coarse_px: 32,
             fine_px: 64,
             ..full.crop.clone()
+        },
+        // Off, as when the studies in trials/ were learned (their settings must stay equal
+        // to resume). Whether the objective would rank ROIs otherwise with it is unmeasured;
+        // the full estimator's final choice is where it matters (see ScoreWeights).
+        fine_score: ScoreWeights {
+            colour_disagreement: 0.0,
+            ..full.fine_score.clone()
         },
         coarse_triangles: 1000,
         refine_triangles: 3000,

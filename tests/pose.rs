@@ -596,3 +596,60 @@ fn whole_object_baseline_fails_on_cable_and_strap_where_the_rigid_roi_succeeds()
         );
     }
 }
+
+/// The power strip (object 4) seen in demo test image 16/8 with the ROI its shipped study
+/// learned (`trials/obj_000004/roi.json`, a sphere over the socket face): turned end to end
+/// about the table normal, the strip shows more of itself inside the sphere, so a score that
+/// credits every depth inlier preferred that turn (17.7 mm, 3.13 rad off) although its red
+/// switch lands on the cable end. The colour-disagreement penalty makes the truth win.
+#[test]
+fn a_box_turned_end_to_end_loses_to_the_truth_when_colour_disagrees() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut synth = partpose::dataset::synth::SynthConfig {
+        objects: vec![4],
+        ..Default::default()
+    };
+    synth.views.train_patterns = 1;
+    synth.views.train_views = 1;
+    synth.views.test_patterns = 1;
+    partpose::dataset::synth::synthesize(dir.path(), &synth, &|_, _| {}).unwrap();
+    let ds = Dataset::open(dir.path()).unwrap();
+    let roi_file = Path::new(env!("CARGO_MANIFEST_DIR")).join("trials/obj_000004/roi.json");
+    let roi = pose::RoiFile::read(&roi_file).unwrap().roi;
+    let mut renderer = Renderer::new(RenderConfig::default()).unwrap();
+    let mesh = Mesh::load(&ds.model_path(4).unwrap()).unwrap();
+    let id = ImageId {
+        split: Split::Test,
+        // Pattern 0 of object 4: scene 16 of the full demo, scene 4 of this one-pattern copy.
+        scene_id: partpose::dataset::synth::scene_id(4, 1, 0),
+        im_id: 8,
+    };
+    let mut results = Vec::new();
+    for penalty in [None, Some(0.0)] {
+        let mut cfg = EstimatorConfig::default();
+        if let Some(w) = penalty {
+            cfg.fine_score.colour_disagreement = w;
+        }
+        let model = ObjectModel::for_roi(&mut renderer, 4, &mesh, Some(&roi), &cfg).unwrap();
+        results.push(run_case(&ds, &mut renderer, &model, id, &roi, &cfg));
+    }
+    let (with, without) = (&results[0], &results[1]);
+    assert!(
+        success(with),
+        "with the penalty: {:.1} mm, {:.2} rad (score {:.1}, truth {:.1})",
+        with.t_err_m * 1000.0,
+        with.r_err_rad,
+        with.score,
+        with.gt_score
+    );
+    assert!(with.score >= with.gt_score - 5.0);
+    // The case still shows what the penalty is for (else it tests nothing).
+    assert!(
+        without.r_err_rad > 3.0 && without.score > without.gt_score,
+        "without the penalty: {:.1} mm, {:.2} rad (score {:.1}, truth {:.1})",
+        without.t_err_m * 1000.0,
+        without.r_err_rad,
+        without.score,
+        without.gt_score
+    );
+}

@@ -255,3 +255,45 @@ fn the_reference_keypoint_is_found_on_the_rigid_part_of_the_model() {
         assert!(found.in_box.iter().all(|c| (0.0..=1.0).contains(c)));
     }
 }
+
+/// The studies shipped in `trials/` (which `demo --quick` starts from) resume under the current
+/// defaults: their recorded settings equal what `train` writes now, so a change to the train
+/// estimator's configuration cannot silently orphan them.
+#[test]
+fn the_shipped_studies_resume_under_the_current_settings() {
+    let ids = [1u32, 2, 3, 4, 5, 6];
+    let dir = common::train_dataset(&ids, 1, 1, false);
+    let trials = Path::new(env!("CARGO_MANIFEST_DIR")).join("trials");
+    for obj_id in ids {
+        let name = format!("obj_{obj_id:06}");
+        let study = dir.path().join(&name);
+        std::fs::create_dir_all(&study).unwrap();
+        std::fs::copy(
+            trials.join(&name).join("journal.jsonl"),
+            study.join("journal.jsonl"),
+        )
+        .unwrap();
+        let out = Command::new(env!("CARGO_BIN_EXE_partpose"))
+            .args(["train", "--dataset"])
+            .arg(dir.path())
+            .args([
+                "--obj-id",
+                &obj_id.to_string(),
+                "--trials",
+                "200",
+                "--study",
+            ])
+            .arg(&study)
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success() && stdout.contains("already has 200 completed trials"),
+            "object {obj_id}: {stdout}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let roi = partpose::pose::RoiFile::read(&study.join("roi.json")).unwrap();
+        let shipped = partpose::pose::RoiFile::read(&trials.join(&name).join("roi.json")).unwrap();
+        assert_eq!(roi.roi, shipped.roi, "object {obj_id}");
+    }
+}

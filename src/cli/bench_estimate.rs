@@ -116,6 +116,7 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
             method: Method::default(),
             gt_rigid_mask: args.gt_rigid_mask.then_some(gt_index),
             reference_from: None,
+            truth: None,
         };
         let choice = &rois[&obj_id];
         let result = (|| -> anyhow::Result<PairTimes> {

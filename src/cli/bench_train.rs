@@ -46,6 +46,12 @@ pub struct TrainArgs {
     /// Pairs used by the ranking (the full estimator is slow; 0 = all).
     #[arg(long, default_value_t = 5)]
     rank_pairs: usize,
+    /// Extra ROIs for the ranking, put first: a roi.json file or `mx,my,mz,md` (repeatable).
+    #[arg(long = "roi")]
+    rois: Vec<String>,
+    /// Rank with the train estimator only (the full one takes ~2 s per view).
+    #[arg(long)]
+    no_full: bool,
     #[command(flatten)]
     stages: StageArgs,
     /// Print JSON instead of the table.
@@ -204,6 +210,20 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         )?;
         let bounds = ds.model(args.obj_id)?.bounds;
         let mut candidates: Vec<(String, TrialParams)> = Vec::new();
+        for text in &args.rois {
+            let roi = if std::path::Path::new(text).is_file() {
+                crate::pose::RoiFile::read(std::path::Path::new(text))?.roi
+            } else {
+                RoiParams::parse(text)?
+            };
+            candidates.push((
+                text.chars().take(16).collect(),
+                TrialParams {
+                    roi,
+                    mask_weights: None,
+                },
+            ));
+        }
         if let Some(demo) = crate::dataset::synth::objects::scanned(args.obj_id) {
             let roi = RoiParams::from_centre_diameter(
                 &bounds,
@@ -226,34 +246,36 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             },
         ));
         let mut rank_rng = ChaCha8Rng::seed_from_u64(args.seed.wrapping_add(1));
-        while candidates.len() < args.rank_rois.max(2) {
+        let wanted = args.rank_rois.max(2) + args.rois.len();
+        while candidates.len() < wanted {
             let p = random_params(&mut rank_rng, false);
             candidates.push((format!("random {}", candidates.len()), p));
         }
-        candidates.truncate(args.rank_rois.max(2));
+        candidates.truncate(wanted);
         let mut rois = Vec::new();
         for (label, mut p) in candidates {
             if args.train_mask {
                 p.mask_weights = Some(crate::pose::MaskWeights { w1: 0.0, w2: 0.0 });
             }
             let tv = train::evaluate(&mut worker.renderer, &worker.model, &set, &p, &cfg);
-            let fv = train::evaluate(&mut worker.renderer, &full_model, &set, &p, &full_cfg);
+            let fv = if args.no_full {
+                f64::NAN
+            } else {
+                train::evaluate(&mut worker.renderer, &full_model, &set, &p, &full_cfg)
+                    .consistency
+                    .value
+            };
             if !args.json {
                 println!(
                     "  {label:<16} m = ({:.2}, {:.2}, {:.2}, {:.2}): train {:.4}, full {:.4}",
-                    p.roi.mx,
-                    p.roi.my,
-                    p.roi.mz,
-                    p.roi.md,
-                    tv.consistency.value,
-                    fv.consistency.value
+                    p.roi.mx, p.roi.my, p.roi.mz, p.roi.md, tv.consistency.value, fv
                 );
             }
             rois.push(RankedRoi {
                 label,
                 roi: p.roi,
                 train_value: tv.consistency.value,
-                full_value: fv.consistency.value,
+                full_value: fv,
             });
         }
         let tvs: Vec<f64> = rois.iter().map(|r| r.train_value).collect();

@@ -134,6 +134,10 @@ struct Line {
     /// Errors against scene_gt when the scene has it.
     t_err_mm: Option<f32>,
     r_err_rad: Option<f32>,
+    /// The score the ground-truth pose gets from the same final rescoring: above `score`
+    /// on a failure means the search missed it; below means the comparison preferred a wrong
+    /// pose.
+    score_at_truth: Option<f32>,
 }
 
 #[derive(Serialize)]
@@ -242,7 +246,8 @@ pub(super) fn read_config<T: serde::de::DeserializeOwned + serde::Serialize + De
 }
 
 /// Merges `patch` into `base`: objects field by field, anything else replaced. A patch field
-/// that `base` lacks is returned as its dotted path.
+/// that `base` lacks is returned as its dotted path, unless it is one of the fields left out
+/// of the serialised defaults at their neutral value ([`crate::pose::OMITTED_WHEN_ZERO`]).
 fn merge_json(
     base: &mut serde_json::Value,
     patch: serde_json::Value,
@@ -258,6 +263,9 @@ fn merge_json(
                 };
                 match b.get_mut(&k) {
                     Some(slot) => merge_json(slot, v, &field)?,
+                    None if crate::pose::OMITTED_WHEN_ZERO.contains(&k.as_str()) => {
+                        b.insert(k, v);
+                    }
                     None => return Err(field),
                 }
             }
@@ -297,6 +305,15 @@ mod config_tests {
             text.contains("estimator.refine.serach_rounds") && text.contains("train.json"),
             "{text}"
         );
+        // A field the defaults omit at 0 can still be set.
+        std::fs::write(
+            &file,
+            r#"{"estimator": {"fine_score": {"colour_disagreement": 0.5}}}"#,
+        )
+        .unwrap();
+        let cfg: TrainConfig = read_config(Some(&file), "train").unwrap();
+        assert_eq!(cfg.estimator.fine_score.colour_disagreement, 0.5);
+        assert_eq!(light.estimator.fine_score.colour_disagreement, 0.0);
     }
 }
 
@@ -333,6 +350,8 @@ pub(super) struct Outcome {
     pub perception_ms: f64,
     pub p_camera: glam::Vec3,
     pub mask_px: usize,
+    /// The final rescoring's score of [`AnchorOptions::truth`], when given.
+    pub truth_score: Option<f32>,
 }
 
 /// How a full estimate finds its anchor.
@@ -342,6 +361,10 @@ pub(super) struct AnchorOptions {
     /// Ground-truth instance index for `--gt-rigid-mask`; `Some(None)` = asked for but absent.
     pub gt_rigid_mask: Option<Option<usize>>,
     pub reference_from: Option<u32>,
+    /// The ground-truth pose, scored beside the estimate as a diagnostic: a failure whose
+    /// truth scores higher than the estimate is a search miss, one whose truth scores lower is
+    /// the score's (the ROI's) fault.
+    pub truth: Option<Pose>,
 }
 
 /// What one thread owns: a renderer (wgpu resources are per renderer), the stage models, and
@@ -477,6 +500,12 @@ impl Worker {
         };
         let (renderer, model) = self.model(obj_id, &choice.roi)?;
         let estimate = pose::estimate(renderer, model, obs, &anchor, &choice.roi, cfg)?;
+        let truth_score = match opts.truth {
+            Some(t) => pose::score_poses(renderer, model, obs, &anchor, &choice.roi, cfg, &[t])?
+                .first()
+                .map(|s| s.score),
+            None => None,
+        };
         if !pose_is_finite(&estimate.camera_from_object) || !estimate.score.is_finite() {
             // The CSV refuses non-finite numbers; a per-image failure keeps the batch's CSV valid.
             anyhow::bail!("the estimate is not finite (score {})", estimate.score);
@@ -486,6 +515,7 @@ impl Worker {
             perception_ms,
             p_camera: p,
             mask_px: mask.iter().filter(|m| **m).count(),
+            truth_score,
         })
     }
 }
@@ -539,6 +569,7 @@ fn run_pair(worker: &mut Worker, sh: &Shared<'_>, id: ImageId, obj_id: u32) -> P
         method: sh.method,
         gt_rigid_mask: sh.args.gt_rigid_mask.then_some(gt.map(|(i, _)| i)),
         reference_from: sh.args.reference_from,
+        truth: gt.map(|(_, pose)| pose),
     };
     let result = Loaded::read(sh.ds, id)
         .and_then(|img| worker.estimate(sh.ds, &img, obj_id, choice, sh.cfg, opts));
@@ -562,6 +593,7 @@ fn run_pair(worker: &mut Worker, sh: &Shared<'_>, id: ImageId, obj_id: u32) -> P
         time_s,
         t_err_mm: None,
         r_err_rad: None,
+        score_at_truth: None,
     };
     match result {
         Ok(out) => {
@@ -577,6 +609,7 @@ fn run_pair(worker: &mut Worker, sh: &Shared<'_>, id: ImageId, obj_id: u32) -> P
             line.pose_times = Some(e.times);
             line.t_err_mm = errs.map(|(t, _)| t * 1000.0);
             line.r_err_rad = errs.map(|(_, r)| r);
+            line.score_at_truth = out.truth_score;
             PairResult {
                 estimate: Some(Estimate {
                     scene_id: id.scene_id,

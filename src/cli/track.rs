@@ -145,6 +145,7 @@ impl Tracker<'_> {
             method: Method::default(),
             gt_rigid_mask: self.gt_rigid_mask.then_some(gt_index),
             reference_from: None,
+            truth: None,
         };
         let out = self
             .worker

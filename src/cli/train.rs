@@ -317,9 +317,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         features: format!("{:?}", args.stages.features),
         segment: format!("{:?}", args.stages.segment),
     })?;
+    let before = study.completed();
     // Where the reference keypoint lies on the model: found once, kept with the study so that
-    // a resumed run proposes what an uninterrupted one would have.
+    // a resumed run proposes what an uninterrupted one would have. A study that already has
+    // its trials proposes nothing and needs no keypoint.
     let keypoint = match study.user_attrs().get(KEYPOINT_ATTR) {
+        _ if before >= args.trials => None,
         Some(v) => serde_json::from_value::<Option<train::KeypointOnModel>>(v.clone())
             .with_context(|| format!("study attribute {KEYPOINT_ATTR} of {}", dir.display()))?,
         None if cfg.anchor_every > 0 => {
@@ -334,7 +337,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         None => None,
     };
-    if !args.quiet {
+    if !args.quiet && before < args.trials {
         match &keypoint {
             Some(k) => println!(
                 "reference keypoint on the model: m = ({:.3}, {:.3}, {:.3}), similarity {:.2} (render {})",
@@ -359,7 +362,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let roi_path = dir.join("roi.json");
     let history_path = dir.join("history.png");
 
-    let before = study.completed();
     if before < args.trials {
         let set = load_train_set(
             &ds,

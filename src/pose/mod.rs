@@ -20,7 +20,7 @@ pub use estimator::{
 };
 pub use hypotheses::{hypotheses, viewpoint_rotations, IN_PLANE_ROTATIONS, VIEWPOINTS};
 pub use refine::RefineConfig;
-pub use score::{ScoreBreakdown, ScoreWeights};
+pub use score::{ScoreBreakdown, ScoreWeights, OMITTED_WHEN_ZERO};
 pub use track::{predict_camera_motion, quality, track_score, track_step, TrackConfig, TrackStep};
 
 use crate::mesh::Bounds;

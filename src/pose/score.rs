@@ -57,6 +57,21 @@ pub struct ScoreWeights {
     /// wherever a wrong rotation agrees best.
     pub anchor: f32,
     pub anchor_tolerance: f32,
+    /// Weight of colour disagreement: each depth inlier loses this × (1 − its colour
+    /// agreement). Without it a pixel that agrees in depth but not in colour still adds its
+    /// depth credit, so a wrong pose that puts more of the mesh inside the ROI sphere (a box
+    /// turned end to end, seen from a side that shows more of it) can outscore the true one.
+    /// Left out of the serialised config when 0 (the train estimator's value).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub colour_disagreement: f32,
+}
+
+/// Score fields that the serialised config omits at 0 (so that configs and studies written
+/// before they existed stay equal); a config file may still set them.
+pub const OMITTED_WHEN_ZERO: &[&str] = &["colour_disagreement"];
+
+fn is_zero(v: &f32) -> bool {
+    *v == 0.0
 }
 
 impl Default for ScoreWeights {
@@ -77,6 +92,7 @@ impl Default for ScoreWeights {
             roi_radius_scale: 0.6,
             anchor: 3.0,
             anchor_tolerance: 0.15,
+            colour_disagreement: 0.0,
         }
     }
 }
@@ -91,6 +107,9 @@ pub struct ScoreBreakdown {
     pub depth: f32,
     /// Sum of colour agreement over inliers.
     pub colour: f32,
+    /// Sum of colour disagreement (weight × (1 − agreement)) over inliers.
+    #[serde(default)]
+    pub colour_miss: f32,
     /// Its two factors summed alone (diagnostics): chroma and brightness agreement.
     pub chroma: f32,
     pub brightness: f32,
@@ -384,6 +403,7 @@ pub fn score_view_sampled(
                 1.0
             };
             out.colour += weight * hue * brightness;
+            out.colour_miss += weight * (1.0 - hue * brightness);
             out.chroma += weight * hue;
             out.brightness += weight * brightness;
         }
@@ -397,6 +417,7 @@ pub fn score_view_sampled(
     }
     let norm = counted.max(1) as f32;
     out.score = (w.depth * out.depth + w.colour * out.colour
+        - w.colour_disagreement * out.colour_miss
         - w.free_space * out.free_space as f32
         - w.silhouette * out.missed as f32)
         / norm
