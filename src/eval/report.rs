@@ -563,8 +563,8 @@ pub fn build_blocks(
             row("Trans. success", &|m| pct(m.success_t)),
             row("Rot. success", &|m| pct(m.success_r)),
             row("Success", &|m| pct(m.success)),
-            row("Trans. [mm]", &|m| pm(m.te_mm_mean, m.te_mm_std, 0)),
-            row("Rot. [rad]", &|m| pm(m.re_rad_mean, m.re_rad_std, 1)),
+            row("Trans. [mm]", &|m| pm(m.te_mm_mean, m.te_mm_std, 1)),
+            row("Rot. [rad]", &|m| pm(m.re_rad_mean, m.re_rad_std, 2)),
             row("n", &|m| m.n.to_string()),
         ];
         b.push(Block::Table(header, table_rows));
@@ -574,7 +574,7 @@ pub fn build_blocks(
             .collect();
         b.push(Block::Paragraph(format!(
             "Each column: the ROI learned by `train --w-r W` (w_t = 1.0), then `estimate` with it, \
-             pooled over objects {}. Errors are mean ± std as in the paper's Table IV.",
+             pooled over objects {}. Errors are mean ± std, laid out as the paper's Table IV.",
             objs.iter().map(|o| o.to_string()).collect::<Vec<_>>().join(", ")
         )));
     }
