@@ -46,7 +46,8 @@ pub struct TrainArgs {
     /// Pairs used by the ranking (the full estimator is slow; 0 = all).
     #[arg(long, default_value_t = 5)]
     rank_pairs: usize,
-    /// Extra ROIs for the ranking, put first: a roi.json file or `mx,my,mz,md` (repeatable).
+    /// Extra ROIs for the ranking, put first: a roi.json file, `mx,my,mz,md` or `demo-rigid`
+    /// (repeatable).
     #[arg(long = "roi")]
     rois: Vec<String>,
     /// Rank with the train estimator only (the full one takes ~2 s per view).
@@ -211,11 +212,15 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         let bounds = ds.model(args.obj_id)?.bounds;
         let mut candidates: Vec<(String, TrialParams)> = Vec::new();
         for text in &args.rois {
-            let roi = if std::path::Path::new(text).is_file() {
-                crate::pose::RoiFile::read(std::path::Path::new(text))?.roi
-            } else {
-                RoiParams::parse(text)?
-            };
+            // As `estimate --roi` reads it (a roi.json, `mx,my,mz,md` or `demo-rigid`).
+            let roi = super::estimate::choose_roi(
+                Some(text),
+                Default::default(),
+                std::path::Path::new("trials"),
+                &ds,
+                args.obj_id,
+            )?
+            .roi;
             candidates.push((
                 text.chars().take(16).collect(),
                 TrialParams {

@@ -322,10 +322,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // a resumed run proposes what an uninterrupted one would have. A study that already has
     // its trials proposes nothing and needs no keypoint.
     let keypoint = match study.user_attrs().get(KEYPOINT_ATTR) {
-        _ if before >= args.trials => None,
+        _ if before >= args.trials || cfg.anchor_every == 0 => None,
         Some(v) => serde_json::from_value::<Option<train::KeypointOnModel>>(v.clone())
             .with_context(|| format!("study attribute {KEYPOINT_ATTR} of {}", dir.display()))?,
-        None if cfg.anchor_every > 0 => {
+        None => {
             let (mut features, _) = args.stages.build()?;
             let reference = crate::perception::load_reference(&ds, args.obj_id, features.as_mut())?;
             let mesh = Mesh::load(&ds.model_path(args.obj_id)?)?;
@@ -335,7 +335,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             study.set_user_attr(KEYPOINT_ATTR, serde_json::to_value(found)?)?;
             found
         }
-        None => None,
     };
     if !args.quiet && before < args.trials {
         match &keypoint {
