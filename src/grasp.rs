@@ -25,7 +25,7 @@ use std::path::{Path, PathBuf};
 pub enum GraspError {
     #[error("no mesh vertex of object {obj_id} lies inside the ROI sphere ({source_name})")]
     EmptyRigidPart { obj_id: u32, source_name: String },
-    #[error("--roi demo-rigid: object {obj_id} is no demo object")]
+    #[error("--roi rigid-box: object {obj_id} has no rigid-part record (models/rigid_parts.json) and is no demo object")]
     NotDemo { obj_id: u32 },
     #[error(transparent)]
     Pose(#[from] crate::pose::PoseError),
@@ -97,7 +97,7 @@ impl RoiSpec {
             Ok(RoiSpec::Dir(path.to_path_buf()))
         } else if path.is_file() {
             Ok(RoiSpec::File(path.to_path_buf()))
-        } else if text == "demo-rigid" {
+        } else if text == "demo-rigid" || text == "rigid-box" {
             Ok(RoiSpec::DemoRigid)
         } else {
             Ok(RoiSpec::Params(RoiParams::parse(text)?))
@@ -163,16 +163,15 @@ pub fn rigid_part(
     let mut chosen: Option<(RoiParams, String)> = None;
     match spec {
         Some(RoiSpec::DemoRigid) => {
-            let demo = crate::dataset::synth::objects::scanned(obj_id)
-                .ok_or(GraspError::NotDemo { obj_id })?;
-            let half = demo.rigid_half_size;
+            let (centre, half) = crate::dataset::rigid_box(&ds.root, obj_id)
+                .map_err(|_| GraspError::NotDemo { obj_id })?;
             let b = Bounds {
-                min: demo.rigid_center - half,
+                min: centre - half,
                 size: 2.0 * half,
             };
             return Ok(RigidPart {
                 obj_id,
-                roi_centre: demo.rigid_center,
+                roi_centre: centre,
                 roi_diameter_m: 2.0 * half.length(),
                 bounds: b,
                 source: "the demo object's rigid-part box".into(),

@@ -39,6 +39,10 @@ pub enum Bench {
     /// ROI learning: perception once per view, then ms per trial with the cache warm and the
     /// minutes `--trials` trials take; `--rank-rois` compares with the full estimator.
     Train(super::bench_train::TrainArgs),
+    /// The generalisation suite: a variant set (synth --variants), ROIs learned on its train
+    /// split, and every test image estimated with the learned ROI, the rigid part's box,
+    /// training-free and whole-object; success and time per category and instance.
+    Suite(super::bench_suite::SuiteArgs),
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -48,6 +52,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Bench::Estimate(a) => super::bench_estimate::run(a),
         Bench::Tpe(a) => super::bench_tpe::run(a),
         Bench::Train(a) => super::bench_train::run(a),
+        Bench::Suite(a) => super::bench_suite::run(a),
     }
 }
 

@@ -51,7 +51,7 @@ const METHODS: [(&str, &[&str]); 3] = [
     ("whole_object", &["--whole-object"]),
 ];
 
-fn run_step(label: &str, args: &[String]) -> anyhow::Result<()> {
+pub(super) fn run_step(label: &str, args: &[String]) -> anyhow::Result<()> {
     let exe = std::env::current_exe().context("cannot find the partpose binary")?;
     eprintln!("demo: {label}: partpose {}", args.join(" "));
     let started = Instant::now();
@@ -94,13 +94,13 @@ fn seed_study(from: &Path, to: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn s(p: &Path) -> String {
+pub(super) fn s(p: &Path) -> String {
     p.display().to_string()
 }
 
 /// Runs `partpose estimate`-like steps into a temporary CSV and renames the CSV and its
 /// sidecars (`.jsonl`, `.config.json`) once it succeeded, so a killed run is redone, not kept.
-fn run_to(label: &str, out_csv: &Path, mut args: Vec<String>) -> anyhow::Result<()> {
+pub(super) fn run_to(label: &str, out_csv: &Path, mut args: Vec<String>) -> anyhow::Result<()> {
     if out_csv.exists() {
         eprintln!("demo: {label}: {} exists, reused", out_csv.display());
         return Ok(());

@@ -26,7 +26,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
-/// Success thresholds of the PartPose paper (DATASET.md), for the summary line.
+/// Success thresholds of the PartPose paper (docs/dataset.md), for the summary line.
 pub(super) const SUCCESS_T_M: f32 = 0.030;
 pub(super) const SUCCESS_R_RAD: f32 = 0.3;
 
@@ -149,15 +149,16 @@ struct ResolvedConfig<'a> {
     rois: &'a BTreeMap<u32, RoiChoice>,
 }
 
-/// The demo object's rigid-part box as ROI parameters (`--roi demo-rigid`).
+/// The rigid-part box as ROI parameters (`--roi rigid-box`, alias `demo-rigid`): the
+/// generator's `models/rigid_parts.json`, else the demo object's box.
 fn demo_rigid(ds: &Dataset, obj_id: u32) -> anyhow::Result<RoiParams> {
-    let demo = crate::dataset::synth::objects::scanned(obj_id)
-        .with_context(|| format!("--roi demo-rigid: object {obj_id} is no demo object"))?;
+    let (centre, half) = crate::dataset::rigid_box(&ds.root, obj_id)
+        .map_err(|e| anyhow::anyhow!("--roi rigid-box: {e}"))?;
     let bounds = ds.model(obj_id)?.bounds;
     Ok(RoiParams::from_centre_diameter(
         &bounds,
-        demo.rigid_center,
-        2.0 * demo.rigid_half_size.length(),
+        centre,
+        2.0 * half.length(),
     ))
 }
 
@@ -198,10 +199,10 @@ pub(super) fn choose_roi(
     };
     match roi {
         Some(text) if Path::new(text).is_file() => from_file(Path::new(text)),
-        Some("demo-rigid") => Ok(RoiChoice {
+        Some("demo-rigid" | "rigid-box") => Ok(RoiChoice {
             roi: demo_rigid(ds, obj_id)?,
             mask: index0,
-            source: "the demo object's rigid-part box".into(),
+            source: "the rigid-part box of the generator's record".into(),
         }),
         Some(text) => Ok(RoiChoice {
             roi: RoiParams::parse(text)?,

@@ -6,6 +6,7 @@ use clap::{Parser, Subcommand};
 mod bench;
 mod bench_estimate;
 mod bench_perceive;
+mod bench_suite;
 mod bench_tpe;
 mod bench_train;
 mod demo;

@@ -23,6 +23,18 @@ pub struct Args {
     /// Comma-separated object ids (default: all six).
     #[arg(long, value_delimiter = ',')]
     pub objects: Vec<u32>,
+    /// Write a variant set instead of the demo: K new instances per category drawn from the
+    /// parametric families, captured with several rest poses, clutter, occluders, lights,
+    /// sensors and tables (docs/generalisation.md). Seeds below 1000 are development data;
+    /// seeds from 1000 up are for reporting only.
+    #[arg(long, value_name = "K")]
+    pub variants: Option<u32>,
+    /// With --variants: train patterns × views and test patterns × views per instance
+    /// (default 3x6 and 4x6).
+    #[arg(long, value_name = "PxV")]
+    pub train_views: Option<String>,
+    #[arg(long, value_name = "PxV")]
+    pub test_views: Option<String>,
     /// A JSON SynthConfig; flags given on the command line override it.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -58,6 +70,41 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     if !args.objects.is_empty() {
         cfg.objects = args.objects.clone();
+    }
+    if let Some(k) = args.variants {
+        let mut vc = cfg.variants.take().unwrap_or_default();
+        vc.per_category = k;
+        cfg.variants = Some(vc);
+    }
+    let parse_pv = |text: &str, flag: &str| -> anyhow::Result<(u32, u32)> {
+        let (p, v) = text
+            .split_once('x')
+            .with_context(|| format!("{flag} {text}: expected PATTERNSxVIEWS, e.g. 3x6"))?;
+        let p: u32 = p
+            .trim()
+            .parse()
+            .with_context(|| format!("{flag} {text}: bad pattern count"))?;
+        let v: u32 = v
+            .trim()
+            .parse()
+            .with_context(|| format!("{flag} {text}: bad view count"))?;
+        Ok((p, v))
+    };
+    for (text, flag, train) in [
+        (&args.train_views, "--train-views", true),
+        (&args.test_views, "--test-views", false),
+    ] {
+        let Some(text) = text else { continue };
+        let (p, v) = parse_pv(text, flag)?;
+        let vc = cfg
+            .variants
+            .as_mut()
+            .with_context(|| format!("{flag} needs --variants K"))?;
+        if train {
+            (vc.train_patterns, vc.train_views) = (p, v);
+        } else {
+            (vc.test_patterns, vc.test_views) = (p, v);
+        }
     }
     let bar = if !args.quiet && std::io::stderr().is_terminal() {
         let bar = ProgressBar::new(0);

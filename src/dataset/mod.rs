@@ -1,4 +1,4 @@
-//! The BOP-compatible dataset layout (`../shared/DATASET.md`): reading, validating and writing
+//! The BOP-compatible dataset layout (`docs/dataset.md`): reading, validating and writing
 //! models, scene cameras, ground truth, RGB-D images, reference keypoints and results CSV, plus
 //! the synthetic demo generator.
 
@@ -42,6 +42,45 @@ pub struct ModelInfo {
     pub obj_id: u32,
     pub diameter_m: f32,
     pub bounds: crate::mesh::Bounds,
+}
+
+/// The rigid part's box in the mesh frame (`models/rigid_parts.json`, written by `synth`):
+/// the generator's record of which part is rigid, for the rigid-box ROI baseline.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RigidBox {
+    pub centre_mm: [f32; 3],
+    pub half_size_mm: [f32; 3],
+}
+
+/// `models/rigid_parts.json`: object id → [`RigidBox`].
+pub fn rigid_parts_path(root: &std::path::Path) -> std::path::PathBuf {
+    root.join("models").join("rigid_parts.json")
+}
+
+/// The rigid-part box of `obj_id` in metres (centre, half size): from the dataset's
+/// `models/rigid_parts.json` when it has one, else the demo object's.
+pub fn rigid_box(root: &std::path::Path, obj_id: u32) -> Result<(glam::Vec3, glam::Vec3), String> {
+    let path = rigid_parts_path(root);
+    if path.is_file() {
+        let text =
+            std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let map: std::collections::BTreeMap<String, RigidBox> =
+            serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+        let b = map
+            .get(&obj_id.to_string())
+            .ok_or_else(|| format!("{}: no entry for object {obj_id}", path.display()))?;
+        return Ok((
+            glam::Vec3::from(b.centre_mm) / 1000.0,
+            glam::Vec3::from(b.half_size_mm) / 1000.0,
+        ));
+    }
+    let demo = synth::objects::scanned(obj_id).ok_or_else(|| {
+        format!(
+            "object {obj_id} is no demo object and {} does not exist",
+            path.display()
+        )
+    })?;
+    Ok((demo.rigid_center, demo.rigid_half_size))
 }
 
 /// One entry of `scene_camera.json`.

@@ -10,7 +10,7 @@
 //! - n is the number of ground-truth instances of the objects a method was run on; an instance
 //!   with no estimate is a failure for every rate; error means are over estimated instances.
 //! - Several estimates for one (image, object): the highest score is evaluated.
-//! - Rotation error = angle of R_estᵀ R_gt; translation error = |t_est − t_gt| (DATASET.md).
+//! - Rotation error = angle of R_estᵀ R_gt; translation error = |t_est − t_gt| (docs/dataset.md).
 
 pub mod iou;
 pub mod metrics;

@@ -2,7 +2,7 @@
 //! diameter, and simplified level-of-detail copies for coarse render passes.
 //!
 //! Owns file parsing and mesh geometry; owns no rendering. Units: BOP's PLY and OBJ files are in
-//! millimetres and glTF is in metres (DATASET.md); everything in a [`Mesh`] is metres.
+//! millimetres and glTF is in metres (docs/dataset.md); everything in a [`Mesh`] is metres.
 //! Texture coordinates follow the image convention (v = 0 at the top row of the texture, as in
 //! glTF); PLY and OBJ store v = 0 at the bottom and are flipped at the file edge.
 //!
@@ -25,9 +25,11 @@ mod gltf_file;
 mod obj;
 mod ops;
 mod ply;
+mod writers;
 
 pub use ops::{diameter_of, SimplifyConfig};
 pub use ply::write_ply;
+pub use writers::{write_glb, write_obj};
 
 use glam::{Vec2, Vec3};
 use serde::{Deserialize, Serialize};

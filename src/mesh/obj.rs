@@ -1,4 +1,4 @@
-//! Wavefront OBJ reading through `tobj`: millimetres on disk (like BOP's PLY, per DATASET.md),
+//! Wavefront OBJ reading through `tobj`: millimetres on disk (like BOP's PLY, per docs/dataset.md),
 //! colour from the MTL diffuse texture (`map_Kd`), the diffuse colour `Kd`, or OBJ vertex
 //! colours (`v x y z r g b`). Every object in the file is merged into one mesh.
 

@@ -212,6 +212,16 @@ impl MeshBuilder {
         }
     }
 
+    /// Rotates everything built so far about `centre` (positions and given normals).
+    pub fn rotate_about(&mut self, centre: Vec3, rotation: Mat3) {
+        for p in &mut self.mesh.positions {
+            *p = rotation * (*p - centre) + centre;
+        }
+        for n in &mut self.mesh.normals {
+            *n = rotation * *n;
+        }
+    }
+
     /// Area-weighted normals for every vertex without an analytic one; colours quantised to
     /// 8 bits so the mesh survives a PLY round trip unchanged.
     pub fn finish(mut self) -> (Mesh, Vec<u32>) {

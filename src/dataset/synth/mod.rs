@@ -1,7 +1,7 @@
 //! The synthetic demo dataset: six procedural multi-part deformable objects
 //! ([`objects`]), each captured in five train and five test patterns (a different shape of its
 //! flexible part and a different placement on the table per pattern) by a simulated
-//! RealSense-like RGB-D camera ([`scene`]), written in the BOP layout of `DATASET.md` plus
+//! RealSense-like RGB-D camera ([`scene`]), written in the BOP layout of `docs/dataset.md` plus
 //! `mask_rigid/`, `models/categories.json` and the resolved `synth_config.json`.
 //!
 //! Owns the generator and its configuration; the BOP file formats belong to
@@ -12,6 +12,7 @@
 pub mod builder;
 pub mod objects;
 pub mod scene;
+pub mod variants;
 
 use crate::dataset::bop::{self, MaskKind};
 use crate::dataset::{
@@ -277,6 +278,9 @@ pub struct SynthConfig {
     pub lighting: LightingConfig,
     pub depth_noise: DepthNoiseConfig,
     pub rgb_noise: RgbNoiseConfig,
+    /// A variant set (`synth --variants K`) instead of the demo objects.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub variants: Option<variants::VariantConfig>,
 }
 
 impl Default for SynthConfig {
@@ -291,6 +295,7 @@ impl Default for SynthConfig {
             lighting: LightingConfig::default(),
             depth_noise: DepthNoiseConfig::default(),
             rgb_noise: RgbNoiseConfig::default(),
+            variants: None,
         }
     }
 }
@@ -375,7 +380,7 @@ pub struct SynthSummary {
 pub type Progress<'a> = &'a (dyn Fn(usize, usize) + Sync);
 
 /// A stream id mixing the run seed with what a random choice is for (SplitMix64 finaliser).
-fn stream_seed(seed: u64, parts: &[u64]) -> u64 {
+pub(crate) fn stream_seed(seed: u64, parts: &[u64]) -> u64 {
     let mut h = seed ^ 0x9e37_79b9_7f4a_7c15;
     for &p in parts {
         h = h.wrapping_add(p.wrapping_mul(0xbf58_476d_1ce4_e5b9));
@@ -398,7 +403,13 @@ const REFERENCE_YAW: f32 = 0.4;
 
 /// The camera at `distance` from `target`, seen from elevation/azimuth, looking at it with
 /// the world's up appearing up in the image, then rolled.
-fn look_at(target: Vec3, distance: f32, elev_rad: f32, azim_rad: f32, roll_rad: f32) -> Pose {
+pub(super) fn look_at(
+    target: Vec3,
+    distance: f32,
+    elev_rad: f32,
+    azim_rad: f32,
+    roll_rad: f32,
+) -> Pose {
     let offset = Vec3::new(
         elev_rad.cos() * azim_rad.cos(),
         elev_rad.cos() * azim_rad.sin(),
@@ -411,11 +422,11 @@ fn look_at(target: Vec3, distance: f32, elev_rad: f32, azim_rad: f32, roll_rad: 
 }
 
 /// One view of a pattern: its camera and light.
-struct ViewSpec {
-    im_id: u32,
-    world_from_camera: Pose,
-    light: Light,
-    seed: u64,
+pub(super) struct ViewSpec {
+    pub(super) im_id: u32,
+    pub(super) world_from_camera: Pose,
+    pub(super) light: Light,
+    pub(super) seed: u64,
 }
 
 /// A pattern: the object's shape and placement, and the scene around it.
@@ -440,6 +451,7 @@ fn jitter_light(light: &Light, cfg: &LightingConfig, rng: &mut ChaCha8Rng) -> Li
         towards: towards.normalize(),
         key: light.key * gain,
         ambient: light.ambient * gain,
+        fill: light.fill.map(|(t, c)| (t, c * gain)),
     }
 }
 
@@ -552,19 +564,40 @@ fn render_view(
     view: &ViewSpec,
     encoder: &SrgbEncoder,
 ) -> ViewImages {
-    let k = cfg.camera.intrinsics();
+    render_view_with(
+        cfg,
+        &cfg.camera,
+        &cfg.depth_noise,
+        &cfg.rgb_noise,
+        scene,
+        view,
+        encoder,
+    )
+}
+
+/// One view through a given camera and sensor noise (`cfg.noise` still switches noise off).
+pub(super) fn render_view_with(
+    cfg: &SynthConfig,
+    camera: &CameraConfig,
+    depth_noise: &DepthNoiseConfig,
+    rgb_noise: &RgbNoiseConfig,
+    scene: &Scene,
+    view: &ViewSpec,
+    encoder: &SrgbEncoder,
+) -> ViewImages {
+    let k = camera.intrinsics();
     let clean = scene.render(&k, &view.world_from_camera, &view.light);
     let rgb = scene::finish_rgb(
         &clean,
         encoder,
-        &cfg.rgb_noise,
+        rgb_noise,
         cfg.noise,
         stream_seed(view.seed, &[PURPOSE_RGB]),
     );
     let depth_m = scene::sensor_depth(
         &clean,
         &k,
-        &cfg.depth_noise,
+        depth_noise,
         cfg.noise,
         stream_seed(view.seed, &[PURPOSE_DEPTH]),
     );
@@ -585,7 +618,7 @@ fn render_view(
     }
 }
 
-fn ensure_dir(dir: &Path) -> Result<(), SynthError> {
+pub(super) fn ensure_dir(dir: &Path) -> Result<(), SynthError> {
     std::fs::create_dir_all(dir).map_err(|e| io_err("create", &e, dir))
 }
 
@@ -610,7 +643,7 @@ fn write_png(
         })
 }
 
-fn write_view(
+pub(super) fn write_view(
     scene_dir: &Path,
     im_id: u32,
     img: &ViewImages,
@@ -648,7 +681,7 @@ fn write_view(
     Ok(())
 }
 
-fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), SynthError> {
+pub(super) fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), SynthError> {
     let text = serde_json::to_string_pretty(value).map_err(|e| SynthError::Io {
         op: "serialise",
         reason: e.to_string(),
@@ -665,6 +698,9 @@ pub fn synthesize(
     progress: Progress,
 ) -> Result<SynthSummary, SynthError> {
     cfg.validate()?;
+    if let Some(vc) = &cfg.variants {
+        return variants::synthesize_variants(out, cfg, vc, progress);
+    }
     let mut ids = cfg.objects.clone();
     ids.sort_unstable();
     ids.dedup();
@@ -764,7 +800,17 @@ pub fn render_reference(
     obj_id: u32,
 ) -> Result<(ViewImages, Keypoint), SynthError> {
     let object = objects::scanned(obj_id).ok_or(SynthError::UnknownObject { obj_id })?;
-    let mut rng = ChaCha8Rng::seed_from_u64(stream_seed(0, &[PURPOSE_REFERENCE, obj_id as u64]));
+    Ok(render_reference_of(cfg, &object, 0))
+}
+
+/// The reference capture of any object (in its scanned shape); `seed` 0 for the demo.
+pub fn render_reference_of(
+    cfg: &SynthConfig,
+    object: &objects::DemoObject,
+    seed: u64,
+) -> (ViewImages, Keypoint) {
+    let obj_id = object.obj_id;
+    let mut rng = ChaCha8Rng::seed_from_u64(stream_seed(seed, &[PURPOSE_REFERENCE, obj_id as u64]));
     let world_from_object = Pose::new(
         Mat3::from_rotation_z(0.4),
         Vec3::new(0.0, 0.0, object.rest_height_m),
@@ -774,7 +820,7 @@ pub fn render_reference(
         ..cfg.scene.clone()
     };
     let scene = Scene::build(
-        &object,
+        object,
         &world_from_object,
         &mut rng,
         &scene_cfg,
@@ -791,7 +837,7 @@ pub fn render_reference(
         im_id: 0,
         world_from_camera: look_at(target, 0.3, 60f32.to_radians(), azimuth, 0.0),
         light: scene.light,
-        seed: stream_seed(0, &[PURPOSE_REFERENCE, obj_id as u64, 1]),
+        seed: stream_seed(seed, &[PURPOSE_REFERENCE, obj_id as u64, 1]),
     };
     let ref_cfg = SynthConfig {
         noise: true,
@@ -821,13 +867,13 @@ pub fn render_reference(
         }
         uv = best.1;
     }
-    Ok((
+    (
         img,
         Keypoint {
             obj_id,
             uv: [uv.x, uv.y],
         },
-    ))
+    )
 }
 
 fn write_reference(out: &Path, cfg: &SynthConfig, obj_id: u32) -> Result<(), SynthError> {
@@ -843,7 +889,7 @@ fn write_reference(out: &Path, cfg: &SynthConfig, obj_id: u32) -> Result<(), Syn
     write_reference_files(&dir, cfg, obj_id)
 }
 
-/// The files of a reference folder: the image and keypoint (DATASET.md), and partpose's
+/// The files of a reference folder: the image and keypoint (docs/dataset.md), and partpose's
 /// optional depth and camera, which let the built-in descriptor fix the metric scale and
 /// leave the table out.
 const REFERENCE_FILES: [&str; 4] = ["rgb.png", "keypoint.json", "depth.png", "camera.json"];
@@ -853,6 +899,28 @@ const REFERENCE_DEPTH_SCALE: f32 = 0.1;
 
 fn write_reference_files(dir: &Path, cfg: &SynthConfig, obj_id: u32) -> Result<(), SynthError> {
     let (img, kp) = render_reference(cfg, obj_id)?;
+    write_reference_images(dir, cfg, &img, &kp)
+}
+
+/// The reference folder of a variant instance, rendered with `cfg.camera`.
+pub(super) fn write_reference_view(
+    out: &Path,
+    cfg: &SynthConfig,
+    object: &objects::DemoObject,
+    seed: u64,
+) -> Result<(), SynthError> {
+    let dir = bop::reference_dir(out, object.obj_id);
+    ensure_dir(&dir)?;
+    let (img, kp) = render_reference_of(cfg, object, seed);
+    write_reference_images(&dir, cfg, &img, &kp)
+}
+
+fn write_reference_images(
+    dir: &Path,
+    cfg: &SynthConfig,
+    img: &ViewImages,
+    kp: &Keypoint,
+) -> Result<(), SynthError> {
     write_png(
         &dir.join("rgb.png"),
         &img.rgb,
@@ -860,7 +928,7 @@ fn write_reference_files(dir: &Path, cfg: &SynthConfig, obj_id: u32) -> Result<(
         img.height,
         image::ExtendedColorType::Rgb8,
     )?;
-    bop::write_keypoint(&dir.join("keypoint.json"), &kp)?;
+    bop::write_keypoint(&dir.join("keypoint.json"), kp)?;
     let depth = crate::dataset::DepthImage {
         width: img.width,
         height: img.height,

@@ -144,15 +144,95 @@ impl Deformation {
                 } else {
                     (0.9, 10.0)
                 };
-                d.heading_rad = rng.random_range(-heading..heading);
-                for k in 0..3 {
-                    d.curvature_per_m[k] = rng.random_range(-curvature..curvature);
-                    d.phase_rad[k] = rng.random_range(0.0..TAU);
-                }
+                d.random_line(heading, curvature, rng);
             }
         }
         d
     }
+
+    /// A random cable or strap path: initial turn up to `heading` rad, curvature harmonics up
+    /// to `curvature` 1/m (a stiff strap has a small one).
+    fn random_line(&mut self, heading: f32, curvature: f32, rng: &mut impl Rng) {
+        self.heading_rad = rng.random_range(-heading..heading);
+        for k in 0..3 {
+            self.curvature_per_m[k] = rng.random_range(-curvature..curvature);
+            self.phase_rad[k] = rng.random_range(0.0..TAU);
+        }
+    }
+}
+
+/// What an object is made of: a pouch (cap and fitment on a film body) or a rigid part on a
+/// cable or strap. The demo's six objects and every drawn variant are one of these.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Design {
+    Pouch(PouchSpec),
+    Line { rigid: RigidShape, line: LineSpec },
+}
+
+/// The rigid part of a cable or strap object.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RigidShape {
+    /// The demo's hand-modelled parts (objects 3–6).
+    DemoAdapter,
+    DemoPowerStrip,
+    DemoBuckle,
+    DemoTag,
+    /// A charger, adapter or junction box: a printed box with prongs and a strain relief.
+    Housing(HousingSpec),
+    /// A buckle, clip or tag: a flat printed plate with moulded bumps and a strap bar.
+    Plate(PlateSpec),
+    /// A D-shaped ring with a gate.
+    Carabiner(CarabinerSpec),
+}
+
+impl Design {
+    /// The demo object's design; `None` for an id that is not a demo object.
+    pub fn demo(obj_id: u32) -> Option<Design> {
+        let line = |rigid, k: usize| Design::Line {
+            rigid,
+            line: LINES[k].clone(),
+        };
+        Some(match obj_id {
+            1 => Design::Pouch(POUCHES[0].clone()),
+            2 => Design::Pouch(POUCHES[1].clone()),
+            3 => line(RigidShape::DemoAdapter, 0),
+            4 => line(RigidShape::DemoPowerStrip, 1),
+            5 => line(RigidShape::DemoBuckle, 2),
+            6 => line(RigidShape::DemoTag, 3),
+            _ => return None,
+        })
+    }
+
+    pub fn category(&self) -> Category {
+        match self {
+            Design::Pouch(_) => Category::PouchDrink,
+            Design::Line { rigid, .. } => match rigid {
+                RigidShape::DemoAdapter | RigidShape::DemoPowerStrip | RigidShape::Housing(_) => {
+                    Category::CableAttached
+                }
+                _ => Category::StringLike,
+            },
+        }
+    }
+}
+
+/// How the rigid part lies in one capture: its rotation from the mesh frame (a rotation about
+/// the cable's exit axis puts another face down; a small tilt leans it on its flexible part),
+/// and whether the cable or strap is drawn across the top of it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Rest {
+    pub rotation: Mat3,
+    pub crossing: bool,
+}
+
+impl Rest {
+    /// The pose the mesh was scanned in: resting on its bottom face.
+    pub const SCANNED: Rest = Rest {
+        rotation: Mat3::IDENTITY,
+        crossing: false,
+    };
 }
 
 /// One demo object in one shape: its mesh (mesh frame = rigid-part frame, metres) and which
@@ -170,6 +250,10 @@ pub struct DemoObject {
     pub rigid_half_size: Vec3,
     /// Height of the mesh origin above the table when the object rests on it.
     pub rest_height_m: f32,
+    /// Rotation of the mesh frame in the rest pose it was built in (identity when scanned).
+    pub rest_rotation: Mat3,
+    /// Direction in which the flexible part leaves the rigid part (mesh frame).
+    pub exit_dir: Vec3,
 }
 
 impl DemoObject {
@@ -181,47 +265,152 @@ impl DemoObject {
 /// Builds demo object `obj_id` in shape `deformation`; `None` for an id that is not a demo
 /// object.
 pub fn build(obj_id: u32, deformation: &Deformation) -> Option<DemoObject> {
-    let category = category(obj_id)?;
-    let mut b = MeshBuilder::new();
-    b.set_label(PART_RIGID);
-    let rigid = match obj_id {
-        1 => pouch_rigid(&mut b, &POUCHES[0]),
-        2 => pouch_rigid(&mut b, &POUCHES[1]),
-        3 => adapter_rigid(&mut b),
-        4 => power_strip_rigid(&mut b),
-        5 => buckle_rigid(&mut b),
-        _ => tag_rigid(&mut b),
-    };
-    let (lo, hi) = b.mesh.positions.iter().fold(
+    Some(build_design(
+        obj_id,
+        &Design::demo(obj_id)?,
+        deformation,
+        &Rest::SCANNED,
+    ))
+}
+
+fn rigid_part(b: &mut MeshBuilder, design: &Design) -> RigidInfo {
+    match design {
+        Design::Pouch(s) => pouch_rigid(b, s),
+        Design::Line { rigid, .. } => match rigid {
+            RigidShape::DemoAdapter => adapter_rigid(b),
+            RigidShape::DemoPowerStrip => power_strip_rigid(b),
+            RigidShape::DemoBuckle => buckle_rigid(b),
+            RigidShape::DemoTag => tag_rigid(b),
+            RigidShape::Housing(h) => housing_rigid(b, h),
+            RigidShape::Plate(p) => plate_rigid(b, p),
+            RigidShape::Carabiner(c) => carabiner_rigid(b, c),
+        },
+    }
+}
+
+fn bounds_of(points: &[Vec3]) -> (Vec3, Vec3) {
+    points.iter().fold(
         (Vec3::splat(f32::MAX), Vec3::splat(f32::MIN)),
         |(l, h), p| (l.min(*p), h.max(*p)),
-    );
-    let table_z = lo.z;
+    )
+}
+
+/// The rigid part in its rest pose, before the flexible part is added: what the flexible
+/// part's path must know (pre-centring coordinates).
+struct Posed {
+    rigid: RigidInfo,
+    /// Centre of the rigid part's bounding box in the mesh frame, before centring.
+    centre: Vec3,
+    table_z: f32,
+    top_z: f32,
+}
+
+fn posed_rigid(b: &mut MeshBuilder, design: &Design, rest: &Rest) -> Posed {
+    let mut rigid = rigid_part(b, design);
+    let (lo, hi) = bounds_of(&b.mesh.positions);
+    let centre = (lo + hi) * 0.5;
+    if rest.rotation == Mat3::IDENTITY {
+        return Posed {
+            rigid,
+            centre,
+            table_z: lo.z,
+            top_z: hi.z,
+        };
+    }
+    let r = rest.rotation;
+    b.rotate_about(centre, r);
+    rigid.exit = r * (rigid.exit - centre) + centre;
+    rigid.exit_dir = r * rigid.exit_dir;
+    let (lo, hi) = bounds_of(&b.mesh.positions);
+    rigid.footprint_min = Vec2::new(lo.x, lo.y);
+    rigid.footprint_max = Vec2::new(hi.x, hi.y);
+    Posed {
+        rigid,
+        centre,
+        table_z: lo.z,
+        top_z: hi.z,
+    }
+}
+
+/// Builds `design` in shape `deformation` and rest pose `rest`. The returned mesh is in the
+/// mesh frame (origin at the rigid part's box centre, the rigid part as scanned); the rest
+/// pose is in `rest_rotation` and `rest_height_m`.
+pub fn build_design(
+    obj_id: u32,
+    design: &Design,
+    deformation: &Deformation,
+    rest: &Rest,
+) -> DemoObject {
+    let category = design.category();
+    let mut b = MeshBuilder::new();
+    b.set_label(PART_RIGID);
+    let exit_dir = {
+        let mut probe = MeshBuilder::new();
+        rigid_part(&mut probe, design).exit_dir
+    };
+    let posed = posed_rigid(&mut b, design, rest);
+    let (lo, hi) = bounds_of(&b.mesh.positions);
     b.set_label(PART_FLEX);
-    match obj_id {
-        1 => pouch_body(&mut b, &POUCHES[0], &rigid, table_z, deformation),
-        2 => pouch_body(&mut b, &POUCHES[1], &rigid, table_z, deformation),
-        _ => {
-            let spec = &LINES[(obj_id - 3) as usize];
-            let path = flex_path(spec, &rigid, table_z, deformation);
-            flex_line(&mut b, spec, &path);
+    match design {
+        Design::Pouch(spec) => {
+            let upside_down = (rest.rotation * Vec3::Z).z < 0.0;
+            pouch_body(
+                &mut b,
+                spec,
+                &posed.rigid,
+                posed.table_z,
+                deformation,
+                upside_down,
+            )
+        }
+        Design::Line { line, .. } => {
+            let drape = rest.crossing.then_some(Drape {
+                min: posed.rigid.footprint_min,
+                max: posed.rigid.footprint_max,
+                top_z: posed.top_z,
+            });
+            let path = flex_path(line, &posed.rigid, posed.table_z, deformation, drape);
+            flex_line(&mut b, line, &path);
         }
     }
     let (mut mesh, part_labels) = b.finish();
-    // Put the mesh origin at the rigid part's centre: the ground-truth frame.
-    let centre = (lo + hi) * 0.5;
-    for p in &mut mesh.positions {
-        *p -= centre;
+    // Put the mesh origin at the rigid part's centre and undo the rest rotation: the
+    // ground-truth frame.
+    let centre = posed.centre;
+    if rest.rotation == Mat3::IDENTITY {
+        for p in &mut mesh.positions {
+            *p -= centre;
+        }
+    } else {
+        let back = rest.rotation.transpose();
+        for p in &mut mesh.positions {
+            *p = back * (*p - centre);
+        }
+        for n in &mut mesh.normals {
+            *n = back * *n;
+        }
     }
-    Some(DemoObject {
+    // The rigid part's box in the mesh frame (as scanned: `lo`/`hi` are of the posed part,
+    // so take its half size back through the rotation's absolute value).
+    let half = if rest.rotation == Mat3::IDENTITY {
+        (hi - lo) * 0.5
+    } else {
+        let mut probe = MeshBuilder::new();
+        rigid_part(&mut probe, design);
+        let (l, h) = bounds_of(&probe.mesh.positions);
+        (h - l) * 0.5
+    };
+    DemoObject {
         obj_id,
         category,
         mesh,
         part_labels,
         rigid_center: Vec3::ZERO,
-        rigid_half_size: (hi - lo) * 0.5,
-        rest_height_m: centre.z - table_z,
-    })
+        rigid_half_size: half,
+        rest_height_m: centre.z - posed.table_z,
+        rest_rotation: rest.rotation,
+        exit_dir,
+    }
 }
 
 /// The object in its scanned shape (the committed mesh).
@@ -231,27 +420,68 @@ pub fn scanned(obj_id: u32) -> Option<DemoObject> {
 
 /// A random pattern shape whose flexible part does not cross the rigid part or itself.
 pub fn random_deformation(obj_id: u32, rng: &mut impl Rng) -> Option<Deformation> {
-    let category = category(obj_id)?;
-    if category == Category::PouchDrink {
-        return Some(Deformation::random(category, rng));
-    }
-    let spec = &LINES[(obj_id - 3) as usize];
-    let mut probe = MeshBuilder::new();
-    let rigid = match obj_id {
-        3 => adapter_rigid(&mut probe),
-        4 => power_strip_rigid(&mut probe),
-        5 => buckle_rigid(&mut probe),
-        _ => tag_rigid(&mut probe),
+    let design = Design::demo(obj_id)?;
+    Some(random_deformation_design(
+        &design,
+        &Rest::SCANNED,
+        None,
+        rng,
+    ))
+}
+
+/// A random shape of `design`'s flexible part in rest pose `rest`: clear of itself, clear of
+/// the rigid part (or, when `rest.crossing`, passing over it), and visibly different from
+/// the scanned shape. `line_limits` (initial turn in rad, curvature in 1/m) overrides the
+/// category's; a stiff strap has small ones.
+pub fn random_deformation_design(
+    design: &Design,
+    rest: &Rest,
+    line_limits: Option<(f32, f32)>,
+    rng: &mut impl Rng,
+) -> Deformation {
+    let category = design.category();
+    let spec = match design {
+        Design::Pouch(_) => return Deformation::random(category, rng),
+        Design::Line { line, .. } => line,
     };
-    let table_z = probe
-        .mesh
-        .positions
-        .iter()
-        .fold(f32::MAX, |z, p| z.min(p.z));
-    let scanned_path = flex_path(spec, &rigid, table_z, &Deformation::scanned(category));
-    for _ in 0..PATH_TRIES {
-        let d = Deformation::random(category, rng);
-        let path = flex_path(spec, &rigid, table_z, &d);
+    let mut probe = MeshBuilder::new();
+    let posed = posed_rigid(&mut probe, design, rest);
+    let (rigid, table_z) = (&posed.rigid, posed.table_z);
+    let scanned_path = {
+        let mut p2 = MeshBuilder::new();
+        let unposed = posed_rigid(&mut p2, design, &Rest::SCANNED);
+        flex_path(
+            spec,
+            &unposed.rigid,
+            unposed.table_z,
+            &Deformation::scanned(category),
+            None,
+        )
+    };
+    let drape = rest.crossing.then_some(Drape {
+        min: rigid.footprint_min,
+        max: rigid.footprint_max,
+        top_z: posed.top_z,
+    });
+    let tries = if rest.crossing {
+        4 * PATH_TRIES
+    } else {
+        PATH_TRIES
+    };
+    for _ in 0..tries {
+        let d = match line_limits {
+            Some((heading, curvature)) => {
+                let mut d = Deformation::scanned(category);
+                d.random_line(heading, curvature, rng);
+                if rest.crossing {
+                    // Turn back over the part more often than a random draw would.
+                    d.heading_rad += if d.heading_rad > 0.0 { 2.2 } else { -2.2 };
+                }
+                d
+            }
+            None => Deformation::random(category, rng),
+        };
+        let path = flex_path(spec, rigid, table_z, &d, drape);
         // A pattern must visibly differ from the scanned shape, or whole-object matching
         // would work on it by chance.
         let shift = path
@@ -263,11 +493,14 @@ pub fn random_deformation(obj_id: u32, rng: &mut impl Rng) -> Option<Deformation
         // … and near the rigid part too, where the camera sees it.
         let near = ((NEAR_ARC_M / PATH_STEP_M) as usize).min(path.len() - 1);
         let near_shift = path[near].distance(scanned_path[near]);
-        if shift > MIN_PATTERN_SHIFT_M
-            && near_shift > MIN_NEAR_SHIFT_M
-            && path_is_clear(&path, spec.half_width.max(spec.half_height), &rigid)
-        {
-            return Some(d);
+        let radius = spec.half_width.max(spec.half_height);
+        let clear = if rest.crossing {
+            path_crosses(&path, rigid) && path_is_clear_of_itself(&path, radius)
+        } else {
+            path_is_clear(&path, radius, rigid)
+        };
+        if shift > MIN_PATTERN_SHIFT_M && near_shift > MIN_NEAR_SHIFT_M && clear {
+            return d;
         }
     }
     // A gently curving path turned away from the scanned one always clears the rigid part.
@@ -275,7 +508,7 @@ pub fn random_deformation(obj_id: u32, rng: &mut impl Rng) -> Option<Deformation
     let side = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
     d.heading_rad = side * rng.random_range(0.6..1.0);
     d.curvature_per_m = [side * rng.random_range(0.0..3.0), 0.0, 0.0];
-    Some(d)
+    d
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -317,25 +550,36 @@ struct RigidInfo {
 // ---------------------------------------------------------------------------------------------
 // Pouch drinks
 
-struct PouchSpec {
-    body_length: f32,
-    body_width: f32,
-    body_thickness: f32,
-    cap_radius: f32,
-    cap_length: f32,
-    cap_ridges: usize,
-    spout_radius: f32,
-    spout_length: f32,
-    cap_colour: Vec3,
-    cap_band: Vec3,
-    cap_dot: Vec3,
-    spout_colour: Vec3,
-    body_base: Vec3,
-    body_band: Vec3,
-    body_logo: Vec3,
-    body_back: Vec3,
-    /// A flat on one side of the cap (D-shaped) instead of a tab.
-    cap_flat: bool,
+/// A pouch drink: its cap, spout and fitment (the rigid part) and its film body. Lengths in m,
+/// colours sRGB.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PouchSpec {
+    pub body_length: f32,
+    pub body_width: f32,
+    pub body_thickness: f32,
+    pub cap_radius: f32,
+    pub cap_length: f32,
+    /// Ridges round the cap's side; 0 = smooth.
+    pub cap_ridges: usize,
+    pub spout_radius: f32,
+    /// 0 = no visible spout (the cap sits on the fitment).
+    pub spout_length: f32,
+    /// A collar (flange) round the spout.
+    pub flange: bool,
+    /// A moulded tamper tab on the cap's rim.
+    pub tab: bool,
+    /// Half extents of the fitment welded into the top seal.
+    pub fitment_half: Vec3,
+    pub cap_colour: Vec3,
+    pub cap_band: Vec3,
+    pub cap_dot: Vec3,
+    pub spout_colour: Vec3,
+    pub body_base: Vec3,
+    pub body_band: Vec3,
+    pub body_logo: Vec3,
+    pub body_back: Vec3,
+    /// A flat on one side of the cap (D-shaped).
+    pub cap_flat: bool,
 }
 
 const POUCHES: [PouchSpec; 2] = [
@@ -348,6 +592,9 @@ const POUCHES: [PouchSpec; 2] = [
         cap_ridges: 24,
         spout_radius: 0.0085,
         spout_length: 0.012,
+        flange: true,
+        tab: true,
+        fitment_half: FITMENT_HALF,
         cap_colour: Vec3::new(0.95, 0.95, 0.93),
         cap_band: Vec3::new(0.1, 0.35, 0.85),
         cap_dot: Vec3::new(0.9, 0.15, 0.1),
@@ -367,6 +614,9 @@ const POUCHES: [PouchSpec; 2] = [
         cap_ridges: 18,
         spout_radius: 0.0075,
         spout_length: 0.01,
+        flange: true,
+        tab: false,
+        fitment_half: FITMENT_HALF,
         cap_colour: Vec3::new(0.15, 0.6, 0.3),
         cap_band: Vec3::new(0.98, 0.98, 0.98),
         cap_dot: Vec3::new(0.98, 0.85, 0.1),
@@ -385,43 +635,57 @@ const FITMENT_HALF: Vec3 = Vec3::new(0.012, 0.006, 0.0045);
 fn pouch_rigid(b: &mut MeshBuilder, s: &PouchSpec) -> RigidInfo {
     // Along +y: fitment at the origin, spout, cap. Lathe local z maps to +y.
     let along_y = Mat3::from_rotation_x(-PI / 2.0);
+    let fitment = s.fitment_half;
     b.rounded_box(
         Frame::at(Vec3::ZERO),
-        FITMENT_HALF,
+        fitment,
         0.003,
         RIGID_CELL_M,
         |p, _| {
             // A moulded rib marks one side of the fitment.
-            if p.x > 0.006 && p.z > 0.0 {
+            if p.x > fitment.x * 0.5 && p.z > 0.0 {
                 s.spout_colour * 0.8
             } else {
                 s.spout_colour
             }
         },
     );
-    let spout_y0 = FITMENT_HALF.y - 0.001;
+    let spout_y0 = fitment.y - 0.001;
     let r_sp = s.spout_radius;
     let flange_r = r_sp + 0.004;
-    let spout_prof = [
-        (0.0, 0.0),
-        (r_sp, 0.0),
-        (r_sp, 0.0),
-        (r_sp, 0.004),
-        (flange_r, 0.004),
-        (flange_r, 0.004),
-        (flange_r, 0.0055),
-        (flange_r, 0.0055),
-        (r_sp, 0.0055),
-        (r_sp, s.spout_length + 0.002),
-        (r_sp, s.spout_length + 0.002),
-        (0.0, s.spout_length + 0.002),
-    ];
-    b.lathe(
-        Frame::new(along_y, Vec3::new(0.0, spout_y0, 0.0)),
-        spout_prof.len(),
-        48,
-        |i, _| (spout_prof[i].0, spout_prof[i].1, s.spout_colour),
-    );
+    let spout_prof: Vec<(f32, f32)> = if s.flange {
+        vec![
+            (0.0, 0.0),
+            (r_sp, 0.0),
+            (r_sp, 0.0),
+            (r_sp, 0.004),
+            (flange_r, 0.004),
+            (flange_r, 0.004),
+            (flange_r, 0.0055),
+            (flange_r, 0.0055),
+            (r_sp, 0.0055),
+            (r_sp, s.spout_length + 0.002),
+            (r_sp, s.spout_length + 0.002),
+            (0.0, s.spout_length + 0.002),
+        ]
+    } else {
+        vec![
+            (0.0, 0.0),
+            (r_sp, 0.0),
+            (r_sp, 0.0),
+            (r_sp, s.spout_length + 0.002),
+            (r_sp, s.spout_length + 0.002),
+            (0.0, s.spout_length + 0.002),
+        ]
+    };
+    if s.spout_length > 0.0 {
+        b.lathe(
+            Frame::new(along_y, Vec3::new(0.0, spout_y0, 0.0)),
+            spout_prof.len(),
+            48,
+            |i, _| (spout_prof[i].0, spout_prof[i].1, s.spout_colour),
+        );
+    }
     // The cap: ridged side, rounded top edge, a printed band over part of its circumference
     // and an off-centre dot and arrow on top.
     let cap_y0 = spout_y0 + s.spout_length;
@@ -443,7 +707,7 @@ fn pouch_rigid(b: &mut MeshBuilder, s: &PouchSpec) -> RigidInfo {
     let cap_prof = |i: usize, a: f32| -> (f32, f32, Vec3) {
         let (mut rr, z) = prof[i];
         let on_side = z > 0.0005 && z < l - 0.0025;
-        if on_side {
+        if on_side && s.cap_ridges > 0 {
             let ridge = 0.5 + 0.5 * (s.cap_ridges as f32 * a).cos();
             rr *= 1.0 - 0.03 * ridge;
         }
@@ -480,7 +744,7 @@ fn pouch_rigid(b: &mut MeshBuilder, s: &PouchSpec) -> RigidInfo {
         96,
         cap_prof,
     );
-    if !s.cap_flat {
+    if s.tab {
         // A moulded tamper tab sticking out sideways (along -x, on the cap's rim).
         b.rounded_box(
             Frame::at(Vec3::new(-r - 0.002, cap_y0 + 0.004, 0.0)),
@@ -491,9 +755,9 @@ fn pouch_rigid(b: &mut MeshBuilder, s: &PouchSpec) -> RigidInfo {
         );
     }
     RigidInfo {
-        exit: Vec3::new(0.0, FITMENT_HALF.y * 0.3, 0.0),
+        exit: Vec3::new(0.0, fitment.y * 0.3, 0.0),
         exit_dir: Vec3::NEG_Y,
-        footprint_min: Vec2::new(-r, -FITMENT_HALF.y),
+        footprint_min: Vec2::new(-r, -fitment.y),
         footprint_max: Vec2::new(r, cap_y0 + l),
     }
 }
@@ -504,6 +768,7 @@ fn pouch_body(
     rigid: &RigidInfo,
     table_z: f32,
     d: &Deformation,
+    upside_down: bool,
 ) {
     let na = 64usize;
     let nb = 33usize;
@@ -533,7 +798,9 @@ fn pouch_body(
         side.push(x);
         up.push(t.cross(x));
     }
-    let top_ratio = (FITMENT_HALF.x * 2.2 / s.body_width).min(1.0);
+    let top_ratio = (s.fitment_half.x * 2.2 / s.body_width).min(1.0);
+    // A pouch turned over shows its back.
+    let face = if upside_down { -1.0 } else { 1.0 };
     let shape = |i: usize, j: usize, sign: f32| -> (Vec3, Option<Vec3>, Vec3) {
         let a = i as f32 / (na - 1) as f32;
         let bb = -1.0 + 2.0 * j as f32 / (nb - 1) as f32;
@@ -556,7 +823,7 @@ fn pouch_body(
         let (xt, zt) = (x * cx - zr * sx, x * sx + zr * cx);
         let mut p = centre[i] + side[i] * xt + up[i] * zt;
         p.z = p.z.max(table_z + TABLE_CLEARANCE_M);
-        (p, None, pouch_colour(s, a, bb, sign))
+        (p, None, pouch_colour(s, a, bb, sign * face))
     };
     // Top surface faces +z: (∂j × ∂i) = (+x) × (−y) = −z, so flip it.
     b.grid(na, nb, false, true, |i, j| shape(i, j, 1.0));
@@ -852,17 +1119,18 @@ fn tag_rigid(b: &mut MeshBuilder) -> RigidInfo {
     }
 }
 
-/// A cable (round) or strap (flat) and what hangs on its free end.
-struct LineSpec {
-    length: f32,
+/// A cable (round) or strap (flat) and what hangs on its free end. Lengths in m.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LineSpec {
+    pub length: f32,
     /// Half width (strap) or radius (cable).
-    half_width: f32,
+    pub half_width: f32,
     /// Half thickness (strap) or radius (cable).
-    half_height: f32,
-    round: bool,
-    colour: Vec3,
-    stripe: Vec3,
-    end_colour: Vec3,
+    pub half_height: f32,
+    pub round: bool,
+    pub colour: Vec3,
+    pub stripe: Vec3,
+    pub end_colour: Vec3,
 }
 
 const LINES: [LineSpec; 4] = [
@@ -910,7 +1178,30 @@ const LINES: [LineSpec; 4] = [
 
 /// The centre line of a cable or strap: leaves the rigid part along its exit direction,
 /// drops to the table and then curves on it as the deformation says.
-fn flex_path(spec: &LineSpec, rigid: &RigidInfo, table_z: f32, d: &Deformation) -> Vec<Vec3> {
+/// The rigid part's footprint and top, over which a crossing cable or strap is draped.
+#[derive(Debug, Clone, Copy)]
+struct Drape {
+    min: Vec2,
+    max: Vec2,
+    top_z: f32,
+}
+
+impl Drape {
+    /// Height of the drape's underside at table point `p`: on top of the part inside its
+    /// footprint, falling off with slope 1 outside it.
+    fn height(&self, p: Vec2) -> f32 {
+        let outside = (self.min - p).max(p - self.max).max(Vec2::ZERO).length();
+        self.top_z + PATH_CLEARANCE_M - outside
+    }
+}
+
+fn flex_path(
+    spec: &LineSpec,
+    rigid: &RigidInfo,
+    table_z: f32,
+    d: &Deformation,
+    drape: Option<Drape>,
+) -> Vec<Vec3> {
     let n = (spec.length / PATH_STEP_M).ceil() as usize + 1;
     let rest_z = table_z + spec.half_height + TABLE_CLEARANCE_M;
     let mut heading = rigid.exit_dir.y.atan2(rigid.exit_dir.x);
@@ -922,7 +1213,12 @@ fn flex_path(spec: &LineSpec, rigid: &RigidInfo, table_z: f32, d: &Deformation) 
     for k in 0..n {
         let s = k as f32 * PATH_STEP_M;
         let drop = smoothstep(0.0, DROP_LENGTH_M, s);
-        let z = rigid.exit.z + (rest_z - rigid.exit.z) * drop;
+        let mut z = rigid.exit.z + (rest_z - rigid.exit.z) * drop;
+        if let Some(dr) = &drape {
+            if s > DROP_LENGTH_M {
+                z = z.max(dr.height(p) + spec.half_height);
+            }
+        }
         out.push(Vec3::new(p.x, p.y, z));
         let turn =
             d.heading_rad * turn_norm * (-0.5 * ((s - TURN_AT_M) / turn_sigma).powi(2)).exp();
@@ -947,6 +1243,22 @@ fn path_is_clear(path: &[Vec3], radius: f32, rigid: &RigidInfo) -> bool {
             return false;
         }
     }
+    path_is_clear_of_itself(path, radius)
+}
+
+/// Whether the path, after its drop, passes over the rigid part's footprint.
+fn path_crosses(path: &[Vec3], rigid: &RigidInfo) -> bool {
+    let skip = (DROP_LENGTH_M / PATH_STEP_M) as usize;
+    path[skip.min(path.len())..].iter().any(|p| {
+        in_rect(
+            Vec2::new(p.x, p.y),
+            rigid.footprint_min,
+            rigid.footprint_max,
+        )
+    })
+}
+
+fn path_is_clear_of_itself(path: &[Vec3], radius: f32) -> bool {
     let min_d = 2.0 * radius + PATH_CLEARANCE_M;
     // Points this far apart along the path are neighbours, not a crossing, even for a wide
     // strap (whose neighbours are closer than its width).
@@ -1039,6 +1351,333 @@ fn flex_line(b: &mut MeshBuilder, spec: &LineSpec, path: &[Vec3]) {
     }
 }
 
+// ---------------------------------------------------------------------------------------------
+// Parametric rigid parts of the variant families
+
+/// A print on a box-like part: `face` is `2·axis + (1 if the face looks along +axis)`, and a
+/// face's 2-D coordinates are the part's coordinates along axes `axis+1` and `axis+2` (mod 3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Print {
+    /// A band round the part across `axis` at coordinate `at` (m), on every face it meets but
+    /// the two that look along `axis`.
+    Band {
+        axis: usize,
+        at: f32,
+        half_width: f32,
+        colour: Vec3,
+    },
+    /// A label (a filled rectangle, or text-like lines when `text`).
+    Label {
+        face: usize,
+        centre: Vec2,
+        half: Vec2,
+        colour: Vec3,
+        text: bool,
+    },
+    /// A round logo or LED.
+    Disc {
+        face: usize,
+        centre: Vec2,
+        radius: f32,
+        colour: Vec3,
+    },
+    /// An arrow-like wedge pointing along the face's first axis.
+    Wedge {
+        face: usize,
+        centre: Vec2,
+        size: f32,
+        colour: Vec3,
+    },
+}
+
+fn face_coords(face: usize, p: Vec3, n: Vec3) -> Option<Vec2> {
+    let axis = face / 2;
+    let sign = if face % 2 == 1 { 1.0 } else { -1.0 };
+    (n[axis] * sign > 0.7).then(|| Vec2::new(p[(axis + 1) % 3], p[(axis + 2) % 3]))
+}
+
+/// The colour of a box-like part at local point `p` with normal `n`: the last print that
+/// covers it, else `base`.
+fn paint(prints: &[Print], base: Vec3, p: Vec3, n: Vec3) -> Vec3 {
+    let mut colour = base;
+    for print in prints {
+        let hit = match print {
+            Print::Band {
+                axis,
+                at,
+                half_width,
+                ..
+            } => n[*axis].abs() < 0.7 && (p[*axis] - at).abs() < *half_width,
+            Print::Label {
+                face,
+                centre,
+                half,
+                text,
+                ..
+            } => face_coords(*face, p, n).is_some_and(|q| {
+                if *text {
+                    text_lines(
+                        q,
+                        *centre - *half,
+                        *centre + *half,
+                        (half.y / 3.0).max(0.003),
+                    )
+                } else {
+                    in_rect(q, *centre - *half, *centre + *half)
+                }
+            }),
+            Print::Disc {
+                face,
+                centre,
+                radius,
+                ..
+            } => face_coords(*face, p, n).is_some_and(|q| q.distance(*centre) < *radius),
+            Print::Wedge {
+                face, centre, size, ..
+            } => face_coords(*face, p, n).is_some_and(|q| {
+                let r = q - *centre;
+                r.x > -size && r.x < *size && r.y.abs() < 0.6 * (size - r.x) * 0.5
+            }),
+        };
+        if hit {
+            colour = match print {
+                Print::Band { colour, .. }
+                | Print::Label { colour, .. }
+                | Print::Disc { colour, .. }
+                | Print::Wedge { colour, .. } => *colour,
+            };
+        }
+    }
+    colour
+}
+
+/// What sticks out of a housing's face opposite the cable.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Prongs {
+    None,
+    /// Two flat blades, one wider when polarised.
+    Blades {
+        polarised: bool,
+    },
+    /// Two round pins.
+    Pins,
+}
+
+/// A charger, adapter or junction box on a cable.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HousingSpec {
+    pub half: Vec3,
+    /// Edge radius (sharp boxes have ~1 mm).
+    pub edge_radius: f32,
+    pub colour: Vec3,
+    pub prints: Vec<Print>,
+    pub prongs: Prongs,
+    /// Where the cable leaves the +x face, as fractions of the half size in y and z.
+    pub exit_yz: Vec2,
+    /// Strain relief: start radius, end radius, length (m); colour.
+    pub relief: Vec3,
+    pub relief_colour: Vec3,
+}
+
+/// Vertex spacing for a part of this size: fine for small parts, capped at ~45 cells along
+/// the longest side of large ones.
+fn cell_for(half: Vec3) -> f32 {
+    (2.0 * half.max_element() / 45.0).clamp(RIGID_CELL_M, 0.004)
+}
+
+fn footprint_from(b: &MeshBuilder, exit: Vec3, exit_dir: Vec3) -> RigidInfo {
+    let (lo, hi) = bounds_of(&b.mesh.positions);
+    RigidInfo {
+        exit,
+        exit_dir,
+        footprint_min: Vec2::new(lo.x, lo.y),
+        footprint_max: Vec2::new(hi.x, hi.y),
+    }
+}
+
+fn housing_rigid(b: &mut MeshBuilder, h: &HousingSpec) -> RigidInfo {
+    let half = h.half;
+    b.rounded_box(
+        Frame::at(Vec3::ZERO),
+        half,
+        h.edge_radius,
+        cell_for(half),
+        |p, n| paint(&h.prints, h.colour, p, n),
+    );
+    let metal = rgb(0.78, 0.77, 0.72);
+    let spread = (0.35 * half.y).min(0.0095);
+    match h.prongs {
+        Prongs::None => {}
+        Prongs::Blades { polarised } => {
+            let wide = if polarised { 0.00395 } else { 0.00315 };
+            for (y, half_w) in [(spread, 0.00315f32), (-spread, wide)] {
+                b.rounded_box(
+                    Frame::at(Vec3::new(-half.x - 0.008, y, 0.0)),
+                    Vec3::new(0.0085, 0.0008, half_w.min(0.8 * half.z)),
+                    0.0003,
+                    0.002,
+                    |_, _| metal,
+                );
+            }
+        }
+        Prongs::Pins => {
+            let along = Mat3::from_rotation_y(-PI / 2.0);
+            let r = (0.0024f32).min(0.4 * half.z);
+            for y in [spread, -spread] {
+                b.lathe(
+                    Frame::new(along, Vec3::new(-half.x + 0.001, y, 0.0)),
+                    6,
+                    16,
+                    |i, _| {
+                        let (rr, z) = [
+                            (0.0, 0.0),
+                            (r, 0.0),
+                            (r, 0.0),
+                            (r, 0.018),
+                            (r, 0.018),
+                            (0.0, 0.019),
+                        ][i];
+                        (rr, z, metal)
+                    },
+                );
+            }
+        }
+    }
+    let start = Vec3::new(half.x - 0.001, h.exit_yz.x * half.y, h.exit_yz.y * half.z);
+    let r0 = h.relief.x.min(0.8 * half.z);
+    let r1 = h.relief.y.min(r0);
+    let info = strain_relief(b, start, r0, r1, h.relief.z, h.relief_colour, 1.0, half);
+    footprint_from(b, info.exit, info.exit_dir)
+}
+
+/// A moulded bump on a plate (a release tab, a grip ridge, a spring lever).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Bump {
+    pub centre: Vec3,
+    pub half: Vec3,
+    pub colour: Vec3,
+}
+
+/// A buckle, clip or tag: a flat printed plate, bumps, and a bar at the −x end the strap
+/// loops round.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlateSpec {
+    /// "buckle", "clip" or "tag".
+    pub kind: String,
+    pub half: Vec3,
+    pub edge_radius: f32,
+    pub colour: Vec3,
+    pub bottom_colour: Vec3,
+    pub prints: Vec<Print>,
+    pub bumps: Vec<Bump>,
+    pub bar_colour: Vec3,
+}
+
+fn plate_rigid(b: &mut MeshBuilder, s: &PlateSpec) -> RigidInfo {
+    let half = s.half;
+    b.rounded_box(
+        Frame::at(Vec3::ZERO),
+        half,
+        s.edge_radius,
+        cell_for(half),
+        |p, n| {
+            if n.z < -0.7 {
+                s.bottom_colour
+            } else {
+                paint(&s.prints, s.colour, p, n)
+            }
+        },
+    );
+    for bump in &s.bumps {
+        b.rounded_box(
+            Frame::at(bump.centre),
+            bump.half,
+            0.4 * bump.half.min_element(),
+            0.0015,
+            |_, _| bump.colour,
+        );
+    }
+    let bar_half = Vec3::new(0.0025, 0.7 * half.y, half.z.clamp(0.0012, 0.003));
+    b.rounded_box(
+        Frame::at(Vec3::new(-half.x - 0.002, 0.0, 0.0)),
+        bar_half,
+        0.001,
+        0.0015,
+        |_, _| s.bar_colour,
+    );
+    footprint_from(b, Vec3::new(-half.x - 0.004, 0.0, 0.0), Vec3::NEG_X)
+}
+
+/// A D-shaped carabiner lying flat: a round rod (spine straight along +y, belly curved) with a
+/// gate across a gap in the belly.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CarabinerSpec {
+    pub length: f32,
+    pub width: f32,
+    pub rod_radius: f32,
+    pub colour: Vec3,
+    pub gate_colour: Vec3,
+    /// A coloured sleeve on the spine (an asymmetric mark), as a fraction range of the loop.
+    pub sleeve: Vec2,
+    pub sleeve_colour: Vec3,
+}
+
+fn carabiner_point(c: &CarabinerSpec, t: f32) -> Vec3 {
+    let (sn, cs) = t.sin_cos();
+    let x = 0.5 * c.length * cs;
+    // The spine (sin > 0) is flattened into a near-straight side.
+    let y = if sn > 0.0 {
+        0.5 * c.width * (1.8 * sn).min(1.0)
+    } else {
+        0.5 * c.width * sn
+    };
+    Vec3::new(x, y, 0.0)
+}
+
+fn carabiner_rigid(b: &mut MeshBuilder, c: &CarabinerSpec) -> RigidInfo {
+    let section = |r: f32| -> Vec<Vec2> {
+        (0..10)
+            .map(|j| {
+                let a = j as f32 / 10.0 * TAU;
+                Vec2::new(a.cos(), a.sin()) * r
+            })
+            .collect()
+    };
+    // The gate's gap in the belly, towards +x.
+    let (g0, g1) = (1.55 * PI, 1.85 * PI);
+    let n = 90;
+    let path: Vec<Vec3> = (0..=n)
+        .map(|k| {
+            let t = g1 + (TAU - (g1 - g0)) * k as f32 / n as f32;
+            carabiner_point(c, t)
+        })
+        .collect();
+    let up = vec![Vec3::Z; path.len()];
+    let ring = section(c.rod_radius);
+    b.sweep(&path, &up, &ring, |i, _| {
+        let f = i as f32 / n as f32;
+        if f > c.sleeve.x && f < c.sleeve.y {
+            c.sleeve_colour
+        } else {
+            c.colour
+        }
+    });
+    let a = carabiner_point(c, g0);
+    let z = carabiner_point(c, g1);
+    let gate: Vec<Vec3> = (0..=8).map(|k| a.lerp(z, k as f32 / 8.0)).collect();
+    let up = vec![Vec3::Z; gate.len()];
+    b.sweep(&gate, &up, &section(0.7 * c.rod_radius), |_, _| {
+        c.gate_colour
+    });
+    footprint_from(
+        b,
+        Vec3::new(-0.5 * c.length - c.rod_radius - 0.002, 0.0, 0.0),
+        Vec3::NEG_X,
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1115,7 +1754,7 @@ mod tests {
                 let clear = (0..64)
                     .filter(|_| {
                         let d = Deformation::random(cat, &mut rng);
-                        let path = flex_path(spec, &rigid, z, &d);
+                        let path = flex_path(spec, &rigid, z, &d, None);
                         path_is_clear(&path, spec.half_width.max(spec.half_height), &rigid)
                     })
                     .count();

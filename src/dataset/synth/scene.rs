@@ -46,8 +46,9 @@ struct Instance {
     hi: Vec3,
 }
 
+/// How the table looks.
 #[derive(Debug, Clone, Copy)]
-enum TableStyle {
+pub enum TableStyle {
     Wood {
         light: Vec3,
         dark: Vec3,
@@ -61,9 +62,20 @@ enum TableStyle {
     Laminate {
         base: Vec3,
     },
+    /// One flat colour with faint mottling (linear RGB).
+    Plain {
+        base: Vec3,
+    },
+    /// Square tiles of two colours (linear RGB) with grout lines.
+    Tiles {
+        a: Vec3,
+        b: Vec3,
+        size_m: f32,
+    },
 }
 
-/// The light of a scene: a directional key light (with shadows) and ambient sky.
+/// The light of a scene: a directional key light (with shadows), ambient sky, and up to two
+/// fill lights without shadows (unit direction towards the light, linear RGB; zero = off).
 #[derive(Debug, Clone, Copy)]
 pub struct Light {
     /// Unit vector from the surface towards the light (world).
@@ -71,6 +83,7 @@ pub struct Light {
     /// Linear RGB radiance scale of the key light.
     pub key: Vec3,
     pub ambient: Vec3,
+    pub fill: [(Vec3, Vec3); 2],
 }
 
 pub struct Scene {
@@ -191,7 +204,8 @@ fn fbm(p: Vec2, seed: u32) -> f32 {
         + 0.2 * value_noise(p * 4.11, seed ^ 0xaa)
 }
 
-fn lin(c: Vec3) -> Vec3 {
+/// sRGB-encoded colour to linear.
+pub fn lin(c: Vec3) -> Vec3 {
     Vec3::new(
         srgb_to_linear(c.x),
         srgb_to_linear(c.y),
@@ -271,6 +285,16 @@ impl TableStyle {
                 let cloud = fbm(p * 12.0, seed);
                 base * (0.88 + 0.2 * cloud) * if speck > 0.97 { 0.6 } else { 1.0 }
             }
+            TableStyle::Plain { base } => base * (0.94 + 0.1 * fbm(p * 8.0, seed)),
+            TableStyle::Tiles { a, b, size_m } => {
+                let q = p / size_m;
+                let (fx, fy) = (q.x - q.x.floor(), q.y - q.y.floor());
+                if fx < 0.03 || fy < 0.03 {
+                    return Vec3::splat(0.35) * a.max(b);
+                }
+                let odd = (q.x.floor() as i64 + q.y.floor() as i64).rem_euclid(2) == 1;
+                (if odd { b } else { a }) * (0.93 + 0.1 * fbm(p * 20.0, seed))
+            }
         }
     }
 }
@@ -340,6 +364,27 @@ fn distractor_mesh(rng: &mut ChaCha8Rng, cfg: &SceneConfig, at: Vec2) -> (Mesh, 
     }
 }
 
+/// A mesh to place on the table (centred on the z axis, resting on z = 0, sRGB colours):
+/// turned by a random yaw and put at a random point `ring` metres from the object's centre,
+/// clear of the object and of what is already placed.
+pub struct ExtraMesh {
+    pub mesh: Mesh,
+    /// Radius of its footprint.
+    pub radius: f32,
+    pub ring: [f32; 2],
+}
+
+/// What a variant scene adds to or replaces in the demo's: more meshes (same-category
+/// distractors, occluders; world coordinates, sRGB colours), the table, the light and the
+/// rigid part's material.
+#[derive(Default)]
+pub struct SceneExtras {
+    pub meshes: Vec<ExtraMesh>,
+    pub table: Option<TableStyle>,
+    pub light: Option<Light>,
+    pub rigid_material: Option<Material>,
+}
+
 impl Scene {
     /// Builds a pattern's scene: the object (in its pattern shape) at `world_from_object`,
     /// distractors around it, a table style and a key light.
@@ -349,6 +394,25 @@ impl Scene {
         rng: &mut ChaCha8Rng,
         scene_cfg: &SceneConfig,
         light_cfg: &LightingConfig,
+    ) -> Scene {
+        Self::build_with(
+            object,
+            world_from_object,
+            rng,
+            scene_cfg,
+            light_cfg,
+            SceneExtras::default(),
+        )
+    }
+
+    /// [`Scene::build`] plus `extras`.
+    pub fn build_with(
+        object: &DemoObject,
+        world_from_object: &Pose,
+        rng: &mut ChaCha8Rng,
+        scene_cfg: &SceneConfig,
+        light_cfg: &LightingConfig,
+        extras: SceneExtras,
     ) -> Scene {
         let mut instances = Vec::new();
         let mut obj_mesh = object.mesh.clone();
@@ -401,6 +465,33 @@ impl Scene {
                 break;
             }
         }
+        for (k, extra) in extras.meshes.into_iter().enumerate() {
+            for _ in 0..PLACEMENT_TRIES {
+                let ang = rng.random_range(0.0..TAU);
+                let dist = rng.random_range(extra.ring[0]..extra.ring[1]);
+                let at = centre + Vec2::new(ang.cos(), ang.sin()) * dist;
+                let clear = extra.radius + scene_cfg.clearance_m;
+                if footprint.iter().any(|p| p.distance(at) < clear)
+                    || placed.iter().any(|(q, r)| q.distance(at) < r + clear)
+                {
+                    continue;
+                }
+                let pose = Pose::new(
+                    Mat3::from_rotation_z(rng.random_range(0.0..TAU)),
+                    Vec3::new(at.x, at.y, 0.0),
+                );
+                let mut mesh = extra.mesh.transformed(&pose);
+                for c in &mut mesh.colors {
+                    *c = lin(*c);
+                }
+                let labels = vec![DISTRACTOR_LABEL + 100 + k as u32; mesh.triangles.len()];
+                if let Some(inst) = instance(&mesh, labels) {
+                    instances.push(inst);
+                }
+                placed.push((at, extra.radius));
+                break;
+            }
+        }
         let table = TableStyle::random(rng);
         let table_seed = rng.random::<u32>();
         let elev = rng
@@ -415,18 +506,19 @@ impl Scene {
         let ambient = rng.random_range(light_cfg.ambient[0]..=light_cfg.ambient[1]);
         Scene {
             instances,
-            table,
+            table: extras.table.unwrap_or(table),
             table_seed,
-            light: Light {
+            light: extras.light.unwrap_or(Light {
                 towards,
                 key: tint * intensity,
                 ambient: Vec3::new(0.92, 0.96, 1.05) * ambient,
-            },
+                fill: [(Vec3::Z, Vec3::ZERO); 2],
+            }),
             materials: LabelMaterials {
-                rigid: Material {
+                rigid: extras.rigid_material.unwrap_or(Material {
                     specular: light_cfg.specular,
                     shininess: light_cfg.shininess,
-                },
+                }),
                 flex: Material {
                     specular: light_cfg.specular * 0.5,
                     shininess: light_cfg.shininess * 0.4,
@@ -565,8 +657,21 @@ impl Scene {
                 } else {
                     0.0
                 };
-                let diffuse = light.ambient + light.key * (ndl * if lit { 1.0 } else { 0.0 });
-                let colour = albedo * diffuse + light.key * spec;
+                let mut diffuse = light.ambient + light.key * (ndl * if lit { 1.0 } else { 0.0 });
+                let mut spec_light = light.key * spec;
+                for (towards, radiance) in light.fill {
+                    if radiance == Vec3::ZERO {
+                        continue;
+                    }
+                    let nf = normal.dot(towards).max(0.0);
+                    diffuse += radiance * nf;
+                    let hf = (towards + view).normalize_or(normal);
+                    if nf > 0.0 {
+                        spec_light += radiance
+                            * (mat.specular * normal.dot(hf).max(0.0).powi(mat.shininess as i32));
+                    }
+                }
+                let colour = albedo * diffuse + spec_light;
                 let i = v * w + u;
                 out.colour[i] = colour;
                 out.depth_m[i] = t_best;
@@ -574,6 +679,32 @@ impl Scene {
                 out.albedo_luma[i] = albedo.dot(Vec3::new(0.2126, 0.7152, 0.0722));
                 out.specular[i] = spec;
                 out.cos_view[i] = normal.dot(view).abs();
+            }
+        }
+        out
+    }
+}
+
+impl Scene {
+    /// Labels of the object alone (no clutter, no table): 0 or its part label per pixel.
+    /// Gives the object's full silhouette for visible fractions.
+    pub fn object_labels(&self, k: &Intrinsics, world_from_camera: &Pose) -> Vec<u32> {
+        let (w, h) = (k.width as usize, k.height as usize);
+        let mut out = vec![0u32; w * h];
+        let Some(inst) = self.instances.first() else {
+            return out;
+        };
+        let camera_from_world = world_from_camera.inverse();
+        let Some((u0, v0, u1, v1)) = inst.caster.screen_box(k, &camera_from_world) else {
+            return out;
+        };
+        let origin = world_from_camera.translation;
+        for v in v0 as usize..=(v1 as usize).min(h - 1) {
+            for u in u0 as usize..=(u1 as usize).min(w - 1) {
+                let dir = world_from_camera.transform_vector(k.ray(Vec2::new(u as f32, v as f32)));
+                if let Some(hit) = inst.caster.intersect(origin, dir, f32::INFINITY) {
+                    out[v * w + u] = inst.caster.label(hit.triangle);
+                }
             }
         }
         out
