@@ -392,9 +392,9 @@ pub fn tables(
     writeln!(md, "## failures by cause\n")?;
     writeln!(
         md,
-        "| method | no pose | perception | search miss | score |"
+        "| method | no pose | perception | search miss | score | right place, wrong turn |"
     )?;
-    writeln!(md, "|---|---|---|---|---|")?;
+    writeln!(md, "|---|---|---|---|---|---|")?;
     for me in methods {
         let count = |o: Outcome| {
             items
@@ -402,16 +402,29 @@ pub fn tables(
                 .filter(|i| &i.method == me && i.outcome == o)
                 .count()
         };
+        // Failures whose translation is within the threshold: the part was found and only
+        // its rotation is wrong (a near-symmetric part turned in place, most often).
+        let turned = items
+            .iter()
+            .filter(|i| {
+                &i.method == me
+                    && matches!(i.outcome, Outcome::SearchMiss | Outcome::Score)
+                    && i.t_err_mm.is_some_and(|t| t <= SUCCESS_T_MM)
+            })
+            .count();
         writeln!(
             md,
-            "| {me} | {} | {} | {} | {} |",
+            "| {me} | {} | {} | {} | {} | {turned} |",
             count(Outcome::NoPose),
             count(Outcome::Perception),
             count(Outcome::SearchMiss),
             count(Outcome::Score)
         )?;
     }
-    writeln!(md)?;
+    writeln!(
+        md,
+        "\nperception: the ROI point is over {PERCEPTION_MISS_MM} mm from the truth's (keypoint or mask wrong); search miss: the truth scores higher than the pose found; score: the pose found scores at least as high as the truth (`score_at_truth`); right place, wrong turn: search-miss and score failures within {SUCCESS_T_MM} mm.\n"
+    )?;
 
     // The worst instances under the first method.
     if let Some(first) = methods.first() {

@@ -132,7 +132,7 @@ pub fn write_glb(path: &Path, mesh: &Mesh) -> Result<(), MeshError> {
             bin.extend_from_slice(&i.to_le_bytes());
         }
     }
-    while bin.len() % 4 != 0 {
+    while !bin.len().is_multiple_of(4) {
         bin.push(0);
     }
     let bounds = mesh.bounds();
@@ -177,7 +177,7 @@ pub fn write_glb(path: &Path, mesh: &Mesh) -> Result<(), MeshError> {
         accessors.join(",")
     );
     let mut json = json.into_bytes();
-    while json.len() % 4 != 0 {
+    while !json.len().is_multiple_of(4) {
         json.push(b' ');
     }
     let total = 12 + 8 + json.len() + 8 + bin.len();
