@@ -11,7 +11,7 @@
 
 use super::demo::{run_step, run_to, s};
 use crate::dataset::synth::variants::{SceneVariant, Variant, Visibility, FIRST_REPORTING_SEED};
-use crate::dataset::{Dataset, Split};
+use crate::dataset::{Dataset, ImageId, MaskKind, Split};
 use anyhow::Context;
 use glam::Vec3;
 use serde::{Deserialize, Serialize};
@@ -126,6 +126,9 @@ pub struct Item {
     pub t_err_mm: Option<f32>,
     pub r_err_rad: Option<f32>,
     pub p_err_mm: Option<f32>,
+    /// Where the ROI point projects in the image: "rigid part", "flexible part" or
+    /// "elsewhere" (clutter, table), from the dataset's masks.
+    pub p_lands_on: Option<String>,
     pub reason: Option<String>,
 }
 
@@ -178,6 +181,10 @@ fn classify(ds: &Dataset, method: &str, rows: &[Row]) -> anyhow::Result<Vec<Item
             }
             _ => None,
         };
+        let p_lands_on = match &r.p_camera_mm {
+            Some(p) => lands_on(ds, r, Vec3::from(*p) / 1000.0)?,
+            None => None,
+        };
         let ok = r.status == "ok";
         let success = ok
             && r.t_err_mm.is_some_and(|t| t <= SUCCESS_T_MM)
@@ -203,10 +210,39 @@ fn classify(ds: &Dataset, method: &str, rows: &[Row]) -> anyhow::Result<Vec<Item
             t_err_mm: r.t_err_mm,
             r_err_rad: r.r_err_rad,
             p_err_mm,
+            p_lands_on,
             reason: r.reason.clone(),
         });
     }
     Ok(out)
+}
+
+/// What the pixel of camera point `p` shows, by the image's `mask_rigid` and `mask_visib`.
+fn lands_on(ds: &Dataset, r: &Row, p: Vec3) -> anyhow::Result<Option<String>> {
+    let id = ImageId {
+        split: Split::Test,
+        scene_id: r.scene_id,
+        im_id: r.im_id,
+    };
+    let k = ds.intrinsics(id)?;
+    let Some(uv) = k.project(p) else {
+        return Ok(None);
+    };
+    let (u, v) = (uv.x.round(), uv.y.round());
+    if u < 0.0 || v < 0.0 || u >= k.width as f32 || v >= k.height as f32 {
+        return Ok(Some("outside the image".into()));
+    }
+    let at = |kind| -> Option<bool> {
+        ds.load_mask(id, kind, 0)
+            .ok()
+            .map(|m| m.get_pixel(u as u32, v as u32).0[0] > 0)
+    };
+    Ok(match (at(MaskKind::Rigid), at(MaskKind::Visib)) {
+        (Some(true), _) => Some("rigid part".into()),
+        (_, Some(true)) => Some("flexible part".into()),
+        (Some(false), Some(false)) => Some("elsewhere".into()),
+        _ => None,
+    })
 }
 
 fn read_rows(jsonl: &Path) -> anyhow::Result<Vec<Row>> {
@@ -419,6 +455,39 @@ pub fn tables(
             count(Outcome::Perception),
             count(Outcome::SearchMiss),
             count(Outcome::Score)
+        )?;
+    }
+    writeln!(md)?;
+    writeln!(
+        md,
+        "Perception failures by where the ROI point falls in the image (from the masks):\n"
+    )?;
+    writeln!(md, "| method | rigid part (depth or pixel off) | flexible part | elsewhere (clutter, table) | outside / unknown |")?;
+    writeln!(md, "|---|---|---|---|---|")?;
+    for me in methods {
+        let on = |what: Option<&str>| {
+            items
+                .iter()
+                .filter(|i| {
+                    &i.method == me
+                        && i.outcome == Outcome::Perception
+                        && match what {
+                            Some(w) => i.p_lands_on.as_deref() == Some(w),
+                            None => !matches!(
+                                i.p_lands_on.as_deref(),
+                                Some("rigid part" | "flexible part" | "elsewhere")
+                            ),
+                        }
+                })
+                .count()
+        };
+        writeln!(
+            md,
+            "| {me} | {} | {} | {} | {} |",
+            on(Some("rigid part")),
+            on(Some("flexible part")),
+            on(Some("elsewhere")),
+            on(None)
         )?;
     }
     writeln!(

@@ -301,6 +301,9 @@ struct Posed {
     rigid: RigidInfo,
     /// Centre of the rigid part's bounding box in the mesh frame, before centring.
     centre: Vec3,
+    /// Half size of that box and the exit direction, as scanned (before the rest rotation).
+    half: Vec3,
+    exit_dir: Vec3,
     table_z: f32,
     top_z: f32,
 }
@@ -309,10 +312,13 @@ fn posed_rigid(b: &mut MeshBuilder, design: &Design, rest: &Rest) -> Posed {
     let mut rigid = rigid_part(b, design);
     let (lo, hi) = bounds_of(&b.mesh.positions);
     let centre = (lo + hi) * 0.5;
+    let (half, exit_dir) = ((hi - lo) * 0.5, rigid.exit_dir);
     if rest.rotation == Mat3::IDENTITY {
         return Posed {
             rigid,
             centre,
+            half,
+            exit_dir,
             table_z: lo.z,
             top_z: hi.z,
         };
@@ -327,6 +333,8 @@ fn posed_rigid(b: &mut MeshBuilder, design: &Design, rest: &Rest) -> Posed {
     Posed {
         rigid,
         centre,
+        half,
+        exit_dir,
         table_z: lo.z,
         top_z: hi.z,
     }
@@ -344,12 +352,7 @@ pub fn build_design(
     let category = design.category();
     let mut b = MeshBuilder::new();
     b.set_label(PART_RIGID);
-    let exit_dir = {
-        let mut probe = MeshBuilder::new();
-        rigid_part(&mut probe, design).exit_dir
-    };
     let posed = posed_rigid(&mut b, design, rest);
-    let (lo, hi) = bounds_of(&b.mesh.positions);
     b.set_label(PART_FLEX);
     match design {
         Design::Pouch(spec) => {
@@ -390,26 +393,16 @@ pub fn build_design(
             *n = back * *n;
         }
     }
-    // The rigid part's box in the mesh frame (as scanned: `lo`/`hi` are of the posed part,
-    // so take its half size back through the rotation's absolute value).
-    let half = if rest.rotation == Mat3::IDENTITY {
-        (hi - lo) * 0.5
-    } else {
-        let mut probe = MeshBuilder::new();
-        rigid_part(&mut probe, design);
-        let (l, h) = bounds_of(&probe.mesh.positions);
-        (h - l) * 0.5
-    };
     DemoObject {
         obj_id,
         category,
         mesh,
         part_labels,
         rigid_center: Vec3::ZERO,
-        rigid_half_size: half,
+        rigid_half_size: posed.half,
         rest_height_m: centre.z - posed.table_z,
         rest_rotation: rest.rotation,
-        exit_dir,
+        exit_dir: posed.exit_dir,
     }
 }
 
