@@ -758,30 +758,7 @@ pub fn synthesize(
                 if let Some(e) = first_error.into_inner().ok().flatten() {
                     return Err(e);
                 }
-                let mut cams = BTreeMap::new();
-                let mut gts = BTreeMap::new();
-                for view in &pat.views {
-                    cams.insert(
-                        view.im_id,
-                        SceneCamera {
-                            cam_k: cfg.camera.intrinsics().to_cam_k(),
-                            depth_scale: cfg.camera.depth_scale,
-                            world_from_camera: Some(view.world_from_camera),
-                        },
-                    );
-                    gts.insert(
-                        view.im_id,
-                        vec![GtInstance {
-                            obj_id: id,
-                            camera_from_object: view
-                                .world_from_camera
-                                .inverse()
-                                .compose(&pat.world_from_object),
-                        }],
-                    );
-                }
-                bop::write_scene_camera(&dir.join("scene_camera.json"), &cams)?;
-                bop::write_scene_gt(&dir.join("scene_gt.json"), &gts)?;
+                write_scene_files(&dir, &pat.views, &cfg.camera, id, &pat.world_from_object)?;
                 scenes += 1;
             }
         }
@@ -791,6 +768,39 @@ pub fn synthesize(
         scenes,
         images: done.into_inner(),
     })
+}
+
+/// A scene's `scene_camera.json` (every view through `camera`) and `scene_gt.json` (object
+/// `obj_id` at `world_from_object`).
+pub(super) fn write_scene_files(
+    dir: &Path,
+    views: &[ViewSpec],
+    camera: &CameraConfig,
+    obj_id: u32,
+    world_from_object: &Pose,
+) -> Result<(), SynthError> {
+    let mut cams = BTreeMap::new();
+    let mut gts = BTreeMap::new();
+    for view in views {
+        cams.insert(
+            view.im_id,
+            SceneCamera {
+                cam_k: camera.intrinsics().to_cam_k(),
+                depth_scale: camera.depth_scale,
+                world_from_camera: Some(view.world_from_camera),
+            },
+        );
+        gts.insert(
+            view.im_id,
+            vec![GtInstance {
+                obj_id,
+                camera_from_object: view.world_from_camera.inverse().compose(world_from_object),
+            }],
+        );
+    }
+    bop::write_scene_camera(&dir.join("scene_camera.json"), &cams)?;
+    bop::write_scene_gt(&dir.join("scene_gt.json"), &gts)?;
+    Ok(())
 }
 
 /// The reference capture of an object: the scanned shape on a plain table, seen from 60°

@@ -23,11 +23,11 @@ use super::objects::{
 use super::scene::{self, ExtraMesh, Light, Material, Scene, SceneExtras, SrgbEncoder, TableStyle};
 use super::{
     ensure_dir, look_at, render_view_with, stream_seed, write_json, write_reference_view,
-    write_view, CameraConfig, DepthNoiseConfig, Progress, RgbNoiseConfig, SynthConfig, SynthError,
-    SynthSummary, ViewSpec,
+    write_scene_files, write_view, CameraConfig, DepthNoiseConfig, Progress, RgbNoiseConfig,
+    SynthConfig, SynthError, SynthSummary, ViewSpec,
 };
 use crate::dataset::bop;
-use crate::dataset::{GtInstance, ModelInfo, SceneCamera, Split};
+use crate::dataset::{ModelInfo, Split};
 use crate::geometry::Pose;
 use crate::mesh::{diameter_of, write_glb, write_obj, write_ply, Mesh};
 use glam::{Mat3, Vec2, Vec3};
@@ -131,9 +131,9 @@ fn hd720() -> SensorModel {
     }
 }
 
-/// Time-of-flight, wide field of view (Kinect v2 / Azure Kinect WFOV-like): axial noise
-/// nearly flat in z, no stereo shadow, flying pixels removed at edges, weak return on dark
-/// surfaces.
+/// Time-of-flight, wide field of view (Kinect v2 / Azure Kinect WFOV-like): lower axial noise
+/// (the model keeps its σ ∝ z² form, with a third of the stereo coefficient), no stereo shadow,
+/// flying pixels removed at edges, weak return on dark surfaces, 0.25 m minimum range.
 fn kinect_wide() -> SensorModel {
     SensorModel {
         name: "tof_wide_512x424".into(),
@@ -1236,30 +1236,13 @@ pub fn synthesize_variants(
                 if let Some(e) = first_error.into_inner().ok().flatten() {
                     return Err(e);
                 }
-                let mut cams = BTreeMap::new();
-                let mut gts = BTreeMap::new();
-                for view in &pat.views {
-                    cams.insert(
-                        view.im_id,
-                        SceneCamera {
-                            cam_k: pat.sensor.camera.intrinsics().to_cam_k(),
-                            depth_scale: pat.sensor.camera.depth_scale,
-                            world_from_camera: Some(view.world_from_camera),
-                        },
-                    );
-                    gts.insert(
-                        view.im_id,
-                        vec![GtInstance {
-                            obj_id: v.obj_id,
-                            camera_from_object: view
-                                .world_from_camera
-                                .inverse()
-                                .compose(&pat.world_from_object),
-                        }],
-                    );
-                }
-                bop::write_scene_camera(&dir.join("scene_camera.json"), &cams)?;
-                bop::write_scene_gt(&dir.join("scene_gt.json"), &gts)?;
+                write_scene_files(
+                    &dir,
+                    &pat.views,
+                    &pat.sensor.camera,
+                    v.obj_id,
+                    &pat.world_from_object,
+                )?;
                 let vis = visibility.into_inner().unwrap_or_default();
                 write_json(&dir.join("scene_gt_info.json"), &vis)?;
                 write_json(&dir.join("scene_variant.json"), &pat.record)?;
