@@ -5,7 +5,7 @@
 
 use partpose::dataset::bop::MaskKind;
 use partpose::dataset::reader::Dataset;
-use partpose::dataset::synth::objects::{self, Category, Deformation, Rest, PART_RIGID};
+use partpose::dataset::synth::objects::{self, Category, Rest, PART_RIGID};
 use partpose::dataset::synth::variants::{self, plan, stable_faces, VariantConfig};
 use partpose::dataset::synth::{synthesize, SynthConfig};
 use partpose::dataset::{ImageId, Split};
@@ -332,7 +332,6 @@ fn instances_differ_from_each_other_and_from_the_demo_objects() {
         })
         .collect();
     assert!(caps.iter().all(|c| (15.0..=40.0).contains(c)), "{caps:?}");
-    let _ = Deformation::scanned(Category::PouchDrink);
 }
 
 #[test]
