@@ -126,8 +126,8 @@ pub struct Item {
     pub t_err_mm: Option<f32>,
     pub r_err_rad: Option<f32>,
     pub p_err_mm: Option<f32>,
-    /// Where the ROI point projects in the image: "rigid part", "flexible part" or
-    /// "elsewhere" (clutter, table), from the dataset's masks.
+    /// Perception failures: where the ROI point projects in the image ("rigid part",
+    /// "flexible part", "elsewhere" for clutter or table), from the dataset's masks.
     pub p_lands_on: Option<String>,
     pub reason: Option<String>,
 }
@@ -181,10 +181,6 @@ fn classify(ds: &Dataset, method: &str, rows: &[Row]) -> anyhow::Result<Vec<Item
             }
             _ => None,
         };
-        let p_lands_on = match &r.p_camera_mm {
-            Some(p) => lands_on(ds, r, Vec3::from(*p) / 1000.0)?,
-            None => None,
-        };
         let ok = r.status == "ok";
         let success = ok
             && r.t_err_mm.is_some_and(|t| t <= SUCCESS_T_MM)
@@ -199,6 +195,11 @@ fn classify(ds: &Dataset, method: &str, rows: &[Row]) -> anyhow::Result<Vec<Item
             Outcome::SearchMiss
         } else {
             Outcome::Score
+        };
+        // Where the ROI point fell, for perception failures only (two mask reads per row).
+        let p_lands_on = match (&r.p_camera_mm, outcome) {
+            (Some(p), Outcome::Perception) => lands_on(ds, r, Vec3::from(*p) / 1000.0)?,
+            _ => None,
         };
         out.push(Item {
             method: method.to_string(),

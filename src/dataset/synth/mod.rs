@@ -744,20 +744,10 @@ pub fn synthesize(
                 ] {
                     ensure_dir(&dir.join(sub))?;
                 }
-                let first_error = Mutex::new(None);
-                pat.views.par_iter().for_each(|view| {
+                for_each_view(&pat.views, &done, total, progress, |view| {
                     let img = render_view(cfg, &pat.scene, view, &encoder);
-                    if let Err(e) = write_view(&dir, view.im_id, &img, cfg.camera.depth_scale) {
-                        if let Ok(mut slot) = first_error.lock() {
-                            slot.get_or_insert(e);
-                        }
-                    }
-                    let n = done.fetch_add(1, Ordering::Relaxed) + 1;
-                    progress(n, total);
-                });
-                if let Some(e) = first_error.into_inner().ok().flatten() {
-                    return Err(e);
-                }
+                    write_view(&dir, view.im_id, &img, cfg.camera.depth_scale)
+                })?;
                 write_scene_files(&dir, &pat.views, &cfg.camera, id, &pat.world_from_object)?;
                 scenes += 1;
             }
@@ -768,6 +758,31 @@ pub fn synthesize(
         scenes,
         images: done.into_inner(),
     })
+}
+
+/// Runs `job` on every view in parallel and reports progress as each finishes; the first
+/// error is returned once all are done.
+pub(super) fn for_each_view(
+    views: &[ViewSpec],
+    done: &AtomicUsize,
+    total: usize,
+    progress: Progress,
+    job: impl Fn(&ViewSpec) -> Result<(), SynthError> + Sync,
+) -> Result<(), SynthError> {
+    let first_error = Mutex::new(None);
+    views.par_iter().for_each(|view| {
+        if let Err(e) = job(view) {
+            if let Ok(mut slot) = first_error.lock() {
+                slot.get_or_insert(e);
+            }
+        }
+        let n = done.fetch_add(1, Ordering::Relaxed) + 1;
+        progress(n, total);
+    });
+    match first_error.into_inner().ok().flatten() {
+        Some(e) => Err(e),
+        None => Ok(()),
+    }
 }
 
 /// A scene's `scene_camera.json` (every view through `camera`) and `scene_gt.json` (object

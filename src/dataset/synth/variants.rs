@@ -22,9 +22,9 @@ use super::objects::{
 };
 use super::scene::{self, ExtraMesh, Light, Material, Scene, SceneExtras, SrgbEncoder, TableStyle};
 use super::{
-    ensure_dir, look_at, render_view_with, stream_seed, write_json, write_reference_view,
-    write_scene_files, write_view, CameraConfig, DepthNoiseConfig, Progress, RgbNoiseConfig,
-    SynthConfig, SynthError, SynthSummary, ViewSpec,
+    ensure_dir, for_each_view, look_at, render_view_with, stream_seed, write_json,
+    write_reference_view, write_scene_files, write_view, CameraConfig, DepthNoiseConfig, Progress,
+    RgbNoiseConfig, SynthConfig, SynthError, SynthSummary, ViewSpec,
 };
 use crate::dataset::bop;
 use crate::dataset::{ModelInfo, Split};
@@ -33,12 +33,11 @@ use crate::mesh::{diameter_of, write_glb, write_obj, write_ply, Mesh};
 use glam::{Mat3, Vec2, Vec3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::f32::consts::{FRAC_PI_2, TAU};
 use std::path::Path;
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::AtomicUsize;
 use std::sync::Mutex;
 
 /// First seed of the reporting range: nothing may be tuned on seeds from here up.
@@ -1182,9 +1181,8 @@ pub fn synthesize_variants(
                 for sub in ["rgb", "depth", "mask_visib", "mask_rigid"] {
                     ensure_dir(&dir.join(sub))?;
                 }
-                let first_error = Mutex::new(None);
                 let visibility = Mutex::new(BTreeMap::new());
-                pat.views.par_iter().for_each(|view| {
+                for_each_view(&pat.views, &done, total, progress, |view| {
                     let mut img = render_view_with(
                         cfg,
                         &pat.sensor.camera,
@@ -1223,19 +1221,8 @@ pub fn synthesize_variants(
                             }],
                         );
                     }
-                    if let Err(e) =
-                        write_view(&dir, view.im_id, &img, pat.sensor.camera.depth_scale)
-                    {
-                        if let Ok(mut slot) = first_error.lock() {
-                            slot.get_or_insert(e);
-                        }
-                    }
-                    let n = done.fetch_add(1, Ordering::Relaxed) + 1;
-                    progress(n, total);
-                });
-                if let Some(e) = first_error.into_inner().ok().flatten() {
-                    return Err(e);
-                }
+                    write_view(&dir, view.im_id, &img, pat.sensor.camera.depth_scale)
+                })?;
                 write_scene_files(
                     &dir,
                     &pat.views,
