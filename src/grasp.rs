@@ -16,7 +16,7 @@
 use crate::dataset::Dataset;
 use crate::geometry::Pose;
 use crate::mesh::Bounds;
-use crate::pose::{RoiFile, RoiParams};
+use crate::roi::{RoiFile, RoiParams, RoiSpec};
 use glam::{Mat3, Vec3};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -28,7 +28,7 @@ pub enum GraspError {
     #[error("--roi rigid-box: object {obj_id} has no rigid-part record (models/rigid_parts.json) and is no demo object")]
     NotDemo { obj_id: u32 },
     #[error(transparent)]
-    Pose(#[from] crate::pose::PoseError),
+    Roi(#[from] crate::roi::RoiError),
     #[error(transparent)]
     Dataset(#[from] crate::dataset::DatasetError),
     #[error(transparent)]
@@ -73,34 +73,6 @@ impl Default for PickingConfig {
         Self {
             margin_fraction: 0.25,
             max_closing_angle_rad: 15f32.to_radians(),
-        }
-    }
-}
-
-/// Where an object's ROI comes from (`--roi`).
-#[derive(Debug, Clone, PartialEq)]
-pub enum RoiSpec {
-    /// One `roi.json` (it names its object; other objects fall through).
-    File(PathBuf),
-    /// A trials folder: `DIR/obj_XXXXXX/roi.json`.
-    Dir(PathBuf),
-    /// The demo object's rigid-part box (synthetic data only).
-    DemoRigid,
-    /// `mx,my,mz,md` for every object.
-    Params(RoiParams),
-}
-
-impl RoiSpec {
-    pub fn parse(text: &str) -> Result<RoiSpec, GraspError> {
-        let path = Path::new(text);
-        if path.is_dir() {
-            Ok(RoiSpec::Dir(path.to_path_buf()))
-        } else if path.is_file() {
-            Ok(RoiSpec::File(path.to_path_buf()))
-        } else if text == "demo-rigid" || text == "rigid-box" {
-            Ok(RoiSpec::DemoRigid)
-        } else {
-            Ok(RoiSpec::Params(RoiParams::parse(text)?))
         }
     }
 }
@@ -162,7 +134,7 @@ pub fn rigid_part(
     let bounds = ds.model(obj_id)?.bounds;
     let mut chosen: Option<(RoiParams, String)> = None;
     match spec {
-        Some(RoiSpec::DemoRigid) => {
+        Some(RoiSpec::RigidBox) => {
             let (centre, half) = crate::dataset::rigid_box(&ds.root, obj_id)
                 .map_err(|_| GraspError::NotDemo { obj_id })?;
             let b = Bounds {
@@ -177,18 +149,13 @@ pub fn rigid_part(
                 source: "the demo object's rigid-part box".into(),
             });
         }
-        Some(RoiSpec::Params(m)) => chosen = Some((*m, "--roi".into())),
-        Some(RoiSpec::File(path)) => {
-            let f = RoiFile::read(path)?;
-            if f.obj_id == obj_id {
-                chosen = Some((f.roi, path.display().to_string()));
-            }
-        }
-        Some(RoiSpec::Dir(dir)) => {
-            let path = RoiFile::path_for(dir, obj_id);
-            if path.is_file() {
-                chosen = Some((RoiFile::read(&path)?.roi, path.display().to_string()));
-            }
+        // A roi.json learned for another object falls through to the ROI the results were
+        // estimated with (which says which part the estimate compared).
+        Some(RoiSpec::File(path)) if RoiFile::read(path)?.obj_id != obj_id => {}
+        Some(spec) => {
+            chosen = spec
+                .resolve(ds, obj_id)?
+                .map(|choice| (choice.roi, choice.source));
         }
         None => {}
     }

@@ -17,17 +17,21 @@
 //! subcommands).
 
 pub mod cli;
+pub mod config;
 pub mod dataset;
 pub mod eval;
 pub mod features;
+pub mod files;
 pub mod geometry;
 pub mod grasp;
 pub mod mesh;
 pub mod onnx;
 pub mod optimize;
 pub mod perception;
+pub mod pipeline;
 pub mod pose;
 pub mod render;
 pub mod roi;
 pub mod segment;
+pub mod stages;
 pub mod train;

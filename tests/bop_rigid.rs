@@ -10,8 +10,9 @@ use partpose::dataset::{read_results_csv, Dataset, MaskKind, Split};
 use partpose::geometry::rotation_error_rad;
 use partpose::mesh::Mesh;
 use partpose::perception::Observation;
-use partpose::pose::{self, Anchor, EstimatorConfig, ObjectModel, RoiParams};
+use partpose::pose::{self, Anchor, EstimatorConfig, ObjectModel};
 use partpose::render::{RenderConfig, Renderer};
+use partpose::roi::RoiParams;
 use std::path::Path;
 
 /// Views per object and the camera's azimuth step between them.

@@ -7,8 +7,9 @@ use partpose::dataset::{Dataset, ImageId, MaskKind, Split};
 use partpose::geometry::{rotation_error_rad, Pose};
 use partpose::mesh::Mesh;
 use partpose::perception::Observation;
-use partpose::pose::{self, Anchor, EstimatorConfig, ObjectModel, RoiParams};
+use partpose::pose::{self, Anchor, EstimatorConfig, ObjectModel};
 use partpose::render::{RenderConfig, Renderer};
+use partpose::roi::RoiParams;
 use std::path::{Path, PathBuf};
 
 /// `PARTPOSE_DEMO` when set (a full `partpose synth` output); otherwise a small synthesis of
@@ -636,7 +637,7 @@ fn a_box_turned_end_to_end_loses_to_the_truth_when_colour_disagrees() {
     partpose::dataset::synth::synthesize(dir.path(), &synth, &|_, _| {}).unwrap();
     let ds = Dataset::open(dir.path()).unwrap();
     let roi_file = Path::new(env!("CARGO_MANIFEST_DIR")).join("trials/obj_000004/roi.json");
-    let roi = pose::RoiFile::read(&roi_file).unwrap().roi;
+    let roi = partpose::roi::RoiFile::read(&roi_file).unwrap().roi;
     let mut renderer = Renderer::new(RenderConfig::default()).unwrap();
     let mesh = Mesh::load(&ds.model_path(4).unwrap()).unwrap();
     let id = ImageId {

@@ -197,10 +197,16 @@ fn a_killed_train_run_resumes_without_losing_trials_and_stops_at_the_total() {
     // roi.json holds the best trial; history.png is written.
     let best = s.best().unwrap().clone();
     drop(s);
-    let roi = partpose::pose::RoiFile::read(&study.join("roi.json")).unwrap();
+    let roi = partpose::roi::RoiFile::read(&study.join("roi.json")).unwrap();
     assert_eq!(roi.roi.md as f64, best.params["md"] as f32 as f64);
-    assert_eq!(roi.extra["trials"], TRIALS);
-    assert_eq!(roi.extra["objective"].as_f64(), best.value);
+    let provenance = roi
+        .provenance
+        .as_ref()
+        .expect("train records how the ROI was learned");
+    assert_eq!(provenance.trials, TRIALS);
+    assert_eq!(Some(provenance.objective), best.value);
+    assert_eq!(provenance.best_trial, best.number);
+    assert!(roi.mesh_sha256().is_some_and(|h| h.starts_with("sha256:")));
     assert!(image::open(study.join("history.png")).is_ok());
 
     // The cache holds the 4 views; a corrupt entry is recomputed with a warning, and asking
@@ -292,8 +298,17 @@ fn the_shipped_studies_resume_under_the_current_settings() {
             "object {obj_id}: {stdout}\n{}",
             String::from_utf8_lossy(&out.stderr)
         );
-        let roi = partpose::pose::RoiFile::read(&study.join("roi.json")).unwrap();
-        let shipped = partpose::pose::RoiFile::read(&trials.join(&name).join("roi.json")).unwrap();
+        let roi = partpose::roi::RoiFile::read(&study.join("roi.json")).unwrap();
+        let shipped = partpose::roi::RoiFile::read(&trials.join(&name).join("roi.json")).unwrap();
         assert_eq!(roi.roi, shipped.roi, "object {obj_id}");
+        assert_eq!(roi.mask_weights, shipped.mask_weights, "object {obj_id}");
+        let (now, then) = (roi.provenance.unwrap(), shipped.provenance.unwrap());
+        assert_eq!(
+            (now.best_trial, now.objective, now.trials),
+            (then.best_trial, then.objective, then.trials),
+            "object {obj_id}"
+        );
+        // The shipped study was learned on the demo mesh this dataset has.
+        assert_eq!(now.mesh_sha256, then.mesh_sha256, "object {obj_id}");
     }
 }

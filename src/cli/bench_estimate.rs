@@ -3,13 +3,12 @@
 //! split's (image, object) pairs. Image loading is not timed; the first pair is a warm-up
 //! (mesh upload, first atlas allocation) and is not counted.
 
-use super::estimate::{choose_roi, gt_of, AnchorOptions, Loaded, Method, RoiChoice, Worker};
-use super::perceive::jobs_for;
-use super::render::parse_split;
-use super::stages::StageArgs;
+use super::StageArgs;
 use crate::dataset::{Dataset, Split};
+use crate::pipeline::{gt_of, AnchorOptions, Frame, Method, Worker};
 use crate::pose::{self, EstimatorConfig, TrackConfig};
 use crate::render::RenderConfig;
+use crate::roi::RoiChoice;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -19,7 +18,7 @@ pub struct EstimateArgs {
     /// Dataset root (BOP layout).
     #[arg(long)]
     dataset: PathBuf,
-    #[arg(long, default_value = "test", value_parser = parse_split)]
+    #[arg(long, default_value = "test")]
     split: Split,
     /// Use every K-th (image, object) pair.
     #[arg(long, default_value_t = 1)]
@@ -29,7 +28,7 @@ pub struct EstimateArgs {
     /// ROI parameters as for `estimate` (file, `mx,my,mz,md` or `demo-rigid`); default
     /// trials/obj_XXXXXX/roi.json when present, else the whole box.
     #[arg(long)]
-    roi: Option<String>,
+    roi: Option<crate::roi::RoiSpec>,
     #[arg(long, default_value = "trials")]
     trials: PathBuf,
     #[command(flatten)]
@@ -89,24 +88,18 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
     let est = EstimatorConfig::default();
     let track = TrackConfig::default();
     let images = ds.images(args.split, None)?;
-    let jobs: Vec<_> = jobs_for(&ds, &images, args.obj_id)?
+    let jobs: Vec<_> = crate::pipeline::pairs(&ds, &images, args.obj_id)?
         .into_iter()
         .step_by(args.every.max(1))
         .collect();
-    let mut worker = Worker::new(&args.stages, RenderConfig::default())?;
+    let mut worker = Worker::new(&args.stages.stages(), RenderConfig::default())?;
     let mut rois: BTreeMap<u32, RoiChoice> = BTreeMap::new();
     let mut gts = BTreeMap::new();
     let mut times: Vec<PairTimes> = Vec::new();
     let mut failed = 0usize;
     for (n, (id, obj_id)) in jobs.iter().copied().enumerate() {
         if let std::collections::btree_map::Entry::Vacant(e) = rois.entry(obj_id) {
-            e.insert(choose_roi(
-                args.roi.as_deref(),
-                Method::default(),
-                &args.trials,
-                &ds,
-                obj_id,
-            )?);
+            e.insert(Method::default().roi(args.roi.as_ref(), &args.trials, &ds, obj_id)?);
         }
         if let std::collections::btree_map::Entry::Vacant(e) = gts.entry(id.scene_id) {
             e.insert(ds.scene_gt(id.split, id.scene_id)?);
@@ -120,7 +113,7 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
         };
         let choice = &rois[&obj_id];
         let result = (|| -> anyhow::Result<PairTimes> {
-            let img = Loaded::read(&ds, id)?;
+            let img = Frame::read(&ds, id)?;
             worker.ensure_model(&ds, obj_id, &choice.roi, &est)?;
             let out = worker.estimate(&ds, &img, obj_id, choice, &est, opts)?;
             // The tracking step from the estimate on the same image: its cost is a fixed

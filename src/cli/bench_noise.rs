@@ -3,7 +3,6 @@
 //! the depth quantisation step (at 1 m), holes overall, at depth edges and on dark surfaces,
 //! and colour noise.
 
-use super::render::parse_split;
 use crate::dataset::{Dataset, DepthImage, Split};
 use crate::segment::region::support;
 use crate::segment::RegionConfig;
@@ -14,7 +13,7 @@ pub struct NoiseArgs {
     /// Dataset root (BOP layout).
     #[arg(long)]
     dataset: PathBuf,
-    #[arg(long, default_value = "test", value_parser = parse_split)]
+    #[arg(long, default_value = "test")]
     split: Split,
     /// Use every n-th image.
     #[arg(long, default_value_t = 1)]

@@ -1,8 +1,6 @@
 //! `partpose bench perceive`: per-stage milliseconds of the front end over a split's images.
 
-use super::perceive::jobs_for;
-use super::render::parse_split;
-use super::stages::StageArgs;
+use super::StageArgs;
 use crate::dataset::{Dataset, Split};
 use crate::perception::{self, Observation, PerceptionConfig, StageTimes};
 use std::collections::BTreeMap;
@@ -13,7 +11,7 @@ pub struct PerceiveArgs {
     /// Dataset root (BOP layout).
     #[arg(long)]
     dataset: PathBuf,
-    #[arg(long, default_value = "test", value_parser = parse_split)]
+    #[arg(long, default_value = "test")]
     split: Split,
     /// Use every n-th (image, object) pair.
     #[arg(long, default_value_t = 1)]
@@ -32,10 +30,10 @@ fn stats(mut v: Vec<f64>) -> (f64, f64) {
 
 pub fn run(args: PerceiveArgs) -> anyhow::Result<()> {
     let ds = Dataset::open(&args.dataset)?;
-    let (mut features, mut segmenter) = args.stages.build()?;
+    let (mut features, mut segmenter) = args.stages.stages().build()?;
     let cfg = PerceptionConfig::default();
     let images = ds.images(args.split, None)?;
-    let jobs = jobs_for(&ds, &images, None)?;
+    let jobs = crate::pipeline::pairs(&ds, &images, None)?;
     let mut references = BTreeMap::new();
     let mut times: Vec<StageTimes> = Vec::new();
     let mut failed = 0usize;

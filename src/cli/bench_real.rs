@@ -3,16 +3,15 @@
 //! the reference is the same frame, mask IoU against the dataset's visible masks, ADD-S with
 //! the whole box and the rigid-part box as ROI, and time.
 
-use super::estimate::{gt_of, AnchorOptions, Loaded, Method, RoiChoice, Worker};
-use super::perceive::jobs_for;
-use super::render::parse_split;
-use super::stages::StageArgs;
+use super::StageArgs;
 use crate::dataset::{Dataset, MaskKind, Split};
 use crate::eval::metrics::{add_s, subsample};
 use crate::perception::{self, Observation, PerceptionConfig};
+use crate::pipeline::{gt_of, AnchorOptions, Frame, Method, Worker};
 use crate::pose::EstimatorConfig;
-use crate::pose::RoiParams;
 use crate::render::RenderConfig;
+use crate::roi::RoiChoice;
+use crate::roi::RoiParams;
 use crate::segment::{mask_iou, MaskChoice};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -24,7 +23,7 @@ pub struct RealArgs {
     /// Dataset root (BOP layout with mask_visib/ and scene_gt.json).
     #[arg(long)]
     dataset: PathBuf,
-    #[arg(long, default_value = "test", value_parser = parse_split)]
+    #[arg(long, default_value = "test")]
     split: Split,
     #[command(flatten)]
     stages: StageArgs,
@@ -58,12 +57,12 @@ struct Row {
 
 pub fn run(args: RealArgs) -> anyhow::Result<()> {
     let ds = Dataset::open(&args.dataset)?;
-    let (mut features, mut segmenter) = args.stages.build()?;
+    let (mut features, mut segmenter) = args.stages.stages().build()?;
     let cfg = PerceptionConfig::default();
     let images = ds.images(args.split, None)?;
-    let jobs = jobs_for(&ds, &images, None)?;
+    let jobs = crate::pipeline::pairs(&ds, &images, None)?;
     let mut worker = (!args.no_estimate)
-        .then(|| Worker::new(&args.stages, RenderConfig::default()))
+        .then(|| Worker::new(&args.stages.stages(), RenderConfig::default()))
         .transpose()?;
     let est = EstimatorConfig::default();
     let mut references = BTreeMap::new();
@@ -99,7 +98,7 @@ pub fn run(args: RealArgs) -> anyhow::Result<()> {
             error: None,
             notes: Vec::new(),
         };
-        let img = Loaded::read(&ds, id)?;
+        let img = Frame::read(&ds, id)?;
         let reference = &references[&obj_id];
         let started = Instant::now();
         let per = perception::perceive(

@@ -72,7 +72,7 @@ struct Row {
     status: String,
     reason: Option<String>,
     #[serde(default)]
-    roi: Option<crate::pose::RoiParams>,
+    roi: Option<crate::roi::RoiParams>,
     #[serde(default)]
     score: Option<f32>,
     #[serde(default)]

@@ -3,12 +3,12 @@
 //! with `--rank-rois`, how well the train estimator's consistency ranks ROIs against the full
 //! estimator's.
 
-use super::stages::StageArgs;
-use super::train::{load_config, load_train_set, study_name, workers};
+use super::StageArgs;
 use crate::dataset::Dataset;
 use crate::mesh::Mesh;
-use crate::pose::{EstimatorConfig, ObjectModel, RoiParams};
-use crate::train::{self, TrainConfig, TrialParams};
+use crate::pose::{EstimatorConfig, ObjectModel};
+use crate::roi::RoiParams;
+use crate::train::{self, load_train_set, workers, TrainConfig, TrialParams};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -103,7 +103,7 @@ fn random_params(rng: &mut ChaCha8Rng, train_mask: bool) -> TrialParams {
             mz: u(),
             md: u(),
         },
-        mask_weights: train_mask.then(|| crate::pose::MaskWeights { w1: u(), w2: u() }),
+        mask_weights: train_mask.then(|| crate::roi::MaskWeights { w1: u(), w2: u() }),
     }
 }
 
@@ -153,11 +153,13 @@ pub fn spearman(a: &[f64], b: &[f64]) -> f64 {
 pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let ds = Dataset::open(&args.dataset)?;
     ds.model(args.obj_id)?;
-    let cfg: TrainConfig = load_config(args.config.as_deref())?;
+    let cfg: TrainConfig = crate::config::read_config(args.config.as_deref(), "train")?;
     let cache = args.cache.clone().unwrap_or_else(|| {
-        PathBuf::from("trials")
-            .join(study_name(args.obj_id))
-            .join(train::CACHE_DIR)
+        crate::roi::study_dir(
+            std::path::Path::new(crate::roi::DEFAULT_TRIALS_DIR),
+            args.obj_id,
+        )
+        .join(train::CACHE_DIR)
     });
     let t0 = Instant::now();
     let mut set = load_train_set(
@@ -165,9 +167,9 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         args.obj_id,
         &cfg,
         args.train_mask,
-        &args.stages,
+        &args.stages.stages(),
         &cache,
-        args.json,
+        &mut train::Silent,
     )?;
     let perception_s = t0.elapsed().as_secs_f64();
     let mut worker = workers(&ds, args.obj_id, &cfg, 1)?
@@ -213,14 +215,10 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         let mut candidates: Vec<(String, TrialParams)> = Vec::new();
         for text in &args.rois {
             // As `estimate --roi` reads it (a roi.json, `mx,my,mz,md` or `demo-rigid`).
-            let roi = super::estimate::choose_roi(
-                Some(text),
-                Default::default(),
-                std::path::Path::new("trials"),
-                &ds,
-                args.obj_id,
-            )?
-            .roi;
+            let roi = text
+                .parse::<crate::roi::RoiSpec>()?
+                .resolve(&ds, args.obj_id)?
+                .map_or(RoiParams::WHOLE_BOX, |c| c.roi);
             candidates.push((
                 text.chars().take(16).collect(),
                 TrialParams {
@@ -260,7 +258,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         let mut rois = Vec::new();
         for (label, mut p) in candidates {
             if args.train_mask {
-                p.mask_weights = Some(crate::pose::MaskWeights { w1: 0.0, w2: 0.0 });
+                p.mask_weights = Some(crate::roi::MaskWeights { w1: 0.0, w2: 0.0 });
             }
             let tv = train::evaluate(&mut worker.renderer, &worker.model, &set, &p, &cfg);
             let fv = if args.no_full {

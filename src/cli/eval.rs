@@ -7,14 +7,13 @@
 //! `--w-r 0.01=a.csv --w-r 0.1=b.csv --w-r 1.0=c.csv`; `--study NAME=DIR` (or just `DIR`)
 //! adds a study's optimisation history.
 
-use super::estimate::read_config;
-use super::render::parse_split;
+use crate::config::read_config;
 use crate::dataset::{Dataset, Split};
 use crate::eval::plots::read_study;
 use crate::eval::report::{console_table, ReportInputs};
 use crate::eval::summary::EvalRequest;
 use crate::eval::{EvalConfig, MethodInput};
-use crate::grasp::RoiSpec;
+use crate::roi::RoiSpec;
 use anyhow::{bail, Context};
 use std::path::{Path, PathBuf};
 
@@ -23,7 +22,7 @@ pub struct Args {
     /// Dataset root (BOP layout); the split's scenes need scene_gt.json.
     #[arg(long)]
     dataset: PathBuf,
-    #[arg(long, default_value = "test", value_parser = parse_split)]
+    #[arg(long, default_value = "test")]
     split: Split,
     /// BOP results CSVs, one per method (Table II rows, in this order); `A.csv+B.csv` makes one
     /// method of several CSVs (e.g. one per scene or object).
@@ -45,7 +44,7 @@ pub struct Args {
     /// overlays: a roi.json, a trials folder, `demo-rigid` or `mx,my,mz,md`. Default: the ROI
     /// recorded beside the first results CSV, else the whole box.
     #[arg(long)]
-    roi: Option<String>,
+    roi: Option<RoiSpec>,
     /// Only these scenes (comma-separated).
     #[arg(long, value_delimiter = ',')]
     scene: Vec<u32>,
@@ -172,7 +171,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         methods,
         transfer: named(&args.transfer, "--transfer")?,
         w_r,
-        roi: args.roi.as_deref().map(RoiSpec::parse).transpose()?,
+        roi: args.roi.clone(),
         scenes: (!args.scene.is_empty()).then(|| args.scene.clone()),
         objects: (!args.obj_id.is_empty()).then(|| args.obj_id.clone()),
     };

@@ -1,10 +1,10 @@
 //! `partpose grasp`: one grasp per estimate of a BOP results CSV by the paper's picking rule,
 //! written as JSON (4×4 row-major matrices with millimetre translations, opening width).
 
-use super::estimate::read_config;
-use super::render::parse_split;
+use crate::config::read_config;
 use crate::dataset::{read_results_csv, Dataset, Split};
-use crate::grasp::{grasps_for_estimates, GraspConfig, RoiSpec};
+use crate::grasp::{grasps_for_estimates, GraspConfig};
+use crate::roi::RoiSpec;
 use anyhow::Context;
 use std::path::PathBuf;
 
@@ -13,7 +13,7 @@ pub struct Args {
     /// Dataset root (BOP layout).
     #[arg(long)]
     dataset: PathBuf,
-    #[arg(long, default_value = "test", value_parser = parse_split)]
+    #[arg(long, default_value = "test")]
     split: Split,
     /// The BOP results CSV.
     #[arg(long)]
@@ -21,7 +21,7 @@ pub struct Args {
     /// The ROI that defines the rigid part: a roi.json, a trials folder, `demo-rigid` or
     /// `mx,my,mz,md`. Default: the ROI recorded beside the CSV, else the whole box.
     #[arg(long)]
-    roi: Option<String>,
+    roi: Option<RoiSpec>,
     /// Gripper configuration (JSON, any subset of the fields).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -36,7 +36,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let ds = Dataset::open(&args.dataset)?;
     let cfg: GraspConfig = read_config(args.config.as_deref(), "gripper")?;
     let estimates = read_results_csv(&args.results)?;
-    let spec = args.roi.as_deref().map(RoiSpec::parse).transpose()?;
+    let spec = args.roi.clone();
     let file = grasps_for_estimates(
         &ds,
         args.split,

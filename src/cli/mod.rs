@@ -1,7 +1,13 @@
-//! The `partpose` command line: one file per subcommand, each with its `Args` and `run`.
-//! Progress bars and terminal output live here; the library reports through callbacks.
+//! The `partpose` command line: one file per subcommand, each turning its `Args` into the
+//! library's options and calling one library function. No command imports another's module;
+//! what several share (the stage arguments, the progress bar) is here. Progress bars and
+//! terminal output live in the CLI; the library reports through callbacks.
 
+use crate::stages::{FeatureSpec, SegmentSpec, Stages};
 use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::io::IsTerminal;
+use std::path::PathBuf;
 
 mod bench;
 mod bench_estimate;
@@ -18,7 +24,6 @@ mod grasp;
 mod info;
 mod perceive;
 mod render;
-mod stages;
 mod synth;
 mod track;
 mod train;
@@ -77,5 +82,41 @@ pub fn run() -> anyhow::Result<()> {
         Command::Train(args) => train::run(args),
         Command::Demo(args) => demo::run(args),
         Command::Bench(args) => bench::run(args),
+    }
+}
+
+/// The command-line choice of both model-backed stages, shared by the jobs that perceive.
+#[derive(clap::Args, Debug, Clone)]
+pub struct StageArgs {
+    /// `builtin` or `dinov2=MODEL.onnx`.
+    #[arg(long, default_value = "builtin")]
+    pub features: FeatureSpec,
+    /// `builtin` or `sam=ENCODER.onnx,DECODER.onnx`.
+    #[arg(long, default_value = "builtin")]
+    pub segment: SegmentSpec,
+    /// The ONNX Runtime library (else ORT_DYLIB_PATH, else python's onnxruntime package).
+    #[arg(long)]
+    pub ort_lib: Option<PathBuf>,
+}
+
+impl StageArgs {
+    pub fn stages(&self) -> Stages {
+        Stages {
+            features: self.features.clone(),
+            segment: self.segment.clone(),
+            ort_lib: self.ort_lib.clone(),
+        }
+    }
+}
+
+/// The one progress bar: hidden when quiet or when stderr is no terminal. `template` is
+/// indicatif's (`{bar:40} {pos}/{len} …`).
+pub fn progress_bar(len: u64, quiet: bool, template: &str) -> ProgressBar {
+    if quiet || !std::io::stderr().is_terminal() {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(len).with_style(
+            ProgressStyle::with_template(template).unwrap_or_else(|_| ProgressStyle::default_bar()),
+        )
     }
 }

@@ -1,9 +1,8 @@
 //! `partpose perceive`: keypoint transfer, segmentation and the ROI's 3D position for every
 //! (image, object) of a split, one JSON line each.
 
-use super::render::parse_split;
-use super::stages::StageArgs;
-use crate::dataset::{Dataset, ImageId, Split};
+use super::StageArgs;
+use crate::dataset::{Dataset, Split};
 use crate::perception::{self, Observation, PerceptionConfig, Reference};
 use anyhow::Context;
 use image::{GrayImage, Luma};
@@ -19,7 +18,7 @@ pub struct Args {
     /// Dataset root (BOP layout).
     #[arg(long)]
     dataset: PathBuf,
-    #[arg(long, default_value = "test", value_parser = parse_split)]
+    #[arg(long, default_value = "test")]
     split: Split,
     /// Only this object (default: every object of each image's scene_gt, or every object with
     /// a reference when there is no scene_gt).
@@ -62,10 +61,10 @@ struct Line {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let ds = Dataset::open(&args.dataset)?;
-    let (mut features, mut segmenter) = args.stages.build()?;
+    let (mut features, mut segmenter) = args.stages.stages().build()?;
     let cfg = PerceptionConfig::default();
     let images = ds.images(args.split, args.scene)?;
-    let jobs = jobs_for(&ds, &images, args.obj_id)?;
+    let jobs = crate::pipeline::pairs(&ds, &images, args.obj_id)?;
     let mut references: BTreeMap<u32, Reference> = BTreeMap::new();
     if let Some(dir) = &args.masks_out {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
@@ -172,40 +171,4 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     Ok(())
-}
-
-/// The (image, object) pairs to process, in order.
-pub fn jobs_for(
-    ds: &Dataset,
-    images: &[ImageId],
-    only: Option<u32>,
-) -> anyhow::Result<Vec<(ImageId, u32)>> {
-    let mut jobs = Vec::new();
-    // Object ids per image of each scene; `None` for a scene without scene_gt.json.
-    type SceneObjects = Option<BTreeMap<u32, Vec<u32>>>;
-    let mut gt_cache: BTreeMap<(Split, u32), SceneObjects> = BTreeMap::new();
-    for id in images {
-        let key = (id.split, id.scene_id);
-        if let std::collections::btree_map::Entry::Vacant(e) = gt_cache.entry(key) {
-            let gt = ds.scene_gt(id.split, id.scene_id)?.map(|gt| {
-                gt.into_iter()
-                    .map(|(im, list)| (im, list.iter().map(|g| g.obj_id).collect()))
-                    .collect()
-            });
-            e.insert(gt);
-        }
-        let objects: Vec<u32> = match (&gt_cache[&key], only) {
-            (_, Some(obj)) => {
-                // With --obj-id, only images whose ground truth names it (or all, without gt).
-                match &gt_cache[&key] {
-                    Some(gt) if !gt.get(&id.im_id).is_some_and(|l| l.contains(&obj)) => vec![],
-                    _ => vec![obj],
-                }
-            }
-            (Some(gt), None) => gt.get(&id.im_id).cloned().unwrap_or_default(),
-            (None, None) => ds.models().keys().copied().collect(),
-        };
-        jobs.extend(objects.into_iter().map(|o| (*id, o)));
-    }
-    Ok(jobs)
 }

@@ -13,7 +13,7 @@ pub struct Args {
     #[arg(long)]
     dataset: PathBuf,
     /// `train` or `test`.
-    #[arg(long, default_value = "test", value_parser = parse_split)]
+    #[arg(long, default_value = "test")]
     split: Split,
     #[arg(long)]
     scene: u32,
@@ -24,14 +24,6 @@ pub struct Args {
     /// Output folder for depth.png, mask.png, rgb.png and overlay.png.
     #[arg(long)]
     out: PathBuf,
-}
-
-pub fn parse_split(s: &str) -> Result<Split, String> {
-    match s {
-        "train" => Ok(Split::Train),
-        "test" => Ok(Split::Test),
-        other => Err(format!("unknown split {other:?}: expected train or test")),
-    }
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {

@@ -36,6 +36,18 @@ impl Split {
     }
 }
 
+impl std::str::FromStr for Split {
+    type Err = String;
+    /// `train` or `test`, as `--split` takes it.
+    fn from_str(s: &str) -> Result<Split, String> {
+        match s {
+            "train" => Ok(Split::Train),
+            "test" => Ok(Split::Test),
+            other => Err(format!("unknown split {other:?}: expected train or test")),
+        }
+    }
+}
+
 /// One entry of `models/models_info.json` (stored in mm on disk, metres here).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelInfo {

@@ -76,6 +76,11 @@ impl NocsThreshold {
     }
 }
 
+/// The PartPose paper's success: translation error at most 30 mm and rotation error at most
+/// 0.3 rad.
+pub const SUCCESS_T_M: f32 = 0.030;
+pub const SUCCESS_R_RAD: f32 = 0.3;
+
 /// Every tunable of the evaluation; written into summary.json and the report.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -106,8 +111,8 @@ impl Default for EvalConfig {
             .map(|(rot_deg, t_cm)| NocsThreshold { rot_deg, t_cm })
             .collect();
         Self {
-            success_t_m: 0.030,
-            success_r_rad: 0.3,
+            success_t_m: SUCCESS_T_M,
+            success_r_rad: SUCCESS_R_RAD,
             nocs,
             add_fraction_of_diameter: 0.1,
             model_points: 500,

@@ -10,8 +10,9 @@
 use super::metrics::{evaluate_instance, match_image, subsample, symmetries_from_json};
 use super::{EvalConfig, EvalError, InstanceEval, Metrics, ObjectGeometry};
 use crate::dataset::{read_results_csv, Dataset, Estimate, GtInstance, Split};
-use crate::grasp::{self, ObjectGrasp, RigidPart, RoiSpec};
+use crate::grasp::{self, ObjectGrasp, RigidPart};
 use crate::mesh::Mesh;
+use crate::roi::RoiSpec;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};

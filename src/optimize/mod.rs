@@ -39,13 +39,13 @@ use std::path::PathBuf;
 use serde::{Deserialize, Serialize};
 
 pub use journal::{JournalConfig, JOURNAL_FILE, OWNER_LOCK_FILE};
-pub use sampler::{trial_rng, RandomSampler, Sampler};
+pub use sampler::{trial_rng, FixedValues, PartialFixedSampler, RandomSampler, Sampler};
 pub use space::SearchSpace;
 pub use study::{best_of, Study, StudyConfig, FAIL_REASON_ATTR, INTERRUPTED_REASON};
 pub use tpe::{TpeConfig, TpeSampler};
 
-/// Which sampler proposes the parameters.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+/// Which sampler proposes the parameters (`--sampler tpe|random`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum SamplerKind {
     Tpe,
@@ -57,21 +57,6 @@ impl SamplerKind {
         match self {
             SamplerKind::Tpe => "tpe",
             SamplerKind::Random => "random",
-        }
-    }
-}
-
-impl std::str::FromStr for SamplerKind {
-    type Err = String;
-
-    /// `tpe` or `random` (what `--sampler` takes).
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "tpe" => Ok(SamplerKind::Tpe),
-            "random" => Ok(SamplerKind::Random),
-            other => Err(format!(
-                "unknown sampler {other:?} (expected tpe or random)"
-            )),
         }
     }
 }

@@ -68,6 +68,40 @@ impl Sampler for RandomSampler {
     }
 }
 
+/// The values a [`PartialFixedSampler`] fixes for one trial (name → value), given the trials
+/// so far and the trial's number; empty leaves the trial to the inner sampler.
+pub type FixedValues = dyn Fn(&[FrozenTrial], usize) -> BTreeMap<String, f64> + Send + Sync;
+
+/// Another sampler with some parameters fixed (the shape of Optuna's `PartialFixedSampler`),
+/// where which parameters and which values may change from trial to trial. The inner sampler
+/// is always asked first, so its draws (and its own seeded stream) stay what they would be;
+/// then the fixed values replace its proposals for the parameters the space has.
+pub struct PartialFixedSampler {
+    pub inner: Box<dyn Sampler>,
+    pub fixed: Box<FixedValues>,
+}
+
+impl Sampler for PartialFixedSampler {
+    fn sample(
+        &self,
+        space: &SearchSpace,
+        trials: &[FrozenTrial],
+        number: usize,
+    ) -> BTreeMap<String, f64> {
+        let mut params = self.inner.sample(space, trials, number);
+        for (name, value) in (self.fixed)(trials, number) {
+            if let Some(p) = params.get_mut(&name) {
+                *p = value;
+            }
+        }
+        params
+    }
+
+    fn name(&self) -> &'static str {
+        self.inner.name()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -11,11 +11,12 @@ use super::refine::{
 use super::score::{
     depth_offset, score_view, score_view_sampled, ScoreBreakdown, ScoreWeights, Sphere,
 };
-use super::{PoseError, RoiParams};
+use super::PoseError;
 use crate::geometry::{Intrinsics, Pose};
 use crate::mesh::{Bounds, Mesh};
 use crate::perception::Observation;
 use crate::render::{GpuMesh, RenderOptions, Renderer, View};
+use crate::roi::RoiParams;
 use crate::segment::Masks;
 use glam::{Mat3, Vec2, Vec3};
 use rayon::prelude::*;

@@ -61,17 +61,7 @@ pub struct ScoreWeights {
     /// agreement). Without it a pixel that agrees in depth but not in colour still adds its
     /// depth credit, so a wrong pose that puts more of the mesh inside the ROI sphere (a box
     /// turned end to end, seen from a side that shows more of it) can outscore the true one.
-    /// Left out of the serialised config when 0 (the train estimator's value).
-    #[serde(skip_serializing_if = "is_zero")]
     pub colour_disagreement: f32,
-}
-
-/// Score fields that the serialised config omits at 0 (so that configs and studies written
-/// before they existed stay equal); a config file may still set them.
-pub const OMITTED_WHEN_ZERO: &[&str] = &["colour_disagreement"];
-
-fn is_zero(v: &f32) -> bool {
-    *v == 0.0
 }
 
 impl Default for ScoreWeights {

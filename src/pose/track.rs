@@ -10,10 +10,11 @@ use super::crop::{CropWindow, ObservedCrop};
 use super::estimator::{EstimatorConfig, ObjectModel};
 use super::refine::{icp, local_search, Hypothesis, RefineConfig, RefineContext};
 use super::score::{ScoreBreakdown, ScoreWeights};
-use super::{PoseError, RoiParams};
+use super::PoseError;
 use crate::geometry::Pose;
 use crate::perception::Observation;
 use crate::render::Renderer;
+use crate::roi::RoiParams;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 

@@ -1,4 +1,4 @@
-//! Command-line choice of the model-backed stages: `builtin` or an ONNX model.
+//! The choice of the model-backed stages: the built-in classical ones, or ONNX models.
 
 use crate::features::dinov2::{Dinov2Config, Dinov2Onnx};
 use crate::features::{BuiltinFeatures, FeatureExtractor};
@@ -8,21 +8,26 @@ use crate::segment::{RegionGrowing, Segmenter};
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
-/// The command-line choice of both model-backed stages, shared by the jobs that perceive.
-#[derive(clap::Args)]
-pub struct StageArgs {
-    /// `builtin` or `dinov2=MODEL.onnx`.
-    #[arg(long, default_value = "builtin")]
+/// Both model-backed stages, as chosen (`--features`, `--segment`, `--ort-lib`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Stages {
     pub features: FeatureSpec,
-    /// `builtin` or `sam=ENCODER.onnx,DECODER.onnx`.
-    #[arg(long, default_value = "builtin")]
     pub segment: SegmentSpec,
     /// The ONNX Runtime library (else ORT_DYLIB_PATH, else python's onnxruntime package).
-    #[arg(long)]
     pub ort_lib: Option<PathBuf>,
 }
 
-impl StageArgs {
+impl Default for Stages {
+    fn default() -> Self {
+        Stages {
+            features: FeatureSpec::Builtin,
+            segment: SegmentSpec::Builtin,
+            ort_lib: None,
+        }
+    }
+}
+
+impl Stages {
     /// The feature extractor and the segmenter, with the ONNX runtime loaded if either needs it.
     pub fn build(&self) -> anyhow::Result<(Box<dyn FeatureExtractor>, Box<dyn Segmenter>)> {
         let lib = self.ort_lib.as_deref();
@@ -76,6 +81,28 @@ impl FromStr for SegmentSpec {
         Err(format!(
             "unknown segmenter {s:?}: expected `builtin` or `sam=ENCODER.onnx,DECODER.onnx`"
         ))
+    }
+}
+
+impl std::fmt::Display for FeatureSpec {
+    /// As `--features` takes it.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            FeatureSpec::Builtin => write!(f, "builtin"),
+            FeatureSpec::Dinov2(path) => write!(f, "dinov2={}", path.display()),
+        }
+    }
+}
+
+impl std::fmt::Display for SegmentSpec {
+    /// As `--segment` takes it.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            SegmentSpec::Builtin => write!(f, "builtin"),
+            SegmentSpec::Sam { encoder, decoder } => {
+                write!(f, "sam={},{}", encoder.display(), decoder.display())
+            }
+        }
     }
 }
 

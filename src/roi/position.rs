@@ -1,26 +1,11 @@
-//! The region of interest: the 3D position of the rigid part seen in an image (PartPose III-C).
-//!
-//! Owns turning a chosen mask plus depth into the point `p = Z · K⁻¹ [u, v, 1]`. Owns no
-//! segmentation and no pose search.
+//! The ROI's 3D position seen in an image (PartPose III-C): a chosen mask plus depth into the
+//! point `p = Z · K⁻¹ [u, v, 1]`.
 
+use super::RoiError;
 use crate::dataset::DepthImage;
 use crate::geometry::Intrinsics;
 use glam::{Vec2, Vec3};
 use serde::{Deserialize, Serialize};
-
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum RoiError {
-    #[error("the mask is empty")]
-    EmptyMask,
-    #[error("mask has {mask_pixels} pixels but the depth image is {width}×{height}")]
-    SizeMismatch {
-        mask_pixels: usize,
-        width: u32,
-        height: u32,
-    },
-    #[error("no valid depth inside the mask's largest region ({pixels} px)")]
-    NoDepth { pixels: usize },
-}
 
 /// Settings for the position estimate.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -295,10 +280,10 @@ mod tests {
     fn empty_mask_and_missing_depth_are_failures() {
         let (mask, mut depth, k) = setup();
         let none = vec![false; mask.len()];
-        assert_eq!(
+        assert!(matches!(
             position(&none, &depth, &k, &PositionConfig::default()),
             Err(RoiError::EmptyMask)
-        );
+        ));
         depth.depth_m.iter_mut().for_each(|z| *z = 0.0);
         let err = position(&mask, &depth, &k, &PositionConfig::default()).unwrap_err();
         assert_eq!(

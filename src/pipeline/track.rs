@@ -1,0 +1,435 @@
+//! Tracking one object through one scene's images in order: the first image gets a full
+//! estimate; each next one starts from the previous pose (moved by the known camera motion
+//! with [`Motion::Camera`], unchanged with `None`) and is refined; when the score says the
+//! track is lost, a full estimate re-initialises it and its results.jsonl line says so.
+
+use super::batch::create_outputs;
+use super::{gt_of, pose_errors, pose_is_finite, AnchorOptions, Frame, Method, Outcome, Worker};
+use crate::dataset::{self, Dataset, DatasetError, Estimate, Split};
+use crate::eval::{SUCCESS_R_RAD, SUCCESS_T_M};
+use crate::geometry::Pose;
+use crate::pose::{self, EstimatorConfig, PoseTimes, TrackConfig, TrackStep};
+use crate::render::RenderConfig;
+use crate::roi::{RoiChoice, RoiSpec};
+use crate::stages::Stages;
+use anyhow::Context;
+use serde::Serialize;
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Where a tracking step starts from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Motion {
+    /// The previous pose moved by the camera's motion (scene_camera's cam_R_w2c, cam_t_w2c),
+    /// as a robot arm's camera reports it; the object stays put in the world.
+    Camera,
+    /// The previous pose unchanged.
+    None,
+}
+
+/// One image's results.jsonl line.
+#[derive(Serialize)]
+pub struct Line {
+    scene_id: u32,
+    im_id: u32,
+    obj_id: u32,
+    status: &'static str,
+    reason: Option<String>,
+    /// `estimate` (a full estimate) or `track` (a tracking step was kept).
+    mode: &'static str,
+    /// A full estimate replaced a lost track on this image.
+    reinitialised: bool,
+    /// Why the track was judged lost (quality and thresholds, or the step's error).
+    lost: Option<String>,
+    motion: Motion,
+    score: Option<f32>,
+    /// The tracking quality of the kept pose and the reference it is judged against.
+    quality: Option<f32>,
+    reference_quality: Option<f32>,
+    perception_ms: Option<f64>,
+    pose_times: Option<PoseTimes>,
+    track_ms: Option<f64>,
+    time_s: f64,
+    t_err_mm: Option<f32>,
+    r_err_rad: Option<f32>,
+}
+
+#[derive(Serialize)]
+struct ResolvedConfig<'a> {
+    motion: Motion,
+    estimator: &'a EstimatorConfig,
+    track: &'a TrackConfig,
+    render: RenderConfig,
+    roi: &'a RoiChoice,
+}
+
+/// The pose being tracked, with the camera it is in and its reference quality.
+#[derive(Clone, Copy)]
+struct State {
+    camera_from_object: Pose,
+    world_from_camera: Option<Pose>,
+    reference_quality: f32,
+}
+
+/// What happened on one image.
+struct TrackFrame {
+    pose: Pose,
+    score: f32,
+    quality: f32,
+    reference_quality: f32,
+    mode: &'static str,
+    reinitialised: bool,
+    lost: Option<String>,
+    perception_ms: Option<f64>,
+    pose_times: Option<PoseTimes>,
+    track_ms: Option<f64>,
+}
+
+struct Tracker<'a> {
+    ds: &'a Dataset,
+    worker: Worker,
+    obj_id: u32,
+    choice: RoiChoice,
+    est: EstimatorConfig,
+    track: TrackConfig,
+    motion: Motion,
+    gt_rigid_mask: bool,
+}
+
+impl Tracker<'_> {
+    /// A full estimate and the tracking quality of its pose (the reference for the lost test).
+    fn full(&mut self, img: &Frame, gt_index: Option<usize>) -> anyhow::Result<(Outcome, f32)> {
+        let opts = AnchorOptions {
+            method: Method::default(),
+            gt_rigid_mask: self.gt_rigid_mask.then_some(gt_index),
+            reference_from: None,
+            truth: None,
+        };
+        let out = self
+            .worker
+            .estimate(self.ds, img, self.obj_id, &self.choice, &self.est, opts)?;
+        let q = self.quality_of(img, &out.estimate.camera_from_object)?;
+        Ok((out, q))
+    }
+
+    fn quality_of(&mut self, img: &Frame, pose: &Pose) -> anyhow::Result<f32> {
+        let (renderer, model) = self.worker.model(self.obj_id, &self.choice.roi)?;
+        let (_, q) = pose::track_score(
+            renderer,
+            model,
+            img.obs(),
+            &self.choice.roi,
+            &self.est,
+            &self.track,
+            pose,
+        )?;
+        Ok(q)
+    }
+
+    fn step(&mut self, state: &State, img: &Frame, cam: Option<Pose>) -> anyhow::Result<TrackStep> {
+        let start = match (self.motion, state.world_from_camera, cam) {
+            (Motion::Camera, Some(prev), Some(next)) => {
+                pose::predict_camera_motion(&state.camera_from_object, &prev, &next)
+            }
+            _ => state.camera_from_object,
+        };
+        let (renderer, model) = self.worker.model(self.obj_id, &self.choice.roi)?;
+        let step = pose::track_step(
+            renderer,
+            model,
+            img.obs(),
+            &self.choice.roi,
+            &self.est,
+            &self.track,
+            &start,
+        )?;
+        Ok(step)
+    }
+
+    fn frame(
+        &mut self,
+        img: &Frame,
+        state: Option<&State>,
+        cam: Option<Pose>,
+        gt_index: Option<usize>,
+    ) -> anyhow::Result<TrackFrame> {
+        let mut lost = None;
+        let mut suspect: Option<TrackStep> = None;
+        if let Some(state) = state {
+            match self.step(state, img, cam) {
+                Ok(step) if !self.track.is_lost(&step, state.reference_quality) => {
+                    return Ok(TrackFrame {
+                        pose: step.camera_from_object,
+                        score: step.breakdown.score,
+                        quality: step.quality,
+                        reference_quality: state.reference_quality,
+                        mode: "track",
+                        reinitialised: false,
+                        lost: None,
+                        perception_ms: None,
+                        pose_times: None,
+                        track_ms: Some(step.total_ms),
+                    });
+                }
+                Ok(step) => {
+                    lost = Some(format!(
+                        "quality {:.3} (reference {:.3}, {} rendered px) below the lost thresholds",
+                        step.quality, state.reference_quality, step.breakdown.rendered
+                    ));
+                    suspect = Some(step);
+                }
+                Err(e) => lost = Some(format!("tracking step failed: {e:#}")),
+            }
+        }
+        let (out, q) = self.full(img, gt_index)?;
+        if let Some(step) = suspect {
+            // The quality also drops when the view changes (less of the part in sight, a
+            // flexible part in front), and the full estimate can then be the wrong one (a
+            // keypoint transferred elsewhere, a flipped part): it replaces the track only when
+            // its own tracking quality is clearly better.
+            let kept = q <= step.quality * (1.0 + self.track.reinit_margin);
+            let verdict = format!(
+                "; the full estimate's quality {q:.3} against the track's {:.3}: {}",
+                step.quality,
+                if kept {
+                    "kept the track"
+                } else {
+                    "re-initialised"
+                }
+            );
+            lost = lost.map(|l| l + &verdict);
+            if kept {
+                return Ok(TrackFrame {
+                    pose: step.camera_from_object,
+                    score: step.breakdown.score,
+                    quality: step.quality,
+                    // Confirmed at this quality: judge the next images against it.
+                    reference_quality: step.quality,
+                    mode: "track",
+                    reinitialised: false,
+                    lost,
+                    perception_ms: Some(out.perception_ms),
+                    pose_times: Some(out.estimate.times),
+                    track_ms: Some(step.total_ms),
+                });
+            }
+        }
+        let e = &out.estimate;
+        Ok(TrackFrame {
+            pose: e.camera_from_object,
+            score: e.score,
+            quality: q,
+            reference_quality: q,
+            mode: "estimate",
+            reinitialised: lost.is_some(),
+            lost,
+            perception_ms: Some(out.perception_ms),
+            pose_times: Some(e.times),
+            track_ms: None,
+        })
+    }
+}
+
+/// Everything `partpose track` decides.
+#[derive(Debug, Clone)]
+pub struct TrackOptions {
+    pub split: Split,
+    pub scene: u32,
+    pub obj_id: u32,
+    pub motion: Motion,
+    /// `--roi`; `None`: the learned ROI in `trials` when it fits the dataset's mesh.
+    pub roi: Option<RoiSpec>,
+    pub training_free: bool,
+    pub trials: PathBuf,
+    pub stages: Stages,
+    pub gt_rigid_mask: bool,
+    pub estimator: EstimatorConfig,
+    pub track: TrackConfig,
+    /// The results CSV; results.jsonl and `<stem>.config.json` go beside it.
+    pub out: PathBuf,
+}
+
+/// What a tracking run did.
+#[derive(Debug, Clone)]
+pub struct TrackSummary {
+    pub roi: RoiChoice,
+    pub images: usize,
+    pub tracked: usize,
+    pub estimated: usize,
+    pub reinitialised: usize,
+    pub failed: usize,
+    /// Images whose pose is a success against scene_gt.
+    pub successes: usize,
+    pub track_ms: Vec<f64>,
+    pub jsonl: PathBuf,
+    pub config: PathBuf,
+}
+
+/// Tracks one object through one scene's images in order and writes the results CSV,
+/// results.jsonl and the resolved configuration. `on_roi` hears the ROI choice, `on_image`
+/// each image done (done, total).
+pub fn track_scene(
+    ds: &Dataset,
+    opts: &TrackOptions,
+    on_roi: impl FnOnce(&RoiChoice),
+    mut on_image: impl FnMut(usize, usize),
+) -> anyhow::Result<TrackSummary> {
+    let (est, track) = (opts.estimator.clone(), opts.track.clone());
+    let images = ds.images(opts.split, Some(opts.scene))?;
+    let cams = ds.scene_camera(opts.split, opts.scene)?;
+    if opts.motion == Motion::Camera {
+        let path = ds
+            .scene_dir(opts.split, opts.scene)
+            .join("scene_camera.json");
+        if let Some((im_id, _)) = cams.iter().find(|(_, c)| c.world_from_camera.is_none()) {
+            return Err(DatasetError::Field {
+                field: format!("{im_id}.cam_R_w2c"),
+                reason: "missing; --motion camera needs every image's camera pose \
+                         (cam_R_w2c and cam_t_w2c), or use --motion none"
+                    .into(),
+                path,
+            }
+            .into());
+        }
+    }
+    let gt = ds.scene_gt(opts.split, opts.scene)?;
+    let method = Method {
+        training_free: opts.training_free,
+        whole_object: false,
+    };
+    let choice = method.roi(opts.roi.as_ref(), &opts.trials, ds, opts.obj_id)?;
+    on_roi(&choice);
+    let render = RenderConfig::default();
+    let (jsonl_path, config_path) = create_outputs(&opts.out)?;
+    let resolved = ResolvedConfig {
+        motion: opts.motion,
+        estimator: &est,
+        track: &track,
+        render: render.clone(),
+        roi: &choice,
+    };
+    std::fs::write(
+        &config_path,
+        serde_json::to_string_pretty(&resolved)? + "\n",
+    )
+    .with_context(|| format!("cannot write {}", config_path.display()))?;
+    let mut jsonl = std::io::BufWriter::new(
+        std::fs::File::create(&jsonl_path)
+            .with_context(|| format!("cannot create {}", jsonl_path.display()))?,
+    );
+    let mut tracker = Tracker {
+        ds,
+        worker: Worker::new(&opts.stages, render)?,
+        obj_id: opts.obj_id,
+        choice: choice.clone(),
+        est,
+        track,
+        motion: opts.motion,
+        gt_rigid_mask: opts.gt_rigid_mask,
+    };
+    tracker
+        .worker
+        .ensure_model(ds, opts.obj_id, &tracker.choice.roi, &tracker.est)?;
+    let total = images.len();
+    let mut state: Option<State> = None;
+    let mut estimates = Vec::new();
+    let (mut tracked, mut reinit, mut failed, mut ok) = (0usize, 0usize, 0usize, 0usize);
+    let mut track_ms = Vec::new();
+    for id in images {
+        let started = Instant::now();
+        let cam = cams.get(&id.im_id).and_then(|c| c.world_from_camera);
+        let gt_here = gt_of(gt.as_ref(), id.im_id, opts.obj_id);
+        // A bad image (no depth, unreadable) is a failed line that keeps the last pose and its
+        // camera; a failed full estimate leaves nothing to track from.
+        let loaded = Frame::read(ds, id);
+        let keeps_track = loaded.is_err();
+        let result = loaded
+            .and_then(|img| tracker.frame(&img, state.as_ref(), cam, gt_here.map(|(i, _)| i)));
+        let time_s = started.elapsed().as_secs_f64();
+        let mut line = Line {
+            scene_id: id.scene_id,
+            im_id: id.im_id,
+            obj_id: opts.obj_id,
+            status: "failed",
+            reason: None,
+            mode: "estimate",
+            reinitialised: false,
+            lost: None,
+            motion: opts.motion,
+            score: None,
+            quality: None,
+            reference_quality: None,
+            perception_ms: None,
+            pose_times: None,
+            track_ms: None,
+            time_s,
+            t_err_mm: None,
+            r_err_rad: None,
+        };
+        match result {
+            Ok(f) if pose_is_finite(&f.pose) && f.score.is_finite() => {
+                let errs = gt_here.map(|(_, g)| pose_errors(&f.pose, &g));
+                ok += errs.is_some_and(|(t, r)| t <= SUCCESS_T_M && r <= SUCCESS_R_RAD) as usize;
+                tracked += (f.mode == "track") as usize;
+                reinit += f.reinitialised as usize;
+                track_ms.extend(f.track_ms);
+                line.status = "ok";
+                line.mode = f.mode;
+                line.reinitialised = f.reinitialised;
+                line.lost = f.lost;
+                line.score = Some(f.score);
+                line.quality = Some(f.quality);
+                line.reference_quality = Some(f.reference_quality);
+                line.perception_ms = f.perception_ms;
+                line.pose_times = f.pose_times;
+                line.track_ms = f.track_ms;
+                line.t_err_mm = errs.map(|(t, _)| t * 1000.0);
+                line.r_err_rad = errs.map(|(_, r)| r);
+                state = Some(State {
+                    camera_from_object: f.pose,
+                    world_from_camera: cam,
+                    reference_quality: f.reference_quality,
+                });
+                estimates.push(Estimate {
+                    scene_id: id.scene_id,
+                    im_id: id.im_id,
+                    obj_id: opts.obj_id,
+                    score: f.score,
+                    camera_from_object: f.pose,
+                    time_s: time_s as f32,
+                });
+            }
+            Ok(_) => {
+                failed += 1;
+                line.reason = Some("the pose is not finite".into());
+                state = None;
+            }
+            Err(e) => {
+                failed += 1;
+                line.reason = Some(format!("{e:#}"));
+                if !keeps_track {
+                    state = None;
+                }
+            }
+        }
+        serde_json::to_writer(&mut jsonl, &line)?;
+        jsonl.write_all(b"\n")?;
+        on_image(estimates.len() + failed, total);
+    }
+    jsonl.flush()?;
+    dataset::write_results_csv(&opts.out, &estimates)?;
+    Ok(TrackSummary {
+        roi: choice,
+        images: estimates.len() + failed,
+        tracked,
+        estimated: estimates.len() - tracked,
+        reinitialised: reinit,
+        failed,
+        successes: ok,
+        track_ms,
+        jsonl: jsonl_path,
+        config: config_path,
+    })
+}

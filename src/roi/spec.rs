@@ -1,0 +1,196 @@
+//! The one `--roi` grammar every command takes, and its resolution for one object.
+//!
+//! `--roi` is a roi.json file, a trials folder (`DIR/obj_XXXXXX/roi.json`), `rigid-box` (alias
+//! `demo-rigid`: the rigid-part box a dataset records in `models/rigid_parts.json`) or
+//! `mx,my,mz,md`. Without `--roi`, `estimate` looks in `trials/`, and takes a study's ROI only
+//! when the study recorded the same mesh the dataset has (its content hash): a study of
+//! another dataset's object with the same id is not this object's.
+
+use super::{mesh_hash, RoiError, RoiFile, RoiParams};
+use crate::dataset::Dataset;
+use crate::segment::MaskChoice;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+
+/// Where learned ROIs are looked for when no `--roi` is given.
+pub const DEFAULT_TRIALS_DIR: &str = "trials";
+
+/// Where an object's ROI comes from (`--roi`).
+#[derive(Debug, Clone, PartialEq)]
+pub enum RoiSpec {
+    /// One roi.json, used for every object asked for (for another object than the one it was
+    /// learned for, that is geometric knowledge transfer).
+    File(PathBuf),
+    /// A trials folder: `DIR/obj_XXXXXX/roi.json`.
+    Dir(PathBuf),
+    /// The rigid-part box the dataset records (`models/rigid_parts.json`).
+    RigidBox,
+    /// `mx,my,mz,md` for every object.
+    Params(RoiParams),
+}
+
+impl FromStr for RoiSpec {
+    type Err = RoiError;
+    fn from_str(text: &str) -> Result<RoiSpec, RoiError> {
+        let path = Path::new(text);
+        if path.is_dir() {
+            Ok(RoiSpec::Dir(path.to_path_buf()))
+        } else if path.is_file() {
+            Ok(RoiSpec::File(path.to_path_buf()))
+        } else if text == "demo-rigid" || text == "rigid-box" {
+            Ok(RoiSpec::RigidBox)
+        } else if text.ends_with(".json") {
+            Err(RoiError::Text {
+                text: text.into(),
+                reason: "no such file".into(),
+            })
+        } else {
+            RoiParams::parse(text).map(RoiSpec::Params)
+        }
+    }
+}
+
+/// The ROI an object is estimated with: parameters, the mask to position it from, and a line
+/// saying where it came from (printed, and written into the results' config).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RoiChoice {
+    pub roi: RoiParams,
+    pub mask: MaskChoice,
+    pub source: String,
+}
+
+impl RoiChoice {
+    fn whole_box(source: String) -> RoiChoice {
+        RoiChoice {
+            roi: RoiParams::WHOLE_BOX,
+            mask: MaskChoice::Index { index: 0 },
+            source,
+        }
+    }
+
+    fn from_file(file: &RoiFile, source: String) -> RoiChoice {
+        RoiChoice {
+            roi: file.roi,
+            mask: file
+                .mask_weights
+                .map(|w| MaskChoice::Blend { w1: w.w1, w2: w.w2 })
+                .unwrap_or(MaskChoice::Index { index: 0 }),
+            source,
+        }
+    }
+
+    fn params(roi: RoiParams, source: String) -> RoiChoice {
+        RoiChoice {
+            roi,
+            ..RoiChoice::whole_box(source)
+        }
+    }
+
+    /// The rigid-part box recorded in the dataset, as ROI parameters.
+    pub fn rigid_box(ds: &Dataset, obj_id: u32) -> Result<RoiChoice, RoiError> {
+        let (centre, half) = crate::dataset::rigid_box(&ds.root, obj_id)
+            .map_err(|reason| RoiError::NoRigidBox { reason })?;
+        let bounds = ds.model(obj_id)?.bounds;
+        Ok(RoiChoice::params(
+            RoiParams::from_centre_diameter(&bounds, centre, 2.0 * half.length()),
+            "the rigid-part box of the generator's record".into(),
+        ))
+    }
+
+    /// Without `--roi`: the study in `trials` when it was learned on this dataset's mesh,
+    /// else the whole box, saying why.
+    pub fn learned_or_whole_box(
+        trials: &Path,
+        ds: &Dataset,
+        obj_id: u32,
+    ) -> Result<RoiChoice, RoiError> {
+        let path = RoiFile::path_for(trials, obj_id);
+        if !path.is_file() {
+            return Ok(RoiChoice::whole_box(format!(
+                "default whole box (no {})",
+                path.display()
+            )));
+        }
+        let file = RoiFile::read(&path)?;
+        let mesh_path = ds.model_path(obj_id)?;
+        let mesh = mesh_hash(&mesh_path).map_err(|e| RoiError::File {
+            reason: e.to_string(),
+            path: mesh_path.clone(),
+        })?;
+        match file.mesh_sha256() {
+            Some(h) if h == mesh => Ok(RoiChoice::from_file(&file, path.display().to_string())),
+            Some(_) => Ok(RoiChoice::whole_box(format!(
+                "default whole box ({} was learned on another mesh than {}; pass --roi {} to use it anyway)",
+                path.display(),
+                mesh_path.display(),
+                path.display()
+            ))),
+            None => Ok(RoiChoice::whole_box(format!(
+                "default whole box ({} records no mesh hash; pass --roi {} to use it anyway, or resume its study with `partpose train` to record it)",
+                path.display(),
+                path.display()
+            ))),
+        }
+    }
+}
+
+impl RoiSpec {
+    /// The ROI this spec gives `obj_id`; `None` when it has none for it (a trials folder
+    /// without the object's study). A study learned on another mesh is used, since it was asked
+    /// for by name, and its source says so.
+    pub fn resolve(&self, ds: &Dataset, obj_id: u32) -> Result<Option<RoiChoice>, RoiError> {
+        let learned = |path: &Path| -> Result<RoiChoice, RoiError> {
+            let file = RoiFile::read(path)?;
+            let mesh_path = ds.model_path(obj_id)?;
+            let same = match (file.mesh_sha256(), mesh_hash(&mesh_path)) {
+                (Some(h), Ok(m)) => h == m,
+                _ => true,
+            };
+            let mut source = path.display().to_string();
+            if file.obj_id != obj_id {
+                source += &format!(" (learned for object {})", file.obj_id);
+            } else if !same {
+                source += " (learned on another mesh)";
+            }
+            Ok(RoiChoice::from_file(&file, source))
+        };
+        Ok(Some(match self {
+            RoiSpec::File(path) => learned(path)?,
+            RoiSpec::Dir(dir) => {
+                let path = RoiFile::path_for(dir, obj_id);
+                if !path.is_file() {
+                    return Ok(None);
+                }
+                learned(&path)?
+            }
+            RoiSpec::RigidBox => RoiChoice::rigid_box(ds, obj_id)?,
+            RoiSpec::Params(m) => RoiChoice::params(*m, "--roi".into()),
+        }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_grammar_names_what_it_expected() {
+        assert_eq!("rigid-box".parse::<RoiSpec>().unwrap(), RoiSpec::RigidBox);
+        assert_eq!("demo-rigid".parse::<RoiSpec>().unwrap(), RoiSpec::RigidBox);
+        assert!(matches!(
+            "0.5,0.5,0.5,0.3".parse::<RoiSpec>().unwrap(),
+            RoiSpec::Params(_)
+        ));
+        let e = "nope/roi.json".parse::<RoiSpec>().unwrap_err().to_string();
+        assert_eq!(e, "--roi \"nope/roi.json\": no such file");
+        let e = "0.5,0.5,0.5,1.3"
+            .parse::<RoiSpec>()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("`md` = 1.3 is outside [0, 1]"), "{e}");
+        let dir = tempfile::tempdir().unwrap();
+        let spec: RoiSpec = dir.path().to_str().unwrap().parse().unwrap();
+        assert_eq!(spec, RoiSpec::Dir(dir.path().to_path_buf()));
+    }
+}
