@@ -274,3 +274,54 @@ fn zero_depth_scale_and_out_of_range_roi_name_the_file_and_field() {
     let e = stderr(&["estimate", "--scene", "1", "--roi", "0.5,1.5,0.5,0.5"]);
     assert!(e.contains("`my` = 1.5 is outside [0, 1]"), "{e}");
 }
+
+/// A learned ROI is taken by default only from a study learned on the dataset's own mesh: run
+/// from a folder holding the shipped demo study of object 1, `estimate` on this capture (whose
+/// object 1 is another mesh) uses the whole box and says why; the same study recorded with
+/// this capture's mesh is used.
+#[test]
+fn a_shipped_study_of_another_mesh_is_not_used_by_default() {
+    let cwd = tempfile::tempdir().unwrap();
+    let study = cwd.path().join("trials/obj_000001");
+    std::fs::create_dir_all(&study).unwrap();
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("trials/obj_000001/roi.json");
+    std::fs::copy(&shipped, study.join("roi.json")).unwrap();
+    let run = |name: &str| {
+        let out = cwd.path().join(name).join("results.csv");
+        let a = partpose()
+            .current_dir(cwd.path())
+            .args(["estimate", "--obj-id", "1", "--stride", "100", "--dataset"])
+            .arg(fixture())
+            .arg("--out")
+            .arg(&out)
+            .assert()
+            .success();
+        let stdout = String::from_utf8_lossy(&a.get_output().stdout).into_owned();
+        let config: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out.with_extension("config.json")).unwrap(),
+        )
+        .unwrap();
+        (stdout, config["rois"]["1"].clone())
+    };
+    let (stdout, roi) = run("other_mesh");
+    assert!(
+        stdout.contains("default whole box")
+            && stdout.contains("trials/obj_000001/roi.json was learned on another mesh"),
+        "{stdout}"
+    );
+    assert_eq!(roi["roi"]["md"], 1.0, "{roi}");
+    assert_eq!(roi["roi"]["mx"], 0.5, "{roi}");
+
+    // The same study, recorded as learned on this capture's mesh, is this object's ROI.
+    let mut file = partpose::roi::RoiFile::read(&study.join("roi.json")).unwrap();
+    let mesh = Dataset::open(fixture()).unwrap().model_path(1).unwrap();
+    file.provenance.as_mut().unwrap().mesh_sha256 = Some(partpose::roi::mesh_hash(&mesh).unwrap());
+    file.write(&study.join("roi.json")).unwrap();
+    let (stdout, roi) = run("same_mesh");
+    assert!(
+        stdout.contains("from trials/obj_000001/roi.json"),
+        "{stdout}"
+    );
+    assert_eq!(roi["roi"]["md"].as_f64().unwrap() as f32, file.roi.md);
+    assert_eq!(roi["source"], "trials/obj_000001/roi.json");
+}

@@ -8,9 +8,9 @@
 //! is done: a step is skipped when its output exists, outputs are written under a temporary
 //! name and renamed when complete, and `train` resumes its own study.
 
-use anyhow::{bail, Context};
+use super::{run_step, run_to, s};
+use anyhow::Context;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::time::Instant;
 
 #[derive(clap::Args)]
@@ -51,27 +51,6 @@ const METHODS: [(&str, &[&str]); 3] = [
     ("whole_object", &["--whole-object"]),
 ];
 
-pub(super) fn run_step(label: &str, args: &[String]) -> anyhow::Result<()> {
-    let exe = std::env::current_exe().context("cannot find the partpose binary")?;
-    eprintln!("demo: {label}: partpose {}", args.join(" "));
-    let started = Instant::now();
-    let status = Command::new(&exe)
-        .args(args)
-        .status()
-        .with_context(|| format!("cannot start {}", exe.display()))?;
-    if !status.success() {
-        bail!(
-            "demo step '{label}' failed ({status}): partpose {}",
-            args.join(" ")
-        );
-    }
-    eprintln!(
-        "demo: {label}: done in {:.1} s",
-        started.elapsed().as_secs_f64()
-    );
-    Ok(())
-}
-
 /// Copies `from/journal.jsonl` to `to/` when `to` has no journal yet, so that `train` continues
 /// that study. Nothing to copy is not an error: the study then starts empty.
 fn seed_study(from: &Path, to: &Path) -> anyhow::Result<()> {
@@ -91,35 +70,6 @@ fn seed_study(from: &Path, to: &Path) -> anyhow::Result<()> {
         to.display(),
         src.display()
     );
-    Ok(())
-}
-
-pub(super) fn s(p: &Path) -> String {
-    p.display().to_string()
-}
-
-/// Runs `partpose estimate`-like steps into a temporary CSV and renames the CSV and its
-/// sidecars (`.jsonl`, `.config.json`) once it succeeded, so a killed run is redone, not kept.
-pub(super) fn run_to(label: &str, out_csv: &Path, mut args: Vec<String>) -> anyhow::Result<()> {
-    if out_csv.exists() {
-        eprintln!("demo: {label}: {} exists, reused", out_csv.display());
-        return Ok(());
-    }
-    let stem = out_csv
-        .file_stem()
-        .and_then(|s| s.to_str())
-        .unwrap_or("results");
-    let tmp = out_csv.with_file_name(format!("{stem}.partial.csv"));
-    args.extend(["--out".into(), s(&tmp)]);
-    run_step(label, &args)?;
-    // The CSV last: its presence marks the step done.
-    for ext in ["jsonl", "config.json", "csv"] {
-        let from = tmp.with_extension(ext);
-        if from.exists() {
-            std::fs::rename(&from, out_csv.with_extension(ext))
-                .with_context(|| format!("cannot rename {}", from.display()))?;
-        }
-    }
     Ok(())
 }
 

@@ -4,19 +4,15 @@
 //! terminal output live in the CLI; the library reports through callbacks.
 
 use crate::stages::{FeatureSpec, SegmentSpec, Stages};
+use anyhow::{bail, Context};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::io::IsTerminal;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+
+use std::time::Instant;
 
 mod bench;
-mod bench_estimate;
-mod bench_noise;
-mod bench_perceive;
-mod bench_real;
-mod bench_suite;
-mod bench_tpe;
-mod bench_train;
 mod demo;
 mod estimate;
 mod eval;
@@ -119,4 +115,57 @@ pub fn progress_bar(len: u64, quiet: bool, template: &str) -> ProgressBar {
             ProgressStyle::with_template(template).unwrap_or_else(|_| ProgressStyle::default_bar()),
         )
     }
+}
+
+/// Runs one of this binary's subcommands as a child process (the steps of `demo` and
+/// `bench suite`), failing with the step's label and command line.
+pub(crate) fn run_step(label: &str, args: &[String]) -> anyhow::Result<()> {
+    let exe = std::env::current_exe().context("cannot find the partpose binary")?;
+    eprintln!("demo: {label}: partpose {}", args.join(" "));
+    let started = Instant::now();
+    let status = std::process::Command::new(&exe)
+        .args(args)
+        .status()
+        .with_context(|| format!("cannot start {}", exe.display()))?;
+    if !status.success() {
+        bail!(
+            "demo step '{label}' failed ({status}): partpose {}",
+            args.join(" ")
+        );
+    }
+    eprintln!(
+        "demo: {label}: done in {:.1} s",
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+/// A path as a command-line argument.
+pub(crate) fn s(p: &Path) -> String {
+    p.display().to_string()
+}
+
+/// Runs `partpose estimate`-like steps into a temporary CSV and renames the CSV and its
+/// sidecars (`.jsonl`, `.config.json`) once it succeeded, so a killed run is redone, not kept.
+pub(crate) fn run_to(label: &str, out_csv: &Path, mut args: Vec<String>) -> anyhow::Result<()> {
+    if out_csv.exists() {
+        eprintln!("demo: {label}: {} exists, reused", out_csv.display());
+        return Ok(());
+    }
+    let stem = out_csv
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("results");
+    let tmp = out_csv.with_file_name(format!("{stem}.partial.csv"));
+    args.extend(["--out".into(), s(&tmp)]);
+    run_step(label, &args)?;
+    // The CSV last: its presence marks the step done.
+    for ext in ["jsonl", "config.json", "csv"] {
+        let from = tmp.with_extension(ext);
+        if from.exists() {
+            std::fs::rename(&from, out_csv.with_extension(ext))
+                .with_context(|| format!("cannot rename {}", from.display()))?;
+        }
+    }
+    Ok(())
 }

@@ -6,10 +6,9 @@ use crate::dataset::{Dataset, Split};
 use crate::perception::{self, Observation, PerceptionConfig, Reference};
 use anyhow::Context;
 use image::{GrayImage, Luma};
-use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use std::collections::BTreeMap;
-use std::io::{IsTerminal, Write};
+use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -73,14 +72,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         std::fs::File::create(&args.out)
             .with_context(|| format!("cannot create {}", args.out.display()))?,
     );
-    let bar = if args.quiet || !std::io::stderr().is_terminal() {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(jobs.len() as u64).with_style(
-            ProgressStyle::with_template("{bar:40} {pos}/{len} images·objects {per_sec} eta {eta}")
-                .unwrap_or_else(|_| ProgressStyle::default_bar()),
-        )
-    };
+    let bar = super::progress_bar(
+        jobs.len() as u64,
+        args.quiet,
+        "{bar:40} {pos}/{len} images·objects {per_sec} eta {eta}",
+    );
     let (mut ok, mut failed) = (0usize, 0usize);
     for (id, obj_id) in jobs {
         let started = Instant::now();

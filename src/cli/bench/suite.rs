@@ -9,7 +9,7 @@
 //! is reused when it exists, so a killed suite resumes. The tables go to stdout and to
 //! `OUT/suite.md`, the numbers to `OUT/suite.json`.
 
-use super::demo::{run_step, run_to, s};
+use crate::cli::{run_step, run_to, s};
 use crate::dataset::synth::variants::{SceneVariant, Variant, Visibility, FIRST_REPORTING_SEED};
 use crate::dataset::{Dataset, ImageId, MaskKind, Split};
 use anyhow::Context;

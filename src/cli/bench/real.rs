@@ -3,7 +3,7 @@
 //! the reference is the same frame, mask IoU against the dataset's visible masks, ADD-S with
 //! the whole box and the rigid-part box as ROI, and time.
 
-use super::StageArgs;
+use crate::cli::StageArgs;
 use crate::dataset::{Dataset, MaskKind, Split};
 use crate::eval::metrics::{add_s, subsample};
 use crate::perception::{self, Observation, PerceptionConfig};

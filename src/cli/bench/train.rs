@@ -3,7 +3,7 @@
 //! with `--rank-rois`, how well the train estimator's consistency ranks ROIs against the full
 //! estimator's.
 
-use super::StageArgs;
+use crate::cli::StageArgs;
 use crate::dataset::Dataset;
 use crate::mesh::Mesh;
 use crate::pose::{EstimatorConfig, ObjectModel};

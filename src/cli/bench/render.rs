@@ -1,7 +1,4 @@
-//! `partpose bench <what>`: benchmarks that print a table (or JSON with `--json`).
-//!
-//! Only `bench render` exists so far; later benches (`perceive`, `estimate`, `train`) are
-//! further variants of [`Bench`], each with its own args struct and `run` function.
+//! `partpose bench render`: renderer throughput on meshes of known triangle counts.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -18,51 +15,6 @@ use crate::render::{
     BackFaceCulling, DepthMethod, GpuMesh, ProfileStage, RenderConfig, RenderOptions, Renderer,
     Renders, View,
 };
-
-#[derive(clap::Args)]
-pub struct Args {
-    #[command(subcommand)]
-    pub bench: Bench,
-}
-
-#[derive(clap::Subcommand)]
-pub enum Bench {
-    /// Batched rendering: many tiles of a ~2k- and a ~16k-triangle mesh in one call.
-    Render(RenderArgs),
-    /// The perception front end: per-stage ms over a split's images.
-    Perceive(super::bench_perceive::PerceiveArgs),
-    /// The full estimate and a tracking step: per-stage ms over a split's images.
-    Estimate(super::bench_estimate::EstimateArgs),
-    /// Our TPE (or random search) on standard test functions: best after 50/100/200 trials,
-    /// µs per suggestion (benches/tpe_vs_optuna.py compares with Optuna).
-    Tpe(super::bench_tpe::TpeArgs),
-    /// ROI learning: perception once per view, then ms per trial with the cache warm and the
-    /// minutes `--trials` trials take; `--rank-rois` compares with the full estimator.
-    Train(super::bench_train::TrainArgs),
-    /// The generalisation suite: a variant set (synth --variants), ROIs learned on its train
-    /// split, and every test image estimated with the learned ROI, the rigid part's box,
-    /// training-free and whole-object; success and time per category and instance.
-    Suite(super::bench_suite::SuiteArgs),
-    /// Captured frames with ground truth (scripts/import_rgbd.py): keypoint self-transfer,
-    /// mask IoU against the dataset's masks, ADD-S with the whole and the rigid-part box, time.
-    Real(super::bench_real::RealArgs),
-    /// Sensor statistics of a dataset's captures (depth noise, quantisation, holes, colour
-    /// noise), measured the same way on real and synthetic frames.
-    Noise(super::bench_noise::NoiseArgs),
-}
-
-pub fn run(args: Args) -> anyhow::Result<()> {
-    match args.bench {
-        Bench::Render(a) => run_render(a),
-        Bench::Perceive(a) => super::bench_perceive::run(a),
-        Bench::Estimate(a) => super::bench_estimate::run(a),
-        Bench::Tpe(a) => super::bench_tpe::run(a),
-        Bench::Train(a) => super::bench_train::run(a),
-        Bench::Suite(a) => super::bench_suite::run(a),
-        Bench::Real(a) => super::bench_real::run(a),
-        Bench::Noise(a) => super::bench_noise::run(a),
-    }
-}
 
 /// Mesh sizes of the render bench: (name, longitude segments, latitude rings). Triangles are
 /// 2 · segments · (rings − 1): 2048, 5000 and 16 200 (the pose estimator's coarse and fine
@@ -301,7 +253,7 @@ fn export(dir: &Path, meshes: &[(&str, Mesh)], views: &[View]) -> anyhow::Result
     Ok(())
 }
 
-fn run_render(args: RenderArgs) -> anyhow::Result<()> {
+pub fn run_render(args: RenderArgs) -> anyhow::Result<()> {
     anyhow::ensure!(
         args.tiles > 0 && args.size > 0,
         "--tiles and --size must be positive"

@@ -3,7 +3,7 @@
 //! split's (image, object) pairs. Image loading is not timed; the first pair is a warm-up
 //! (mesh upload, first atlas allocation) and is not counted.
 
-use super::StageArgs;
+use crate::cli::StageArgs;
 use crate::dataset::{Dataset, Split};
 use crate::pipeline::{gt_of, AnchorOptions, Frame, Method, Worker};
 use crate::pose::{self, EstimatorConfig, TrackConfig};

@@ -1,6 +1,6 @@
 //! `partpose bench perceive`: per-stage milliseconds of the front end over a split's images.
 
-use super::StageArgs;
+use crate::cli::StageArgs;
 use crate::dataset::{Dataset, Split};
 use crate::perception::{self, Observation, PerceptionConfig, StageTimes};
 use std::collections::BTreeMap;
