@@ -42,7 +42,7 @@ pub enum RoiError {
     },
     #[error("no valid depth inside the mask's largest region ({pixels} px)")]
     NoDepth { pixels: usize },
-    #[error("ROI parameter `{field}` = {value} is outside [0, 1]{}", in_what(.path))]
+    #[error("ROI parameter `{field}` = {} is outside [0, 1]{}", shortest(*.value), in_what(.path))]
     OutOfRange {
         field: &'static str,
         value: f64,
@@ -60,6 +60,16 @@ pub enum RoiError {
     NoRigidBox { reason: String },
     #[error(transparent)]
     Dataset(#[from] crate::dataset::DatasetError),
+}
+
+/// A value as typed: an f64 that holds an f32 exactly prints as that f32 (`1.3`, not
+/// `1.2999999523162842`).
+fn shortest(value: f64) -> String {
+    if (value as f32) as f64 == value {
+        (value as f32).to_string()
+    } else {
+        value.to_string()
+    }
 }
 
 fn in_what(path: &Option<PathBuf>) -> String {

@@ -506,3 +506,44 @@ pub fn run_study(
         seconds: started.elapsed().as_secs_f64(),
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn settings() -> StudySettings {
+        StudySettings::new(
+            3,
+            false,
+            "sha256:aa",
+            &Stages::default(),
+            &TrainConfig::default(),
+        )
+    }
+
+    #[test]
+    fn a_study_resumes_when_only_a_new_default_setting_is_missing() {
+        let now = settings();
+        // A study recorded before `hole_credit` existed: the field is absent from its record.
+        let mut stored = serde_json::to_value(&now).unwrap();
+        stored["estimator"]["fine_score"]
+            .as_object_mut()
+            .unwrap()
+            .remove("hole_credit");
+        let old: StudySettings = serde_json::from_value(stored.clone()).unwrap();
+        assert!(old.admits(&now));
+        // A setting the study was created with at another value refuses it.
+        stored["objective"]["w_r"] = serde_json::json!(0.2);
+        let other: StudySettings = serde_json::from_value(stored).unwrap();
+        assert!(!other.admits(&now));
+        // Another mesh refuses; a study that recorded none (older format) admits any.
+        let mut mesh = now.clone();
+        mesh.mesh_sha256 = Some("sha256:bb".into());
+        assert!(!mesh.admits(&now));
+        mesh.mesh_sha256 = None;
+        assert!(mesh.admits(&now));
+        let mut version = now.clone();
+        version.version += 1;
+        assert!(!version.admits(&now));
+    }
+}
