@@ -11,10 +11,16 @@
 //!                             ─► score ─► refine ─► rescore ─► camera_from_object
 //! ```
 //!
-//! Modules, by pipeline stage: [`geometry`] (poses, cameras, icosphere), [`mesh`] (loading,
-//! bounds, level of detail), [`render`] (wgpu batched renderer, CPU ray caster),
-//! [`dataset`] (BOP layout, results CSV, the synthetic demo data), [`cli`] (the binary's
-//! subcommands).
+//! Modules in dependency order (each uses only modules before it; docs/design.md has what
+//! each owns): [`geometry`] (poses, cameras, icosphere), [`files`] (crash-safe writes),
+//! [`config`] (partial JSON configs), [`mesh`] (loading, bounds, level of detail), [`render`]
+//! (wgpu batched renderer, CPU ray caster), [`dataset`] (BOP layout, results CSV), [`onnx`],
+//! [`segment`] and [`features`] (the model-backed stages, built-in or ONNX), [`stages`]
+//! (their choice), [`roi`] (the ROI: parameters, roi.json, `--roi`, its 3D position),
+//! [`perception`] (keypoint → masks), [`pose`] (hypotheses, score, refinement), [`grasp`] and
+//! [`eval`] (reports), [`pipeline`] (one (image, object), a batch, a track), [`optimize`]
+//! (samplers, studies, journal), [`train`] (learning the ROI), and [`cli`] (one file per
+//! command: arguments → options → one library call).
 
 pub mod cli;
 pub mod config;

@@ -2,7 +2,7 @@
 //! then a score-driven local search over rotations with shrinking steps.
 //!
 //! ICP fixes translation and the tilt of a part but leaves a cap's rotation about its axis where
-//! the hypothesis put it (DESIGN.md: 30 % success); the render-and-compare search, which sees
+//! the hypothesis put it (30 % success in the first design's measurement); the render-and-compare search, which sees
 //! colour, settles that (67–100 %). Every iteration renders all hypotheses being refined in one
 //! call. argmin is not used: the normal equations are a 6×6 solve, and the search evaluates
 //! all hypotheses' candidates in one batched render per round, which argmin's one-point-at-a-
