@@ -30,7 +30,7 @@ out = sys.argv[1]
 def norm(o, root):
     if isinstance(o, dict):
         return {k: norm(v, root) for k, v in o.items()
-                if not re.search('time|_ms|seconds|command|study$', k)}
+                if not re.search('time|_ms|seconds|command|study$|estimate_config', k)}
     if isinstance(o, list):
         return [norm(v, root) for v in o]
     if isinstance(o, str):
