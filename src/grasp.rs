@@ -146,7 +146,8 @@ pub fn rigid_part(
                 roi_centre: centre,
                 roi_diameter_m: 2.0 * half.length(),
                 bounds: b,
-                source: "the demo object's rigid-part box".into(),
+                source: "the rigid-part box of the dataset's record (models/rigid_parts.json)"
+                    .into(),
             });
         }
         // A roi.json learned for another object falls through to the ROI the results were

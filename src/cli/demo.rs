@@ -93,12 +93,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         1
     };
 
-    // 1. The dataset; `synth` writes synth_config.json last.
-    if data.join("synth_config.json").exists() {
-        eprintln!("demo: synth: {} exists, reused", data.display());
-    } else {
-        run_step("synth", &["synth".into(), "--out".into(), s(&data)])?;
-    }
+    // 1. The dataset.
+    super::synth_once(&data, vec!["synth".into()])?;
     let ds = crate::dataset::Dataset::open(&data)?;
     let objects: Vec<u32> = if args.obj_id.is_empty() {
         ds.models().keys().copied().collect()
@@ -157,8 +153,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for (name, flags) in METHODS {
         let csv = results.join(format!("{name}.csv"));
         let mut a = estimate_args();
-        if args.obj_id.len() == 1 {
-            a.extend(["--obj-id".into(), args.obj_id[0].to_string()]);
+        if !args.obj_id.is_empty() {
+            let ids: Vec<String> = args.obj_id.iter().map(u32::to_string).collect();
+            a.extend(["--obj-id".into(), ids.join(",")]);
         }
         a.extend(flags.iter().map(|f| f.to_string()));
         run_to(&format!("estimate {name}"), &csv, a)?;

@@ -16,8 +16,10 @@ pub struct Args {
     dataset: PathBuf,
     #[arg(long, default_value = "test")]
     split: Split,
-    #[arg(long)]
-    obj_id: Option<u32>,
+    /// Only these objects, comma-separated (default: every object of each image's scene_gt,
+    /// or every object with a model where there is none).
+    #[arg(long, value_delimiter = ',')]
+    obj_id: Vec<u32>,
     #[arg(long)]
     scene: Option<u32>,
     /// ROI: a roi.json file, a trials folder, `mx,my,mz,md`, or `rigid-box` / `demo-rigid`
@@ -66,7 +68,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let ds = Dataset::open(&args.dataset)?;
     let opts = EstimateOptions {
         split: args.split,
-        obj_id: args.obj_id,
+        obj_ids: args.obj_id.clone(),
         scene: args.scene,
         roi: args.roi.clone(),
         trials: args.trials.clone(),
@@ -98,7 +100,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             if !quiet {
                 let m = choice.roi;
                 println!(
-                    "object {obj}: ROI m = ({:.3}, {:.3}, {:.3}, {:.3}), mask {:?} from {}",
+                    "object {obj}: ROI m = ({:.3}, {:.3}, {:.3}, {:.3}), {} from {}",
                     m.mx, m.my, m.mz, m.md, choice.mask, choice.source
                 );
             }

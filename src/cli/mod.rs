@@ -121,7 +121,7 @@ pub fn progress_bar(len: u64, quiet: bool, template: &str) -> ProgressBar {
 /// `bench suite`), failing with the step's label and command line.
 pub(crate) fn run_step(label: &str, args: &[String]) -> anyhow::Result<()> {
     let exe = std::env::current_exe().context("cannot find the partpose binary")?;
-    eprintln!("demo: {label}: partpose {}", args.join(" "));
+    eprintln!("step {label}: partpose {}", args.join(" "));
     let started = Instant::now();
     let status = std::process::Command::new(&exe)
         .args(args)
@@ -129,12 +129,12 @@ pub(crate) fn run_step(label: &str, args: &[String]) -> anyhow::Result<()> {
         .with_context(|| format!("cannot start {}", exe.display()))?;
     if !status.success() {
         bail!(
-            "demo step '{label}' failed ({status}): partpose {}",
+            "step '{label}' failed ({status}): partpose {}",
             args.join(" ")
         );
     }
     eprintln!(
-        "demo: {label}: done in {:.1} s",
+        "step {label}: done in {:.1} s",
         started.elapsed().as_secs_f64()
     );
     Ok(())
@@ -149,7 +149,7 @@ pub(crate) fn s(p: &Path) -> String {
 /// sidecars (`.jsonl`, `.config.json`) once it succeeded, so a killed run is redone, not kept.
 pub(crate) fn run_to(label: &str, out_csv: &Path, mut args: Vec<String>) -> anyhow::Result<()> {
     if out_csv.exists() {
-        eprintln!("demo: {label}: {} exists, reused", out_csv.display());
+        eprintln!("step {label}: {} exists, reused", out_csv.display());
         return Ok(());
     }
     let stem = out_csv
@@ -168,4 +168,30 @@ pub(crate) fn run_to(label: &str, out_csv: &Path, mut args: Vec<String>) -> anyh
         }
     }
     Ok(())
+}
+
+/// Runs `partpose synth ARGS --out DATA` unless DATA is complete: into `DATA.partial`, renamed
+/// to DATA once it succeeded, so a run killed during synthesis redoes it rather than reusing
+/// half a dataset.
+pub(crate) fn synth_once(data: &Path, mut args: Vec<String>) -> anyhow::Result<()> {
+    if data.join("synth_config.json").exists() {
+        eprintln!("synth: {} exists, reused", data.display());
+        return Ok(());
+    }
+    let mut tmp = data.as_os_str().to_owned();
+    tmp.push(".partial");
+    let tmp = PathBuf::from(tmp);
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp)
+            .with_context(|| format!("cannot remove {}", tmp.display()))?;
+    }
+    if data.exists() {
+        // An incomplete dataset from before this rule: redone.
+        std::fs::remove_dir_all(data)
+            .with_context(|| format!("cannot remove {}", data.display()))?;
+    }
+    args.extend(["--out".into(), s(&tmp)]);
+    run_step("synth", &args)?;
+    std::fs::rename(&tmp, data)
+        .with_context(|| format!("cannot rename {} to {}", tmp.display(), data.display()))
 }

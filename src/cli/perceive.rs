@@ -20,7 +20,7 @@ pub struct Args {
     #[arg(long, default_value = "test")]
     split: Split,
     /// Only this object (default: every object of each image's scene_gt, or every object with
-    /// a reference when there is no scene_gt).
+    /// a model where there is no scene_gt).
     #[arg(long)]
     obj_id: Option<u32>,
     /// Only this scene.
@@ -63,7 +63,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let (mut features, mut segmenter) = args.stages.stages().build()?;
     let cfg = PerceptionConfig::default();
     let images = ds.images(args.split, args.scene)?;
-    let jobs = crate::pipeline::pairs(&ds, &images, args.obj_id)?;
+    let jobs = crate::pipeline::pairs(&ds, &images, args.obj_id.as_slice())?;
     let mut references: BTreeMap<u32, Reference> = BTreeMap::new();
     if let Some(dir) = &args.masks_out {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;

@@ -99,7 +99,8 @@ where
 #[derive(Debug, Clone)]
 pub struct EstimateOptions {
     pub split: Split,
-    pub obj_id: Option<u32>,
+    /// Only these objects (empty: every object of each image).
+    pub obj_ids: Vec<u32>,
     pub scene: Option<u32>,
     /// `--roi`; `None`: the learned ROI in `trials` when it fits the dataset's mesh.
     pub roi: Option<RoiSpec>,
@@ -304,7 +305,7 @@ pub fn plan(
         anyhow::bail!("--jobs must be at least 1");
     }
     let images = ds.images(opts.split, opts.scene)?;
-    let jobs: Vec<(ImageId, u32)> = pairs(ds, &images, opts.obj_id)?
+    let jobs: Vec<(ImageId, u32)> = pairs(ds, &images, &opts.obj_ids)?
         .into_iter()
         .step_by(opts.stride)
         .collect();

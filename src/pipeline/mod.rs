@@ -308,11 +308,12 @@ pub fn gt_of(gt: Option<&SceneGt>, im_id: u32, obj_id: u32) -> Option<(usize, Po
     Some((index, list[index].camera_from_object))
 }
 
-/// The (image, object) pairs to process, in order.
+/// The (image, object) pairs to process, in order: each image's objects in its scene_gt (every
+/// object with a model where there is none), or of `only` when it is not empty.
 pub fn pairs(
     ds: &Dataset,
     images: &[ImageId],
-    only: Option<u32>,
+    only: &[u32],
 ) -> anyhow::Result<Vec<(ImageId, u32)>> {
     let mut jobs = Vec::new();
     // Object ids per image of each scene; `None` for a scene without scene_gt.json.
@@ -328,16 +329,16 @@ pub fn pairs(
             });
             e.insert(gt);
         }
-        let objects: Vec<u32> = match (&gt_cache[&key], only) {
-            (_, Some(obj)) => {
-                // With --obj-id, only images whose ground truth names it (or all, without gt).
-                match &gt_cache[&key] {
-                    Some(gt) if !gt.get(&id.im_id).is_some_and(|l| l.contains(&obj)) => vec![],
-                    _ => vec![obj],
-                }
-            }
-            (Some(gt), None) => gt.get(&id.im_id).cloned().unwrap_or_default(),
-            (None, None) => ds.models().keys().copied().collect(),
+        let named = |obj: &u32| match &gt_cache[&key] {
+            Some(gt) => gt.get(&id.im_id).is_some_and(|l| l.contains(obj)),
+            None => true,
+        };
+        let objects: Vec<u32> = match &gt_cache[&key] {
+            // With --obj-id, those of its objects the image's ground truth names (all of
+            // them, without gt), in the order given.
+            _ if !only.is_empty() => only.iter().copied().filter(named).collect(),
+            Some(gt) => gt.get(&id.im_id).cloned().unwrap_or_default(),
+            None => ds.models().keys().copied().collect(),
         };
         jobs.extend(objects.into_iter().map(|o| (*id, o)));
     }

@@ -72,6 +72,16 @@ pub fn mask_iou(a: &[bool], b: &[bool]) -> f32 {
     }
 }
 
+impl std::fmt::Display for MaskChoice {
+    /// `mask 0`, or `blend w1 = 0.20, w2 = 0.10`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            MaskChoice::Index { index } => write!(f, "mask {index}"),
+            MaskChoice::Blend { w1, w2 } => write!(f, "blend w1 = {w1:.2}, w2 = {w2:.2}"),
+        }
+    }
+}
+
 impl Default for MaskChoice {
     fn default() -> Self {
         MaskChoice::Index { index: 0 }

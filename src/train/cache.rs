@@ -116,6 +116,8 @@ impl PerceptionCache {
             .bytes(features.name().as_bytes())
             .bytes(segmenter.name().as_bytes())
             .bytes(serde_json::to_string(cfg).unwrap_or_default().as_bytes());
+        // The object's size (models_info.json) bounds the masks.
+        h.file(&crate::dataset::models_info_path(&ds.root));
         let reference = crate::dataset::reference_dir(&ds.root, obj_id);
         for name in ["rgb.png", "keypoint.json", "camera.json", "depth.png"] {
             h.file(&reference.join(name));

@@ -377,7 +377,19 @@ pub fn run_study(
     let now = StudySettings::new(obj_id, opts.train_mask, &mesh, &opts.stages, cfg);
     // Kept as a JSON string: strings survive the journal exactly.
     let now_text = serde_json::to_string(&now).map_err(|e| TrainError::Settings(e.to_string()))?;
-    match StudySettings::of(&study).map_err(TrainError::Settings)? {
+    let recorded = StudySettings::of(&study)
+        .map_err(TrainError::Settings)?
+        .map(|(mut old, text)| {
+            // A study from before the settings recorded the mesh: the roi.json beside its
+            // journal, when it has one, says which mesh it was learned on.
+            if old.mesh_sha256.is_none() {
+                old.mesh_sha256 = RoiFile::read(&dir.join(ROI_FILE))
+                    .ok()
+                    .and_then(|f| f.mesh_sha256().map(str::to_string));
+            }
+            (old, text)
+        });
+    match recorded {
         Some((old, text)) if !old.admits(&now) => {
             return Err(TrainError::OtherSettings {
                 dir: dir.clone(),
@@ -391,8 +403,8 @@ pub fn run_study(
     let resolved = serde_json::to_value(Resolved {
         train: cfg,
         render: RenderConfig::default(),
-        features: format!("{:?}", opts.stages.features),
-        segment: format!("{:?}", opts.stages.segment),
+        features: opts.stages.features.to_string(),
+        segment: opts.stages.segment.to_string(),
     })
     .map_err(|e| TrainError::Settings(e.to_string()))?;
     let record = Record {

@@ -25,8 +25,9 @@ pub struct EstimateArgs {
     every: usize,
     #[arg(long)]
     obj_id: Option<u32>,
-    /// ROI parameters as for `estimate` (file, `mx,my,mz,md` or `demo-rigid`); default
-    /// trials/obj_XXXXXX/roi.json when present, else the whole box.
+    /// ROI as for `estimate` (a roi.json, a trials folder, `mx,my,mz,md` or `rigid-box`);
+    /// default trials/obj_XXXXXX/roi.json when its study was learned on this dataset's mesh,
+    /// else the whole box.
     #[arg(long)]
     roi: Option<crate::roi::RoiSpec>,
     #[arg(long, default_value = "trials")]
@@ -88,7 +89,7 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
     let est = EstimatorConfig::default();
     let track = TrackConfig::default();
     let images = ds.images(args.split, None)?;
-    let jobs: Vec<_> = crate::pipeline::pairs(&ds, &images, args.obj_id)?
+    let jobs: Vec<_> = crate::pipeline::pairs(&ds, &images, args.obj_id.as_slice())?
         .into_iter()
         .step_by(args.every.max(1))
         .collect();

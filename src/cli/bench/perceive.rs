@@ -33,7 +33,7 @@ pub fn run(args: PerceiveArgs) -> anyhow::Result<()> {
     let (mut features, mut segmenter) = args.stages.stages().build()?;
     let cfg = PerceptionConfig::default();
     let images = ds.images(args.split, None)?;
-    let jobs = crate::pipeline::pairs(&ds, &images, None)?;
+    let jobs = crate::pipeline::pairs(&ds, &images, &[])?;
     let mut references = BTreeMap::new();
     let mut times: Vec<StageTimes> = Vec::new();
     let mut failed = 0usize;

@@ -60,7 +60,7 @@ pub fn run(args: RealArgs) -> anyhow::Result<()> {
     let (mut features, mut segmenter) = args.stages.stages().build()?;
     let cfg = PerceptionConfig::default();
     let images = ds.images(args.split, None)?;
-    let jobs = crate::pipeline::pairs(&ds, &images, None)?;
+    let jobs = crate::pipeline::pairs(&ds, &images, &[])?;
     let mut worker = (!args.no_estimate)
         .then(|| Worker::new(&args.stages.stages(), RenderConfig::default()))
         .transpose()?;

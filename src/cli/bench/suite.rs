@@ -588,34 +588,21 @@ pub fn run(args: SuiteArgs) -> anyhow::Result<()> {
     }
 
     // 1. The variant set.
-    if data.join("synth_config.json").exists() {
-        eprintln!("suite: synth: {} exists, reused", data.display());
-    } else {
-        let tmp = out.join("data.partial");
-        if tmp.exists() {
-            std::fs::remove_dir_all(&tmp)
-                .with_context(|| format!("cannot remove {}", tmp.display()))?;
-        }
-        let mut a = vec![
-            "synth".to_string(),
-            "--variants".into(),
-            args.variants.to_string(),
-            "--seed".into(),
-            args.seed.to_string(),
-            "--quiet".into(),
-            "--out".into(),
-            s(&tmp),
-        ];
-        if let Some(t) = &args.train_views {
-            a.extend(["--train-views".into(), t.clone()]);
-        }
-        if let Some(t) = &args.test_views {
-            a.extend(["--test-views".into(), t.clone()]);
-        }
-        run_step("synth", &a)?;
-        std::fs::rename(&tmp, &data)
-            .with_context(|| format!("cannot rename {} to {}", tmp.display(), data.display()))?;
+    let mut a = vec![
+        "synth".to_string(),
+        "--variants".into(),
+        args.variants.to_string(),
+        "--seed".into(),
+        args.seed.to_string(),
+        "--quiet".into(),
+    ];
+    if let Some(t) = &args.train_views {
+        a.extend(["--train-views".into(), t.clone()]);
     }
+    if let Some(t) = &args.test_views {
+        a.extend(["--test-views".into(), t.clone()]);
+    }
+    crate::cli::synth_once(&data, a)?;
     let ds = Dataset::open(&data)?;
     let variants: Vec<Variant> = {
         let path = data.join("models").join("variants.json");
