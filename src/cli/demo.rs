@@ -110,9 +110,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         (None, false, _) => None,
     };
     for &obj in &objects {
-        let study = trials_dir.join(format!("obj_{obj:06}"));
+        let study = crate::roi::study_dir(&trials_dir, obj);
         if let Some(from) = &seed_studies {
-            seed_study(&from.join(format!("obj_{obj:06}")), &study)?;
+            seed_study(&crate::roi::study_dir(from, obj), &study)?;
         }
         run_step(
             &format!("train object {obj}"),
@@ -177,7 +177,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         else {
             continue;
         };
-        let other_roi = trials_dir.join(format!("obj_{other:06}")).join("roi.json");
+        let other_roi = crate::roi::RoiFile::path_for(&trials_dir, other);
         let variants: [(&str, Vec<String>); 3] = [
             (
                 "semantic",
@@ -278,7 +278,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for &obj in &objects {
         a.extend([
             "--study".into(),
-            s(&trials_dir.join(format!("obj_{obj:06}"))),
+            s(&crate::roi::study_dir(&trials_dir, obj)),
         ]);
     }
     for (name, csv) in &transfer {

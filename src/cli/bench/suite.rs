@@ -623,7 +623,7 @@ pub fn run(args: SuiteArgs) -> anyhow::Result<()> {
                     "--obj-id".into(),
                     v.obj_id.to_string(),
                     "--study".into(),
-                    s(&trials.join(format!("obj_{:06}", v.obj_id))),
+                    s(&crate::roi::study_dir(&trials, v.obj_id)),
                     "--trials".into(),
                     args.trials.to_string(),
                     "--jobs".into(),
