@@ -1,11 +1,12 @@
-//! Rigid transforms, pinhole cameras, rotation metrics and the icosphere of viewpoints.
+//! Rigid transforms, pinhole cameras (with the renderer's clip-space projection and frustum
+//! test), rotation metrics and the icosphere of viewpoints.
 //!
 //! Owns the maths every stage shares; owns no I/O. Frames are named in transforms
 //! (`camera_from_object` maps object coordinates into the camera frame). Units are metres and
 //! radians. Cameras follow OpenCV: x right, y down, z forward, and pixel (u, v) is centred on
 //! integer coordinates, so the top-left pixel covers [-0.5, 0.5]².
 
-use glam::{Mat3, Mat4, Quat, Vec2, Vec3};
+use glam::{Mat3, Mat4, Quat, Vec2, Vec3, Vec4};
 use serde::{Deserialize, Serialize};
 
 /// A rigid transform `x_to = rotation · x_from + translation` (metres).
@@ -263,6 +264,56 @@ impl Intrinsics {
     }
 }
 
+/// The clip-space transform of a pinhole camera with OpenCV axes and pixel centres, for a
+/// viewport exactly `width × height` pixels.
+///
+/// A camera point projecting to (u, v) by [`Intrinsics::project`] lands at framebuffer
+/// position (u + 0.5, v + 0.5) inside the viewport, the centre of pixel (u, v), because the
+/// rasteriser samples pixel (u, v) at its centre u + 0.5. NDC y points up, image v down.
+/// Depth maps [near, far] to [0, 1]; clip w is the camera z.
+pub fn clip_from_camera(k: &Intrinsics, near_m: f32, far_m: f32) -> Mat4 {
+    let w = k.width as f32;
+    let h = k.height as f32;
+    let depth_scale = far_m / (far_m - near_m);
+    Mat4::from_cols(
+        Vec4::new(2.0 * k.fx / w, 0.0, 0.0, 0.0),
+        Vec4::new(0.0, -2.0 * k.fy / h, 0.0, 0.0),
+        Vec4::new(
+            2.0 * (k.cx + 0.5) / w - 1.0,
+            1.0 - 2.0 * (k.cy + 0.5) / h,
+            depth_scale,
+            1.0,
+        ),
+        Vec4::new(0.0, 0.0, -near_m * depth_scale, 0.0),
+    )
+}
+
+/// Whether a sphere (camera frame) lies entirely outside the tile's frustum.
+pub(crate) fn sphere_outside_frustum(
+    center: Vec3,
+    radius: f32,
+    k: &Intrinsics,
+    near: f32,
+    far: f32,
+) -> bool {
+    if center.z + radius < near || center.z - radius > far {
+        return true;
+    }
+    // Side planes through the camera centre and the outer pixel edges (u = -0.5, w - 0.5).
+    let left = (-0.5 - k.cx) / k.fx;
+    let right = (k.width as f32 - 0.5 - k.cx) / k.fx;
+    let top = (-0.5 - k.cy) / k.fy;
+    let bottom = (k.height as f32 - 0.5 - k.cy) / k.fy;
+    // Signed distance to the plane x = a z is (x - a z) / sqrt(1 + a²), positive inside.
+    let outside = |coord: f32, a: f32, sign: f32| {
+        sign * (coord - a * center.z) < -radius * (1.0 + a * a).sqrt()
+    };
+    outside(center.x, left, 1.0)
+        || outside(center.x, right, -1.0)
+        || outside(center.y, top, 1.0)
+        || outside(center.y, bottom, -1.0)
+}
+
 /// The level-1 icosphere: the 12 vertices of an icosahedron plus its 30 edge midpoints,
 /// projected onto the unit sphere (42 unit vectors), in a fixed order.
 pub fn icosphere_level1() -> Vec<Vec3> {
@@ -384,5 +435,62 @@ mod tests {
     fn rotation_defect_flags_a_scaled_matrix() {
         assert!(rotation_defect(&Mat3::IDENTITY) < 1e-7);
         assert!(rotation_defect(&(Mat3::IDENTITY * 1.1)) > 0.2);
+    }
+
+    #[test]
+    fn projection_puts_projected_points_at_pixel_centres() {
+        let k = Intrinsics::new(300.0, 310.0, 63.25, 60.75, 128, 120);
+        let m = clip_from_camera(&k, 0.01, 10.0);
+        for p in [Vec3::new(0.01, -0.02, 0.3), Vec3::new(-0.05, 0.04, 0.7)] {
+            let uv = k.project(p).unwrap_or(Vec2::ZERO);
+            let clip = m * p.extend(1.0);
+            let ndc = clip.truncate() / clip.w;
+            // wgpu viewport: x_fb = (ndc.x + 1)/2 · w, y_fb = (1 - ndc.y)/2 · h.
+            let fb = Vec2::new((ndc.x + 1.0) * 0.5 * 128.0, (1.0 - ndc.y) * 0.5 * 120.0);
+            assert!(
+                (fb - (uv + Vec2::splat(0.5))).length() < 1e-3,
+                "{fb} vs {uv}"
+            );
+            assert!((clip.w - p.z).abs() < 1e-6);
+            assert!(ndc.z > 0.0 && ndc.z < 1.0);
+        }
+        let near = m * Vec4::new(0.0, 0.0, 0.01, 1.0);
+        let far = m * Vec4::new(0.0, 0.0, 10.0, 1.0);
+        assert!((near.z / near.w).abs() < 1e-6);
+        assert!((far.z / far.w - 1.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn frustum_test_keeps_visible_and_drops_hidden_spheres() {
+        let k = Intrinsics::new(300.0, 300.0, 63.5, 63.5, 128, 128);
+        assert!(!sphere_outside_frustum(
+            Vec3::new(0.0, 0.0, 0.3),
+            0.05,
+            &k,
+            0.01,
+            10.0
+        ));
+        // Just off the right edge (x/z = 0.213 at the edge), but the radius reaches in.
+        assert!(!sphere_outside_frustum(
+            Vec3::new(0.08, 0.0, 0.3),
+            0.02,
+            &k,
+            0.01,
+            10.0
+        ));
+        assert!(sphere_outside_frustum(
+            Vec3::new(0.2, 0.0, 0.3),
+            0.02,
+            &k,
+            0.01,
+            10.0
+        ));
+        assert!(sphere_outside_frustum(
+            Vec3::new(0.0, 0.0, -0.3),
+            0.05,
+            &k,
+            0.01,
+            10.0
+        ));
     }
 }

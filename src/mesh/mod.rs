@@ -25,10 +25,12 @@ mod gltf_file;
 mod obj;
 mod ops;
 mod ply;
+mod topology;
 mod writers;
 
 pub use ops::{diameter_of, SimplifyConfig};
 pub use ply::write_ply;
+pub(crate) use topology::closed_and_outward;
 pub use writers::{write_glb, write_obj};
 
 use glam::{Vec2, Vec3};
