@@ -10,7 +10,7 @@
 // walk over the triangles: their per-triangle setup, not the per-pixel work, dominates.
 
 @group(0) @binding(5) var<storage, read_write> depth_color: array<atomic<u64>>;
-// Per vertex 6 words, as `VertexAttributes` in gpu.rs: normal xyz (f32), colour (RGBA8),
+// Per vertex 6 words, as `VertexAttributes` in render/resources.rs: normal xyz (f32), colour (RGBA8),
 // uv (f32 × 2).
 @group(1) @binding(2) var<storage, read> attributes: array<u32>;
 @group(2) @binding(0) var base_color: texture_2d<f32>;
