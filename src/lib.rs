@@ -13,8 +13,8 @@
 //!
 //! Modules, by pipeline stage: [`geometry`] (poses, cameras, icosphere), [`mesh`] (loading,
 //! bounds, level of detail), [`render`] (wgpu batched renderer, CPU ray caster),
-//! [`dataset`] (BOP layout, results CSV, the synthetic demo data), [`cli`] (the binary's
-//! subcommands).
+//! [`dataset`] (BOP layout, results CSV), [`synth`] (the synthetic demo and variant data
+//! generator), [`cli`] (the binary's subcommands).
 
 pub mod cli;
 pub mod dataset;
@@ -30,4 +30,5 @@ pub mod pose;
 pub mod render;
 pub mod roi;
 pub mod segment;
+pub mod synth;
 pub mod train;

@@ -7,12 +7,12 @@
 mod common;
 
 use glam::Vec3;
-use partpose::dataset::synth::objects;
 use partpose::dataset::{Dataset, MaskKind, Split};
 use partpose::features::BuiltinFeatures;
 use partpose::perception::{self, Observation, PerceptionConfig};
 use partpose::pose::{anchor_from_mask, EstimatorConfig, RoiParams};
 use partpose::segment::RegionGrowing;
+use partpose::synth::objects;
 use std::collections::BTreeMap;
 use std::path::Path;
 

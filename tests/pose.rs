@@ -23,7 +23,7 @@ fn demo_root() -> Option<PathBuf> {
 }
 
 fn rigid_roi(ds: &Dataset, obj_id: u32) -> RoiParams {
-    let demo = partpose::dataset::synth::objects::scanned(obj_id).unwrap();
+    let demo = partpose::synth::objects::scanned(obj_id).unwrap();
     RoiParams::from_centre_diameter(
         &ds.model(obj_id).unwrap().bounds,
         demo.rigid_center,
@@ -626,14 +626,14 @@ fn whole_object_baseline_fails_on_cable_and_strap_where_the_rigid_roi_succeeds()
 #[test]
 fn a_box_turned_end_to_end_loses_to_the_truth_when_colour_disagrees() {
     let dir = tempfile::tempdir().unwrap();
-    let mut synth = partpose::dataset::synth::SynthConfig {
+    let mut synth = partpose::synth::SynthConfig {
         objects: vec![4],
         ..Default::default()
     };
     synth.views.train_patterns = 1;
     synth.views.train_views = 1;
     synth.views.test_patterns = 1;
-    partpose::dataset::synth::synthesize(dir.path(), &synth, &|_, _| {}).unwrap();
+    partpose::synth::synthesize(dir.path(), &synth, &|_, _| {}).unwrap();
     let ds = Dataset::open(dir.path()).unwrap();
     let roi_file = Path::new(env!("CARGO_MANIFEST_DIR")).join("trials/obj_000004/roi.json");
     let roi = pose::RoiFile::read(&roi_file).unwrap().roi;
@@ -642,7 +642,7 @@ fn a_box_turned_end_to_end_loses_to_the_truth_when_colour_disagrees() {
     let id = ImageId {
         split: Split::Test,
         // Pattern 0 of object 4: scene 16 of the full demo, scene 4 of this one-pattern copy.
-        scene_id: partpose::dataset::synth::scene_id(4, 1, 0),
+        scene_id: partpose::synth::scene_id(4, 1, 0),
         im_id: 8,
     };
     let mut results = Vec::new();

@@ -5,11 +5,11 @@
 use assert_cmd::Command;
 use partpose::dataset::bop::MaskKind;
 use partpose::dataset::reader::Dataset;
-use partpose::dataset::synth::objects::{self, PART_FLEX, PART_RIGID};
-use partpose::dataset::synth::{render_reference, synthesize, SynthConfig};
 use partpose::dataset::{ImageId, Split};
 use partpose::mesh::Mesh;
 use partpose::render::raycast::{RayCaster, NO_TRIANGLE};
+use partpose::synth::objects::{self, PART_FLEX, PART_RIGID};
+use partpose::synth::{render_reference, synthesize, SynthConfig};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;

@@ -242,7 +242,7 @@ fn the_reference_keypoint_is_found_on_the_rigid_part_of_the_model() {
         let found = train::keypoint_on_model(&mut renderer, &mesh, &reference, &mut features)
             .unwrap()
             .expect("a render matched");
-        let demo = partpose::dataset::synth::objects::scanned(obj_id).unwrap();
+        let demo = partpose::synth::objects::scanned(obj_id).unwrap();
         // Inside the rigid part's box, with 5 mm for the match's grid step.
         let off = (found.point - demo.rigid_center).abs() - demo.rigid_half_size;
         assert!(

@@ -5,12 +5,12 @@
 
 use partpose::dataset::bop::MaskKind;
 use partpose::dataset::reader::Dataset;
-use partpose::dataset::synth::objects::{self, Category, Rest, PART_RIGID};
-use partpose::dataset::synth::variants::{self, plan, stable_faces, VariantConfig};
-use partpose::dataset::synth::{synthesize, SynthConfig};
 use partpose::dataset::{ImageId, Split};
 use partpose::mesh::Mesh;
 use partpose::render::raycast::{RayCaster, NO_TRIANGLE};
+use partpose::synth::objects::{self, Category, Rest, PART_RIGID};
+use partpose::synth::variants::{self, plan, stable_faces, VariantConfig};
+use partpose::synth::{synthesize, SynthConfig};
 use rand::SeedableRng;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;

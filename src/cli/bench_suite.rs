@@ -10,8 +10,8 @@
 //! `OUT/suite.md`, the numbers to `OUT/suite.json`.
 
 use super::demo::{run_step, run_to, s};
-use crate::dataset::synth::variants::{SceneVariant, Variant, Visibility, FIRST_REPORTING_SEED};
 use crate::dataset::{Dataset, ImageId, MaskKind, Split};
+use crate::synth::variants::{SceneVariant, Variant, Visibility, FIRST_REPORTING_SEED};
 use anyhow::Context;
 use glam::Vec3;
 use serde::{Deserialize, Serialize};

@@ -229,7 +229,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
                 },
             ));
         }
-        if let Some(demo) = crate::dataset::synth::objects::scanned(args.obj_id) {
+        if let Some(demo) = crate::synth::objects::scanned(args.obj_id) {
             let roi = RoiParams::from_centre_diameter(
                 &bounds,
                 demo.rigid_center,

@@ -2,12 +2,11 @@
 
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
-use partpose_synth::{synthesize, write_assets, SynthConfig};
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::Instant;
 
-use crate::dataset::synth as partpose_synth;
+use crate::synth::{synthesize, write_assets, SynthConfig};
 
 #[derive(clap::Args)]
 pub struct Args {

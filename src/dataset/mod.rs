@@ -1,11 +1,10 @@
 //! The BOP-compatible dataset layout (`docs/dataset.md`): reading, validating and writing
-//! models, scene cameras, ground truth, RGB-D images, reference keypoints and results CSV, plus
-//! the synthetic demo generator.
+//! models, scene cameras, ground truth, RGB-D images, reference keypoints and results CSV. The
+//! synthetic data generator that writes this layout is [`crate::synth`].
 
 pub mod bop;
 pub mod reader;
 pub mod results;
-pub mod synth;
 
 pub use bop::{
     image_size, mask_path, models_info_path, read_depth_png, read_keypoint, read_mask,
@@ -74,7 +73,7 @@ pub fn rigid_box(root: &std::path::Path, obj_id: u32) -> Result<(glam::Vec3, gla
             glam::Vec3::from(b.half_size_mm) / 1000.0,
         ));
     }
-    let demo = synth::objects::scanned(obj_id).ok_or_else(|| {
+    let demo = crate::synth::objects::scanned(obj_id).ok_or_else(|| {
         format!(
             "object {obj_id} is no demo object and {} does not exist",
             path.display()

@@ -1,6 +1,6 @@
 //! Shared by the integration tests: a small synthesised demo dataset.
 
-use partpose::dataset::synth::{synthesize, SynthConfig};
+use partpose::synth::{synthesize, SynthConfig};
 
 /// Synthesises `objects` with one train view, `test_patterns` test patterns and, per pattern,
 /// one elevation ring of `azimuths` views (all other settings as the demo's).

@@ -8,13 +8,13 @@
 //! writers, so the reader sees exactly what a capture tool would give it.
 
 use glam::{Mat3, Vec2, Vec3};
-use partpose::dataset::synth::builder::{Frame, MeshBuilder};
 use partpose::dataset::{
     self, DepthImage, GtInstance, Keypoint, MaskKind, ModelInfo, SceneCamera, Split,
 };
 use partpose::geometry::{rotation_looking_along, Intrinsics, Pose};
 use partpose::mesh::{diameter_of, write_ply, Mesh};
 use partpose::render::raycast::RayCaster;
+use partpose::synth::builder::{Frame, MeshBuilder};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::collections::BTreeMap;
