@@ -5,17 +5,27 @@
 //! surfaces, and random dropouts).
 //!
 //! World frame = table frame: the table is the plane z = 0, z up.
+//!
+//! This module owns the scene (instances, lights, materials) and its rendering into a
+//! [`CleanView`]; `table` holds the table styles and the distractors, `sensor` the sRGB
+//! encoding and the colour and depth sensor models that turn a clean view into a capture.
 
-use super::builder::{Frame, MeshBuilder};
+mod sensor;
+mod table;
+
+pub use sensor::{finish_rgb, lin, sensor_depth, SrgbEncoder};
+pub use table::TableStyle;
+
+use super::config::{LightingConfig, SceneConfig};
 use super::objects::{DemoObject, PART_FLEX, PART_RIGID};
-use super::{DepthNoiseConfig, LightingConfig, RgbNoiseConfig, SceneConfig};
 use crate::geometry::{Intrinsics, Pose};
 use crate::mesh::Mesh;
 use crate::render::raycast::{RayCaster, RayHit};
 use glam::{Mat3, Vec2, Vec3};
-use rand::{Rng, RngCore, SeedableRng};
+use rand::Rng;
 use rand_chacha::ChaCha8Rng;
-use std::f32::consts::{PI, TAU};
+use std::f32::consts::TAU;
+use table::distractor_mesh;
 
 /// First label of distractor instances (object parts use 1 and 2).
 pub const DISTRACTOR_LABEL: u32 = 10;
@@ -29,8 +39,6 @@ const SHADOW_CELL_M: f32 = 0.004;
 const MAX_SHADOW_CELLS: usize = 1024;
 /// Distractor placement tries before a distractor is dropped.
 const PLACEMENT_TRIES: usize = 40;
-/// Stereo baseline of a RealSense D4xx (its IR pair), for occlusion shadows.
-const STEREO_BASELINE_M: f32 = 0.05;
 
 #[derive(Debug, Clone, Copy)]
 pub struct Material {
@@ -45,35 +53,6 @@ struct Instance {
     lo: Vec3,
     hi: Vec3,
 }
-
-/// How the table looks.
-#[derive(Debug, Clone, Copy)]
-pub enum TableStyle {
-    Wood {
-        light: Vec3,
-        dark: Vec3,
-        angle: f32,
-        plank_m: f32,
-    },
-    Fabric {
-        base: Vec3,
-        thread: Vec3,
-    },
-    Laminate {
-        base: Vec3,
-    },
-    /// One flat colour with faint mottling (linear RGB).
-    Plain {
-        base: Vec3,
-    },
-    /// Square tiles of two colours (linear RGB) with grout lines.
-    Tiles {
-        a: Vec3,
-        b: Vec3,
-        size_m: f32,
-    },
-}
-
 /// The light of a scene: a directional key light (with shadows), ambient sky, and up to two
 /// fill lights without shadows (unit direction towards the light, linear RGB; zero = off).
 #[derive(Debug, Clone, Copy)]
@@ -126,244 +105,6 @@ pub struct CleanView {
     specular: Vec<f32>,
     cos_view: Vec<f32>,
 }
-
-fn srgb_to_linear(c: f32) -> f32 {
-    if c <= 0.04045 {
-        c / 12.92
-    } else {
-        ((c + 0.055) / 1.055).powf(2.4)
-    }
-}
-
-fn linear_to_srgb(c: f32) -> f32 {
-    if c <= 0.003_130_8 {
-        c * 12.92
-    } else {
-        1.055 * c.powf(1.0 / 2.4) - 0.055
-    }
-}
-
-/// Linear → 8-bit sRGB through a table: the per-pixel `powf` would dominate the shading.
-pub struct SrgbEncoder {
-    lut: Vec<u8>,
-}
-
-const SRGB_LUT_SIZE: usize = 4096;
-
-impl SrgbEncoder {
-    pub fn new() -> Self {
-        let lut = (0..SRGB_LUT_SIZE)
-            .map(|i| {
-                let c = i as f32 / (SRGB_LUT_SIZE - 1) as f32;
-                (linear_to_srgb(c) * 255.0).round().clamp(0.0, 255.0) as u8
-            })
-            .collect();
-        SrgbEncoder { lut }
-    }
-    /// 8-bit sRGB of a linear value, plus `noise` in 8-bit units.
-    pub fn encode(&self, linear: f32, noise: f32) -> u8 {
-        let i = (linear.clamp(0.0, 1.0) * (SRGB_LUT_SIZE - 1) as f32) as usize;
-        (self.lut[i] as f32 + noise).round().clamp(0.0, 255.0) as u8
-    }
-}
-
-impl Default for SrgbEncoder {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
-fn hash2(ix: i32, iy: i32, seed: u32) -> f32 {
-    let mut h = (ix as u32).wrapping_mul(0x8da6_b343)
-        ^ (iy as u32).wrapping_mul(0xd816_3841)
-        ^ seed.wrapping_mul(0xcb1a_b31f);
-    h ^= h >> 13;
-    h = h.wrapping_mul(0x5bd1_e995);
-    h ^= h >> 15;
-    (h & 0x00ff_ffff) as f32 / 16_777_216.0
-}
-
-/// Smooth value noise in [0, 1].
-fn value_noise(p: Vec2, seed: u32) -> f32 {
-    let f = p.floor();
-    let t = p - f;
-    let (ix, iy) = (f.x as i32, f.y as i32);
-    let s = t * t * (Vec2::splat(3.0) - 2.0 * t);
-    let a = hash2(ix, iy, seed);
-    let b = hash2(ix + 1, iy, seed);
-    let c = hash2(ix, iy + 1, seed);
-    let d = hash2(ix + 1, iy + 1, seed);
-    let top = a + (b - a) * s.x;
-    let bottom = c + (d - c) * s.x;
-    top + (bottom - top) * s.y
-}
-
-fn fbm(p: Vec2, seed: u32) -> f32 {
-    0.5 * value_noise(p, seed)
-        + 0.3 * value_noise(p * 2.03, seed ^ 0x55)
-        + 0.2 * value_noise(p * 4.11, seed ^ 0xaa)
-}
-
-/// sRGB-encoded colour to linear.
-pub fn lin(c: Vec3) -> Vec3 {
-    Vec3::new(
-        srgb_to_linear(c.x),
-        srgb_to_linear(c.y),
-        srgb_to_linear(c.z),
-    )
-}
-
-impl TableStyle {
-    fn random(rng: &mut ChaCha8Rng) -> Self {
-        match rng.random_range(0..3u32) {
-            0 => {
-                let tone = rng.random_range(0.7..1.15f32);
-                TableStyle::Wood {
-                    light: lin(Vec3::new(0.72, 0.53, 0.34) * tone),
-                    dark: lin(Vec3::new(0.5, 0.33, 0.19) * tone),
-                    angle: rng.random_range(0.0..PI),
-                    plank_m: rng.random_range(0.09..0.16),
-                }
-            }
-            1 => {
-                let hue = rng.random_range(0..3u32);
-                let base = match hue {
-                    0 => Vec3::new(0.35, 0.42, 0.38),
-                    1 => Vec3::new(0.32, 0.36, 0.45),
-                    _ => Vec3::new(0.5, 0.48, 0.45),
-                };
-                TableStyle::Fabric {
-                    base: lin(base),
-                    thread: lin(base * 1.25),
-                }
-            }
-            _ => {
-                let g = rng.random_range(0.6..0.85f32);
-                TableStyle::Laminate {
-                    base: lin(Vec3::new(g, g * 0.98, g * 0.95)),
-                }
-            }
-        }
-    }
-
-    /// Linear albedo of the table at world (x, y).
-    fn albedo(&self, p: Vec2, seed: u32) -> Vec3 {
-        match *self {
-            TableStyle::Wood {
-                light,
-                dark,
-                angle,
-                plank_m,
-            } => {
-                let (s, c) = angle.sin_cos();
-                let q = Vec2::new(c * p.x + s * p.y, -s * p.x + c * p.y);
-                let plank = (q.y / plank_m).floor();
-                let within = q.y / plank_m - plank;
-                let pseed = seed ^ (plank as i32 as u32).wrapping_mul(0x9e37_79b9);
-                // Grain: stretched noise along the plank, rings warped by it.
-                let warp = fbm(Vec2::new(q.x * 6.0, q.y * 60.0), pseed);
-                let rings = ((q.y * 180.0 + warp * 6.0 + q.x * 2.0).sin() * 0.5 + 0.5).powi(3);
-                let fine = value_noise(Vec2::new(q.x * 40.0, q.y * 900.0), pseed ^ 7);
-                let mut colour = light.lerp(dark, 0.6 * rings + 0.25 * fine);
-                colour *= 0.85 + 0.3 * hash2(plank as i32, 0, seed);
-                // Dark seam between planks.
-                if !(0.008..=0.992).contains(&within) {
-                    colour *= 0.35;
-                }
-                colour
-            }
-            TableStyle::Fabric { base, thread } => {
-                let period = 0.003;
-                let wx = ((p.x / period) * TAU).sin();
-                let wy = ((p.y / period) * TAU).sin();
-                let weave = 0.5 + 0.25 * (wx * wy);
-                let mottle = fbm(p * 30.0, seed);
-                base.lerp(thread, weave) * (0.8 + 0.4 * mottle)
-            }
-            TableStyle::Laminate { base } => {
-                let speck = hash2((p.x * 1500.0) as i32, (p.y * 1500.0) as i32, seed);
-                let cloud = fbm(p * 12.0, seed);
-                base * (0.88 + 0.2 * cloud) * if speck > 0.97 { 0.6 } else { 1.0 }
-            }
-            TableStyle::Plain { base } => base * (0.94 + 0.1 * fbm(p * 8.0, seed)),
-            TableStyle::Tiles { a, b, size_m } => {
-                let q = p / size_m;
-                let (fx, fy) = (q.x - q.x.floor(), q.y - q.y.floor());
-                if fx < 0.03 || fy < 0.03 {
-                    return Vec3::splat(0.35) * a.max(b);
-                }
-                let odd = (q.x.floor() as i64 + q.y.floor() as i64).rem_euclid(2) == 1;
-                (if odd { b } else { a }) * (0.93 + 0.1 * fbm(p * 20.0, seed))
-            }
-        }
-    }
-}
-
-/// A random distractor mesh (box, can or bottle-like cylinder) centred at `at` on the table.
-fn distractor_mesh(rng: &mut ChaCha8Rng, cfg: &SceneConfig, at: Vec2) -> (Mesh, f32) {
-    let mut b = MeshBuilder::new();
-    let palette = [
-        Vec3::new(0.8, 0.15, 0.12),
-        Vec3::new(0.15, 0.35, 0.75),
-        Vec3::new(0.95, 0.8, 0.15),
-        Vec3::new(0.2, 0.55, 0.25),
-        Vec3::new(0.9, 0.9, 0.88),
-        Vec3::new(0.55, 0.35, 0.6),
-        Vec3::new(0.25, 0.25, 0.27),
-        Vec3::new(0.85, 0.5, 0.2),
-    ];
-    let colour = palette[rng.random_range(0..palette.len())];
-    let accent = palette[rng.random_range(0..palette.len())];
-    let size = rng.random_range(cfg.distractor_size_m[0]..cfg.distractor_size_m[1]);
-    let height = rng.random_range(cfg.distractor_height_m[0]..cfg.distractor_height_m[1]);
-    let yaw = rng.random_range(0.0..TAU);
-    let stripe_z = rng.random_range(-0.3..0.3f32);
-    if rng.random_bool(0.5) {
-        let half = Vec3::new(size * 0.5, size * rng.random_range(0.3..0.5), height * 0.5);
-        b.rounded_box(
-            Frame::new(Mat3::from_rotation_z(yaw), Vec3::new(at.x, at.y, half.z)),
-            half,
-            0.002,
-            0.006,
-            |p, _| {
-                if (p.z / half.z - stripe_z).abs() < 0.15 {
-                    accent
-                } else {
-                    colour
-                }
-            },
-        );
-        let (mesh, _) = b.finish();
-        (mesh, Vec2::new(half.x, half.y).length())
-    } else {
-        let r = size * 0.35;
-        let prof = [
-            (0.0, 0.0),
-            (r, 0.0),
-            (r, 0.0),
-            (r, height),
-            (r, height),
-            (0.0, height),
-        ];
-        b.lathe(
-            Frame::new(Mat3::from_rotation_z(yaw), Vec3::new(at.x, at.y, 0.0)),
-            prof.len(),
-            40,
-            |i, a| {
-                let z = prof[i].1 / height;
-                let c = if (z - 0.5 - stripe_z).abs() < 0.2 && a < 4.0 {
-                    accent
-                } else {
-                    colour
-                };
-                (prof[i].0, prof[i].1, c)
-            },
-        );
-        let (mesh, _) = b.finish();
-        (mesh, r)
-    }
-}
-
 /// A mesh to place on the table (centred on the z axis, resting on z = 0, sRGB colours):
 /// turned by a random yaw and put at a random point `ring` metres from the object's centre,
 /// clear of the object and of what is already placed.
@@ -823,148 +564,4 @@ fn instance(mesh: &Mesh, labels: Vec<u32>) -> Option<Instance> {
     let caster = RayCaster::with_labels(mesh, labels).ok()?;
     let (lo, hi) = caster.bounds()?;
     Some(Instance { caster, lo, hi })
-}
-
-/// Final 8-bit RGB: vignetting, per-channel gain jitter and Gaussian sensor noise.
-pub fn finish_rgb(
-    view: &CleanView,
-    encoder: &SrgbEncoder,
-    cfg: &RgbNoiseConfig,
-    noise: bool,
-    seed: u64,
-) -> Vec<u8> {
-    let (w, h) = (view.width, view.height);
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let gain = if noise {
-        Vec3::new(
-            1.0 + rng.random_range(-cfg.gain_jitter..=cfg.gain_jitter),
-            1.0 + rng.random_range(-cfg.gain_jitter..=cfg.gain_jitter),
-            1.0 + rng.random_range(-cfg.gain_jitter..=cfg.gain_jitter),
-        )
-    } else {
-        Vec3::ONE
-    };
-    let mut out = vec![0u8; w * h * 3];
-    let (cx, cy) = (w as f32 * 0.5, h as f32 * 0.5);
-    let r2max = cx * cx + cy * cy;
-    for v in 0..h {
-        rng.set_stream(v as u64 + 1);
-        for u in 0..w {
-            let i = v * w + u;
-            let r2 = ((u as f32 - cx).powi(2) + (v as f32 - cy).powi(2)) / r2max;
-            let c = view.colour[i] * gain * (1.0 - cfg.vignetting * r2);
-            for ch in 0..3 {
-                let nz = if noise {
-                    gaussian_from_bits(rng.next_u64()) * cfg.sigma_8bit
-                } else {
-                    0.0
-                };
-                out[3 * i + ch] = encoder.encode(c[ch], nz);
-            }
-        }
-    }
-    out
-}
-
-/// An approximately standard normal sample from 64 random bits: the sum of four 16-bit
-/// uniforms (Irwin–Hall), rescaled. Sensor noise needs the bell shape, not exact tails, and
-/// this is ~10× cheaper than Box–Muller's log and cos per pixel.
-fn gaussian_from_bits(bits: u64) -> f32 {
-    let sum = (bits & 0xffff) + ((bits >> 16) & 0xffff) + ((bits >> 32) & 0xffff) + (bits >> 48);
-    // Mean 2, variance 4/12 for four U(0,1).
-    (sum as f32 / 65536.0 - 2.0) * 3.0f32.sqrt()
-}
-
-/// A uniform in [0, 1) from 16 bits.
-fn unit16(bits: u64) -> f32 {
-    (bits & 0xffff) as f32 / 65536.0
-}
-
-/// The depth a RealSense-like sensor reports (metres, 0 = no reading).
-pub fn sensor_depth(
-    view: &CleanView,
-    k: &Intrinsics,
-    cfg: &DepthNoiseConfig,
-    noise: bool,
-    seed: u64,
-) -> Vec<f32> {
-    let (w, h) = (view.width, view.height);
-    let z = &view.depth_m;
-    if !noise {
-        return z.clone();
-    }
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut out = vec![0.0f32; w * h];
-    let fb = k.fx * STEREO_BASELINE_M;
-    let mut disparity = vec![0.0f32; w];
-    let mut occluder = vec![f32::NEG_INFINITY; w];
-    for v in 0..h {
-        rng.set_stream(v as u64 + 1);
-        let row = &z[v * w..(v + 1) * w];
-        // Stereo occlusion: the second camera (to the right) cannot see pixel u when some
-        // pixel u + s has a disparity larger by more than s. Sweep right to left keeping
-        // max_s (d[u + s] − s), so the test is O(1) per pixel.
-        for u in 0..w {
-            disparity[u] = if row[u] > 0.0 { fb / row[u] } else { 0.0 };
-        }
-        let mut best = f32::NEG_INFINITY;
-        for u in (0..w).rev() {
-            occluder[u] = best;
-            best = best.max(disparity[u]) - 1.0;
-        }
-        for u in 0..w {
-            let i = v * w + u;
-            let z0 = z[i];
-            // Draw the same random bits for every pixel so streams never shift with content.
-            let bits = rng.next_u64();
-            let g = gaussian_from_bits(rng.next_u64());
-            let (r_edge, r_dark, r_spec, r_drop) = (
-                unit16(bits),
-                unit16(bits >> 16),
-                unit16(bits >> 32),
-                unit16(bits >> 48),
-            );
-            if !(cfg.min_range_m..=cfg.max_range_m).contains(&z0) {
-                continue;
-            }
-            let mut jump = 0.0f32;
-            for (du, dv) in [(-1i32, 0i32), (1, 0), (0, -1), (0, 1)] {
-                let (uu, vv) = (u as i32 + du, v as i32 + dv);
-                if uu >= 0 && vv >= 0 && (uu as usize) < w && (vv as usize) < h {
-                    jump = jump.max((z[vv as usize * w + uu as usize] - z0).abs());
-                }
-            }
-            if jump > cfg.edge_jump_rel * z0 && r_edge < cfg.edge_hole_prob {
-                continue;
-            }
-            if cfg.stereo_shadow && occluder[u] > disparity[u] {
-                continue;
-            }
-            if view.albedo_luma[i] < cfg.dark_luminance && r_dark < cfg.dark_hole_prob {
-                continue;
-            }
-            if view.specular[i] > cfg.specular_threshold && r_spec < cfg.specular_hole_prob {
-                continue;
-            }
-            if view.cos_view[i] < cfg.grazing_cos && r_edge < cfg.edge_hole_prob {
-                continue;
-            }
-            if r_drop < cfg.dropout_prob {
-                continue;
-            }
-            let sigma = cfg.sigma_at_1m_m * z0 * z0;
-            let noisy = (z0 + g * sigma).max(0.0);
-            out[i] = if cfg.disparity_step_px > 0.0 && noisy > 0.0 {
-                let d = (fb / noisy / cfg.disparity_step_px).round() * cfg.disparity_step_px;
-                if d > 0.0 {
-                    fb / d
-                } else {
-                    0.0
-                }
-            } else {
-                noisy
-            };
-        }
-    }
-    out
 }
