@@ -25,8 +25,10 @@ use std::path::{Path, PathBuf};
 pub enum GraspError {
     #[error("no mesh vertex of object {obj_id} lies inside the ROI sphere ({source_name})")]
     EmptyRigidPart { obj_id: u32, source_name: String },
-    #[error("--roi rigid-box: object {obj_id} has no rigid-part record (models/rigid_parts.json) and is no demo object")]
-    NotDemo { obj_id: u32 },
+    /// `--roi rigid-box` / `demo-rigid` without the object's entry in the dataset's
+    /// `models/rigid_parts.json`; `reason` names the file and the object.
+    #[error("--roi rigid-box: {reason}")]
+    NoRigidRecord { obj_id: u32, reason: String },
     #[error(transparent)]
     Pose(#[from] crate::pose::PoseError),
     #[error(transparent)]
@@ -84,7 +86,8 @@ pub enum RoiSpec {
     File(PathBuf),
     /// A trials folder: `DIR/obj_XXXXXX/roi.json`.
     Dir(PathBuf),
-    /// The demo object's rigid-part box (synthetic data only).
+    /// The rigid-part box of the dataset's `models/rigid_parts.json` (`rigid-box`, alias
+    /// `demo-rigid`; written by `synth`).
     DemoRigid,
     /// `mx,my,mz,md` for every object.
     Params(RoiParams),
@@ -164,7 +167,7 @@ pub fn rigid_part(
     match spec {
         Some(RoiSpec::DemoRigid) => {
             let (centre, half) = crate::dataset::rigid_box(&ds.root, obj_id)
-                .map_err(|_| GraspError::NotDemo { obj_id })?;
+                .map_err(|reason| GraspError::NoRigidRecord { obj_id, reason })?;
             let b = Bounds {
                 min: centre - half,
                 size: 2.0 * half,
@@ -174,7 +177,7 @@ pub fn rigid_part(
                 roi_centre: centre,
                 roi_diameter_m: 2.0 * half.length(),
                 bounds: b,
-                source: "the demo object's rigid-part box".into(),
+                source: "the rigid-part box of models/rigid_parts.json".into(),
             });
         }
         Some(RoiSpec::Params(m)) => chosen = Some((*m, "--roi".into())),

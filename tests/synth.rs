@@ -412,3 +412,40 @@ fn flexible_and_rigid_labels_cover_every_triangle() {
             .all(|&l| l == PART_RIGID || l == PART_FLEX));
     }
 }
+
+#[test]
+fn the_demo_writes_each_rigid_part_box_and_rigid_box_reads_it_back_bit_for_bit() {
+    // Models, references and records only: no pattern is rendered.
+    let mut cfg = SynthConfig::default();
+    cfg.views.train_patterns = 0;
+    cfg.views.test_patterns = 0;
+    let dir = synth_into(&cfg);
+    let bits = |v: glam::Vec3| v.to_array().map(f32::to_bits);
+    for id in objects::DEMO_OBJECT_IDS {
+        let generated = objects::scanned(id).unwrap();
+        let (centre, half) = partpose::dataset::rigid_box(dir.path(), id).unwrap();
+        assert_eq!(
+            bits(centre),
+            bits(generated.rigid_center),
+            "obj {id}: centre"
+        );
+        assert_eq!(
+            bits(half),
+            bits(generated.rigid_half_size),
+            "obj {id}: half size"
+        );
+    }
+    let missing = partpose::dataset::rigid_box(dir.path(), 9).unwrap_err();
+    assert!(
+        missing.contains("rigid_parts.json") && missing.contains("object 9"),
+        "{missing}"
+    );
+    std::fs::remove_file(partpose::dataset::rigid_parts_path(dir.path())).unwrap();
+    let err = partpose::dataset::rigid_box(dir.path(), 1).unwrap_err();
+    assert!(
+        err.contains("rigid_parts.json")
+            && err.contains("object 1")
+            && err.contains("partpose synth"),
+        "{err}"
+    );
+}

@@ -156,10 +156,7 @@ pub fn run(args: RealArgs) -> anyhow::Result<()> {
                 },
             )];
             // Real objects have no rigid-part record: only a generator's set gets that row.
-            let rigid = crate::dataset::rigid_parts_path(&ds.root)
-                .is_file()
-                .then(|| crate::dataset::rigid_box(&ds.root, obj_id).ok())
-                .flatten();
+            let rigid = crate::dataset::rigid_box(&ds.root, obj_id).ok();
             if let Some((centre, half)) = rigid {
                 let bounds = ds.model(obj_id)?.bounds;
                 choices.push((

@@ -38,8 +38,8 @@ pub struct TrainArgs {
     /// Training configuration (JSON, any subset of TrainConfig).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Also evaluate this many ROIs (the demo object's rigid box and the whole box first, when
-    /// known, then random ones) with the train and the full estimator, and report the rank
+    /// Also evaluate this many ROIs (the rigid-part box of models/rigid_parts.json and the
+    /// whole box first, when known, then random ones) with the train and the full estimator, and report the rank
     /// correlation of their values.
     #[arg(long, default_value_t = 0)]
     rank_rois: usize,
@@ -229,14 +229,11 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
                 },
             ));
         }
-        if let Some(demo) = crate::synth::objects::scanned(args.obj_id) {
-            let roi = RoiParams::from_centre_diameter(
-                &bounds,
-                demo.rigid_center,
-                2.0 * demo.rigid_half_size.length(),
-            );
+        // The generator's record of the rigid part, where the dataset has one.
+        if let Ok((centre, half)) = crate::dataset::rigid_box(&ds.root, args.obj_id) {
+            let roi = RoiParams::from_centre_diameter(&bounds, centre, 2.0 * half.length());
             candidates.push((
-                "demo rigid box".into(),
+                "rigid box".into(),
                 TrialParams {
                     roi,
                     mask_weights: None,

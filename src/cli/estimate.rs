@@ -41,9 +41,9 @@ pub struct Args {
     obj_id: Option<u32>,
     #[arg(long)]
     scene: Option<u32>,
-    /// ROI parameters: a roi.json file, `mx,my,mz,md`, or `demo-rigid` (the demo object's
-    /// rigid-part box, for the synthetic data). Default: trials/obj_XXXXXX/roi.json when
-    /// present, else the whole box.
+    /// ROI parameters: a roi.json file, `mx,my,mz,md`, or `demo-rigid` (the rigid-part box
+    /// from the dataset's models/rigid_parts.json, which `synth` writes). Default:
+    /// trials/obj_XXXXXX/roi.json when present, else the whole box.
     #[arg(long, conflicts_with_all = ["training_free", "whole_object"])]
     roi: Option<String>,
     /// Baseline: the whole-box ROI, no learned parameters.
@@ -150,7 +150,7 @@ struct ResolvedConfig<'a> {
 }
 
 /// The rigid-part box as ROI parameters (`--roi rigid-box`, alias `demo-rigid`): the
-/// generator's `models/rigid_parts.json`, else the demo object's box.
+/// dataset's `models/rigid_parts.json`, written by `synth`.
 fn demo_rigid(ds: &Dataset, obj_id: u32) -> anyhow::Result<RoiParams> {
     let (centre, half) = crate::dataset::rigid_box(&ds.root, obj_id)
         .map_err(|e| anyhow::anyhow!("--roi rigid-box: {e}"))?;

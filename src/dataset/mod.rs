@@ -51,35 +51,48 @@ pub struct RigidBox {
     pub half_size_mm: [f32; 3],
 }
 
+impl RigidBox {
+    /// The record of a box given in metres: `x · 1000` in f32, which [`RigidBox::metres`]
+    /// reads back bit for bit for the demo objects (`tests/synth.rs` checks it).
+    pub fn from_metres(centre: glam::Vec3, half_size: glam::Vec3) -> Self {
+        RigidBox {
+            centre_mm: (centre * 1000.0).to_array(),
+            half_size_mm: (half_size * 1000.0).to_array(),
+        }
+    }
+
+    /// Centre and half size in metres (`mm / 1000` in f32).
+    pub fn metres(&self) -> (glam::Vec3, glam::Vec3) {
+        (
+            glam::Vec3::from(self.centre_mm) / 1000.0,
+            glam::Vec3::from(self.half_size_mm) / 1000.0,
+        )
+    }
+}
+
 /// `models/rigid_parts.json`: object id → [`RigidBox`].
 pub fn rigid_parts_path(root: &std::path::Path) -> std::path::PathBuf {
     root.join("models").join("rigid_parts.json")
 }
 
-/// The rigid-part box of `obj_id` in metres (centre, half size): from the dataset's
-/// `models/rigid_parts.json` when it has one, else the demo object's.
+/// The rigid-part box of `obj_id` in metres (centre, half size), from the dataset's
+/// `models/rigid_parts.json`; an error naming the file and the object when it has none.
 pub fn rigid_box(root: &std::path::Path, obj_id: u32) -> Result<(glam::Vec3, glam::Vec3), String> {
     let path = rigid_parts_path(root);
-    if path.is_file() {
-        let text =
-            std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-        let map: std::collections::BTreeMap<String, RigidBox> =
-            serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
-        let b = map
-            .get(&obj_id.to_string())
-            .ok_or_else(|| format!("{}: no entry for object {obj_id}", path.display()))?;
-        return Ok((
-            glam::Vec3::from(b.centre_mm) / 1000.0,
-            glam::Vec3::from(b.half_size_mm) / 1000.0,
+    let rerun = "a dataset written by `partpose synth` has one; re-run it to write the file";
+    if !path.is_file() {
+        return Err(format!(
+            "{} does not exist, so object {obj_id} has no rigid-part box ({rerun})",
+            path.display()
         ));
     }
-    let demo = crate::synth::objects::scanned(obj_id).ok_or_else(|| {
-        format!(
-            "object {obj_id} is no demo object and {} does not exist",
-            path.display()
-        )
-    })?;
-    Ok((demo.rigid_center, demo.rigid_half_size))
+    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let map: std::collections::BTreeMap<String, RigidBox> =
+        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+    let b = map
+        .get(&obj_id.to_string())
+        .ok_or_else(|| format!("{}: no entry for object {obj_id} ({rerun})", path.display()))?;
+    Ok(b.metres())
 }
 
 /// One entry of `scene_camera.json`.

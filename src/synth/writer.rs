@@ -10,7 +10,7 @@ use super::scene::SrgbEncoder;
 use super::variants;
 use super::{io_err, scene_id, Progress, SynthError, SynthSummary};
 use crate::dataset::bop::{self, MaskKind};
-use crate::dataset::{DepthImage, GtInstance, Keypoint, ModelInfo, SceneCamera, Split};
+use crate::dataset::{DepthImage, GtInstance, Keypoint, ModelInfo, RigidBox, SceneCamera, Split};
 use crate::geometry::Pose;
 use crate::mesh::{diameter_of, write_ply};
 use rayon::prelude::*;
@@ -92,7 +92,8 @@ pub(super) fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), Syn
     std::fs::write(path, text + "\n").map_err(|e| io_err("write", &e, path))
 }
 
-/// Writes the demo dataset into `out` (BOP layout), calling `progress(done, total)` as
+/// Writes the demo dataset into `out` (BOP layout plus `mask_rigid/`, `models/categories.json`,
+/// `models/rigid_parts.json` and `synth_config.json`), calling `progress(done, total)` as
 /// images are finished.
 pub fn synthesize(
     out: &Path,
@@ -109,21 +110,14 @@ pub fn synthesize(
     let models = out.join("models");
     ensure_dir(&models)?;
     write_json(&out.join("synth_config.json"), cfg)?;
-    let mut infos = Vec::new();
-    let mut categories = BTreeMap::new();
+    let mut records = ModelRecords::default();
     for &id in &ids {
         let obj = objects::scanned(id).ok_or(SynthError::UnknownObject { obj_id: id })?;
         write_ply(&models.join(format!("obj_{id:06}.ply")), &obj.mesh)?;
-        infos.push(ModelInfo {
-            obj_id: id,
-            diameter_m: diameter_of(&obj.mesh.positions),
-            bounds: obj.mesh.bounds(),
-        });
-        categories.insert(id.to_string(), obj.category.name());
+        records.add(&obj);
         write_reference(out, cfg, id)?;
     }
-    bop::write_models_info(&bop::models_info_path(out), &infos)?;
-    write_json(&models.join("categories.json"), &categories)?;
+    records.write(out)?;
 
     let total = ids.len() * cfg.views_per_object();
     let done = AtomicUsize::new(0);
@@ -160,6 +154,41 @@ pub fn synthesize(
         scenes,
         images: done.into_inner(),
     })
+}
+
+/// The per-object records under `models/` that the demo and the variant sets both write:
+/// `models_info.json`, `categories.json` and `rigid_parts.json`.
+#[derive(Default)]
+pub(super) struct ModelRecords {
+    infos: Vec<ModelInfo>,
+    categories: BTreeMap<String, &'static str>,
+    rigid_parts: BTreeMap<String, RigidBox>,
+}
+
+impl ModelRecords {
+    /// Records `obj` in its scanned shape (the mesh written to `models/`).
+    pub(super) fn add(&mut self, obj: &objects::DemoObject) {
+        let id = obj.obj_id;
+        self.infos.push(ModelInfo {
+            obj_id: id,
+            diameter_m: diameter_of(&obj.mesh.positions),
+            bounds: obj.mesh.bounds(),
+        });
+        self.categories.insert(id.to_string(), obj.category.name());
+        self.rigid_parts.insert(
+            id.to_string(),
+            RigidBox::from_metres(obj.rigid_center, obj.rigid_half_size),
+        );
+    }
+
+    pub(super) fn write(&self, out: &Path) -> Result<(), SynthError> {
+        bop::write_models_info(&bop::models_info_path(out), &self.infos)?;
+        write_json(
+            &out.join("models").join("categories.json"),
+            &self.categories,
+        )?;
+        write_json(&crate::dataset::rigid_parts_path(out), &self.rigid_parts)
+    }
 }
 
 /// Runs `job` on every view in parallel and reports progress as each finishes; the first

@@ -34,11 +34,12 @@ use super::objects::{self, Category, Deformation, DemoObject, Design, Rest, PART
 use super::scene::SrgbEncoder;
 use super::writer::{
     ensure_dir, for_each_view, write_json, write_reference_view, write_scene_files, write_view,
+    ModelRecords,
 };
 use super::{Progress, SynthError, SynthSummary};
 use crate::dataset::bop;
-use crate::dataset::{ModelInfo, Split};
-use crate::mesh::{diameter_of, write_glb, write_obj, write_ply, Mesh};
+use crate::dataset::Split;
+use crate::mesh::{write_glb, write_obj, write_ply, Mesh};
 use scenes::make_variant_pattern;
 use sensors::{hd720, kinect_wide, realsense};
 use serde::{Deserialize, Serialize};
@@ -213,37 +214,21 @@ pub fn synthesize_variants(
     let formats = models.join("formats");
     ensure_dir(&formats)?;
     write_json(&out.join("synth_config.json"), cfg)?;
-    let mut infos = Vec::new();
-    let mut categories = BTreeMap::new();
-    let mut rigid_parts = BTreeMap::new();
+    let mut records = ModelRecords::default();
     for v in &set {
         let obj = v.scanned();
         for f in FORMATS {
             write_mesh_as(&formats, v.obj_id, f, &obj.mesh)?;
         }
         write_mesh_as(&models, v.obj_id, &v.format, &obj.mesh)?;
-        infos.push(ModelInfo {
-            obj_id: v.obj_id,
-            diameter_m: diameter_of(&obj.mesh.positions),
-            bounds: obj.mesh.bounds(),
-        });
-        categories.insert(v.obj_id.to_string(), v.category.name());
-        rigid_parts.insert(
-            v.obj_id.to_string(),
-            crate::dataset::RigidBox {
-                centre_mm: (obj.rigid_center * 1000.0).to_array(),
-                half_size_mm: (obj.rigid_half_size * 1000.0).to_array(),
-            },
-        );
+        records.add(&obj);
         let reference_cfg = SynthConfig {
             camera: realsense().camera,
             ..cfg.clone()
         };
         write_reference_view(out, &reference_cfg, &obj, cfg.seed)?;
     }
-    bop::write_models_info(&bop::models_info_path(out), &infos)?;
-    write_json(&models.join("categories.json"), &categories)?;
-    write_json(&crate::dataset::rigid_parts_path(out), &rigid_parts)?;
+    records.write(out)?;
     write_json(&models.join("variants.json"), &set)?;
 
     let per_object =
