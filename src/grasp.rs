@@ -25,8 +25,10 @@ use std::path::{Path, PathBuf};
 pub enum GraspError {
     #[error("no mesh vertex of object {obj_id} lies inside the ROI sphere ({source_name})")]
     EmptyRigidPart { obj_id: u32, source_name: String },
-    #[error("--roi rigid-box: object {obj_id} has no rigid-part record (models/rigid_parts.json) and is no demo object")]
-    NotDemo { obj_id: u32 },
+    /// `--roi rigid-box` / `demo-rigid` without the object's entry in the dataset's
+    /// `models/rigid_parts.json`; `reason` names the file and the object.
+    #[error("--roi rigid-box: {reason}")]
+    NoRigidRecord { obj_id: u32, reason: String },
     #[error(transparent)]
     Roi(#[from] crate::roi::RoiError),
     #[error(transparent)]
@@ -136,7 +138,7 @@ pub fn rigid_part(
     match spec {
         Some(RoiSpec::RigidBox) => {
             let (centre, half) = crate::dataset::rigid_box(&ds.root, obj_id)
-                .map_err(|_| GraspError::NotDemo { obj_id })?;
+                .map_err(|reason| GraspError::NoRigidRecord { obj_id, reason })?;
             let b = Bounds {
                 min: centre - half,
                 size: 2.0 * half,
