@@ -10,7 +10,6 @@
 //! `OUT/suite.md`, the numbers to `OUT/suite.json`.
 
 use crate::cli::{run_step, run_to, s};
-use crate::synth::variants::{SceneVariant, Variant, Visibility, FIRST_REPORTING_SEED};
 use crate::dataset::{Dataset, ImageId, MaskKind, Split};
 use crate::synth::variants::{SceneVariant, Variant, Visibility, FIRST_REPORTING_SEED};
 use anyhow::Context;
