@@ -1,8 +1,6 @@
 //! `partpose synth`: write the embedded demo dataset (BOP layout) into a folder.
 
 use anyhow::Context;
-use indicatif::{ProgressBar, ProgressStyle};
-use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -105,31 +103,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             (vc.test_patterns, vc.test_views) = (p, v);
         }
     }
-    let bar = if !args.quiet && std::io::stderr().is_terminal() {
-        let bar = ProgressBar::new(0);
-        bar.set_style(
-            ProgressStyle::with_template(
-                "{spinner} synth [{bar:40}] {pos}/{len} images {elapsed} (eta {eta})",
-            )
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-        );
-        Some(bar)
-    } else {
-        None
-    };
+    let bar = super::progress_bar(
+        0,
+        args.quiet,
+        "{spinner} synth [{bar:40}] {pos}/{len} images {elapsed} (eta {eta})",
+    );
     let start = Instant::now();
     let report = |done: usize, total: usize| {
-        if let Some(bar) = &bar {
-            bar.set_length(total as u64);
-            bar.set_position(done as u64);
-        }
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
     };
     let summary = synthesize(&out, &cfg, &report)
         .with_context(|| format!("synthesising into {}", out.display()))?;
-    if let Some(bar) = &bar {
-        bar.finish_and_clear();
-    }
+    bar.finish_and_clear();
     if !args.quiet {
         println!(
             "wrote {} objects, {} scenes, {} images to {} in {:.1} s",
