@@ -1,31 +1,8 @@
-//! The evaluation's outputs: `summary.json`, `instances.csv`, the plots, the overlays and the
-//! report — `report.md` and a self-contained `report.html` (images inlined) with the same
-//! content, laid out like Section IV of the PartPose paper: Table II (rows = methods, columns =
-//! objects, categories and all; translation, rotation, both, picking proxy), errors as
-//! mean ± std, the NOCS-family and symmetry-aware metrics, Table III (knowledge transfer) and
-//! Table IV (w_r) when their runs are given, timings, and the settings used.
-//!
-//! Both formats render one list of [`Block`]s, so they cannot drift apart.
+//! The report's content as [`Block`]s: Table II and its companions from the summary.
 
-use super::plots::{self, StudyHistory};
-use super::{EvalError, MethodSummary, Metrics, Summary};
-use crate::dataset::Dataset;
-use std::fmt::Write as _;
+use super::{Block, ReportInputs};
+use crate::eval::{MethodSummary, Metrics, Summary};
 use std::path::{Path, PathBuf};
-
-/// A piece of the report, rendered to Markdown and HTML alike.
-#[derive(Debug, Clone)]
-pub enum Block {
-    Heading(usize, String),
-    Paragraph(String),
-    List(Vec<String>),
-    /// Header, rows; a cell starting with `**` is shown bold (best of its column).
-    Table(Vec<String>, Vec<Vec<String>>),
-    /// Caption and the image's path relative to the output folder.
-    Image(String, String),
-    /// A collapsible block of preformatted text.
-    Details(String, String),
-}
 
 fn pct(v: f64) -> String {
     format!("{:.1}%", 100.0 * v)
@@ -38,7 +15,7 @@ fn pm(mean: Option<f64>, std: Option<f64>, digits: usize) -> String {
     }
 }
 
-fn opt_pct(v: Option<f64>) -> String {
+pub(super) fn opt_pct(v: Option<f64>) -> String {
     v.map(pct).unwrap_or_else(|| "—".into())
 }
 
@@ -68,16 +45,16 @@ fn bold_best(rows: &mut [Vec<String>], first_col: usize, values: &[Vec<Option<f6
 }
 
 /// Columns of Table II: every object, then every category, then all.
-struct Columns {
+pub(super) struct Columns {
     objects: Vec<u32>,
     categories: Vec<String>,
 }
 
 impl Columns {
     /// Categories in the order of their first object (the paper's Pouch, Cable, String).
-    fn of<'a>(
+    pub(super) fn of<'a>(
         summaries: impl Iterator<Item = &'a MethodSummary> + Clone,
-        info: &std::collections::BTreeMap<u32, super::summary::ObjectInfo>,
+        info: &std::collections::BTreeMap<u32, crate::eval::summary::ObjectInfo>,
     ) -> Columns {
         let objects: std::collections::BTreeSet<u32> = summaries
             .clone()
@@ -100,7 +77,7 @@ impl Columns {
         }
     }
 
-    fn header(&self, first: &str) -> Vec<String> {
+    pub(super) fn header(&self, first: &str) -> Vec<String> {
         let mut h = vec![first.to_string()];
         h.extend(self.objects.iter().map(|o| format!("obj {o}")));
         h.extend(self.categories.iter().cloned());
@@ -108,7 +85,11 @@ impl Columns {
         h
     }
 
-    fn values(&self, m: &MethodSummary, f: &dyn Fn(&Metrics) -> Option<f64>) -> Vec<Option<f64>> {
+    pub(super) fn values(
+        &self,
+        m: &MethodSummary,
+        f: &dyn Fn(&Metrics) -> Option<f64>,
+    ) -> Vec<Option<f64>> {
         let mut v: Vec<Option<f64>> = self
             .objects
             .iter()
@@ -164,150 +145,7 @@ fn object_legend(summary: &Summary, objects: &[u32]) -> String {
         .collect();
     format!("Objects: {}.", parts.join("; "))
 }
-
-/// Everything the report needs besides the summary.
-pub struct ReportInputs<'a> {
-    pub studies: &'a [StudyHistory],
-    /// The command line that produced the report, for the settings section.
-    pub command: String,
-    pub overlays: bool,
-}
-
-/// Writes summary.json, instances.csv, plots, overlays, report.md and report.html into `out`.
-/// Returns the path of report.html.
-pub fn write_all(
-    ds: &Dataset,
-    summary: &Summary,
-    inputs: &ReportInputs,
-    out: &Path,
-) -> Result<PathBuf, EvalError> {
-    std::fs::create_dir_all(out.join("plots")).map_err(|e| EvalError::write("folder", e, out))?;
-    let summary_path = out.join("summary.json");
-    let json = serde_json::to_string_pretty(summary)
-        .map_err(|e| EvalError::write("summary.json", e, &summary_path))?;
-    std::fs::write(&summary_path, json + "\n")
-        .map_err(|e| EvalError::write("summary.json", e, &summary_path))?;
-    write_instances_csv(summary, &out.join("instances.csv"))?;
-
-    let mut images: Vec<(String, String)> = Vec::new();
-    let methods: Vec<String> = summary.method_order.clone();
-    let label = |o: u32| format!("obj {o}");
-    let panels = vec![
-        (
-            "Translation success (≤ 30 mm)".to_string(),
-            plots::success_groups(summary, &label, &|m| m.success_t),
-        ),
-        (
-            "Rotation success (≤ 0.3 rad)".to_string(),
-            plots::success_groups(summary, &label, &|m| m.success_r),
-        ),
-        (
-            "Success (both)".to_string(),
-            plots::success_groups(summary, &label, &|m| m.success),
-        ),
-    ];
-    plots::grouped_bars(&out.join("plots/success.png"), &methods, &panels)?;
-    images.push((
-        "Success rate per object, category and method".into(),
-        "plots/success.png".into(),
-    ));
-    let series =
-        |f: &dyn Fn(&super::InstanceEval) -> Option<f64>| -> Vec<(String, Vec<f64>, usize)> {
-            summary
-                .method_order
-                .iter()
-                .filter_map(|n| summary.methods.get(n).map(|m| (n, m)))
-                .map(|(n, m)| {
-                    (
-                        n.clone(),
-                        m.instances.iter().filter_map(f).collect(),
-                        m.all.n,
-                    )
-                })
-                .collect()
-        };
-    let cfg = &summary.config;
-    plots::error_cdf(
-        &out.join("plots/cdf_translation.png"),
-        "Translation error, cumulative (all objects)",
-        "translation error [mm]",
-        &series(&|i| i.te_m.map(|t| t as f64 * 1000.0)),
-        cfg.cdf_max_t_mm as f64,
-        cfg.success_t_m as f64 * 1000.0,
-    )?;
-    plots::error_cdf(
-        &out.join("plots/cdf_rotation.png"),
-        "Rotation error, cumulative (all objects)",
-        "rotation error [rad]",
-        &series(&|i| i.re_rad.map(|r| r as f64)),
-        cfg.cdf_max_r_rad as f64,
-        cfg.success_r_rad as f64,
-    )?;
-    images.push((
-        "Translation error CDF (the curve ends below 100 % by the share of missing estimates)"
-            .into(),
-        "plots/cdf_translation.png".into(),
-    ));
-    images.push(("Rotation error CDF".into(), "plots/cdf_rotation.png".into()));
-    if !inputs.studies.is_empty() {
-        plots::history(&out.join("plots/history.png"), inputs.studies)?;
-    }
-    let overlays = if inputs.overlays {
-        super::overlays::write_overlays(ds, summary, out)?
-    } else {
-        Vec::new()
-    };
-    let blocks = build_blocks(summary, inputs, &images, &overlays, out);
-    let md = render_markdown(&blocks);
-    let md_path = out.join("report.md");
-    std::fs::write(&md_path, md).map_err(|e| EvalError::write("report.md", e, &md_path))?;
-    let html = render_html(&blocks, out, "Pose estimation report")?;
-    let html_path = out.join("report.html");
-    std::fs::write(&html_path, html).map_err(|e| EvalError::write("report.html", e, &html_path))?;
-    Ok(html_path)
-}
-
-fn write_instances_csv(summary: &Summary, path: &Path) -> Result<(), EvalError> {
-    let mut s = String::from(
-        "method,scene_id,im_id,obj_id,gt_index,estimated,score,te_mm,re_rad,success_t,success_r,success,iou,add_mm,add_s_mm,mssd_mm,picking\n",
-    );
-    let f = |v: Option<f32>, scale: f32| v.map(|x| format!("{}", x * scale)).unwrap_or_default();
-    let groups = [
-        (&summary.method_order, &summary.methods, ""),
-        (&summary.transfer_order, &summary.transfer, "transfer:"),
-        (&summary.w_r_order, &summary.w_r, "w_r="),
-    ];
-    for (order, map, prefix) in groups {
-        for name in order {
-            let Some(m) = map.get(name) else { continue };
-            for i in &m.instances {
-                let _ = writeln!(
-                    s,
-                    "{prefix}{name},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-                    i.scene_id,
-                    i.im_id,
-                    i.obj_id,
-                    i.gt_index,
-                    i.est.is_some(),
-                    f(i.score, 1.0),
-                    f(i.te_m, 1000.0),
-                    f(i.re_rad, 1.0),
-                    i.success_t,
-                    i.success_r,
-                    i.success,
-                    f(i.iou, 1.0),
-                    f(i.add_m, 1000.0),
-                    f(i.add_s_m, 1000.0),
-                    f(i.mssd_m, 1000.0),
-                    i.picking.map(|p| p.to_string()).unwrap_or_default()
-                );
-            }
-        }
-    }
-    std::fs::write(path, s).map_err(|e| EvalError::write("instances.csv", e, path))
-}
-
-fn method_rows<'a>(
+pub(super) fn method_rows<'a>(
     order: &[String],
     map: &'a std::collections::BTreeMap<String, MethodSummary>,
 ) -> Vec<(String, &'a MethodSummary)> {
@@ -759,260 +597,4 @@ pub fn build_blocks(
             .into(),
     ));
     b
-}
-
-fn md_cell(s: &str) -> String {
-    s.replace('|', "\\|")
-}
-
-pub fn render_markdown(blocks: &[Block]) -> String {
-    let mut s = String::new();
-    for block in blocks {
-        match block {
-            Block::Heading(level, t) => {
-                let _ = writeln!(s, "{} {t}\n", "#".repeat(*level));
-            }
-            Block::Paragraph(t) => {
-                let _ = writeln!(s, "{t}\n");
-            }
-            Block::List(items) => {
-                for i in items {
-                    let _ = writeln!(s, "- {i}");
-                }
-                s.push('\n');
-            }
-            Block::Table(header, rows) => {
-                let _ = writeln!(
-                    s,
-                    "| {} |",
-                    header
-                        .iter()
-                        .map(|h| md_cell(h))
-                        .collect::<Vec<_>>()
-                        .join(" | ")
-                );
-                let _ = writeln!(s, "|{}", "---|".repeat(header.len()));
-                for r in rows {
-                    let cells: Vec<String> = r
-                        .iter()
-                        .map(|c| {
-                            if let Some(inner) = c.strip_prefix("**") {
-                                format!("**{}**", md_cell(inner.trim_end_matches("**")))
-                            } else {
-                                md_cell(c)
-                            }
-                        })
-                        .collect();
-                    let _ = writeln!(s, "| {} |", cells.join(" | "));
-                }
-                s.push('\n');
-            }
-            Block::Image(caption, path) => {
-                let _ = writeln!(s, "![{caption}]({path})\n\n*{caption}*\n");
-            }
-            Block::Details(summary, text) => {
-                let _ = writeln!(
-                    s,
-                    "<details><summary>{summary}</summary>\n\n```json\n{text}\n```\n\n</details>\n"
-                );
-            }
-        }
-    }
-    s
-}
-
-fn escape(s: &str) -> String {
-    s.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
-        .replace('"', "&quot;")
-}
-
-/// Inline Markdown of our own text: `**bold**` and `` `code` ``, after HTML escaping.
-fn inline(s: &str) -> String {
-    let e = escape(s);
-    let mut out = String::new();
-    let mut bold = false;
-    let mut code = false;
-    let mut rest = e.as_str();
-    while let Some(pos) = rest.find(['*', '`']) {
-        out.push_str(&rest[..pos]);
-        let tail = &rest[pos..];
-        if let Some(t) = tail.strip_prefix("**") {
-            out.push_str(if bold { "</b>" } else { "<b>" });
-            bold = !bold;
-            rest = t;
-        } else if let Some(t) = tail.strip_prefix('`') {
-            out.push_str(if code { "</code>" } else { "<code>" });
-            code = !code;
-            rest = t;
-        } else {
-            out.push('*');
-            rest = &tail[1..];
-        }
-    }
-    out.push_str(rest);
-    if bold {
-        out.push_str("</b>");
-    }
-    if code {
-        out.push_str("</code>");
-    }
-    out
-}
-
-const BASE64: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
-
-/// Standard base64 (RFC 4648, padded), for inlining images into the HTML.
-pub fn base64(data: &[u8]) -> String {
-    let mut out = String::with_capacity(data.len().div_ceil(3) * 4);
-    for chunk in data.chunks(3) {
-        let b = [
-            chunk[0],
-            *chunk.get(1).unwrap_or(&0),
-            *chunk.get(2).unwrap_or(&0),
-        ];
-        let n = (b[0] as u32) << 16 | (b[1] as u32) << 8 | b[2] as u32;
-        for i in 0..4 {
-            if i <= chunk.len() {
-                out.push(BASE64[(n >> (18 - 6 * i) & 63) as usize] as char);
-            } else {
-                out.push('=');
-            }
-        }
-    }
-    out
-}
-
-const CSS: &str = "body{font-family:DejaVu Sans,Helvetica,Arial,sans-serif;max-width:1180px;margin:24px auto;padding:0 16px;color:#222;line-height:1.45}\
-h1{border-bottom:2px solid #333}h2{margin-top:2em;border-bottom:1px solid #bbb}\
-table{border-collapse:collapse;margin:8px 0 16px;font-size:13px}th,td{border:1px solid #ccc;padding:3px 8px;text-align:right}\
-th{background:#f0f0f0}td:first-child,th:first-child{text-align:left}tr:nth-child(even){background:#fafafa}\
-figure{margin:12px 0}figure img{max-width:100%;border:1px solid #ddd}figcaption{font-size:13px;color:#555}\
-code{background:#f4f4f4;padding:0 3px}pre{background:#f7f7f7;padding:8px;overflow:auto;font-size:12px}";
-
-/// The HTML page, images inlined as data URIs so the file travels alone.
-pub fn render_html(blocks: &[Block], out: &Path, title: &str) -> Result<String, EvalError> {
-    let mut s = format!(
-        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{}</title><style>{CSS}</style></head><body>\n",
-        escape(title)
-    );
-    for block in blocks {
-        match block {
-            Block::Heading(level, t) => {
-                let _ = writeln!(s, "<h{level}>{}</h{level}>", inline(t));
-            }
-            Block::Paragraph(t) => {
-                let _ = writeln!(s, "<p>{}</p>", inline(t));
-            }
-            Block::List(items) => {
-                s.push_str("<ul>");
-                for i in items {
-                    let _ = write!(s, "<li>{}</li>", inline(i));
-                }
-                s.push_str("</ul>\n");
-            }
-            Block::Table(header, rows) => {
-                s.push_str("<table><thead><tr>");
-                for h in header {
-                    let _ = write!(s, "<th>{}</th>", inline(h));
-                }
-                s.push_str("</tr></thead><tbody>");
-                for r in rows {
-                    s.push_str("<tr>");
-                    for c in r {
-                        let _ = write!(s, "<td>{}</td>", inline(c));
-                    }
-                    s.push_str("</tr>");
-                }
-                s.push_str("</tbody></table>\n");
-            }
-            Block::Image(caption, path) => {
-                let full = out.join(path);
-                let bytes = std::fs::read(&full).map_err(|e| EvalError::Input {
-                    what: "image for report.html".into(),
-                    reason: e.to_string(),
-                    path: full.clone(),
-                })?;
-                let _ = writeln!(
-                    s,
-                    "<figure><img alt=\"{}\" src=\"data:image/png;base64,{}\"><figcaption>{}</figcaption></figure>",
-                    escape(caption),
-                    base64(&bytes),
-                    inline(caption)
-                );
-            }
-            Block::Details(summary, text) => {
-                let _ = writeln!(
-                    s,
-                    "<details><summary>{}</summary><pre>{}</pre></details>",
-                    escape(summary),
-                    escape(text)
-                );
-            }
-        }
-    }
-    s.push_str("</body></html>\n");
-    Ok(s)
-}
-
-/// Table II as plain text for the terminal: one line per method with translation / rotation /
-/// both success per object and all.
-pub fn console_table(summary: &Summary) -> String {
-    let rows = method_rows(&summary.method_order, &summary.methods);
-    let cols = Columns::of(rows.iter().map(|(_, m)| *m), &summary.objects);
-    let width = rows.iter().map(|(n, _)| n.len()).max().unwrap_or(6).max(6);
-    let mut s = String::new();
-    for (title, f) in [
-        (
-            "Translation",
-            (|m: &Metrics| m.success_t) as fn(&Metrics) -> f64,
-        ),
-        ("Rotation", |m: &Metrics| m.success_r),
-        ("Success", |m: &Metrics| m.success),
-    ] {
-        let header = cols.header(title);
-        let _ = write!(s, "{:<width$}", header[0]);
-        for h in &header[1..] {
-            let _ = write!(s, " {h:>12}");
-        }
-        s.push('\n');
-        for (n, m) in &rows {
-            let _ = write!(s, "{n:<width$}");
-            for v in cols.values(m, &|x| Some(f(x))) {
-                let _ = write!(s, " {:>12}", opt_pct(v));
-            }
-            s.push('\n');
-        }
-        s.push('\n');
-    }
-    s
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn base64_matches_rfc4648_vectors() {
-        for (input, want) in [
-            ("", ""),
-            ("f", "Zg=="),
-            ("fo", "Zm8="),
-            ("foo", "Zm9v"),
-            ("foob", "Zm9vYg=="),
-            ("fooba", "Zm9vYmE="),
-            ("foobar", "Zm9vYmFy"),
-        ] {
-            assert_eq!(base64(input.as_bytes()), want);
-        }
-    }
-
-    #[test]
-    fn inline_markup_becomes_tags_and_html_is_escaped() {
-        assert_eq!(
-            inline("**best** <b> `code` 5*3"),
-            "<b>best</b> &lt;b&gt; <code>code</code> 5*3"
-        );
-    }
 }
