@@ -30,4 +30,5 @@ pub mod pose;
 pub mod render;
 pub mod roi;
 pub mod segment;
+pub mod stats;
 pub mod train;

@@ -9,6 +9,7 @@ use crate::features::{transfer, FeatureExtractor, FeatureInput, FeatureMap, Feat
 use crate::geometry::Intrinsics;
 use crate::roi::{position, PositionConfig, RoiError, RoiPosition};
 use crate::segment::{MaskChoice, Masks, SegmentError, SegmentInput, Segmenter};
+use crate::stats::median;
 use glam::Vec2;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
@@ -250,8 +251,8 @@ pub fn perceive(
 
 /// The median valid depth within `r` pixels of `uv`, and the sorted readings it came from.
 fn depth_around(depth: &DepthImage, uv: Vec2, r: i64) -> Option<(f32, Vec<f32>)> {
-    let z = depth.readings_near((uv.x.round() as i64, uv.y.round() as i64), r);
-    Some((*z.get(z.len() / 2)?, z))
+    let mut z = depth.readings_near((uv.x.round() as i64, uv.y.round() as i64), r);
+    Some((median(&mut z)?, z))
 }
 
 /// Why a keypoint match cannot be on the object, or `None` when it may be: no depth around

@@ -5,7 +5,10 @@
 
 use crate::dataset::DepthImage;
 use crate::geometry::Intrinsics;
+use crate::stats;
 use glam::{Vec2, Vec3};
+use image::{GrayImage, Luma};
+use imageproc::region_labelling::{connected_components, Connectivity};
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -57,48 +60,31 @@ pub struct RoiPosition {
     pub depth_rejected: usize,
 }
 
-/// The largest 4-connected region of a mask (pixel indices).
+/// The largest 4-connected region of a mask (pixel indices, ascending); of equal ones, the
+/// first in raster order.
 pub fn largest_component(mask: &[bool], width: u32, height: u32) -> Vec<usize> {
-    let (w, h) = (width as usize, height as usize);
-    let mut label = vec![0u32; w * h];
-    let mut best: Vec<usize> = Vec::new();
-    let mut next = 0u32;
-    for start in 0..w * h {
-        if !mask[start] || label[start] != 0 {
-            continue;
-        }
-        next += 1;
-        let mut region = vec![start];
-        label[start] = next;
-        let mut k = 0;
-        while k < region.len() {
-            let i = region[k];
-            k += 1;
-            let (x, y) = (i % w, i / w);
-            let mut visit = |j: usize| {
-                if mask[j] && label[j] == 0 {
-                    label[j] = next;
-                    region.push(j);
-                }
-            };
-            if x > 0 {
-                visit(i - 1);
-            }
-            if x + 1 < w {
-                visit(i + 1);
-            }
-            if y > 0 {
-                visit(i - w);
-            }
-            if y + 1 < h {
-                visit(i + w);
-            }
-        }
-        if region.len() > best.len() {
-            best = region;
-        }
+    if width * height == 1 {
+        // imageproc's labelling panics on a one-pixel image.
+        return if mask[0] { vec![0] } else { Vec::new() };
     }
-    best
+    let image = GrayImage::from_fn(width, height, |x, y| {
+        Luma([mask[(y * width + x) as usize] as u8])
+    });
+    let labels = connected_components(&image, Connectivity::Four, Luma([0u8]));
+    let mut size = vec![0usize; labels.iter().copied().max().unwrap_or(0) as usize + 1];
+    for &l in labels.iter() {
+        size[l as usize] += 1;
+    }
+    size[0] = 0;
+    // imageproc numbers the regions by their first pixel in raster order: the first wins a tie.
+    let best = (1..size.len()).fold(0, |b, l| if size[l] > size[b] { l } else { b });
+    if best == 0 {
+        return Vec::new();
+    }
+    (labels.iter().enumerate())
+        .filter(|(_, &l)| l as usize == best)
+        .map(|(i, _)| i)
+        .collect()
 }
 
 /// The mask without the pixels farther than `radius_m` from the keypoint's 3D point (its
@@ -129,11 +115,9 @@ pub fn within_reach(
             }
         }
     }
-    if near.is_empty() {
+    let Some(zk) = stats::median(&mut near) else {
         return mask.to_vec();
-    }
-    near.sort_by(|a, b| a.total_cmp(b));
-    let zk = near[near.len() / 2];
+    };
     let centre = k.unproject(keypoint_uv, zk);
     let r_px = radius_m * k.fx / zk;
     mask.iter()
@@ -182,16 +166,13 @@ pub fn position(
         .map(|&i| depth.depth_m[i])
         .filter(|z| *z > 0.0 && z.is_finite())
         .collect();
-    if values.is_empty() {
+    let Some(median) = stats::median(&mut values) else {
         return Err(RoiError::NoDepth {
             pixels: region.len(),
         });
-    }
-    values.sort_by(|a, b| a.total_cmp(b));
-    let median = values[values.len() / 2];
+    };
     let mut deviations: Vec<f32> = values.iter().map(|z| (z - median).abs()).collect();
-    deviations.sort_by(|a, b| a.total_cmp(b));
-    let mad = deviations[deviations.len() / 2];
+    let mad = stats::median(&mut deviations).unwrap_or(0.0);
     let band = (cfg.outlier_sigmas * 1.4826 * mad).max(cfg.min_band_m);
     let kept: Vec<f32> = values
         .iter()
@@ -305,5 +286,72 @@ mod tests {
             err.to_string(),
             "no valid depth inside the mask's largest region (100 px)"
         );
+    }
+
+    /// The hand-written labelling that imageproc replaced (breadth-first, raster-order starts).
+    fn largest_component_reference(mask: &[bool], width: u32, height: u32) -> Vec<usize> {
+        let (w, h) = (width as usize, height as usize);
+        let mut label = vec![0u32; w * h];
+        let mut best: Vec<usize> = Vec::new();
+        let mut next = 0u32;
+        for start in 0..w * h {
+            if !mask[start] || label[start] != 0 {
+                continue;
+            }
+            next += 1;
+            let mut region = vec![start];
+            label[start] = next;
+            let mut k = 0;
+            while k < region.len() {
+                let i = region[k];
+                k += 1;
+                let (x, y) = (i % w, i / w);
+                let mut visit = |j: usize| {
+                    if mask[j] && label[j] == 0 {
+                        label[j] = next;
+                        region.push(j);
+                    }
+                };
+                if x > 0 {
+                    visit(i - 1);
+                }
+                if x + 1 < w {
+                    visit(i + 1);
+                }
+                if y > 0 {
+                    visit(i - w);
+                }
+                if y + 1 < h {
+                    visit(i + w);
+                }
+            }
+            if region.len() > best.len() {
+                best = region;
+            }
+        }
+        best
+    }
+
+    #[test]
+    fn largest_component_equals_the_hand_written_labelling() {
+        use rand::{Rng, SeedableRng};
+        for (w, h) in [(1, 1), (1, 2), (2, 1), (2, 2), (3, 3)] {
+            for bits in 0..1u32 << (w * h) {
+                let mask: Vec<bool> = (0..w * h).map(|i| bits >> i & 1 == 1).collect();
+                let mut want = largest_component_reference(&mask, w, h);
+                want.sort_unstable();
+                assert_eq!(largest_component(&mask, w, h), want, "{w}×{h} {mask:?}");
+            }
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for _ in 0..500 {
+            let (w, h) = (rng.random_range(1..40u32), rng.random_range(1..40u32));
+            // Sparse masks have many regions of one pixel: ties.
+            let density = rng.random_range(0.0..0.8f32);
+            let mask: Vec<bool> = (0..w * h).map(|_| rng.random::<f32>() < density).collect();
+            let mut want = largest_component_reference(&mask, w, h);
+            want.sort_unstable();
+            assert_eq!(largest_component(&mask, w, h), want, "{w}×{h}");
+        }
     }
 }

@@ -1,3 +1,12 @@
+//! Mask operations: the majority fill of pixels without depth, and the closing and hole
+//! filling of a grown region (by `imageproc`).
+
+use image::{GrayImage, Luma};
+use imageproc::distance_transform::Norm;
+use imageproc::morphology::{dilate_mut, erode_mut};
+use imageproc::region_labelling::{connected_components, Connectivity};
+
+// Hand-written: a vote among the pixels that have depth only, which no imageproc filter takes.
 /// Gives every pixel without depth the majority label of the pixels with depth in the square
 /// of radius `r` around it (background where there are none), by summed-area tables.
 pub(super) fn fill_depth_holes(fg: &mut [bool], valid: &[bool], (w, h): (usize, usize), r: usize) {
@@ -66,82 +75,70 @@ pub(super) fn close_and_fill_within(
 /// Morphological closing with a square of radius `r`, then filling of enclosed holes.
 fn close_and_fill(mask: &mut [bool], w: usize, h: usize, r: usize) {
     if r > 0 {
-        let dilated = box_filter(mask, w, h, r, true);
-        let closed = box_filter(&dilated, w, h, r, false);
-        mask.copy_from_slice(&closed);
-    }
-    // Background reachable from the border stays background; the rest is a hole.
-    let mut outside = vec![false; w * h];
-    let mut stack: Vec<usize> = Vec::new();
-    for x in 0..w {
-        stack.push(x);
-        stack.push((h - 1) * w + x);
-    }
-    for y in 0..h {
-        stack.push(y * w);
-        stack.push(y * w + w - 1);
-    }
-    while let Some(i) = stack.pop() {
-        if mask[i] || outside[i] {
-            continue;
-        }
-        outside[i] = true;
-        let (x, y) = (i % w, i / w);
-        if x > 0 {
-            stack.push(i - 1);
-        }
-        if x + 1 < w {
-            stack.push(i + 1);
-        }
-        if y > 0 {
-            stack.push(i - w);
-        }
-        if y + 1 < h {
-            stack.push(i + w);
+        let mut image = gray(mask, w, h);
+        square(&mut image, r, true);
+        square(&mut image, r, false);
+        for (m, p) in mask.iter_mut().zip(image.iter()) {
+            *m = *p > 0;
         }
     }
-    for (m, o) in mask.iter_mut().zip(&outside) {
-        *m = !o;
+    fill_holes(mask, w, h);
+}
+
+/// A `w`×`h` mask as a 0/255 image.
+fn gray(mask: &[bool], w: usize, h: usize) -> GrayImage {
+    GrayImage::from_fn(w as u32, h as u32, |x, y| {
+        Luma([255 * mask[y as usize * w + x as usize] as u8])
+    })
+}
+
+/// The longest step [`square`] hands to imageproc: its distances saturate at 255.
+const MAX_STEP: usize = 254;
+
+/// Dilation (`grow`) or erosion of a 0/255 image by the square of radius `r`, the window
+/// clipped to the image (what lies outside neither adds nor removes). imageproc's L∞ distance
+/// is the square's; a larger radius is taken in steps (squares add up), and an image with
+/// nothing to grow from or erode from is left as it is (imageproc's distances there are the
+/// image's size, not infinite).
+fn square(image: &mut GrayImage, r: usize, grow: bool) {
+    let mut left = r;
+    while left > 0 {
+        let source = if grow { 255 } else { 0 };
+        if !image.contains(&source) {
+            return;
+        }
+        let k = left.min(MAX_STEP);
+        if grow {
+            dilate_mut(image, Norm::LInf, k as u8);
+        } else {
+            erode_mut(image, Norm::LInf, k as u8);
+        }
+        left -= k;
     }
 }
 
-/// Separable square dilation (`grow`) or erosion of radius `r`.
-fn box_filter(mask: &[bool], w: usize, h: usize, r: usize, grow: bool) -> Vec<bool> {
-    let pass = |src: &[bool], horizontal: bool| -> Vec<bool> {
-        let mut out = vec![false; w * h];
-        for y in 0..h {
-            for x in 0..w {
-                let (lo, hi, pos) = if horizontal { (0, w, x) } else { (0, h, y) };
-                let a = pos.saturating_sub(r).max(lo);
-                let b = (pos + r + 1).min(hi);
-                let mut any = !grow;
-                for q in a..b {
-                    let v = if horizontal {
-                        src[y * w + q]
-                    } else {
-                        src[q * w + x]
-                    };
-                    if grow && v {
-                        any = true;
-                        break;
-                    }
-                    if !grow && !v {
-                        any = false;
-                        break;
-                    }
-                }
-                out[y * w + x] = any;
-            }
-        }
-        out
-    };
-    let first = pass(mask, true);
-    pass(&first, false)
+/// Sets the background that cannot be reached from the border (4-connected) to foreground.
+fn fill_holes(mask: &mut [bool], w: usize, h: usize) {
+    // Within a ring of background, what the border reaches is the ring's region (the first
+    // label); the ring also keeps imageproc's labelling off a one-pixel image, where it panics.
+    let image = GrayImage::from_fn(w as u32 + 2, h as u32 + 2, |x, y| {
+        let (x, y) = (x as usize, y as usize);
+        let inside = (1..=w).contains(&x) && (1..=h).contains(&y);
+        Luma([(inside && mask[(y - 1) * w + x - 1]) as u8])
+    });
+    // The mask is the labelling's background: the regions are those of the background.
+    let labels = connected_components(&image, Connectivity::Four, Luma([1u8]));
+    let ring = labels.get_pixel(0, 0)[0];
+    for (i, m) in mask.iter_mut().enumerate() {
+        *m = labels.get_pixel((i % w) as u32 + 1, (i / w) as u32 + 1)[0] != ring;
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
 
     #[test]
     fn windowed_closing_equals_closing_the_whole_image() {
@@ -161,5 +158,180 @@ mod tests {
         close_and_fill_within(&mut windowed, (w, h), (0, 10, 24, 29), 2);
         assert_eq!(whole, windowed);
         assert!(windowed[20 * w + 24], "the gap is closed");
+    }
+
+    /// The hand-written closing and hole filling that imageproc replaced: the reference.
+    mod reference {
+        /// Morphological closing with a square of radius `r`, then filling of enclosed holes.
+        pub(super) fn close_and_fill(mask: &mut [bool], w: usize, h: usize, r: usize) {
+            if r > 0 {
+                let dilated = box_filter(mask, w, h, r, true);
+                let closed = box_filter(&dilated, w, h, r, false);
+                mask.copy_from_slice(&closed);
+            }
+            // Background reachable from the border stays background; the rest is a hole.
+            let mut outside = vec![false; w * h];
+            let mut stack: Vec<usize> = Vec::new();
+            for x in 0..w {
+                stack.push(x);
+                stack.push((h - 1) * w + x);
+            }
+            for y in 0..h {
+                stack.push(y * w);
+                stack.push(y * w + w - 1);
+            }
+            while let Some(i) = stack.pop() {
+                if mask[i] || outside[i] {
+                    continue;
+                }
+                outside[i] = true;
+                let (x, y) = (i % w, i / w);
+                if x > 0 {
+                    stack.push(i - 1);
+                }
+                if x + 1 < w {
+                    stack.push(i + 1);
+                }
+                if y > 0 {
+                    stack.push(i - w);
+                }
+                if y + 1 < h {
+                    stack.push(i + w);
+                }
+            }
+            for (m, o) in mask.iter_mut().zip(&outside) {
+                *m = !o;
+            }
+        }
+
+        /// Separable square dilation (`grow`) or erosion of radius `r`.
+        pub(super) fn box_filter(
+            mask: &[bool],
+            w: usize,
+            h: usize,
+            r: usize,
+            grow: bool,
+        ) -> Vec<bool> {
+            let pass = |src: &[bool], horizontal: bool| -> Vec<bool> {
+                let mut out = vec![false; w * h];
+                for y in 0..h {
+                    for x in 0..w {
+                        let (lo, hi, pos) = if horizontal { (0, w, x) } else { (0, h, y) };
+                        let a = pos.saturating_sub(r).max(lo);
+                        let b = (pos + r + 1).min(hi);
+                        let mut any = !grow;
+                        for q in a..b {
+                            let v = if horizontal {
+                                src[y * w + q]
+                            } else {
+                                src[q * w + x]
+                            };
+                            if grow && v {
+                                any = true;
+                                break;
+                            }
+                            if !grow && !v {
+                                any = false;
+                                break;
+                            }
+                        }
+                        out[y * w + x] = any;
+                    }
+                }
+                out
+            };
+            let first = pass(mask, true);
+            pass(&first, false)
+        }
+    }
+
+    /// A random mask: speckle of a random density over a few filled and hollow rectangles.
+    fn random_mask(rng: &mut ChaCha8Rng, w: usize, h: usize) -> Vec<bool> {
+        let density = rng.random_range(0.0..0.4f32);
+        let mut m: Vec<bool> = (0..w * h).map(|_| rng.random::<f32>() < density).collect();
+        for _ in 0..rng.random_range(0..6) {
+            let (x0, y0) = (rng.random_range(0..w), rng.random_range(0..h));
+            let (x1, y1) = (rng.random_range(x0..w), rng.random_range(y0..h));
+            let hollow = rng.random_bool(0.5);
+            for y in y0..=y1 {
+                for x in x0..=x1 {
+                    let rim = x == x0 || x == x1 || y == y0 || y == y1;
+                    if rim || !hollow {
+                        m[y * w + x] = true;
+                    }
+                }
+            }
+        }
+        m
+    }
+
+    /// Sizes and radii: small images and radii, radii beyond the image, and radii past
+    /// imageproc's 255 on images longer than that.
+    fn cases(rng: &mut ChaCha8Rng) -> Vec<(usize, usize, usize)> {
+        let mut out = Vec::new();
+        for _ in 0..300 {
+            let (w, h) = (rng.random_range(1..48), rng.random_range(1..48));
+            out.push((w, h, rng.random_range(0..8)));
+        }
+        for _ in 0..30 {
+            let (w, h) = (rng.random_range(1..6), rng.random_range(1..6));
+            out.push((w, h, rng.random_range(0..300)));
+        }
+        for _ in 0..10 {
+            let (w, h) = (rng.random_range(250..320), rng.random_range(1..4));
+            out.push((w, h, rng.random_range(250..300)));
+        }
+        out
+    }
+
+    #[test]
+    fn imageproc_squares_equal_the_box_filter() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let small = small_masks().flat_map(|(w, h, m)| (0..4).map(move |r| (w, h, r, m.clone())));
+        let random: Vec<_> = cases(&mut rng)
+            .into_iter()
+            .map(|(w, h, r)| (w, h, r, random_mask(&mut rng, w, h)))
+            .collect();
+        for (w, h, r, mask) in small.chain(random) {
+            for grow in [true, false] {
+                let mut image = gray(&mask, w, h);
+                square(&mut image, r, grow);
+                let got: Vec<bool> = image.iter().map(|p| *p > 0).collect();
+                let want = reference::box_filter(&mask, w, h, r, grow);
+                assert_eq!(got, want, "{w}×{h}, r = {r}, grow = {grow}");
+            }
+        }
+    }
+
+    /// Every mask of up to 3×3 pixels.
+    fn small_masks() -> impl Iterator<Item = (usize, usize, Vec<bool>)> {
+        (1..=3usize).flat_map(|w| {
+            (1..=3usize).flat_map(move |h| {
+                (0..1u32 << (w * h))
+                    .map(move |bits| (w, h, (0..w * h).map(|i| bits >> i & 1 == 1).collect()))
+            })
+        })
+    }
+
+    #[test]
+    fn imageproc_closing_and_hole_filling_equal_the_hand_written_ones() {
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        for (w, h, mask) in small_masks() {
+            for r in 0..4 {
+                let mut got = mask.clone();
+                close_and_fill(&mut got, w, h, r);
+                let mut want = mask.clone();
+                reference::close_and_fill(&mut want, w, h, r);
+                assert_eq!(got, want, "{w}×{h}, r = {r}, {mask:?}");
+            }
+        }
+        for (w, h, r) in cases(&mut rng) {
+            let mask = random_mask(&mut rng, w, h);
+            let mut got = mask.clone();
+            close_and_fill(&mut got, w, h, r);
+            let mut want = mask.clone();
+            reference::close_and_fill(&mut want, w, h, r);
+            assert_eq!(got, want, "{w}×{h}, r = {r}");
+        }
     }
 }

@@ -6,6 +6,7 @@ use super::morph::fill_depth_holes;
 use super::RegionConfig;
 use crate::dataset::DepthImage;
 use crate::geometry::Intrinsics;
+use crate::stats::median;
 use glam::{Vec2, Vec3};
 use rand::{Rng, SeedableRng};
 
@@ -126,13 +127,13 @@ fn residual_noise(points: &[Vec3], plane: Plane, cfg: &RegionConfig) -> Option<f
         if e.len() < 30 {
             return sigma;
         }
-        e.sort_by(|a, b| a.total_cmp(b));
-        let med = e[e.len() / 2];
+        let Some(med) = median(&mut e) else {
+            return sigma;
+        };
         let mut dev: Vec<f32> = e.iter().map(|v| (v - med).abs()).collect();
-        dev.sort_by(|a, b| a.total_cmp(b));
         // A band of 3σ holds 99.7 % of a normal distribution: the MAD of the truncated
         // residuals is 0.6745σ within 1 %.
-        sigma = Some(1.4826 * dev[dev.len() / 2]);
+        sigma = median(&mut dev).map(|mad| 1.4826 * mad);
     }
     sigma
 }
