@@ -12,7 +12,7 @@
 //! ```
 //!
 //! Modules in dependency order (each uses only modules before it; docs/design.md has what
-//! each owns): [`geometry`] (poses, cameras, icosphere), [`files`] (crash-safe writes),
+//! each owns): [`geometry`] (poses, cameras, icosphere), [`stats`] (the median), [`files`] (crash-safe writes),
 //! [`config`] (partial JSON configs), [`mesh`] (loading, bounds, level of detail), [`render`]
 //! (wgpu batched renderer, CPU ray caster), [`dataset`] (BOP layout, results CSV), [`onnx`],
 //! [`segment`] and [`features`] (the model-backed stages, built-in or ONNX), [`stages`]
@@ -40,5 +40,6 @@ pub mod render;
 pub mod roi;
 pub mod segment;
 pub mod stages;
+pub mod stats;
 pub mod synth;
 pub mod train;
