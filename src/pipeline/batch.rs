@@ -262,16 +262,36 @@ fn run_pair(worker: &mut Worker, sh: &Shared<'_>, id: ImageId, obj_id: u32) -> P
     }
 }
 
-/// Creates the folder of `out` and the results.jsonl file beside it.
-pub fn create_outputs(out: &Path) -> anyhow::Result<(PathBuf, PathBuf)> {
+/// The files beside a results CSV: `<stem>.config.json`, written now with the resolved
+/// configuration, and `<stem>.jsonl`, created empty for the per-pair lines.
+pub struct Outputs {
+    pub jsonl: std::io::BufWriter<std::fs::File>,
+    pub jsonl_path: PathBuf,
+    pub config_path: PathBuf,
+}
+
+/// Creates the folder of `out`, writes the resolved configuration beside it and opens the
+/// results.jsonl.
+pub fn create_outputs(out: &Path, resolved: &impl Serialize) -> anyhow::Result<Outputs> {
     if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(parent)
             .with_context(|| format!("cannot create {}", parent.display()))?;
     }
-    Ok((
+    let (jsonl_path, config_path) = (
         out.with_extension("jsonl"),
         out.with_extension("config.json"),
-    ))
+    );
+    std::fs::write(&config_path, serde_json::to_string_pretty(resolved)? + "\n")
+        .with_context(|| format!("cannot write {}", config_path.display()))?;
+    let jsonl = std::io::BufWriter::new(
+        std::fs::File::create(&jsonl_path)
+            .with_context(|| format!("cannot create {}", jsonl_path.display()))?,
+    );
+    Ok(Outputs {
+        jsonl,
+        jsonl_path,
+        config_path,
+    })
 }
 
 /// BOP's time column is per image: every estimate of an image gets the sum of its pairs'
@@ -337,7 +357,6 @@ pub fn estimate_batch(
         }
     }
     let render_cfg = RenderConfig::default();
-    let (jsonl_path, config_path) = create_outputs(&opts.out)?;
     let threads = opts.jobs.min(jobs.len()).max(1);
     let resolved = ResolvedConfig {
         method: opts.method.name(),
@@ -346,15 +365,11 @@ pub fn estimate_batch(
         render: render_cfg.clone(),
         rois: &rois,
     };
-    std::fs::write(
-        &config_path,
-        serde_json::to_string_pretty(&resolved)? + "\n",
-    )
-    .with_context(|| format!("cannot write {}", config_path.display()))?;
-    let mut jsonl = std::io::BufWriter::new(
-        std::fs::File::create(&jsonl_path)
-            .with_context(|| format!("cannot create {}", jsonl_path.display()))?,
-    );
+    let Outputs {
+        mut jsonl,
+        jsonl_path,
+        config_path,
+    } = create_outputs(&opts.out, &resolved)?;
     let shared = Shared {
         ds,
         opts,

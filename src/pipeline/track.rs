@@ -3,7 +3,7 @@
 //! with [`Motion::Camera`], unchanged with `None`) and is refined; when the score says the
 //! track is lost, a full estimate re-initialises it and its results.jsonl line says so.
 
-use super::batch::create_outputs;
+use super::batch::{create_outputs, Outputs};
 use super::{gt_of, pose_errors, pose_is_finite, AnchorOptions, Frame, Method, Outcome, Worker};
 use crate::dataset::{self, Dataset, DatasetError, Estimate, Split};
 use crate::eval::{SUCCESS_R_RAD, SUCCESS_T_M};
@@ -12,7 +12,6 @@ use crate::pose::{self, EstimatorConfig, PoseTimes, TrackConfig, TrackStep};
 use crate::render::RenderConfig;
 use crate::roi::{RoiChoice, RoiSpec};
 use crate::stages::Stages;
-use anyhow::Context;
 use serde::Serialize;
 use std::io::Write;
 use std::path::PathBuf;
@@ -302,7 +301,6 @@ pub fn track_scene(
     let choice = method.roi(opts.roi.as_ref(), &opts.trials, ds, opts.obj_id)?;
     on_roi(&choice);
     let render = RenderConfig::default();
-    let (jsonl_path, config_path) = create_outputs(&opts.out)?;
     let resolved = ResolvedConfig {
         motion: opts.motion,
         estimator: &est,
@@ -310,15 +308,11 @@ pub fn track_scene(
         render: render.clone(),
         roi: &choice,
     };
-    std::fs::write(
-        &config_path,
-        serde_json::to_string_pretty(&resolved)? + "\n",
-    )
-    .with_context(|| format!("cannot write {}", config_path.display()))?;
-    let mut jsonl = std::io::BufWriter::new(
-        std::fs::File::create(&jsonl_path)
-            .with_context(|| format!("cannot create {}", jsonl_path.display()))?,
-    );
+    let Outputs {
+        mut jsonl,
+        jsonl_path,
+        config_path,
+    } = create_outputs(&opts.out, &resolved)?;
     let mut tracker = Tracker {
         ds,
         worker: Worker::new(&opts.stages, render)?,
