@@ -3,11 +3,11 @@
 
 use super::StageArgs;
 use crate::dataset::{Dataset, Split};
-use crate::perception::{self, Observation, PerceptionConfig, Reference};
+use crate::perception::PerceptionConfig;
+use crate::pipeline::Frame;
 use anyhow::Context;
 use image::{GrayImage, Luma};
 use serde::Serialize;
-use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -60,11 +60,10 @@ struct Line {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let ds = Dataset::open(&args.dataset)?;
-    let (mut features, mut segmenter) = args.stages.stages().build()?;
+    let mut perceiver = crate::pipeline::Perceiver::new(&args.stages.stages())?;
     let cfg = PerceptionConfig::default();
     let images = ds.images(args.split, args.scene)?;
     let jobs = crate::pipeline::pairs(&ds, &images, args.obj_id.as_slice())?;
-    let mut references: BTreeMap<u32, Reference> = BTreeMap::new();
     if let Some(dir) = &args.masks_out {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
@@ -80,31 +79,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let (mut ok, mut failed) = (0usize, 0usize);
     for (id, obj_id) in jobs {
         let started = Instant::now();
-        let ref_obj = args.reference_from.unwrap_or(obj_id);
-        let result = (|| -> anyhow::Result<perception::Perception> {
-            let reference = match references.entry(ref_obj) {
-                std::collections::btree_map::Entry::Occupied(e) => e.into_mut(),
-                std::collections::btree_map::Entry::Vacant(e) => {
-                    e.insert(perception::load_reference(&ds, ref_obj, features.as_mut())?)
-                }
-            };
-            let rgb = ds.load_rgb(id)?;
-            let depth = ds.load_depth(id)?;
-            let k = ds.intrinsics(id)?;
-            let obs = Observation {
-                rgb: &rgb,
-                depth: &depth,
-                intrinsics: &k,
-            };
-            Ok(perception::perceive(
-                features.as_mut(),
-                segmenter.as_mut(),
-                reference,
-                obs,
-                &cfg,
-                perception::object_size(&ds, obj_id),
-            )?)
-        })();
+        let result = Frame::read(&ds, id).and_then(|frame| {
+            perceiver.perceive(&ds, frame.obs(), obj_id, args.reference_from, &cfg)
+        });
         let time_s = started.elapsed().as_secs_f64();
         let line = match result {
             Ok(p) => {

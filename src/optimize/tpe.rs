@@ -8,6 +8,11 @@
 //! sigma is the larger distance to its sorted neighbours (the domain ends count as neighbours,
 //! except for the outermost kernels, which use their inner neighbour), clipped to
 //! `[(high − low) / min(100, 1 + n_kernels), high − low]` (the "magic clip").
+//!
+//! Hand-written on purpose, not from a statistics crate: the truncated-normal mixture, the
+//! bandwidth rules and the order of floating-point operations follow Optuna's code so that our
+//! proposals match Optuna's on the same history (`benches/tpe_vs_optuna.py`, and the journal
+//! interop tests), which a general-purpose KDE would not.
 
 use std::collections::BTreeMap;
 

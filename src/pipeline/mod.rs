@@ -136,13 +136,58 @@ pub struct AnchorOptions {
     pub truth: Option<Pose>,
 }
 
+/// The front end of one thread: the two model-backed stages and the references they have
+/// described, by object.
+pub struct Perceiver {
+    features: Box<dyn FeatureExtractor>,
+    segmenter: Box<dyn Segmenter>,
+    references: BTreeMap<u32, Reference>,
+}
+
+impl Perceiver {
+    pub fn new(stages: &Stages) -> anyhow::Result<Perceiver> {
+        let (features, segmenter) = stages.build()?;
+        Ok(Perceiver {
+            features,
+            segmenter,
+            references: BTreeMap::new(),
+        })
+    }
+
+    /// Keypoint transfer and segmentation of `obj_id` in one image, with the reference of
+    /// `reference_from` (default: the object's own), held to the object's size.
+    pub fn perceive(
+        &mut self,
+        ds: &Dataset,
+        obs: Observation<'_>,
+        obj_id: u32,
+        reference_from: Option<u32>,
+        cfg: &PerceptionConfig,
+    ) -> anyhow::Result<perception::Perception> {
+        let ref_obj = reference_from.unwrap_or(obj_id);
+        if let Entry::Vacant(slot) = self.references.entry(ref_obj) {
+            slot.insert(perception::load_reference(
+                ds,
+                ref_obj,
+                self.features.as_mut(),
+            )?);
+        }
+        Ok(perception::perceive(
+            self.features.as_mut(),
+            self.segmenter.as_mut(),
+            &self.references[&ref_obj],
+            obs,
+            cfg,
+            perception::object_size(ds, obj_id),
+        )?)
+    }
+}
+
 /// What one thread owns: a renderer (wgpu resources are per renderer), the stage models, and
 /// caches of references and uploaded meshes.
 pub struct Worker {
     pub renderer: Renderer,
-    features: Box<dyn FeatureExtractor>,
-    segmenter: Box<dyn Segmenter>,
-    references: BTreeMap<u32, Reference>,
+    pub perceiver: Perceiver,
     /// Uploaded models by object and the ROI their meshes were cropped to (f32 bits).
     models: BTreeMap<(u32, [u32; 4]), ObjectModel>,
 }
@@ -153,23 +198,19 @@ fn model_key(obj_id: u32, roi: &RoiParams) -> (u32, [u32; 4]) {
 
 impl Worker {
     pub fn new(stages: &Stages, render: RenderConfig) -> anyhow::Result<Worker> {
-        let renderer = Renderer::new(render)?;
-        let (features, segmenter) = stages.build()?;
         Ok(Worker {
-            renderer,
-            features,
-            segmenter,
-            references: BTreeMap::new(),
+            renderer: Renderer::new(render)?,
+            perceiver: Perceiver::new(stages)?,
             models: BTreeMap::new(),
         })
     }
 
     pub fn feature_name(&self) -> String {
-        self.features.name()
+        self.perceiver.features.name()
     }
 
     pub fn segmenter_name(&self) -> String {
-        self.segmenter.name()
+        self.perceiver.segmenter.name()
     }
 
     /// Uploads the object's meshes, cropped to `roi`, once per (object, ROI).
@@ -228,26 +269,13 @@ impl Worker {
             let pos = crate::roi::position(&mask, &img.depth, &img.k, &Default::default())?;
             (pos.p_camera, mask)
         } else {
-            let ref_obj = opts.reference_from.unwrap_or(obj_id);
-            if let Entry::Vacant(slot) = self.references.entry(ref_obj) {
-                slot.insert(perception::load_reference(
-                    ds,
-                    ref_obj,
-                    self.features.as_mut(),
-                )?);
-            }
             let pcfg = PerceptionConfig {
                 mask_choice: choice.mask,
                 ..Default::default()
             };
-            let per = perception::perceive(
-                self.features.as_mut(),
-                self.segmenter.as_mut(),
-                &self.references[&ref_obj],
-                obs,
-                &pcfg,
-                perception::object_size(ds, obj_id),
-            )?;
+            let per = self
+                .perceiver
+                .perceive(ds, obs, obj_id, opts.reference_from, &pcfg)?;
             if opts.method.whole_object {
                 pose::anchor_whole_object(&per.masks, &img.depth, &img.k)?
             } else {
