@@ -17,7 +17,7 @@ use crate::perception::{self, Observation, PerceptionConfig, Reference};
 use crate::pose::{self, Anchor, EstimatorConfig, ObjectModel};
 use crate::render::{RenderConfig, Renderer};
 use crate::roi::{RoiChoice, RoiFile, RoiParams, RoiSpec};
-use crate::segment::{MaskChoice, Segmenter};
+use crate::segment::Segmenter;
 use crate::stages::Stages;
 use anyhow::Context;
 use std::collections::btree_map::Entry;
@@ -45,9 +45,7 @@ impl Method {
             "partpose"
         }
     }
-}
 
-impl Method {
     /// The ROI of one object: the baselines' whole box; else `spec` (`--roi`), falling back to
     /// the whole box for an object it has nothing for; else the learned ROI in `trials` when it
     /// was learned on this dataset's mesh ([`RoiChoice::learned_or_whole_box`]).
@@ -58,31 +56,32 @@ impl Method {
         ds: &Dataset,
         obj_id: u32,
     ) -> anyhow::Result<RoiChoice> {
-        let whole = |index, source: &str| RoiChoice {
-            roi: RoiParams::WHOLE_BOX,
-            mask: MaskChoice::Index { index },
-            source: source.into(),
-        };
         if self.whole_object {
-            return Ok(whole(2, "whole-object baseline (whole box)"));
+            return Ok(RoiChoice::whole_box(
+                2,
+                "whole-object baseline (whole box)".into(),
+            ));
         }
         if self.training_free {
-            return Ok(whole(0, "training-free (whole box)"));
+            return Ok(RoiChoice::whole_box(0, "training-free (whole box)".into()));
         }
-        Ok(match spec {
-            Some(spec) => match (spec.resolve(ds, obj_id)?, spec) {
-                (Some(choice), _) => choice,
-                (None, RoiSpec::Dir(dir)) => whole(
-                    0,
-                    &format!(
-                        "default whole box (no {})",
-                        RoiFile::path_for(dir, obj_id).display()
-                    ),
-                ),
-                (None, _) => whole(0, "default whole box"),
+        Ok(
+            match (
+                spec,
+                spec.map(|s| s.resolve(ds, obj_id)).transpose()?.flatten(),
+            ) {
+                (None, _) => RoiChoice::learned_or_whole_box(trials, ds, obj_id)?,
+                (Some(_), Some(choice)) => choice,
+                // Only a trials folder can lack the object.
+                (Some(spec), None) => {
+                    let missing = match spec {
+                        RoiSpec::Dir(dir) => RoiFile::path_for(dir, obj_id).display().to_string(),
+                        other => format!("{other:?}"),
+                    };
+                    RoiChoice::whole_box(0, format!("default whole box (no {missing})"))
+                }
             },
-            None => RoiChoice::learned_or_whole_box(trials, ds, obj_id)?,
-        })
+        )
     }
 }
 
@@ -183,8 +182,8 @@ impl Perceiver {
     }
 }
 
-/// What one thread owns: a renderer (wgpu resources are per renderer), the stage models, and
-/// caches of references and uploaded meshes.
+/// What one thread owns: a renderer (wgpu resources are per renderer), the front end, and the
+/// meshes uploaded per (object, ROI).
 pub struct Worker {
     pub renderer: Renderer,
     pub perceiver: Perceiver,

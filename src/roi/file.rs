@@ -4,7 +4,6 @@
 use super::{MaskWeights, RoiError, RoiParams};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
-use std::io::Read;
 use std::path::{Path, PathBuf};
 
 /// The learned ROI's file name inside a study folder.
@@ -22,17 +21,14 @@ pub fn study_dir(trials: &Path, obj_id: u32) -> PathBuf {
 
 /// The content hash of a mesh file, `sha256:<hex>`: what ties a learned ROI to the mesh it was
 /// learned on (a file at the same path with other bytes is another mesh).
-pub fn mesh_hash(path: &Path) -> std::io::Result<String> {
-    let mut file = std::fs::File::open(path)?;
+pub fn mesh_hash(path: &Path) -> Result<String, RoiError> {
+    let err = |e: std::io::Error| RoiError::File {
+        reason: format!("cannot hash the mesh: {e}"),
+        path: path.to_path_buf(),
+    };
+    let mut file = std::fs::File::open(path).map_err(err)?;
     let mut hasher = Sha256::new();
-    let mut buf = vec![0u8; 1 << 16];
-    loop {
-        let n = file.read(&mut buf)?;
-        if n == 0 {
-            break;
-        }
-        hasher.update(&buf[..n]);
-    }
+    std::io::copy(&mut file, &mut hasher).map_err(err)?;
     let hex: String = hasher
         .finalize()
         .iter()

@@ -61,10 +61,12 @@ pub struct RoiChoice {
 }
 
 impl RoiChoice {
-    fn whole_box(source: String) -> RoiChoice {
+    /// The whole box, positioned from mask `index` (0: the keypoint's region; 2: the whole
+    /// object).
+    pub fn whole_box(index: usize, source: String) -> RoiChoice {
         RoiChoice {
             roi: RoiParams::WHOLE_BOX,
-            mask: MaskChoice::Index { index: 0 },
+            mask: MaskChoice::Index { index },
             source,
         }
     }
@@ -83,7 +85,7 @@ impl RoiChoice {
     fn params(roi: RoiParams, source: String) -> RoiChoice {
         RoiChoice {
             roi,
-            ..RoiChoice::whole_box(source)
+            ..RoiChoice::whole_box(0, source)
         }
     }
 
@@ -107,32 +109,46 @@ impl RoiChoice {
     ) -> Result<RoiChoice, RoiError> {
         let path = RoiFile::path_for(trials, obj_id);
         if !path.is_file() {
-            return Ok(RoiChoice::whole_box(format!(
-                "default whole box (no {})",
-                path.display()
-            )));
+            return Ok(RoiChoice::whole_box(
+                0,
+                format!("default whole box (no {})", path.display()),
+            ));
         }
         let file = RoiFile::read(&path)?;
-        let mesh_path = ds.model_path(obj_id)?;
-        let mesh = mesh_hash(&mesh_path).map_err(|e| RoiError::File {
-            reason: e.to_string(),
-            path: mesh_path.clone(),
-        })?;
-        match file.mesh_sha256() {
-            Some(h) if h == mesh => Ok(RoiChoice::from_file(&file, path.display().to_string())),
-            Some(_) => Ok(RoiChoice::whole_box(format!(
-                "default whole box ({} was learned on another mesh than {}; pass --roi {} to use it anyway)",
-                path.display(),
-                mesh_path.display(),
-                path.display()
-            ))),
-            None => Ok(RoiChoice::whole_box(format!(
-                "default whole box ({} records no mesh hash; pass --roi {} to use it anyway, or resume its study with `partpose train` to record it)",
-                path.display(),
-                path.display()
-            ))),
+        match learned_on_this_mesh(&file, ds, obj_id)? {
+            Some(true) => Ok(RoiChoice::from_file(&file, path.display().to_string())),
+            Some(false) => Ok(RoiChoice::whole_box(
+                0,
+                format!(
+                    "default whole box ({} was learned on another mesh than {}; pass --roi {} to use it anyway)",
+                    path.display(),
+                    ds.model_path(obj_id)?.display(),
+                    path.display()
+                ),
+            )),
+            None => Ok(RoiChoice::whole_box(
+                0,
+                format!(
+                    "default whole box ({} records no mesh hash; pass --roi {} to use it anyway, or resume its study with `partpose train` to record it)",
+                    path.display(),
+                    path.display()
+                ),
+            )),
         }
     }
+}
+
+/// Whether a learned ROI records this dataset's mesh for `obj_id`; `None` when it records no
+/// mesh.
+fn learned_on_this_mesh(
+    file: &RoiFile,
+    ds: &Dataset,
+    obj_id: u32,
+) -> Result<Option<bool>, RoiError> {
+    let Some(recorded) = file.mesh_sha256() else {
+        return Ok(None);
+    };
+    Ok(Some(recorded == mesh_hash(&ds.model_path(obj_id)?)?))
 }
 
 impl RoiSpec {
@@ -142,15 +158,10 @@ impl RoiSpec {
     pub fn resolve(&self, ds: &Dataset, obj_id: u32) -> Result<Option<RoiChoice>, RoiError> {
         let learned = |path: &Path| -> Result<RoiChoice, RoiError> {
             let file = RoiFile::read(path)?;
-            let mesh_path = ds.model_path(obj_id)?;
-            let same = match (file.mesh_sha256(), mesh_hash(&mesh_path)) {
-                (Some(h), Ok(m)) => h == m,
-                _ => true,
-            };
             let mut source = path.display().to_string();
             if file.obj_id != obj_id {
                 source += &format!(" (learned for object {})", file.obj_id);
-            } else if !same {
+            } else if learned_on_this_mesh(&file, ds, obj_id)? == Some(false) {
                 source += " (learned on another mesh)";
             }
             Ok(RoiChoice::from_file(&file, source))

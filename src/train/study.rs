@@ -358,10 +358,7 @@ pub fn run_study(
     ds.model(obj_id)?;
     let cfg = &opts.config;
     let mesh_path = ds.model_path(obj_id)?;
-    let mesh = mesh_hash(&mesh_path).map_err(|e| TrainError::Write {
-        reason: format!("cannot hash the mesh: {e}"),
-        path: mesh_path.clone(),
-    })?;
+    let mesh = mesh_hash(&mesh_path)?;
     let dir = opts
         .study
         .clone()
