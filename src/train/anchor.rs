@@ -45,7 +45,12 @@ impl AnchorProposals {
                 .as_array()?;
             let v: Vec<f64> = a.iter().filter_map(|x| x.as_f64()).collect();
             match v[..] {
-                [x, y, z] if v.iter().all(|c| (0.0..=1.0).contains(c)) => Some([x, y, z]),
+                [x, y, z] => {
+                    for (field, c) in ["mx", "my", "mz"].into_iter().zip(&v) {
+                        crate::roi::unit_value(field, *c).ok()?;
+                    }
+                    Some([x, y, z])
+                }
                 _ => None,
             }
         };
