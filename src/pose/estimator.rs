@@ -6,8 +6,9 @@ use super::crop::{CropConfig, CropWindow, ObservedCrop};
 use super::hypotheses::{hypotheses, viewpoint_rotations};
 use super::refine::{
     align_laterally, axis_sweeps, box_turns, icp, local_search, Hypothesis, RefineConfig,
-    RefineContext,
+    RefineContext, Surface,
 };
+use super::viewmodel::{ViewModel, ViewModelConfig};
 use super::score::{
     depth_offset, score_view, score_view_sampled, ScoreBreakdown, ScoreWeights, Sphere,
 };
@@ -60,6 +61,32 @@ pub struct EstimatorConfig {
     pub coarse_shift_px: Vec<i32>,
     /// The coarse shift search scores every this-many-th pixel in x and y.
     pub coarse_shift_stride: usize,
+    /// What the coarse scoring and the refinement draw hypotheses from; the final rescoring
+    /// always renders the full mesh.
+    pub inner_loop: InnerLoop,
+    pub view_model: ViewModelConfig,
+}
+
+/// The inner loop's drawing: GPU renders of the decimated meshes, or the sparse viewpoint
+/// model splatted on the CPU (no render submissions).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum InnerLoop {
+    /// Points on a CPU rasteriser (lavapipe), renders on a real GPU.
+    #[default]
+    Auto,
+    Points,
+    Render,
+}
+
+impl InnerLoop {
+    pub fn uses_points(self, cpu_adapter: bool) -> bool {
+        match self {
+            InnerLoop::Auto => cpu_adapter,
+            InnerLoop::Points => true,
+            InnerLoop::Render => false,
+        }
+    }
 }
 
 impl Default for EstimatorConfig {
@@ -95,6 +122,8 @@ impl Default for EstimatorConfig {
             offset_gate_diameters: 0.5,
             coarse_shift_px: vec![6, 3],
             coarse_shift_stride: 2,
+            inner_loop: InnerLoop::Auto,
+            view_model: ViewModelConfig::default(),
         }
     }
 }
@@ -109,6 +138,8 @@ pub struct ObjectModel {
     /// The ROI the meshes were cropped to (`EstimatorConfig::mesh_crop_diameters`); `None`:
     /// the whole model, usable with any ROI.
     pub cropped_for: Option<RoiParams>,
+    /// The sparse viewpoint model of the same (cropped) mesh, when the inner loop uses points.
+    pub points: Option<std::sync::Arc<ViewModel>>,
     /// The mesh the model was made from (whole), for crops to other ROIs.
     source: std::sync::Arc<Mesh>,
 }
@@ -175,6 +206,25 @@ impl ObjectModel {
         } else {
             renderer.upload(&flat.simplified(cfg.refine_triangles))?
         };
+        let points = cfg.inner_loop.uses_points(renderer.is_cpu()).then(|| {
+            let (centre, d) = match &cropped_for {
+                Some(r) => (r.centre(&bounds), r.diameter(&bounds)),
+                None => (bounds.center(), bounds.diagonal()),
+            };
+            let spacing =
+                ViewModel::spacing_for(d, cfg.crop.scale, cfg.crop.fine_px, &cfg.view_model);
+            // Back faces are hidden only on a closed mesh wound outwards; the crop's cut does
+            // not open the real object.
+            let two_sided = !crate::mesh::closed_and_outward(mesh);
+            std::sync::Arc::new(ViewModel::build(
+                &part,
+                centre,
+                spacing,
+                two_sided,
+                renderer.config(),
+                &cfg.view_model,
+            ))
+        });
         Ok(ObjectModel {
             obj_id,
             bounds,
@@ -182,8 +232,26 @@ impl ObjectModel {
             refine: refine_gpu,
             full: renderer.upload(&part)?,
             cropped_for,
+            points,
             source,
         })
+    }
+
+    /// What the inner loop draws for a ROI of diameter `roi_diameter_m`: the viewpoint model
+    /// when there is one dense enough for that ROI's crop (an uncropped model's points are
+    /// spaced for the whole box), else `gpu`.
+    pub fn inner_surface<'a>(
+        &'a self,
+        gpu: &'a GpuMesh,
+        roi_diameter_m: f32,
+        cfg: &EstimatorConfig,
+    ) -> Surface<'a> {
+        let needed =
+            ViewModel::spacing_for(roi_diameter_m, cfg.crop.scale, cfg.crop.fine_px, &cfg.view_model);
+        match &self.points {
+            Some(p) if p.spacing_m <= 1.5 * needed => Surface::Points(p),
+            _ => Surface::Mesh(gpu),
+        }
     }
 
     /// This object's meshes cropped to `roi` (as [`ObjectModel::for_roi`]), e.g. for one
@@ -369,7 +437,9 @@ pub fn estimate_with(
             intrinsics: coarse_window.intrinsics,
         })
         .collect();
-    let renders = renderer.render(&model.coarse, &views, RenderOptions::default())?;
+    let renders = model
+        .inner_surface(&model.coarse, d, cfg)
+        .draw(renderer, &views, RenderOptions::default())?;
     let sphere = Sphere {
         centre: p,
         radius: cfg.coarse_score.roi_radius_scale * d,
@@ -462,7 +532,7 @@ pub fn estimate_with(
     let radius = cfg.fine_score.roi_radius_scale * d;
     let ctx = RefineContext {
         obs: &obs_fine,
-        mesh: &model.refine,
+        surface: model.inner_surface(&model.refine, d, cfg),
         roi_centre_model: o,
         radius_m: radius,
         weights: &cfg.fine_score,
@@ -615,7 +685,7 @@ pub fn estimate_with(
     // Rescore at full detail.
     let t0 = Instant::now();
     let full = RefineContext {
-        mesh: &model.full,
+        surface: Surface::Mesh(&model.full),
         ..ctx
     };
     let poses: Vec<Pose> = scored.iter().map(|h| h.pose).collect();
@@ -725,7 +795,7 @@ pub fn score_poses(
     let crop = fine_crop(obs, anchor, roi, &model.bounds, cfg)?;
     let ctx = RefineContext {
         obs: &crop,
-        mesh: &model.full,
+        surface: Surface::Mesh(&model.full),
         roi_centre_model: roi.centre(&model.bounds),
         radius_m: cfg.fine_score.roi_radius_scale * d,
         weights: &cfg.fine_score,

@@ -12,12 +12,15 @@ pub mod hypotheses;
 pub mod refine;
 pub mod score;
 pub mod track;
+pub mod viewmodel;
 
 pub use crop::{CropConfig, CropWindow, ObservedCrop};
 pub use estimator::{
     anchor_from_mask, anchor_whole_object, estimate, estimate_with, fine_crop, score_poses, Anchor,
-    EstimatorConfig, ObjectModel, PoseEstimate, PoseTimes,
+    EstimatorConfig, InnerLoop, ObjectModel, PoseEstimate, PoseTimes,
 };
+pub use refine::Surface;
+pub use viewmodel::{ViewModel, ViewModelConfig};
 pub use hypotheses::{hypotheses, viewpoint_rotations, IN_PLANE_ROTATIONS, VIEWPOINTS};
 pub use refine::RefineConfig;
 pub use score::{ScoreBreakdown, ScoreWeights};

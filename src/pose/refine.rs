@@ -12,6 +12,7 @@ use super::crop::{normals_of, ObservedCrop};
 use super::score::{
     score_view, score_view_sampled, score_view_shifted, ScoreBreakdown, ScoreWeights, Sphere,
 };
+use super::viewmodel::ViewModel;
 use super::PoseError;
 use crate::geometry::Pose;
 use crate::render::{GpuMesh, RenderOptions, Renderer, Renders, View};
@@ -146,10 +147,32 @@ pub struct Hypothesis {
     pub step_rad: f32,
 }
 
+/// What hypotheses are drawn from: a mesh on the GPU renderer, or the sparse viewpoint
+/// model's points splatted on the CPU. Both give [`Renders`] of the same layout.
+#[derive(Clone, Copy)]
+pub enum Surface<'a> {
+    Mesh(&'a GpuMesh),
+    Points(&'a ViewModel),
+}
+
+impl Surface<'_> {
+    pub fn draw(
+        &self,
+        renderer: &mut Renderer,
+        views: &[View],
+        opts: RenderOptions,
+    ) -> Result<Renders, PoseError> {
+        Ok(match self {
+            Surface::Mesh(mesh) => renderer.render(mesh, views, opts)?,
+            Surface::Points(points) => points.render(views, opts.color),
+        })
+    }
+}
+
 /// What the refiner needs besides the hypotheses: the crop and the ROI.
 pub struct RefineContext<'a> {
     pub obs: &'a ObservedCrop,
-    pub mesh: &'a GpuMesh,
+    pub surface: Surface<'a>,
     /// ROI centre (model frame) and the compared sphere's radius (metres).
     pub roi_centre_model: Vec3,
     pub radius_m: f32,
@@ -180,7 +203,7 @@ impl RefineContext<'_> {
         renderer: &mut Renderer,
         poses: &[Pose],
     ) -> Result<Vec<ScoreBreakdown>, PoseError> {
-        let renders = renderer.render(self.mesh, &self.views(poses), RenderOptions::default())?;
+        let renders = self.surface.draw(renderer, &self.views(poses), RenderOptions::default())?;
         Ok((0..poses.len())
             .into_par_iter()
             .map(|i| {
@@ -207,7 +230,7 @@ pub fn align_laterally(
     stride: usize,
 ) -> Result<(), PoseError> {
     let poses: Vec<Pose> = hyps.iter().map(|h| h.pose).collect();
-    let renders = renderer.render(ctx.mesh, &ctx.views(&poses), RenderOptions::default())?;
+    let renders = ctx.surface.draw(renderer, &ctx.views(&poses), RenderOptions::default())?;
     let k = ctx.obs.window.intrinsics;
     hyps.par_iter_mut().enumerate().for_each(|(i, h)| {
         let sphere = ctx.sphere(&h.pose);
@@ -266,7 +289,7 @@ pub fn icp(
         };
         let gate = cfg.assoc_start_m + (cfg.assoc_end_m - cfg.assoc_start_m) * frac;
         let poses: Vec<Pose> = hyps.iter().map(|h| h.pose).collect();
-        let renders = renderer.render(ctx.mesh, &ctx.views(&poses), RenderOptions::depth_only())?;
+        let renders = ctx.surface.draw(renderer, &ctx.views(&poses), RenderOptions::depth_only())?;
         hyps.par_iter_mut().enumerate().for_each(|(i, h)| {
             h.pose = icp_one(ctx, &renders, i, h.pose, gate, cfg);
         });

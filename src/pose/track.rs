@@ -8,7 +8,7 @@
 
 use super::crop::{CropWindow, ObservedCrop};
 use super::estimator::{EstimatorConfig, ObjectModel};
-use super::refine::{icp, local_search, Hypothesis, RefineConfig, RefineContext};
+use super::refine::{icp, local_search, Hypothesis, RefineConfig, RefineContext, Surface};
 use super::score::{ScoreBreakdown, ScoreWeights};
 use super::PoseError;
 use crate::geometry::Pose;
@@ -158,7 +158,7 @@ pub fn track_step(
     let refine_cfg = cfg.refine_config(&est.refine);
     let ctx = RefineContext {
         obs: &crop,
-        mesh: &model.refine,
+        surface: model.inner_surface(&model.refine, d, est),
         roi_centre_model: o,
         radius_m: est.fine_score.roi_radius_scale * d,
         weights: &est.fine_score,
@@ -178,10 +178,10 @@ pub fn track_step(
 
     let t0 = Instant::now();
     let scoring = RefineContext {
-        mesh: if cfg.score_full_mesh {
-            &model.full
+        surface: if cfg.score_full_mesh {
+            Surface::Mesh(&model.full)
         } else {
-            &model.refine
+            model.inner_surface(&model.refine, d, est)
         },
         ..ctx
     };
@@ -228,10 +228,10 @@ pub fn track_score(
     let crop = ObservedCrop::new(&window, k, obs.rgb, obs.depth, None, &est.crop)?;
     let ctx = RefineContext {
         obs: &crop,
-        mesh: if cfg.score_full_mesh {
-            &model.full
+        surface: if cfg.score_full_mesh {
+            Surface::Mesh(&model.full)
         } else {
-            &model.refine
+            model.inner_surface(&model.refine, d, est)
         },
         roi_centre_model: o,
         radius_m: est.fine_score.roi_radius_scale * d,

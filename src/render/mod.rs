@@ -255,6 +255,29 @@ pub struct Renders {
 }
 
 impl Renders {
+    /// Tiles made elsewhere (the CPU point splatter): `depth_m` view-major, `color` the same
+    /// length or empty. Panics if the lengths do not fit `count` tiles of `tile_width ×
+    /// tile_height`.
+    pub fn from_tiles(
+        tile_width: u32,
+        tile_height: u32,
+        count: usize,
+        depth_m: Vec<f32>,
+        color: Vec<[u8; 4]>,
+    ) -> Renders {
+        let n = tile_width as usize * tile_height as usize * count;
+        assert_eq!(depth_m.len(), n, "depth tiles");
+        assert!(color.is_empty() || color.len() == n, "colour tiles");
+        Renders {
+            tile_width,
+            tile_height,
+            count,
+            depth_m,
+            color,
+            timings: RenderTimings::default(),
+        }
+    }
+
     /// Number of views.
     pub fn len(&self) -> usize {
         self.count

@@ -1,0 +1,424 @@
+//! The sparse viewpoint model: the refinement's render-free stand-in for the renderer.
+//!
+//! Built once per object and ROI crop of its mesh: surface points sampled at random with a
+//! density tied to the fine crop's pixel size (each with its face normal and linear-light
+//! albedo), a Fibonacci sphere of viewpoints around the ROI centre, and per viewpoint the set of
+//! points visible from it (an orthographic point z-buffer along the viewpoint's direction).
+//!
+//! At run time a hypothesis takes its nearest viewpoint's points, moves them into the camera,
+//! drops those facing away and splats each as a small disc on its own tangent plane into the
+//! crop's tile with a z-buffer, shading as the renderer's shaders do. The result is a
+//! [`Renders`], so every consumer of renders (the score, ICP, the shift and rotation
+//! searches) runs on it unchanged; only the final check renders the full mesh.
+//!
+//! Why these numbers (none was chosen on data):
+//! - `points_per_pixel` 2: the points are scattered at random (Poisson), so a disc of radius
+//!   `r` leaves a fraction exp(−π r² ρ) of the surface uncovered; with 2 points per crop pixel
+//!   and `splat_radius_spacings` 1.5 (r ≈ 1.06 crop pixels) that is exp(−π · 2.25) ≈ 0.1 %.
+//! - `viewpoints` 1000: neighbours on the sphere are ~6.5° apart, less than the ±15° turns the
+//!   first refinement steps take and far less than the ~30° the hypotheses are apart.
+//! - The visibility z-buffer's cell is 2 spacings (4 points per cell on average, an empty cell
+//!   1.8 %); a point is visible when it is within 2 spacings, plus what its own slope across a
+//!   cell allows, of the nearest point in its cell.
+
+use crate::geometry::{Intrinsics, Pose};
+use crate::mesh::Mesh;
+use crate::render::{RenderConfig, Renders, View};
+use glam::{Vec2, Vec3};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// How dense and how many: see the module's derivations.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct ViewModelConfig {
+    pub viewpoints: usize,
+    /// Surface points per fine-crop pixel (at the crop's scale: the pixel's footprint on a
+    /// surface facing the camera at the ROI's depth).
+    pub points_per_pixel: f32,
+    /// Splat disc radius in point spacings.
+    pub splat_radius_spacings: f32,
+    /// A model larger than this many points is sampled more sparsely (memory bound).
+    pub max_points: usize,
+}
+
+impl Default for ViewModelConfig {
+    fn default() -> Self {
+        Self {
+            viewpoints: 1000,
+            points_per_pixel: 2.0,
+            splat_radius_spacings: 1.5,
+            max_points: 150_000,
+        }
+    }
+}
+
+/// One object's (or one ROI crop's) sparse viewpoint model.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ViewModel {
+    /// Mean distance between neighbouring points (metres) and the splat disc radius.
+    pub spacing_m: f32,
+    pub radius_m: f32,
+    /// Model-frame centre the viewpoints look at (the ROI centre).
+    pub centre: Vec3,
+    /// Both faces of a triangle can be seen (the whole mesh is not closed and wound outwards).
+    pub two_sided: bool,
+    pub points: Vec<Vec3>,
+    /// Unit face normals (model frame).
+    pub normals: Vec<Vec3>,
+    /// Linear-light albedo (vertex colour × texture).
+    pub albedo: Vec<[f32; 3]>,
+    /// Unit directions from `centre` towards each viewpoint's camera (model frame).
+    pub viewpoints: Vec<Vec3>,
+    /// Per viewpoint, a bitset over `points`: `words` u64 each.
+    visible: Vec<u64>,
+    words: usize,
+    /// The renderer's shading: colour = albedo · (ambient + diffuse · |n · l|).
+    ambient: f32,
+    diffuse: f32,
+}
+
+/// Unit vectors spread evenly over the sphere (Fibonacci lattice).
+pub fn fibonacci_sphere(n: usize) -> Vec<Vec3> {
+    let golden = std::f32::consts::PI * (3.0 - 5f32.sqrt());
+    (0..n)
+        .map(|i| {
+            let y = 1.0 - 2.0 * (i as f32 + 0.5) / n as f32;
+            let r = (1.0 - y * y).max(0.0).sqrt();
+            let a = golden * i as f32;
+            Vec3::new(r * a.cos(), y, r * a.sin())
+        })
+        .collect()
+}
+
+/// A small deterministic generator (SplitMix64), so the same mesh always gives the same model.
+struct SplitMix(u64);
+
+impl SplitMix {
+    fn next_f32(&mut self) -> f32 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^= z >> 31;
+        (z >> 40) as f32 / (1u64 << 24) as f32
+    }
+}
+
+fn srgb_to_linear(c: f32) -> f32 {
+    if c <= 0.04045 {
+        c / 12.92
+    } else {
+        ((c + 0.055) / 1.055).powf(2.4)
+    }
+}
+
+/// Linear light in [0, 1] → 8-bit sRGB, by a 4096-entry table.
+fn linear_to_srgb_u8(v: f32) -> u8 {
+    static LUT: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
+    let lut = LUT.get_or_init(|| {
+        (0..4096)
+            .map(|i| {
+                let c = i as f32 / 4095.0;
+                let s = if c <= 0.003_130_8 {
+                    12.92 * c
+                } else {
+                    1.055 * c.powf(1.0 / 2.4) - 0.055
+                };
+                (s * 255.0).round().clamp(0.0, 255.0) as u8
+            })
+            .collect()
+    });
+    lut[(v.clamp(0.0, 1.0) * 4095.0).round() as usize]
+}
+
+impl ViewModel {
+    /// The point spacing for a ROI of diameter `roi_diameter_m` seen in a fine crop of
+    /// `fine_px` pixels that spans `crop_scale` ROI diameters.
+    pub fn spacing_for(roi_diameter_m: f32, crop_scale: f32, fine_px: u32, cfg: &ViewModelConfig) -> f32 {
+        let pixel = crop_scale * roi_diameter_m / fine_px.max(1) as f32;
+        pixel / cfg.points_per_pixel.max(1e-3).sqrt()
+    }
+
+    /// Samples `mesh` (metres, model frame; texture sampled where it has one) at `spacing_m`
+    /// and works out what each viewpoint around `centre` sees.
+    pub fn build(
+        mesh: &Mesh,
+        centre: Vec3,
+        spacing_m: f32,
+        two_sided: bool,
+        render: &RenderConfig,
+        cfg: &ViewModelConfig,
+    ) -> ViewModel {
+        let area: f32 = mesh
+            .triangles
+            .iter()
+            .map(|t| triangle_area(mesh, t))
+            .sum();
+        // Sparser when the budget says so: the count goes with 1 / spacing².
+        let wanted = area / (spacing_m * spacing_m).max(1e-12);
+        let spacing_m = if wanted > cfg.max_points as f32 {
+            spacing_m * (wanted / cfg.max_points as f32).sqrt()
+        } else {
+            spacing_m
+        };
+        let density = 1.0 / (spacing_m * spacing_m).max(1e-12);
+        let mut rng = SplitMix(0x5eed_0f_7015);
+        let (mut points, mut normals, mut albedo) = (Vec::new(), Vec::new(), Vec::new());
+        let textured = mesh.texture.is_some() && mesh.uvs.len() == mesh.positions.len();
+        let coloured = mesh.colors.len() == mesh.positions.len();
+        for t in &mesh.triangles {
+            let [a, b, c] = t.map(|i| mesh.positions[i as usize]);
+            let face = (b - a).cross(c - a);
+            let expected = 0.5 * face.length() * density;
+            let count = (expected + rng.next_f32()).floor() as usize;
+            if count == 0 || face.length_squared() < 1e-20 {
+                continue;
+            }
+            let normal = face.normalize();
+            for _ in 0..count {
+                let (r1, r2) = (rng.next_f32().sqrt(), rng.next_f32());
+                let w = [1.0 - r1, r1 * (1.0 - r2), r1 * r2];
+                points.push(a * w[0] + b * w[1] + c * w[2]);
+                normals.push(normal);
+                let mut col = [1.0f32; 3];
+                if coloured {
+                    let v = t.map(|i| mesh.colors[i as usize]);
+                    let s = v[0] * w[0] + v[1] * w[1] + v[2] * w[2];
+                    col = [s.x, s.y, s.z].map(srgb_to_linear);
+                }
+                if textured {
+                    let uv: Vec2 = t
+                        .iter()
+                        .zip(w)
+                        .map(|(&i, wi)| mesh.uvs[i as usize] * wi)
+                        .sum();
+                    if let Some(tex) = &mesh.texture {
+                        let texel = tex.sample_nearest(uv);
+                        col = [
+                            col[0] * srgb_to_linear(texel.x),
+                            col[1] * srgb_to_linear(texel.y),
+                            col[2] * srgb_to_linear(texel.z),
+                        ];
+                    }
+                }
+                albedo.push(col);
+            }
+        }
+        let viewpoints = fibonacci_sphere(cfg.viewpoints.max(1));
+        let words = points.len().div_ceil(64);
+        let visible: Vec<u64> = viewpoints
+            .par_iter()
+            .flat_map_iter(|v| visibility(&points, &normals, *v, spacing_m, two_sided, words))
+            .collect();
+        ViewModel {
+            spacing_m,
+            radius_m: cfg.splat_radius_spacings * spacing_m,
+            centre,
+            two_sided,
+            points,
+            normals,
+            albedo,
+            viewpoints,
+            visible,
+            words,
+            ambient: render.ambient,
+            diffuse: render.diffuse,
+        }
+    }
+
+    /// Index of the viewpoint nearest to the direction `dir` (model frame).
+    pub fn nearest_viewpoint(&self, dir: Vec3) -> usize {
+        let d = dir.normalize_or_zero();
+        self.viewpoints
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.dot(d).total_cmp(&b.1.dot(d)))
+            .map(|(i, _)| i)
+            .unwrap_or(0)
+    }
+
+    /// Indices of the points visible from viewpoint `v`.
+    pub fn visible_from(&self, v: usize) -> impl Iterator<Item = usize> + '_ {
+        let bits = &self.visible[v * self.words..(v + 1) * self.words];
+        bits.iter().enumerate().flat_map(|(w, &word)| {
+            let mut rest = word;
+            std::iter::from_fn(move || {
+                if rest == 0 {
+                    return None;
+                }
+                let b = rest.trailing_zeros() as usize;
+                rest &= rest - 1;
+                Some(w * 64 + b)
+            })
+        })
+    }
+
+    /// The viewpoint a camera at `pose` looks from.
+    pub fn viewpoint_of(&self, pose: &Pose) -> usize {
+        let camera_in_model = pose.inverse().translation;
+        self.nearest_viewpoint(camera_in_model - self.centre)
+    }
+
+    /// Splats every view into a tile of its intrinsics' size (all views must share it), with
+    /// shaded sRGB colour when `color`: what [`crate::render::Renderer::render`] returns for
+    /// the mesh the model was sampled from.
+    pub fn render(&self, views: &[View], color: bool) -> Renders {
+        let Some(first) = views.first() else {
+            return Renders::from_tiles(0, 0, 0, Vec::new(), Vec::new());
+        };
+        let (w, h) = (first.intrinsics.width, first.intrinsics.height);
+        let n = (w * h) as usize;
+        let tiles: Vec<(Vec<f32>, Vec<[u8; 4]>)> = views
+            .par_iter()
+            .map(|v| self.splat(&v.camera_from_object, &v.intrinsics, color))
+            .collect();
+        let mut depth = Vec::with_capacity(n * views.len());
+        let mut colours = Vec::with_capacity(if color { n * views.len() } else { 0 });
+        for (d, c) in tiles {
+            depth.extend(d);
+            colours.extend(c);
+        }
+        Renders::from_tiles(w, h, views.len(), depth, colours)
+    }
+
+    fn splat(&self, pose: &Pose, k: &Intrinsics, color: bool) -> (Vec<f32>, Vec<[u8; 4]>) {
+        let (w, h) = (k.width as i64, k.height as i64);
+        let n = (w * h) as usize;
+        let mut depth = vec![f32::INFINITY; n];
+        let mut winner = vec![u32::MAX; n];
+        let f = k.fx.max(k.fy);
+        let vp = self.viewpoint_of(pose);
+        // Points closer together than this many tile pixels are thinned (every `keep`-th, the
+        // discs grown to match): the work goes with the tile's pixels, not the model's points.
+        let z_ref = pose.transform_point(self.centre).z.max(1e-3);
+        let spacing_px = self.spacing_m * f / z_ref;
+        let keep = ((MIN_SPACING_PX / spacing_px).powi(2).floor() as usize).max(1);
+        let r = self.radius_m * (keep as f32).sqrt();
+        for i in self.visible_from(vp).step_by(keep) {
+            let q = pose.transform_point(self.points[i]);
+            let nq = pose.rotation * self.normals[i];
+            let facing = nq.dot(q);
+            // Facing the camera, and not so oblique that the disc's depth slope explodes.
+            if q.z <= 1e-3 || (!self.two_sided && facing >= 0.0) || nq.z.abs() < 0.05 {
+                continue;
+            }
+            let (u, v) = (k.fx * q.x / q.z + k.cx, k.fy * q.y / q.z + k.cy);
+            // The tangent plane's depth, linearised in the pixel offsets from (u, v): for
+            // z = (n·q) / (n·d(u, v)), dz/du = −z² n.x / (fx n·q), dz/dv likewise.
+            let z0 = q.z;
+            let gu = -z0 * nq.x / (k.fx * (nq.dot(q) / z0));
+            let gv = -z0 * nq.y / (k.fy * (nq.dot(q) / z0));
+            let rp = r * f / z0;
+            let rp2 = rp * rp;
+            let (x0, x1) = ((u - rp).ceil() as i64, (u + rp).floor() as i64);
+            let (y0, y1) = ((v - rp).ceil() as i64, (v + rp).floor() as i64);
+            for y in y0.max(0)..=y1.min(h - 1) {
+                let dv = y as f32 - v;
+                let row = (y * w) as usize;
+                for x in x0.max(0)..=x1.min(w - 1) {
+                    let du = x as f32 - u;
+                    if du * du + dv * dv > rp2 {
+                        continue;
+                    }
+                    let z = z0 + gu * du + gv * dv;
+                    let j = row + x as usize;
+                    // The disc's radius holds in depth too (an oblique face's long ellipse
+                    // would otherwise reach in front of its neighbours).
+                    if (z - z0).abs() <= r && z < depth[j] {
+                        depth[j] = z;
+                        winner[j] = i as u32;
+                    }
+                }
+            }
+        }
+        let colours = if color {
+            winner
+                .iter()
+                .map(|&i| {
+                    if i == u32::MAX {
+                        return [0, 0, 0, 0];
+                    }
+                    let i = i as usize;
+                    let q = pose.transform_point(self.points[i]);
+                    let nq = pose.rotation * self.normals[i];
+                    let lambert = nq.dot(-q.normalize_or_zero()).abs();
+                    let s = self.ambient + self.diffuse * lambert;
+                    let a = self.albedo[i];
+                    [
+                        linear_to_srgb_u8(a[0] * s),
+                        linear_to_srgb_u8(a[1] * s),
+                        linear_to_srgb_u8(a[2] * s),
+                        255,
+                    ]
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        for z in &mut depth {
+            if !z.is_finite() {
+                *z = 0.0;
+            }
+        }
+        (depth, colours)
+    }
+}
+
+/// Below this many tile pixels between neighbouring points, the splat thins them.
+const MIN_SPACING_PX: f32 = 0.7;
+
+fn triangle_area(mesh: &Mesh, t: &[u32; 3]) -> f32 {
+    let [a, b, c] = t.map(|i| mesh.positions[i as usize]);
+    0.5 * (b - a).cross(c - a).length()
+}
+
+/// The bitset of the points visible from direction `v`: facing it (unless two-sided) and not
+/// behind another point of their z-buffer cell.
+fn visibility(
+    points: &[Vec3],
+    normals: &[Vec3],
+    v: Vec3,
+    spacing: f32,
+    two_sided: bool,
+    words: usize,
+) -> Vec<u64> {
+    let a = v.any_orthonormal_vector();
+    let b = v.cross(a);
+    let cell = 2.0 * spacing;
+    let facing = |i: usize| two_sided || normals[i].dot(v) > 0.0;
+    let (mut lo, mut hi) = (Vec2::splat(f32::MAX), Vec2::splat(f32::MIN));
+    for p in points {
+        let s = Vec2::new(a.dot(*p), b.dot(*p));
+        lo = lo.min(s);
+        hi = hi.max(s);
+    }
+    let cols = (((hi.x - lo.x) / cell).floor() as usize + 1).min(4096);
+    let rows = (((hi.y - lo.y) / cell).floor() as usize + 1).min(4096);
+    let key = |p: Vec3| {
+        let x = (((a.dot(p) - lo.x) / cell) as usize).min(cols - 1);
+        let y = (((b.dot(p) - lo.y) / cell) as usize).min(rows - 1);
+        y * cols + x
+    };
+    let mut nearest = vec![f32::MIN; if points.is_empty() { 0 } else { cols * rows }];
+    for (i, p) in points.iter().enumerate() {
+        if facing(i) {
+            let e = &mut nearest[key(*p)];
+            *e = e.max(v.dot(*p));
+        }
+    }
+    let mut bits = vec![0u64; words];
+    for (i, p) in points.iter().enumerate() {
+        if !facing(i) {
+            continue;
+        }
+        // The point's own surface rises across the cell by the cell's width × tan(slope).
+        let c = normals[i].dot(v).abs().clamp(0.3, 1.0);
+        let tan = (1.0 - c * c).sqrt() / c;
+        let tolerance = 2.0 * spacing + std::f32::consts::SQRT_2 * cell * tan;
+        if v.dot(*p) >= nearest[key(*p)] - tolerance {
+            bits[i / 64] |= 1 << (i % 64);
+        }
+    }
+    bits
+}
