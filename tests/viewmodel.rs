@@ -2,6 +2,8 @@
 //! rendered surface, its splats cover what the renderer covers at the depth it renders, and
 //! the score of a hypothesis is about the same on both.
 
+mod common;
+
 use glam::{Mat3, Vec3};
 use partpose::geometry::{rotation_looking_along, Intrinsics, Pose};
 use partpose::pose::viewmodel::{ViewModel, ViewModelConfig};
@@ -117,6 +119,219 @@ fn splatted_viewpoint_points_match_the_rendered_depth_of_every_demo_object() {
                 c.median_m * 1e3,
                 c.p95_m * 1e3,
                 bounds.size
+            );
+        }
+    }
+}
+
+/// The same hypotheses scored on GPU renders of the refinement mesh and on the viewpoint
+/// model's splats, on captured demo images: the scores agree closely and the truth wins on
+/// both.
+#[test]
+fn cpu_and_gpu_scoring_agree_on_the_same_hypotheses() {
+    use partpose::dataset::{Dataset, MaskKind, Split};
+    use partpose::mesh::Mesh;
+    use partpose::perception::Observation;
+    use partpose::pose::refine::{RefineContext, Surface};
+    use partpose::pose::{self, Anchor, EstimatorConfig, InnerLoop, ObjectModel};
+    use partpose::roi::RoiParams;
+
+    let dir = common_small();
+    let ds = Dataset::open(dir.path()).unwrap();
+    let mut renderer = Renderer::new(RenderConfig::default()).unwrap();
+    let cfg = EstimatorConfig {
+        inner_loop: InnerLoop::Points,
+        ..EstimatorConfig::default()
+    };
+    let mut compared = 0;
+    for obj_id in [2u32, 3] {
+        let mesh = Mesh::load(&ds.model_path(obj_id).unwrap()).unwrap();
+        let demo = partpose::synth::objects::scanned(obj_id).unwrap();
+        let bounds = ds.model(obj_id).unwrap().bounds;
+        let roi = RoiParams::from_centre_diameter(
+            &bounds,
+            demo.rigid_center,
+            2.0 * demo.rigid_half_size.length(),
+        );
+        let model = ObjectModel::for_roi(&mut renderer, obj_id, &mesh, Some(&roi), &cfg).unwrap();
+        let points = model.points.clone().expect("a viewpoint model");
+        for id in ds.images(Split::Test, None).unwrap() {
+            let gt = ds.scene_gt(id.split, id.scene_id).unwrap().unwrap();
+            let Some(index) = gt[&id.im_id].iter().position(|g| g.obj_id == obj_id) else {
+                continue;
+            };
+            let truth = gt[&id.im_id][index].camera_from_object;
+            let rgb = ds.load_rgb(id).unwrap();
+            let depth = ds.load_depth(id).unwrap();
+            let k = ds.intrinsics(id).unwrap();
+            let obs = Observation {
+                rgb: &rgb,
+                depth: &depth,
+                intrinsics: &k,
+            };
+            let m = ds.load_mask(id, MaskKind::Rigid, index).unwrap();
+            let mask: Vec<bool> = m.pixels().map(|p| p.0[0] > 127).collect();
+            let p = partpose::roi::position(&mask, &depth, &k, &Default::default())
+                .unwrap()
+                .p_camera;
+            let anchor = Anchor {
+                p_camera: p,
+                mask: Some(&mask),
+            };
+            let crop = pose::fine_crop(obs, &anchor, &roi, &bounds, &cfg).unwrap();
+            let d = roi.diameter(&bounds);
+            let o = roi.centre(&bounds);
+            // The truth, small and large turns about the ROI centre, and a shift.
+            let turn = |axis: Vec3, angle: f32| {
+                let r = Mat3::from_axis_angle(axis.normalize(), angle);
+                let c = truth.transform_point(o);
+                Pose::new(r * truth.rotation, r * (truth.translation - c) + c)
+            };
+            let mut shifted = truth;
+            shifted.translation += Vec3::new(0.1 * d, 0.0, 0.0);
+            let hyps = vec![
+                truth,
+                turn(Vec3::Z, 0.15),
+                turn(Vec3::X, 0.4),
+                turn(Vec3::new(1.0, 1.0, 0.0), std::f32::consts::PI),
+                shifted,
+            ];
+            let context = |surface| RefineContext {
+                obs: &crop,
+                surface,
+                roi_centre_model: o,
+                radius_m: cfg.fine_score.roi_radius_scale * d,
+                weights: &cfg.fine_score,
+            };
+            let gpu = context(Surface::Mesh(&model.refine))
+                .score_all(&mut renderer, &hyps)
+                .unwrap();
+            let cpu = context(Surface::Points(&points))
+                .score_all(&mut renderer, &hyps)
+                .unwrap();
+            let spread = gpu.iter().map(|s| s.score).fold(f32::MIN, f32::max)
+                - gpu.iter().map(|s| s.score).fold(f32::MAX, f32::min);
+            for (i, (g, c)) in gpu.iter().zip(&cpu).enumerate() {
+                assert!(
+                    (g.score - c.score).abs() <= 0.06 * spread.max(1.0),
+                    "object {obj_id} {id:?} hypothesis {i}: GPU {:.2}, points {:.2} (spread {spread:.2})",
+                    g.score,
+                    c.score
+                );
+            }
+            let best = |s: &[partpose::pose::ScoreBreakdown]| {
+                (0..s.len())
+                    .max_by(|&a, &b| s[a].score.total_cmp(&s[b].score))
+                    .unwrap()
+            };
+            assert_eq!(
+                best(&gpu),
+                0,
+                "object {obj_id} {id:?}: GPU prefers a wrong pose"
+            );
+            assert_eq!(
+                best(&cpu),
+                0,
+                "object {obj_id} {id:?}: points prefer a wrong pose"
+            );
+            compared += 1;
+        }
+    }
+    assert!(compared >= 6, "only {compared} images compared");
+}
+
+fn common_small() -> tempfile::TempDir {
+    common::small_dataset(&[2, 3], 2, 2, true)
+}
+
+/// What a viewpoint lists as visible lies on the GPU-rendered surface seen from that
+/// viewpoint; what it leaves out (and faces the camera) lies behind it.
+#[test]
+fn points_visible_from_a_viewpoint_lie_on_its_rendered_depth() {
+    let mut renderer = Renderer::new(RenderConfig::default()).unwrap();
+    let k_full = Intrinsics::new(612.0, 612.0, 320.0, 240.0, 640, 480);
+    for obj_id in [1u32, 3, 6] {
+        let demo = partpose::synth::objects::scanned(obj_id).unwrap();
+        let centre = demo.rigid_center;
+        let d = 2.0 * demo.rigid_half_size.length();
+        // The whole mesh: its flexible part hides some of the rigid part from some sides.
+        let mesh = &demo.mesh;
+        let cfg = ViewModelConfig {
+            viewpoints: 200,
+            ..ViewModelConfig::default()
+        };
+        let spacing = ViewModel::spacing_for(d, 1.2, 96, &cfg);
+        let vm = ViewModel::build(mesh, centre, spacing, true, renderer.config(), &cfg);
+        let gpu_mesh = renderer.upload(mesh).unwrap();
+        let (mut on, mut off, mut hidden_behind, mut hidden) = (0usize, 0usize, 0usize, 0usize);
+        for v in (0..vm.viewpoints.len()).step_by(20) {
+            let pose = looking_from(centre, vm.viewpoints[v], 0.8);
+            let k = tile(&k_full, &pose, centre, 3.0 * d, 160);
+            let view = View {
+                camera_from_object: pose,
+                intrinsics: k,
+            };
+            let gpu = renderer
+                .render(&gpu_mesh, &[view], RenderOptions::depth_only())
+                .unwrap();
+            let listed: std::collections::HashSet<u32> =
+                vm.visible_from(v).iter().copied().collect();
+            for (i, x) in vm.points.iter().enumerate() {
+                let q = pose.transform_point(*x);
+                let Some(uv) = k.project(q) else { continue };
+                let (u, w) = (uv.x.round(), uv.y.round());
+                if u < 0.0 || w < 0.0 || u >= k.width as f32 || w >= k.height as f32 {
+                    continue;
+                }
+                let z = gpu.depth_at(0, u as u32, w as u32);
+                if z <= 0.0 {
+                    continue;
+                }
+                // The rendered depth is the nearest pixel centre's, up to 0.71 px away: on a face
+                // at angle θ to the view ray that moves it by 0.71 px · tan θ. Faces seen almost
+                // edge-on (tan θ > 4, 76°) cannot be checked this way.
+                let n = pose.rotation * vm.normals[i];
+                let cos = n.dot(q.normalize()).abs().max(1e-3);
+                let tan = (1.0 - cos * cos).sqrt() / cos;
+                if tan > 4.0 {
+                    continue;
+                }
+                let pixel_m = q.z / k.fx;
+                let tolerance = 2.0 * spacing + 0.71 * pixel_m * tan + 0.001;
+                if listed.contains(&(i as u32)) {
+                    if (q.z - z).abs() <= tolerance {
+                        on += 1;
+                    } else {
+                        off += 1;
+                    }
+                } else if (pose.rotation * vm.normals[i]).dot(q) < 0.0 {
+                    hidden += 1;
+                    if q.z > z + tolerance {
+                        hidden_behind += 1;
+                    }
+                }
+            }
+        }
+        assert!(
+            on > 10_000,
+            "object {obj_id}: only {on} visible points checked"
+        );
+        assert!(
+            (off as f32) < 0.03 * on as f32,
+            "object {obj_id}: {off} of {} listed points are off the rendered surface",
+            on + off
+        );
+        // Left out though on the surface: a hole in the splats.
+        let missed = hidden - hidden_behind;
+        assert!(
+            (missed as f32) < 0.03 * on as f32,
+            "object {obj_id}: {missed} front-facing points on the rendered surface are left out ({on} listed)"
+        );
+        if obj_id == 1 {
+            // The pouch hides much of its cap from below: the z-buffer must leave those out.
+            assert!(
+                hidden_behind > 1000,
+                "object 1: only {hidden_behind} hidden points left out"
             );
         }
     }

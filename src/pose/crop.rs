@@ -36,6 +36,19 @@ impl Default for CropConfig {
     }
 }
 
+impl CropConfig {
+    /// The side a crop needs to hold every sensor pixel of a window `side_px` sensor pixels
+    /// wide (at least `MIN_NATIVE_PX`, so that small far windows still have neighbours for
+    /// normals and shifts).
+    pub fn native_px(&self, side_px: f32) -> u32 {
+        (side_px.ceil() as u32).max(MIN_NATIVE_PX)
+    }
+}
+
+/// The smallest crop the native-resolution rule gives: 32 px (a 3 × 3 normal window and the
+/// shift steps keep room).
+const MIN_NATIVE_PX: u32 = 32;
+
 /// A square crop window of the full image.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct CropWindow {

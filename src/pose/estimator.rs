@@ -8,10 +8,10 @@ use super::refine::{
     align_laterally, axis_sweeps, box_turns, icp, local_search, Hypothesis, RefineConfig,
     RefineContext, Surface,
 };
-use super::viewmodel::{ViewModel, ViewModelConfig};
 use super::score::{
     depth_offset, score_view, score_view_sampled, ScoreBreakdown, ScoreWeights, Sphere,
 };
+use super::viewmodel::{ViewModel, ViewModelConfig};
 use super::PoseError;
 use crate::geometry::{Intrinsics, Pose};
 use crate::mesh::{Bounds, Mesh};
@@ -246,8 +246,12 @@ impl ObjectModel {
         roi_diameter_m: f32,
         cfg: &EstimatorConfig,
     ) -> Surface<'a> {
-        let needed =
-            ViewModel::spacing_for(roi_diameter_m, cfg.crop.scale, cfg.crop.fine_px, &cfg.view_model);
+        let needed = ViewModel::spacing_for(
+            roi_diameter_m,
+            cfg.crop.scale,
+            cfg.crop.fine_px,
+            &cfg.view_model,
+        );
         match &self.points {
             Some(p) if p.spacing_m <= 1.5 * needed => Surface::Points(p),
             _ => Surface::Mesh(gpu),
@@ -415,7 +419,44 @@ pub fn estimate_with(
     let d = roi.diameter(&model.bounds).max(1e-3);
     let obs_fine = fine_crop(obs, anchor, roi, &model.bounds, cfg)?;
     let fine_window = obs_fine.window;
-    let coarse_window = fine_window.resized(k, cfg.crop.coarse_px);
+    // The search needs no more pixels than the sensor has: crops larger than the window's
+    // side in sensor pixels only repeat pixels (nearest-neighbour resampling). The final
+    // rescoring keeps the fine crop.
+    let native = cfg.crop.native_px(fine_window.side_px);
+    let coarse_window = fine_window.resized(k, cfg.crop.coarse_px.min(native));
+    let inner_px = cfg.crop.fine_px.min(native);
+    let obs_inner = if inner_px < cfg.crop.fine_px {
+        let mut c = ObservedCrop::new(
+            &fine_window.resized(k, inner_px),
+            k,
+            obs.rgb,
+            obs.depth,
+            anchor.mask,
+            &cfg.crop,
+        )?;
+        c.anchor_at(p, cfg.fine_score.roi_radius_scale * d);
+        Some(c)
+    } else {
+        None
+    };
+    // Pixel steps of the shift searches were set for full-size crops.
+    let scaled = |steps: &[i32], full: u32, px: u32| -> Vec<i32> {
+        let mut out: Vec<i32> = steps
+            .iter()
+            .map(|&s| ((s as f32 * px as f32 / full as f32).round() as i32).max(1))
+            .collect();
+        out.dedup();
+        out
+    };
+    let mut scaled_cfg = cfg.clone();
+    scaled_cfg.refine.align_shift_px =
+        scaled(&cfg.refine.align_shift_px, cfg.crop.fine_px, inner_px);
+    scaled_cfg.coarse_shift_px = scaled(
+        &cfg.coarse_shift_px,
+        cfg.crop.coarse_px,
+        coarse_window.size(),
+    );
+    let cfg = &scaled_cfg;
     let mut obs_coarse = ObservedCrop::new(
         &coarse_window,
         k,
@@ -437,9 +478,11 @@ pub fn estimate_with(
             intrinsics: coarse_window.intrinsics,
         })
         .collect();
-    let renders = model
-        .inner_surface(&model.coarse, d, cfg)
-        .draw(renderer, &views, RenderOptions::default())?;
+    let renders = model.inner_surface(&model.coarse, d, cfg).draw(
+        renderer,
+        &views,
+        RenderOptions::default(),
+    )?;
     let sphere = Sphere {
         centre: p,
         radius: cfg.coarse_score.roi_radius_scale * d,
@@ -531,7 +574,7 @@ pub fn estimate_with(
     let t0 = Instant::now();
     let radius = cfg.fine_score.roi_radius_scale * d;
     let ctx = RefineContext {
-        obs: &obs_fine,
+        obs: obs_inner.as_ref().unwrap_or(&obs_fine),
         surface: model.inner_surface(&model.refine, d, cfg),
         roi_centre_model: o,
         radius_m: radius,
@@ -685,6 +728,7 @@ pub fn estimate_with(
     // Rescore at full detail.
     let t0 = Instant::now();
     let full = RefineContext {
+        obs: &obs_fine,
         surface: Surface::Mesh(&model.full),
         ..ctx
     };

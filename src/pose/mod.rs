@@ -19,12 +19,12 @@ pub use estimator::{
     anchor_from_mask, anchor_whole_object, estimate, estimate_with, fine_crop, score_poses, Anchor,
     EstimatorConfig, InnerLoop, ObjectModel, PoseEstimate, PoseTimes,
 };
-pub use refine::Surface;
-pub use viewmodel::{ViewModel, ViewModelConfig};
 pub use hypotheses::{hypotheses, viewpoint_rotations, IN_PLANE_ROTATIONS, VIEWPOINTS};
 pub use refine::RefineConfig;
+pub use refine::Surface;
 pub use score::{ScoreBreakdown, ScoreWeights};
 pub use track::{predict_camera_motion, quality, track_score, track_step, TrackConfig, TrackStep};
+pub use viewmodel::{ViewModel, ViewModelConfig};
 
 use crate::roi::RoiParams;
 

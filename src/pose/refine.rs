@@ -203,7 +203,9 @@ impl RefineContext<'_> {
         renderer: &mut Renderer,
         poses: &[Pose],
     ) -> Result<Vec<ScoreBreakdown>, PoseError> {
-        let renders = self.surface.draw(renderer, &self.views(poses), RenderOptions::default())?;
+        let renders = self
+            .surface
+            .draw(renderer, &self.views(poses), RenderOptions::default())?;
         Ok((0..poses.len())
             .into_par_iter()
             .map(|i| {
@@ -230,7 +232,9 @@ pub fn align_laterally(
     stride: usize,
 ) -> Result<(), PoseError> {
     let poses: Vec<Pose> = hyps.iter().map(|h| h.pose).collect();
-    let renders = ctx.surface.draw(renderer, &ctx.views(&poses), RenderOptions::default())?;
+    let renders = ctx
+        .surface
+        .draw(renderer, &ctx.views(&poses), RenderOptions::default())?;
     let k = ctx.obs.window.intrinsics;
     hyps.par_iter_mut().enumerate().for_each(|(i, h)| {
         let sphere = ctx.sphere(&h.pose);
@@ -289,7 +293,9 @@ pub fn icp(
         };
         let gate = cfg.assoc_start_m + (cfg.assoc_end_m - cfg.assoc_start_m) * frac;
         let poses: Vec<Pose> = hyps.iter().map(|h| h.pose).collect();
-        let renders = ctx.surface.draw(renderer, &ctx.views(&poses), RenderOptions::depth_only())?;
+        let renders =
+            ctx.surface
+                .draw(renderer, &ctx.views(&poses), RenderOptions::depth_only())?;
         hyps.par_iter_mut().enumerate().for_each(|(i, h)| {
             h.pose = icp_one(ctx, &renders, i, h.pose, gate, cfg);
         });

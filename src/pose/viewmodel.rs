@@ -70,9 +70,10 @@ pub struct ViewModel {
     pub albedo: Vec<[f32; 3]>,
     /// Unit directions from `centre` towards each viewpoint's camera (model frame).
     pub viewpoints: Vec<Vec3>,
-    /// Per viewpoint, a bitset over `points`: `words` u64 each.
-    visible: Vec<u64>,
-    words: usize,
+    /// Per viewpoint, the indices of the points it sees, worked out on first use: a run meets
+    /// a few hundred of the viewpoints, and building all of them up front would cost more
+    /// than the run (about 1 ms each for 30k points).
+    visible: Vec<std::sync::OnceLock<Vec<u32>>>,
     /// The renderer's shading: colour = albedo · (ambient + diffuse · |n · l|).
     ambient: f32,
     diffuse: f32,
@@ -135,7 +136,12 @@ fn linear_to_srgb_u8(v: f32) -> u8 {
 impl ViewModel {
     /// The point spacing for a ROI of diameter `roi_diameter_m` seen in a fine crop of
     /// `fine_px` pixels that spans `crop_scale` ROI diameters.
-    pub fn spacing_for(roi_diameter_m: f32, crop_scale: f32, fine_px: u32, cfg: &ViewModelConfig) -> f32 {
+    pub fn spacing_for(
+        roi_diameter_m: f32,
+        crop_scale: f32,
+        fine_px: u32,
+        cfg: &ViewModelConfig,
+    ) -> f32 {
         let pixel = crop_scale * roi_diameter_m / fine_px.max(1) as f32;
         pixel / cfg.points_per_pixel.max(1e-3).sqrt()
     }
@@ -150,11 +156,7 @@ impl ViewModel {
         render: &RenderConfig,
         cfg: &ViewModelConfig,
     ) -> ViewModel {
-        let area: f32 = mesh
-            .triangles
-            .iter()
-            .map(|t| triangle_area(mesh, t))
-            .sum();
+        let area: f32 = mesh.triangles.iter().map(|t| triangle_area(mesh, t)).sum();
         // Sparser when the budget says so: the count goes with 1 / spacing².
         let wanted = area / (spacing_m * spacing_m).max(1e-12);
         let spacing_m = if wanted > cfg.max_points as f32 {
@@ -206,10 +208,9 @@ impl ViewModel {
             }
         }
         let viewpoints = fibonacci_sphere(cfg.viewpoints.max(1));
-        let words = points.len().div_ceil(64);
-        let visible: Vec<u64> = viewpoints
-            .par_iter()
-            .flat_map_iter(|v| visibility(&points, &normals, *v, spacing_m, two_sided, words))
+        let visible = viewpoints
+            .iter()
+            .map(|_| std::sync::OnceLock::new())
             .collect();
         ViewModel {
             spacing_m,
@@ -221,7 +222,6 @@ impl ViewModel {
             albedo,
             viewpoints,
             visible,
-            words,
             ambient: render.ambient,
             diffuse: render.diffuse,
         }
@@ -239,18 +239,15 @@ impl ViewModel {
     }
 
     /// Indices of the points visible from viewpoint `v`.
-    pub fn visible_from(&self, v: usize) -> impl Iterator<Item = usize> + '_ {
-        let bits = &self.visible[v * self.words..(v + 1) * self.words];
-        bits.iter().enumerate().flat_map(|(w, &word)| {
-            let mut rest = word;
-            std::iter::from_fn(move || {
-                if rest == 0 {
-                    return None;
-                }
-                let b = rest.trailing_zeros() as usize;
-                rest &= rest - 1;
-                Some(w * 64 + b)
-            })
+    pub fn visible_from(&self, v: usize) -> &[u32] {
+        self.visible[v].get_or_init(|| {
+            visibility(
+                &self.points,
+                &self.normals,
+                self.viewpoints[v],
+                self.spacing_m,
+                self.two_sided,
+            )
         })
     }
 
@@ -295,7 +292,9 @@ impl ViewModel {
         let spacing_px = self.spacing_m * f / z_ref;
         let keep = ((MIN_SPACING_PX / spacing_px).powi(2).floor() as usize).max(1);
         let r = self.radius_m * (keep as f32).sqrt();
-        for i in self.visible_from(vp).step_by(keep) {
+        let visible = self.visible_from(vp);
+        for &i in visible.iter().step_by(keep) {
+            let i = i as usize;
             let q = pose.transform_point(self.points[i]);
             let nq = pose.rotation * self.normals[i];
             let facing = nq.dot(q);
@@ -311,8 +310,12 @@ impl ViewModel {
             let gv = -z0 * nq.y / (k.fy * (nq.dot(q) / z0));
             let rp = r * f / z0;
             let rp2 = rp * rp;
-            let (x0, x1) = ((u - rp).ceil() as i64, (u + rp).floor() as i64);
-            let (y0, y1) = ((v - rp).ceil() as i64, (v + rp).floor() as i64);
+            // Integer floor and ceiling (f32::floor is a libm call on baseline x86-64); tile
+            // coordinates are far inside ±OFFSET.
+            const OFFSET: f32 = 1.0e6;
+            let floor = |x: f32| (x + OFFSET) as i64 - OFFSET as i64;
+            let (x0, x1) = (-floor(rp - u), floor(u + rp));
+            let (y0, y1) = (-floor(rp - v), floor(v + rp));
             for y in y0.max(0)..=y1.min(h - 1) {
                 let dv = y as f32 - v;
                 let row = (y * w) as usize;
@@ -373,7 +376,7 @@ fn triangle_area(mesh: &Mesh, t: &[u32; 3]) -> f32 {
     0.5 * (b - a).cross(c - a).length()
 }
 
-/// The bitset of the points visible from direction `v`: facing it (unless two-sided) and not
+/// The points visible from direction `v`: facing it (unless two-sided) and not
 /// behind another point of their z-buffer cell.
 fn visibility(
     points: &[Vec3],
@@ -381,8 +384,7 @@ fn visibility(
     v: Vec3,
     spacing: f32,
     two_sided: bool,
-    words: usize,
-) -> Vec<u64> {
+) -> Vec<u32> {
     let a = v.any_orthonormal_vector();
     let b = v.cross(a);
     let cell = 2.0 * spacing;
@@ -407,7 +409,7 @@ fn visibility(
             *e = e.max(v.dot(*p));
         }
     }
-    let mut bits = vec![0u64; words];
+    let mut seen = Vec::with_capacity(points.len() / 2);
     for (i, p) in points.iter().enumerate() {
         if !facing(i) {
             continue;
@@ -417,8 +419,8 @@ fn visibility(
         let tan = (1.0 - c * c).sqrt() / c;
         let tolerance = 2.0 * spacing + std::f32::consts::SQRT_2 * cell * tan;
         if v.dot(*p) >= nearest[key(*p)] - tolerance {
-            bits[i / 64] |= 1 << (i % 64);
+            seen.push(i as u32);
         }
     }
-    bits
+    seen
 }

@@ -37,14 +37,44 @@ pub struct EstimateArgs {
     /// Take the ROI position from the ground-truth rigid mask (times the back end alone).
     #[arg(long)]
     gt_rigid_mask: bool,
+    /// Estimator configuration (JSON, any subset of the fields; the rest default).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// What the inner loop draws from (overrides the configuration's `inner_loop`).
+    #[arg(long, value_enum)]
+    inner_loop: Option<pose::InnerLoop>,
+    /// Also run the Open3D whole-object peer (`benches/peer_open3d.py`, needs
+    /// `pip install open3d-cpu`) on the same pairs, and print both times, both success
+    /// rates and the ratio.
+    #[arg(long)]
+    peer: bool,
+    /// The peer's script.
+    #[arg(long, default_value = "benches/peer_open3d.py")]
+    peer_script: PathBuf,
+    /// Threads the peer may use (Open3D is reproducible only with 1).
+    #[arg(long, default_value_t = 1)]
+    peer_threads: usize,
     /// Print JSON instead of the table.
     #[arg(long)]
     json: bool,
 }
 
+/// Success and time of one tool on the bench's pairs.
+#[derive(Debug, Clone, Serialize)]
+struct ToolRow {
+    tool: String,
+    pairs: usize,
+    /// Pairs with a ground truth, and those within 30 mm and 0.3 rad of it.
+    judged: usize,
+    successes: usize,
+    mean_ms: f64,
+    median_ms: f64,
+}
+
 /// Milliseconds of one timed pair.
 #[derive(Debug, Clone, Copy, Default, Serialize)]
 struct PairTimes {
+    load_ms: f64,
     perception_ms: f64,
     pose: pose::PoseTimes,
     total_ms: f64,
@@ -74,6 +104,7 @@ struct Report {
     pairs: usize,
     failed: usize,
     rows: Vec<Row>,
+    tools: Vec<ToolRow>,
 }
 
 fn stats(mut v: Vec<f64>) -> (f64, f64) {
@@ -86,7 +117,11 @@ fn stats(mut v: Vec<f64>) -> (f64, f64) {
 
 pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
     let ds = Dataset::open(&args.dataset)?;
-    let est = EstimatorConfig::default();
+    let mut est: EstimatorConfig =
+        crate::config::read_config(args.config.as_deref(), "estimator configuration")?;
+    if let Some(inner) = args.inner_loop {
+        est.inner_loop = inner;
+    }
     let track = TrackConfig::default();
     let images = ds.images(args.split, None)?;
     let jobs: Vec<_> = crate::pipeline::pairs(&ds, &images, args.obj_id.as_slice())?
@@ -98,6 +133,8 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
     let mut gts = BTreeMap::new();
     let mut times: Vec<PairTimes> = Vec::new();
     let mut failed = 0usize;
+    // Per pair: (success, ms per image with loading) for the tools' table.
+    let mut ours: Vec<(Option<bool>, f64)> = Vec::new();
     for (n, (id, obj_id)) in jobs.iter().copied().enumerate() {
         if let std::collections::btree_map::Entry::Vacant(e) = rois.entry(obj_id) {
             e.insert(Method::default().roi(args.roi.as_ref(), &args.trials, &ds, obj_id)?);
@@ -113,8 +150,11 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
             truth: None,
         };
         let choice = &rois[&obj_id];
-        let result = (|| -> anyhow::Result<PairTimes> {
+        let truth = gt_of(gts[&id.scene_id].as_ref(), id.im_id, obj_id).map(|(_, p)| p);
+        let result = (|| -> anyhow::Result<(PairTimes, Option<bool>)> {
+            let loaded = std::time::Instant::now();
             let img = Frame::read(&ds, id)?;
+            let load_ms = loaded.elapsed().as_secs_f64() * 1000.0;
             worker.ensure_model(&ds, obj_id, &choice.roi, &est)?;
             let out = worker.estimate(&ds, &img, obj_id, choice, &est, opts)?;
             // The tracking step from the estimate on the same image: its cost is a fixed
@@ -129,7 +169,12 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
                 &track,
                 &out.estimate.camera_from_object,
             )?;
-            Ok(PairTimes {
+            let success = truth.map(|gt| {
+                let (t, r) = crate::pipeline::pose_errors(&out.estimate.camera_from_object, &gt);
+                t <= crate::eval::SUCCESS_T_M && r <= crate::eval::SUCCESS_R_RAD
+            });
+            let times = PairTimes {
+                load_ms,
                 perception_ms: out.perception_ms,
                 pose: out.estimate.times,
                 total_ms: out.perception_ms + out.estimate.times.total_ms,
@@ -139,16 +184,33 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
                     score_ms: step.score_ms,
                     total_ms: step.total_ms,
                 },
-            })
+            };
+            Ok((times, success))
         })();
         match result {
-            Ok(t) if n > 0 || jobs.len() == 1 => times.push(t),
+            Ok((t, success)) if n > 0 || jobs.len() == 1 => {
+                ours.push((success, t.load_ms + t.total_ms));
+                times.push(t);
+            }
             Ok(_) => {}
-            Err(_) => failed += 1,
+            Err(_) => {
+                failed += 1;
+                ours.push((truth.map(|_| false), f64::NAN));
+            }
         }
     }
+    let timed: Vec<_> = jobs
+        .iter()
+        .copied()
+        .skip(usize::from(jobs.len() > 1))
+        .collect();
+    let mut tools = vec![tool_row("partpose", &ours)];
+    if args.peer {
+        tools.push(run_peer(&args, &ds, &timed)?);
+    }
     type Get = fn(&PairTimes) -> f64;
-    let table: [(&'static str, Get); 12] = [
+    let table: [(&'static str, Get); 13] = [
+        ("load", |t| t.load_ms),
         ("perception", |t| t.perception_ms),
         ("crop", |t| t.pose.crop_ms),
         ("coarse 252", |t| t.pose.coarse_ms),
@@ -180,6 +242,7 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
         pairs: times.len(),
         failed,
         rows,
+        tools,
     };
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -194,5 +257,106 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
     for r in &report.rows {
         println!("{:<12} {:>9.1} {:>11.1}", r.stage, r.mean_ms, r.median_ms);
     }
+    println!();
+    println!(
+        "{:<10} {:>6} {:>16} {:>12} {:>11}",
+        "tool", "pairs", "success", "mean ms", "median ms"
+    );
+    for t in &report.tools {
+        println!(
+            "{:<10} {:>6} {:>7.1} % {:>3}/{:<3} {:>12.1} {:>11.1}",
+            t.tool,
+            t.pairs,
+            100.0 * t.successes as f64 / t.judged.max(1) as f64,
+            t.successes,
+            t.judged,
+            t.mean_ms,
+            t.median_ms
+        );
+    }
+    if let [ours, peer] = &report.tools[..] {
+        println!(
+            "ratio: partpose takes {:.2}× the peer's mean time per image (loading included)",
+            ours.mean_ms / peer.mean_ms
+        );
+    }
     Ok(())
+}
+
+/// The tools' table row from per-pair (success, ms): failures count as misses and are not
+/// timed.
+fn tool_row(tool: &str, pairs: &[(Option<bool>, f64)]) -> ToolRow {
+    let ms: Vec<f64> = pairs
+        .iter()
+        .map(|p| p.1)
+        .filter(|t| t.is_finite())
+        .collect();
+    let (mean_ms, median_ms) = stats(ms);
+    ToolRow {
+        tool: tool.to_string(),
+        pairs: pairs.len(),
+        judged: pairs.iter().filter(|p| p.0.is_some()).count(),
+        successes: pairs.iter().filter(|p| p.0 == Some(true)).count(),
+        mean_ms,
+        median_ms,
+    }
+}
+
+/// Runs the Open3D peer on exactly `pairs` and judges its CSV against the same ground truth.
+fn run_peer(
+    args: &EstimateArgs,
+    ds: &Dataset,
+    pairs: &[(crate::dataset::ImageId, u32)],
+) -> anyhow::Result<ToolRow> {
+    use anyhow::Context;
+    let dir = tempfile::tempdir()?;
+    let list: Vec<serde_json::Value> = pairs
+        .iter()
+        .map(|(id, obj)| serde_json::json!({"scene_id": id.scene_id, "im_id": id.im_id, "obj_id": obj}))
+        .collect();
+    let pairs_path = dir.path().join("pairs.json");
+    std::fs::write(&pairs_path, serde_json::to_vec(&list)?)?;
+    let csv = dir.path().join("peer.csv");
+    let status = std::process::Command::new("python3")
+        .arg(&args.peer_script)
+        .arg("--dataset")
+        .arg(&args.dataset)
+        .arg("--split")
+        .arg(args.split.dir_name())
+        .arg("--pairs")
+        .arg(&pairs_path)
+        .arg("--threads")
+        .arg(args.peer_threads.to_string())
+        .arg("--out")
+        .arg(&csv)
+        .status()
+        .with_context(|| format!("running the peer {}", args.peer_script.display()))?;
+    anyhow::ensure!(
+        status.success(),
+        "the peer {} failed ({status})",
+        args.peer_script.display()
+    );
+    let rows = crate::dataset::read_results_csv(&csv)?;
+    let mut per_pair = Vec::with_capacity(pairs.len());
+    let mut gts = BTreeMap::new();
+    for (id, obj_id) in pairs {
+        if let std::collections::btree_map::Entry::Vacant(e) = gts.entry(id.scene_id) {
+            e.insert(ds.scene_gt(id.split, id.scene_id)?);
+        }
+        let truth = gt_of(gts[&id.scene_id].as_ref(), id.im_id, *obj_id).map(|(_, p)| p);
+        let row = rows
+            .iter()
+            .find(|r| r.scene_id == id.scene_id && r.im_id == id.im_id && r.obj_id == *obj_id);
+        per_pair.push(match row {
+            Some(r) => (
+                truth.map(|gt| {
+                    let (t, rot) = crate::pipeline::pose_errors(&r.camera_from_object, &gt);
+                    t <= crate::eval::SUCCESS_T_M && rot <= crate::eval::SUCCESS_R_RAD
+                }),
+                r.time_s as f64 * 1000.0,
+            ),
+            None => (truth.map(|_| false), f64::NAN),
+        });
+    }
+    Ok(tool_row("open3d", &per_pair))
 }
