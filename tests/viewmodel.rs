@@ -124,9 +124,9 @@ fn splatted_viewpoint_points_match_the_rendered_depth_of_every_demo_object() {
     }
 }
 
-/// The same hypotheses scored on GPU renders of the refinement mesh and on the viewpoint
-/// model's splats, on captured demo images: the scores agree closely and the truth wins on
-/// both.
+/// The same hypotheses scored on GPU renders of the full (cropped) mesh and by the viewpoint
+/// model's points, on synthetic captures: the scores agree within an eighth of their spread, keep
+/// their order, and the truth wins on both.
 #[test]
 fn cpu_and_gpu_scoring_agree_on_the_same_hypotheses() {
     use partpose::dataset::{Dataset, MaskKind, Split};
@@ -203,7 +203,7 @@ fn cpu_and_gpu_scoring_agree_on_the_same_hypotheses() {
                 radius_m: cfg.fine_score.roi_radius_scale * d,
                 weights: &cfg.fine_score,
             };
-            let gpu = context(Surface::Mesh(&model.refine))
+            let gpu = context(Surface::Mesh(&model.full))
                 .score_all(&mut renderer, &hyps)
                 .unwrap();
             let cpu = context(Surface::Points(&points))
@@ -211,13 +211,28 @@ fn cpu_and_gpu_scoring_agree_on_the_same_hypotheses() {
                 .unwrap();
             let spread = gpu.iter().map(|s| s.score).fold(f32::MIN, f32::max)
                 - gpu.iter().map(|s| s.score).fold(f32::MAX, f32::min);
+            // Not closer than ~12 %: the GPU draws the cropped mesh two-sided and so shows its
+            // inside through the cut, where the points of a consistently wound mesh are culled
+            // as back faces; and splat-free sums miss the renderer's one-pixel colour blur.
             for (i, (g, c)) in gpu.iter().zip(&cpu).enumerate() {
                 assert!(
-                    (g.score - c.score).abs() <= 0.06 * spread.max(1.0),
+                    (g.score - c.score).abs() <= 0.12 * spread.max(1.0),
                     "object {obj_id} {id:?} hypothesis {i}: GPU {:.2}, points {:.2} (spread {spread:.2})",
                     g.score,
                     c.score
                 );
+            }
+            // Hypotheses the GPU tells apart by more than a tenth of the spread are ordered
+            // the same way by the points.
+            for a in 0..hyps.len() {
+                for b in 0..hyps.len() {
+                    if gpu[a].score > gpu[b].score + 0.1 * spread {
+                        assert!(
+                            cpu[a].score > cpu[b].score,
+                            "object {obj_id} {id:?}: hypotheses {a} and {b} swap on points"
+                        );
+                    }
+                }
             }
             let best = |s: &[partpose::pose::ScoreBreakdown]| {
                 (0..s.len())

@@ -30,7 +30,7 @@ mod writers;
 
 pub use ops::{diameter_of, SimplifyConfig};
 pub use ply::write_ply;
-pub(crate) use topology::closed_and_outward;
+pub(crate) use topology::{closed_and_outward, wound_outward};
 pub use writers::{write_glb, write_obj};
 
 use glam::{Vec2, Vec3};

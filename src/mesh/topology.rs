@@ -7,6 +7,20 @@ use super::Mesh;
 /// wound surface) and the enclosed signed volume is positive (wound outwards).
 /// Vertices are welded by exact position first: flat-shaded meshes split vertices per face.
 pub(crate) fn closed_and_outward(mesh: &Mesh) -> bool {
+    let (unique, paired, volume) = edges_and_volume(mesh);
+    unique && paired && volume > 0.0
+}
+
+/// Whether no edge is walked twice in the same direction (every part consistently wound) and
+/// the signed volume is positive (wound outwards): then a face seen from behind is a back
+/// face, even where the parts of a mesh meet or its scan is open.
+pub(crate) fn wound_outward(mesh: &Mesh) -> bool {
+    let (unique, _, volume) = edges_and_volume(mesh);
+    unique && volume > 0.0
+}
+
+/// (no directed edge twice, every directed edge has its reverse, signed volume × 6).
+fn edges_and_volume(mesh: &Mesh) -> (bool, bool, f32) {
     let mut ids = std::collections::HashMap::new();
     let welded: Vec<u32> = mesh
         .positions
@@ -36,5 +50,5 @@ pub(crate) fn closed_and_outward(mesh: &Mesh) -> bool {
             a.dot(b.cross(c))
         })
         .sum();
-    paired && volume > 0.0
+    (unique, paired, volume)
 }

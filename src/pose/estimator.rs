@@ -9,7 +9,8 @@ use super::refine::{
     RefineContext, Surface,
 };
 use super::score::{
-    depth_offset, score_view, score_view_sampled, ScoreBreakdown, ScoreWeights, Sphere,
+    depth_offset, depth_offset_points, score_points, score_view_sampled, ScoreBreakdown,
+    ScoreWeights, Sphere,
 };
 use super::viewmodel::{ViewModel, ViewModelConfig};
 use super::PoseError;
@@ -213,9 +214,9 @@ impl ObjectModel {
             };
             let spacing =
                 ViewModel::spacing_for(d, cfg.crop.scale, cfg.crop.fine_px, &cfg.view_model);
-            // Back faces are hidden only on a closed mesh wound outwards; the crop's cut does
-            // not open the real object.
-            let two_sided = !crate::mesh::closed_and_outward(mesh);
+            // Back faces are hidden where the mesh is consistently wound outwards (the crop's
+            // cut does not open the real object).
+            let two_sided = !crate::mesh::wound_outward(mesh);
             std::sync::Arc::new(ViewModel::build(
                 &part,
                 centre,
@@ -478,11 +479,11 @@ pub fn estimate_with(
             intrinsics: coarse_window.intrinsics,
         })
         .collect();
-    let renders = model.inner_surface(&model.coarse, d, cfg).draw(
-        renderer,
-        &views,
-        RenderOptions::default(),
-    )?;
+    let surface = model.inner_surface(&model.coarse, d, cfg);
+    let renders = match surface {
+        Surface::Points(_) => None,
+        Surface::Mesh(_) => Some(surface.draw(renderer, &views, RenderOptions::default())?),
+    };
     let sphere = Sphere {
         centre: p,
         radius: cfg.coarse_score.roi_radius_scale * d,
@@ -492,7 +493,26 @@ pub fn estimate_with(
     let mut scored: Vec<Hypothesis> = (0..initial.len())
         .into_par_iter()
         .map(|i| {
-            let offset = depth_offset(&obs_coarse, &renders, i, &sphere, gate);
+            let offset = match (&renders, surface) {
+                (Some(r), _) => depth_offset(&obs_coarse, r, i, &sphere, gate),
+                (None, Surface::Points(vm)) => {
+                    depth_offset_points(&obs_coarse, vm, &initial[i], &sphere, gate)
+                }
+                (None, Surface::Mesh(_)) => 0.0,
+            };
+            // View i with its depth moved by `offset` along p's ray and shifted by `s`
+            // crop pixels, scored on every `stride`-th pixel.
+            let score_at = |s: [i32; 2], sph: &Sphere, stride: usize| match (&renders, surface) {
+                (Some(r), _) => {
+                    score_view_sampled(&obs_coarse, r, i, sph, offset, s, stride, &cfg.coarse_score)
+                }
+                (None, Surface::Points(vm)) => {
+                    let mut pose = initial[i];
+                    pose.translation += ray * offset + (sph.centre - sphere.centre);
+                    score_points(&obs_coarse, vm, &pose, sph, stride, &cfg.coarse_score)
+                }
+                (None, Surface::Mesh(_)) => ScoreBreakdown::default(),
+            };
             // Lateral alignment by shifting the render (no new render): perception's p is off
             // the part's centre by several millimetres, which would otherwise decide the
             // ranking. Two 3×3 grids, the second around the first's best.
@@ -521,16 +541,7 @@ pub fn estimate_with(
                     for dx in -1..=1 {
                         let s = [centre[0] + dx * step, centre[1] + dy * step];
                         if s != centre || best.1.score == f32::MIN {
-                            let sc = score_view_sampled(
-                                &obs_coarse,
-                                &renders,
-                                i,
-                                &moved(s).1,
-                                offset,
-                                s,
-                                cfg.coarse_shift_stride,
-                                &cfg.coarse_score,
-                            );
+                            let sc = score_at(s, &moved(s).1, cfg.coarse_shift_stride);
                             if sc.score > best.1.score {
                                 best = (s, sc);
                             }
@@ -539,7 +550,7 @@ pub fn estimate_with(
                 }
             }
             if best.1.score == f32::MIN {
-                best.1 = score_view(&obs_coarse, &renders, i, &sphere, offset, &cfg.coarse_score);
+                best.1 = score_at([0, 0], &sphere, 1);
             }
             let (shift, score) = best;
             let mut pose = initial[i];
@@ -547,7 +558,7 @@ pub fn estimate_with(
             pose.translation += ray * offset;
             let unshifted = Hypothesis {
                 pose,
-                score: score_view(&obs_coarse, &renders, i, &sphere, offset, &cfg.coarse_score),
+                score: score_at([0, 0], &sphere, 1),
                 step_rad: cfg.refine.search_step_rad,
             };
             // Both compete: the shift rescues an off-centre anchor, but lets wrong rotations

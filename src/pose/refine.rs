@@ -10,7 +10,8 @@
 
 use super::crop::{normals_of, ObservedCrop};
 use super::score::{
-    score_view, score_view_sampled, score_view_shifted, ScoreBreakdown, ScoreWeights, Sphere,
+    score_points, score_view, score_view_sampled, score_view_shifted, visible_points,
+    ScoreBreakdown, ScoreWeights, Sphere,
 };
 use super::viewmodel::ViewModel;
 use super::PoseError;
@@ -203,6 +204,12 @@ impl RefineContext<'_> {
         renderer: &mut Renderer,
         poses: &[Pose],
     ) -> Result<Vec<ScoreBreakdown>, PoseError> {
+        if let Surface::Points(vm) = self.surface {
+            return Ok(poses
+                .par_iter()
+                .map(|p| score_points(self.obs, vm, p, &self.sphere(p), 1, self.weights))
+                .collect());
+        }
         let renders = self
             .surface
             .draw(renderer, &self.views(poses), RenderOptions::default())?;
@@ -231,11 +238,45 @@ pub fn align_laterally(
     steps_px: &[i32],
     stride: usize,
 ) -> Result<(), PoseError> {
+    let k = ctx.obs.window.intrinsics;
+    if let Surface::Points(vm) = ctx.surface {
+        hyps.par_iter_mut().for_each(|h| {
+            let z = ctx.sphere(&h.pose).centre.z.max(1e-3);
+            let start = h.pose;
+            let moved = |s: [i32; 2]| {
+                let mut p = start;
+                p.translation += Vec3::new(s[0] as f32 * z / k.fx, s[1] as f32 * z / k.fy, 0.0);
+                p
+            };
+            let score_at = |s: [i32; 2], stride: usize| {
+                let p = moved(s);
+                score_points(ctx.obs, vm, &p, &ctx.sphere(&p), stride, ctx.weights)
+            };
+            let mut best = ([0i32, 0i32], score_at([0, 0], stride));
+            for &step in steps_px.iter().filter(|s| **s > 0) {
+                let centre = best.0;
+                for dy in -1..=1 {
+                    for dx in -1..=1 {
+                        if dx == 0 && dy == 0 {
+                            continue;
+                        }
+                        let s = [centre[0] + dx * step, centre[1] + dy * step];
+                        let sc = score_at(s, stride);
+                        if sc.score > best.1.score {
+                            best = (s, sc);
+                        }
+                    }
+                }
+            }
+            h.pose = moved(best.0);
+            h.score = score_points(ctx.obs, vm, &h.pose, &ctx.sphere(&h.pose), 1, ctx.weights);
+        });
+        return Ok(());
+    }
     let poses: Vec<Pose> = hyps.iter().map(|h| h.pose).collect();
     let renders = ctx
         .surface
         .draw(renderer, &ctx.views(&poses), RenderOptions::default())?;
-    let k = ctx.obs.window.intrinsics;
     hyps.par_iter_mut().enumerate().for_each(|(i, h)| {
         let sphere = ctx.sphere(&h.pose);
         let z = sphere.centre.z.max(1e-3);
@@ -292,13 +333,22 @@ pub fn icp(
             1.0
         };
         let gate = cfg.assoc_start_m + (cfg.assoc_end_m - cfg.assoc_start_m) * frac;
-        let poses: Vec<Pose> = hyps.iter().map(|h| h.pose).collect();
-        let renders =
-            ctx.surface
-                .draw(renderer, &ctx.views(&poses), RenderOptions::depth_only())?;
-        hyps.par_iter_mut().enumerate().for_each(|(i, h)| {
-            h.pose = icp_one(ctx, &renders, i, h.pose, gate, cfg);
-        });
+        match ctx.surface {
+            Surface::Points(vm) => hyps.par_iter_mut().for_each(|h| {
+                let surface = visible_points(ctx.obs, vm, &h.pose, &ctx.sphere(&h.pose));
+                h.pose = icp_one(ctx, &surface, h.pose, gate, cfg);
+            }),
+            Surface::Mesh(_) => {
+                let poses: Vec<Pose> = hyps.iter().map(|h| h.pose).collect();
+                let renders =
+                    ctx.surface
+                        .draw(renderer, &ctx.views(&poses), RenderOptions::depth_only())?;
+                hyps.par_iter_mut().enumerate().for_each(|(i, h)| {
+                    let surface = visible_surface(ctx, &renders, i, &h.pose);
+                    h.pose = icp_one(ctx, &surface, h.pose, gate, cfg);
+                });
+            }
+        }
     }
     Ok(())
 }
@@ -337,13 +387,11 @@ fn visible_surface(
 
 fn icp_one(
     ctx: &RefineContext<'_>,
-    renders: &Renders,
-    i: usize,
+    surface: &[(Vec3, Vec3)],
     start: Pose,
     gate: f32,
     cfg: &RefineConfig,
 ) -> Pose {
-    let surface = visible_surface(ctx, renders, i, &start);
     let obs = ctx.obs;
     let k = &obs.window.intrinsics;
     let n = k.width as i64;
@@ -353,7 +401,7 @@ fn icp_one(
         let mut h = [[0.0f64; 6]; 6];
         let mut b = [0.0f64; 6];
         let mut count = 0usize;
-        for (x, nx) in &surface {
+        for (x, nx) in surface {
             let q = pose.transform_point(*x);
             let nq = pose.transform_vector(*nx);
             let Some(uv) = k.project(q) else { continue };

@@ -11,6 +11,8 @@
 //! makes a shiny red part disagree with its own red render.
 
 use super::crop::ObservedCrop;
+use super::viewmodel::{linear_to_srgb_u8, ViewModel};
+use crate::geometry::Pose;
 use crate::render::Renders;
 use glam::{Vec2, Vec3};
 use serde::{Deserialize, Serialize};
@@ -92,7 +94,7 @@ impl Default for ScoreWeights {
 pub struct ScoreBreakdown {
     pub score: f32,
     /// Rendered pixels inside the ROI sphere.
-    pub rendered: u32,
+    pub rendered: f32,
     /// Sum of depth-inlier weights.
     pub depth: f32,
     /// Sum of colour agreement over inliers.
@@ -103,8 +105,10 @@ pub struct ScoreBreakdown {
     /// Its two factors summed alone (diagnostics): chroma and brightness agreement.
     pub chroma: f32,
     pub brightness: f32,
-    pub free_space: u32,
-    pub missed: u32,
+    /// Pixels (or their point-sampled estimate) in front of what the sensor sees, and
+    /// anchored object pixels left uncovered.
+    pub free_space: f32,
+    pub missed: f32,
     /// The anchor prior's penalty (score units).
     pub anchor_penalty: f32,
 }
@@ -262,13 +266,8 @@ pub fn score_view_sampled(
     } else {
         None
     };
-    let mut out = ScoreBreakdown::default();
-    // Inlier pixels: (weight, observed, rendered) in sRGB, then both in linear light.
-    type Pair = (f32, [f32; 3], [f32; 3], [f32; 3], [f32; 3]);
-    let mut pairs: Vec<Pair> = Vec::new();
+    let mut acc = Accum::default();
     let lin = linear_lut();
-    // Per-channel log ratios observed / rendered of the lit inliers, for the white balance.
-    let mut log_ratios: [Vec<f32>; 3] = Default::default();
     let (sx, sy) = (shift_px[0] as i64, shift_px[1] as i64);
     let side = n as i64;
     let sampled = (0..n)
@@ -287,7 +286,7 @@ pub fn score_view_sampled(
         let zo = obs.depth_m[j];
         if z <= 0.0 {
             if obs.anchored[j] {
-                out.missed += 1;
+                acc.out.missed += 1.0;
             }
             continue;
         }
@@ -296,7 +295,7 @@ pub fn score_view_sampled(
         if !sphere.contains(q) {
             continue;
         }
-        out.rendered += 1;
+        acc.out.rendered += 1.0;
         let e = zo - z;
         // A sensor hole inside the observed object mask (a glossy or dark face) counts as a
         // partial inlier, so that covering the part's holes is worth something: otherwise a
@@ -309,7 +308,7 @@ pub fn score_view_sampled(
         if hole || e.abs() <= w.depth_inlier_m {
             let r = e / w.depth_inlier_m;
             let weight = if hole { w.hole_credit } else { 1.0 - r * r };
-            out.depth += weight;
+            acc.out.depth += weight;
             if let Some(cs) = colours {
                 let o = obs.rgb[j];
                 let c = cs[(ry * side + rx) as usize];
@@ -339,81 +338,291 @@ pub fn score_view_sampled(
                 } else {
                     [lin[c[0] as usize], lin[c[1] as usize], lin[c[2] as usize]]
                 };
-                let ol = obs.rgb_linear[j];
-                if o[0] + o[1] + o[2] > w.dark_sum && r[0] + r[1] + r[2] > w.dark_sum {
-                    for ch in 0..3 {
-                        log_ratios[ch].push((ol[ch] + 0.005).ln() - (rl[ch] + 0.005).ln());
-                    }
-                }
-                pairs.push((weight, o, r, ol, rl));
+                acc.inlier(weight, o, r, obs.rgb_linear[j], rl, w);
             }
         } else if e > w.free_space_margin_m {
-            out.free_space += 1;
+            acc.out.free_space += 1.0;
         }
     }
-    if !pairs.is_empty() {
-        // White balance (linear light): per-channel gain, the median ratio over the lit
-        // inliers (every pixel one vote: a sum would let a small bright print outvote a dark
-        // body), normalised to geometric mean 1 and bounded, so that a wrong pose cannot buy
-        // agreement with an extreme tint.
-        let mut log_gain = [0.0f32; 3];
-        for ch in 0..3 {
-            let v = &mut log_ratios[ch];
-            if !v.is_empty() {
-                let mid = v.len() / 2;
-                log_gain[ch] = *v.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1;
+    acc.finish(obs, sphere, w, counted.max(1) as f32)
+}
+
+/// Where a model point of the viewpoint model lands in the crop: camera point, camera normal,
+/// pixel index, and the pixels its surface patch covers there.
+struct Landed {
+    i: usize,
+    q: Vec3,
+    n: Vec3,
+    j: usize,
+    area_px: f32,
+}
+
+/// The points of `vm` that `pose` sees and that face the camera, thinned to one per
+/// `spacing_px` crop pixels, with where each lands: the point-based scores' one iteration.
+fn landed<'a>(
+    obs: &'a ObservedCrop,
+    vm: &'a ViewModel,
+    pose: &'a Pose,
+    spacing_px: f32,
+) -> impl Iterator<Item = Landed> + 'a {
+    let k = obs.window.intrinsics;
+    let n = k.width as i64;
+    let f = k.fx.max(k.fy);
+    let (seen, keep) = vm.seen_from(pose, f, spacing_px);
+    // Each kept point stands for `keep` samples of the surface at density 1 / spacing².
+    let patch_m2 = vm.spacing_m * vm.spacing_m * keep as f32;
+    seen.iter().step_by(keep).filter_map(move |&i| {
+        let q = pose.transform_point(vm.points[i as usize]);
+        let nq = pose.rotation * vm.normals[i as usize];
+        let facing = nq.dot(q);
+        if q.z <= 1e-3 || (!vm.two_sided && facing >= 0.0) {
+            return None;
+        }
+        // Nearest pixel centre (OpenCV: centres at integer coordinates).
+        let u = (k.fx * q.x / q.z + k.cx + 0.5).floor() as i64;
+        let v = (k.fy * q.y / q.z + k.cy + 0.5).floor() as i64;
+        if u < 0 || v < 0 || u >= n || v >= n {
+            return None;
+        }
+        let cos = (facing.abs() / q.length().max(1e-6)).min(1.0);
+        let scale = f / q.z;
+        Some(Landed {
+            i: i as usize,
+            q,
+            n: nq,
+            j: (v * n + u) as usize,
+            area_px: patch_m2 * scale * scale * cos,
+        })
+    })
+}
+
+/// As [`score_view_sampled`] for `pose` drawn from the sparse viewpoint model instead of a
+/// render: every term is summed over the visible points, each weighted by the crop pixels its
+/// surface patch covers, so the sums estimate the rendered pixels' sums and the score stays on
+/// the same scale. The silhouette term marks each point's disc as covered. `stride` plays the
+/// sampled score's part: points are thinned to one per `stride` pixels.
+pub fn score_points(
+    obs: &ObservedCrop,
+    vm: &ViewModel,
+    pose: &Pose,
+    sphere: &Sphere,
+    stride: usize,
+    w: &ScoreWeights,
+) -> ScoreBreakdown {
+    let k = obs.window.intrinsics;
+    let n = k.width as usize;
+    let spacing_px = stride.max(1) as f32;
+    let mut acc = Accum::default();
+    let mut covered = vec![false; n * n];
+    let any_anchored = obs.anchored.iter().any(|a| *a);
+    let points: Vec<Landed> = landed(obs, vm, pose, spacing_px).collect();
+    // Only the nearest surface in each pixel counts: a viewpoint's list keeps, on a mesh that
+    // is not closed, inner and back faces close behind the front one (a pouch's two sheets),
+    // which would otherwise add their area twice.
+    let mut nearest = vec![f32::INFINITY; n * n];
+    for p in &points {
+        nearest[p.j] = nearest[p.j].min(p.q.z);
+    }
+    let f = k.fx.max(k.fy);
+    for p in points {
+        // Points of one surface in one pixel differ in depth by its slope across the pixel.
+        let cos = (p.n.dot(p.q).abs() / p.q.length().max(1e-6)).max(0.25);
+        let slope = (1.0 - cos * cos).sqrt() / cos;
+        let tolerance = 0.5 * vm.spacing_m + slope * p.q.z / f;
+        if p.q.z > nearest[p.j] + tolerance {
+            continue;
+        }
+        if any_anchored {
+            // A disc as the splats draw it: 1.5 point spacings.
+            let r = 1.5 * p.area_px.max(0.0).sqrt();
+            let (cu, cv) = ((p.j % n) as i64, (p.j / n) as i64);
+            let ri = r.floor() as i64;
+            for y in (cv - ri).max(0)..=(cv + ri).min(n as i64 - 1) {
+                for x in (cu - ri).max(0)..=(cu + ri).min(n as i64 - 1) {
+                    let (dx, dy) = ((x - cu) as f32, (y - cv) as f32);
+                    if dx * dx + dy * dy <= r * r {
+                        covered[y as usize * n + x as usize] = true;
+                    }
+                }
             }
         }
-        let mean = (log_gain[0] + log_gain[1] + log_gain[2]) / 3.0;
-        let gain = log_gain.map(|g| (g - mean).exp().clamp(0.5, 2.0));
-        // One brightness gain for the hypothesis: the ratio of the summed brightness.
-        let (lum_o, lum_r) = pairs
+        if !sphere.contains(p.q) {
+            continue;
+        }
+        acc.out.rendered += p.area_px;
+        let zo = obs.depth_m[p.j];
+        let e = zo - p.q.z;
+        let hole = zo <= 0.0 && obs.mask[p.j];
+        if zo <= 0.0 && !hole {
+            continue;
+        }
+        if hole || e.abs() <= w.depth_inlier_m {
+            let r = e / w.depth_inlier_m;
+            let weight = p.area_px * if hole { w.hole_credit } else { 1.0 - r * r };
+            acc.out.depth += weight;
+            // The renderer's shading: albedo · (ambient + diffuse · |n · l|), l to the camera.
+            let lambert = p.n.dot(-p.q.normalize_or_zero()).abs();
+            let shade = vm.ambient + vm.diffuse * lambert;
+            let rl = vm.albedo[p.i].map(|a| (a * shade).min(1.0));
+            let r = rl.map(|c| linear_to_srgb_u8(c) as f32 / 255.0);
+            acc.inlier(weight, obs.rgb[p.j], r, obs.rgb_linear[p.j], rl, w);
+        } else if e > w.free_space_margin_m {
+            acc.out.free_space += p.area_px;
+        }
+    }
+    if any_anchored {
+        acc.out.missed = obs
+            .anchored
             .iter()
-            .fold((0.0f32, 0.0f32), |(a, b), (_, o, r, _, _)| {
-                (a + o[0] + o[1] + o[2], b + r[0] + r[1] + r[2])
-            });
-        let lum_gain = if lum_r > 0.0 {
-            (lum_o / lum_r).clamp(0.5, 2.0)
-        } else {
-            1.0
-        };
-        for (weight, o, r, ol, rl) in pairs {
-            let (so, sr) = (o[0] + o[1] + o[2], r[0] + r[1] + r[2]);
-            let hue = chroma_agreement(
-                ol,
-                [rl[0] * gain[0], rl[1] * gain[1], rl[2] * gain[2]],
-                w.chroma_floor,
-                w.colour_tolerance,
-            );
-            let brightness = if w.luminance_tolerance > 0.0 {
-                let sr = sr * lum_gain;
-                let rel = (so - sr).abs() / so.max(sr).max(w.dark_sum);
-                (1.0 - rel / w.luminance_tolerance).max(0.0)
+            .zip(&covered)
+            .filter(|(a, c)| **a && !**c)
+            .count() as f32;
+    }
+    acc.finish(obs, sphere, w, (n * n) as f32)
+}
+
+/// As [`depth_offset`] for `pose` drawn from the viewpoint model.
+pub fn depth_offset_points(
+    obs: &ObservedCrop,
+    vm: &ViewModel,
+    pose: &Pose,
+    sphere: &Sphere,
+    gate_m: f32,
+) -> f32 {
+    let mut diffs: Vec<f32> = landed(obs, vm, pose, 1.0)
+        .filter(|p| sphere.contains(p.q) && obs.depth_m[p.j] > 0.0)
+        .map(|p| obs.depth_m[p.j] - p.q.z)
+        .filter(|d| d.abs() < gate_m)
+        .collect();
+    if diffs.is_empty() {
+        return 0.0;
+    }
+    let mid = diffs.len() / 2;
+    let (_, m, _) = diffs.select_nth_unstable_by(mid, |a, b| a.total_cmp(b));
+    *m
+}
+
+/// The model points and normals (model frame) `pose` sees inside `sphere`, one per crop pixel:
+/// ICP's source, as the rendered depth's visible surface is for renders.
+pub fn visible_points(
+    obs: &ObservedCrop,
+    vm: &ViewModel,
+    pose: &Pose,
+    sphere: &Sphere,
+) -> Vec<(Vec3, Vec3)> {
+    let inv = pose.inverse();
+    landed(obs, vm, pose, 1.0)
+        .filter(|p| sphere.contains(p.q))
+        .map(|p| (inv.transform_point(p.q), inv.transform_vector(p.n)))
+        .collect()
+}
+
+/// Inlier pixels: (weight, observed, rendered) in sRGB, then both in linear light.
+type Pair = (f32, [f32; 3], [f32; 3], [f32; 3], [f32; 3]);
+
+/// What a score gathers over its pixels (or model points) before the colour terms, the anchor
+/// prior and the total: shared by the rendered and the point-based scores.
+#[derive(Default)]
+pub(crate) struct Accum {
+    pub out: ScoreBreakdown,
+    pairs: Vec<Pair>,
+    /// Per-channel log ratios observed / rendered of the lit inliers, for the white balance.
+    log_ratios: [Vec<f32>; 3],
+}
+
+impl Accum {
+    /// One depth inlier of `weight` with its observed and rendered colours (sRGB in [0, 1],
+    /// and linear light).
+    pub fn inlier(
+        &mut self,
+        weight: f32,
+        o: [f32; 3],
+        r: [f32; 3],
+        ol: [f32; 3],
+        rl: [f32; 3],
+        w: &ScoreWeights,
+    ) {
+        if o[0] + o[1] + o[2] > w.dark_sum && r[0] + r[1] + r[2] > w.dark_sum {
+            for ch in 0..3 {
+                self.log_ratios[ch].push((ol[ch] + 0.005).ln() - (rl[ch] + 0.005).ln());
+            }
+        }
+        self.pairs.push((weight, o, r, ol, rl));
+    }
+
+    /// The colour terms, the anchor prior and the score, per `norm` compared pixels.
+    pub fn finish(
+        self,
+        obs: &ObservedCrop,
+        sphere: &Sphere,
+        w: &ScoreWeights,
+        norm: f32,
+    ) -> ScoreBreakdown {
+        let mut out = self.out;
+        let (pairs, mut log_ratios) = (self.pairs, self.log_ratios);
+        if !pairs.is_empty() {
+            // White balance (linear light): per-channel gain, the median ratio over the lit
+            // inliers (every pixel one vote: a sum would let a small bright print outvote a dark
+            // body), normalised to geometric mean 1 and bounded, so that a wrong pose cannot buy
+            // agreement with an extreme tint.
+            let mut log_gain = [0.0f32; 3];
+            for ch in 0..3 {
+                let v = &mut log_ratios[ch];
+                if !v.is_empty() {
+                    let mid = v.len() / 2;
+                    log_gain[ch] = *v.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1;
+                }
+            }
+            let mean = (log_gain[0] + log_gain[1] + log_gain[2]) / 3.0;
+            let gain = log_gain.map(|g| (g - mean).exp().clamp(0.5, 2.0));
+            // One brightness gain for the hypothesis: the ratio of the summed brightness.
+            let (lum_o, lum_r) = pairs
+                .iter()
+                .fold((0.0f32, 0.0f32), |(a, b), (_, o, r, _, _)| {
+                    (a + o[0] + o[1] + o[2], b + r[0] + r[1] + r[2])
+                });
+            let lum_gain = if lum_r > 0.0 {
+                (lum_o / lum_r).clamp(0.5, 2.0)
             } else {
                 1.0
             };
-            out.colour += weight * hue * brightness;
-            out.colour_miss += weight * (1.0 - hue * brightness);
-            out.chroma += weight * hue;
-            out.brightness += weight * brightness;
+            for (weight, o, r, ol, rl) in pairs {
+                let (so, sr) = (o[0] + o[1] + o[2], r[0] + r[1] + r[2]);
+                let hue = chroma_agreement(
+                    ol,
+                    [rl[0] * gain[0], rl[1] * gain[1], rl[2] * gain[2]],
+                    w.chroma_floor,
+                    w.colour_tolerance,
+                );
+                let brightness = if w.luminance_tolerance > 0.0 {
+                    let sr = sr * lum_gain;
+                    let rel = (so - sr).abs() / so.max(sr).max(w.dark_sum);
+                    (1.0 - rel / w.luminance_tolerance).max(0.0)
+                } else {
+                    1.0
+                };
+                out.colour += weight * hue * brightness;
+                out.colour_miss += weight * (1.0 - hue * brightness);
+                out.chroma += weight * hue;
+                out.brightness += weight * brightness;
+            }
         }
+        if let Some(p) = obs.anchor {
+            let ray = p.normalize_or_zero();
+            let off = sphere.centre - ray * sphere.centre.dot(ray);
+            let d = sphere.radius / w.roi_radius_scale.max(1e-6);
+            let excess = (off.length() / d.max(1e-6) - w.anchor_tolerance).max(0.0);
+            out.anchor_penalty = w.anchor * 100.0 * excess * excess;
+        }
+        out.score = (w.depth * out.depth + w.colour * out.colour
+            - w.colour_disagreement * out.colour_miss
+            - w.free_space * out.free_space
+            - w.silhouette * out.missed)
+            / norm
+            * 100.0
+            - out.anchor_penalty;
+        out
     }
-    if let Some(p) = obs.anchor {
-        let ray = p.normalize_or_zero();
-        let off = sphere.centre - ray * sphere.centre.dot(ray);
-        let d = sphere.radius / w.roi_radius_scale.max(1e-6);
-        let excess = (off.length() / d.max(1e-6) - w.anchor_tolerance).max(0.0);
-        out.anchor_penalty = w.anchor * 100.0 * excess * excess;
-    }
-    let norm = counted.max(1) as f32;
-    out.score = (w.depth * out.depth + w.colour * out.colour
-        - w.colour_disagreement * out.colour_miss
-        - w.free_space * out.free_space as f32
-        - w.silhouette * out.missed as f32)
-        / norm
-        * 100.0
-        - out.anchor_penalty;
-    out
 }
 
 #[cfg(test)]

@@ -99,20 +99,20 @@ pub fn predict_camera_motion(
 /// weight for a perfect fit of a coloured part, 1 for an untextured one, ≤ 0 for a pose that
 /// mostly floats in front of the observed surface.
 pub fn quality(b: &ScoreBreakdown, w: &ScoreWeights) -> f32 {
-    if b.rendered == 0 {
+    if b.rendered == 0.0 {
         return 0.0;
     }
     (w.depth * b.depth + w.colour * b.colour
-        - w.free_space * b.free_space as f32
-        - w.silhouette * b.missed as f32)
-        / b.rendered as f32
+        - w.free_space * b.free_space
+        - w.silhouette * b.missed)
+        / b.rendered
 }
 
 impl TrackConfig {
     /// Whether a step's result means the track is lost, against the quality measured right
     /// after the last full estimate (`reference_quality`).
     pub fn is_lost(&self, step: &TrackStep, reference_quality: f32) -> bool {
-        step.breakdown.rendered < self.lost_min_rendered_px
+        step.breakdown.rendered < self.lost_min_rendered_px as f32
             || !step.quality.is_finite()
             || step.quality < self.lost_quality
             || step.quality < self.lost_relative * reference_quality
@@ -270,18 +270,18 @@ mod tests {
         let w = ScoreWeights::default();
         let b = ScoreBreakdown {
             score: 0.0,
-            rendered: 200,
+            rendered: 200.0,
             depth: 160.0,
             colour: 0.0,
-            free_space: 20,
-            missed: 0,
+            free_space: 20.0,
+            missed: 0.0,
             ..Default::default()
         };
         // (160 − 20) / 200.
         assert!((quality(&b, &w) - 0.7).abs() < 1e-6);
         assert_eq!(quality(&ScoreBreakdown::default(), &w), 0.0);
         let cfg = TrackConfig::default();
-        let step = |q: f32, rendered: u32| TrackStep {
+        let step = |q: f32, rendered: f32| TrackStep {
             camera_from_object: Pose::default(),
             breakdown: ScoreBreakdown { rendered, ..b },
             quality: q,
@@ -290,11 +290,11 @@ mod tests {
             score_ms: 0.0,
             total_ms: 0.0,
         };
-        assert!(!cfg.is_lost(&step(0.7, 200), 0.8));
+        assert!(!cfg.is_lost(&step(0.7, 200.0), 0.8));
         // Below 0.7 of the reference.
-        assert!(cfg.is_lost(&step(0.55, 200), 0.8));
-        assert!(cfg.is_lost(&step(0.1, 200), 0.12));
-        assert!(cfg.is_lost(&step(0.7, 10), 0.8));
-        assert!(cfg.is_lost(&step(f32::NAN, 200), 0.8));
+        assert!(cfg.is_lost(&step(0.55, 200.0), 0.8));
+        assert!(cfg.is_lost(&step(0.1, 200.0), 0.12));
+        assert!(cfg.is_lost(&step(0.7, 10.0), 0.8));
+        assert!(cfg.is_lost(&step(f32::NAN, 200.0), 0.8));
     }
 }

@@ -75,8 +75,8 @@ pub struct ViewModel {
     /// than the run (about 1 ms each for 30k points).
     visible: Vec<std::sync::OnceLock<Vec<u32>>>,
     /// The renderer's shading: colour = albedo · (ambient + diffuse · |n · l|).
-    ambient: f32,
-    diffuse: f32,
+    pub(crate) ambient: f32,
+    pub(crate) diffuse: f32,
 }
 
 /// Unit vectors spread evenly over the sphere (Fibonacci lattice).
@@ -115,7 +115,7 @@ fn srgb_to_linear(c: f32) -> f32 {
 }
 
 /// Linear light in [0, 1] → 8-bit sRGB, by a 4096-entry table.
-fn linear_to_srgb_u8(v: f32) -> u8 {
+pub(crate) fn linear_to_srgb_u8(v: f32) -> u8 {
     static LUT: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
     let lut = LUT.get_or_init(|| {
         (0..4096)
@@ -165,7 +165,7 @@ impl ViewModel {
             spacing_m
         };
         let density = 1.0 / (spacing_m * spacing_m).max(1e-12);
-        let mut rng = SplitMix(0x5eed_0f_7015);
+        let mut rng = SplitMix(0x005e_ed0f_7015);
         let (mut points, mut normals, mut albedo) = (Vec::new(), Vec::new(), Vec::new());
         let textured = mesh.texture.is_some() && mesh.uvs.len() == mesh.positions.len();
         let coloured = mesh.colors.len() == mesh.positions.len();
@@ -249,6 +249,16 @@ impl ViewModel {
                 self.two_sided,
             )
         })
+    }
+
+    /// The points `pose` sees (its nearest viewpoint's), thinned to every `keep`-th so that
+    /// neighbours are at least `min_spacing_px` apart in a tile of focal length `f_px`; and
+    /// `keep`.
+    pub fn seen_from(&self, pose: &Pose, f_px: f32, min_spacing_px: f32) -> (&[u32], usize) {
+        let z_ref = pose.transform_point(self.centre).z.max(1e-3);
+        let spacing_px = self.spacing_m * f_px / z_ref;
+        let keep = ((min_spacing_px / spacing_px).powi(2).floor() as usize).max(1);
+        (self.visible_from(self.viewpoint_of(pose)), keep)
     }
 
     /// The viewpoint a camera at `pose` looks from.
