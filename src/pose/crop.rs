@@ -119,6 +119,8 @@ pub struct ObservedCrop {
     /// asks every hypothesis to cover these. The region is fixed by the observation, not by the
     /// hypothesis, so a hypothesis cannot escape the term by sliding its ROI elsewhere.
     pub anchored: Vec<bool>,
+    /// How many pixels `anchored` marks.
+    pub anchored_count: usize,
     /// The anchor (perception's p, camera frame); `None` until [`ObservedCrop::anchor_at`].
     pub anchor: Option<Vec3>,
 }
@@ -202,6 +204,7 @@ impl ObservedCrop {
             rgb: colours,
             rgb_linear: linear,
             anchored: vec![false; n * n],
+            anchored_count: 0,
             anchor: None,
             mask: mask_out,
             valid,
@@ -227,6 +230,7 @@ impl ObservedCrop {
             };
             *a = self.mask[j] && q.distance_squared(centre) <= r2;
         }
+        self.anchored_count = self.anchored.iter().filter(|a| **a).count();
     }
 }
 

@@ -509,7 +509,14 @@ pub fn estimate_with(
                 (None, Surface::Points(vm)) => {
                     let mut pose = initial[i];
                     pose.translation += ray * offset + (sph.centre - sphere.centre);
-                    score_points(&obs_coarse, vm, &pose, sph, stride, &cfg.coarse_score)
+                    score_points(
+                        &obs_coarse,
+                        vm,
+                        &pose,
+                        sph,
+                        vm.budget(stride),
+                        &cfg.coarse_score,
+                    )
                 }
                 (None, Surface::Mesh(_)) => ScoreBreakdown::default(),
             };

@@ -207,7 +207,7 @@ impl RefineContext<'_> {
         if let Surface::Points(vm) = self.surface {
             return Ok(poses
                 .par_iter()
-                .map(|p| score_points(self.obs, vm, p, &self.sphere(p), 1, self.weights))
+                .map(|p| score_points(self.obs, vm, p, &self.sphere(p), vm.budget(1), self.weights))
                 .collect());
         }
         let renders = self
@@ -250,7 +250,14 @@ pub fn align_laterally(
             };
             let score_at = |s: [i32; 2], stride: usize| {
                 let p = moved(s);
-                score_points(ctx.obs, vm, &p, &ctx.sphere(&p), stride, ctx.weights)
+                score_points(
+                    ctx.obs,
+                    vm,
+                    &p,
+                    &ctx.sphere(&p),
+                    vm.budget(stride),
+                    ctx.weights,
+                )
             };
             let mut best = ([0i32, 0i32], score_at([0, 0], stride));
             for &step in steps_px.iter().filter(|s| **s > 0) {
@@ -269,7 +276,14 @@ pub fn align_laterally(
                 }
             }
             h.pose = moved(best.0);
-            h.score = score_points(ctx.obs, vm, &h.pose, &ctx.sphere(&h.pose), 1, ctx.weights);
+            h.score = score_points(
+                ctx.obs,
+                vm,
+                &h.pose,
+                &ctx.sphere(&h.pose),
+                vm.budget(1),
+                ctx.weights,
+            );
         });
         return Ok(());
     }

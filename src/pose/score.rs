@@ -358,17 +358,19 @@ struct Landed {
 }
 
 /// The points of `vm` that `pose` sees and that face the camera, thinned to one per
-/// `spacing_px` crop pixels, with where each lands: the point-based scores' one iteration.
+/// `spacing_px` crop pixels and to at most about `budget`, with where each lands: the point-based scores' one iteration.
 fn landed<'a>(
     obs: &'a ObservedCrop,
     vm: &'a ViewModel,
     pose: &'a Pose,
     spacing_px: f32,
+    budget: usize,
 ) -> impl Iterator<Item = Landed> + 'a {
     let k = obs.window.intrinsics;
     let n = k.width as i64;
     let f = k.fx.max(k.fy);
     let (seen, keep) = vm.seen_from(pose, f, spacing_px);
+    let keep = keep.max(seen.len().div_ceil(budget.max(1)));
     // Each kept point stands for `keep` samples of the surface at density 1 / spacing².
     let patch_m2 = vm.spacing_m * vm.spacing_m * keep as f32;
     seen.iter().step_by(keep).filter_map(move |&i| {
@@ -399,31 +401,31 @@ fn landed<'a>(
 /// As [`score_view_sampled`] for `pose` drawn from the sparse viewpoint model instead of a
 /// render: every term is summed over the visible points, each weighted by the crop pixels its
 /// surface patch covers, so the sums estimate the rendered pixels' sums and the score stays on
-/// the same scale. The silhouette term marks each point's disc as covered. `stride` plays the
-/// sampled score's part: points are thinned to one per `stride` pixels.
+/// the same scale. At most `budget` points are used (a random subset: the sums' relative
+/// sampling error is about 1/√budget, and neighbouring poses share the subset, so their
+/// difference is steadier still). The silhouette term counts the anchored pixels less the
+/// anchored area the points cover.
 pub fn score_points(
     obs: &ObservedCrop,
     vm: &ViewModel,
     pose: &Pose,
     sphere: &Sphere,
-    stride: usize,
+    budget: usize,
     w: &ScoreWeights,
 ) -> ScoreBreakdown {
     let k = obs.window.intrinsics;
     let n = k.width as usize;
-    let spacing_px = stride.max(1) as f32;
+    let f = k.fx.max(k.fy);
     let mut acc = Accum::default();
-    let mut covered = vec![false; n * n];
-    let any_anchored = obs.anchored.iter().any(|a| *a);
-    let points: Vec<Landed> = landed(obs, vm, pose, spacing_px).collect();
+    let points: Vec<Landed> = landed(obs, vm, pose, 1.0, budget).collect();
     // Only the nearest surface in each pixel counts: a viewpoint's list keeps, on a mesh that
-    // is not closed, inner and back faces close behind the front one (a pouch's two sheets),
-    // which would otherwise add their area twice.
+    // is not consistently wound, inner and back faces close behind the front one (a pouch's
+    // two sheets), which would otherwise add their area twice.
     let mut nearest = vec![f32::INFINITY; n * n];
     for p in &points {
         nearest[p.j] = nearest[p.j].min(p.q.z);
     }
-    let f = k.fx.max(k.fy);
+    let mut anchored_covered = 0.0f32;
     for p in points {
         // Points of one surface in one pixel differ in depth by its slope across the pixel.
         let cos = (p.n.dot(p.q).abs() / p.q.length().max(1e-6)).max(0.25);
@@ -432,19 +434,8 @@ pub fn score_points(
         if p.q.z > nearest[p.j] + tolerance {
             continue;
         }
-        if any_anchored {
-            // A disc as the splats draw it: 1.5 point spacings.
-            let r = 1.5 * p.area_px.max(0.0).sqrt();
-            let (cu, cv) = ((p.j % n) as i64, (p.j / n) as i64);
-            let ri = r.floor() as i64;
-            for y in (cv - ri).max(0)..=(cv + ri).min(n as i64 - 1) {
-                for x in (cu - ri).max(0)..=(cu + ri).min(n as i64 - 1) {
-                    let (dx, dy) = ((x - cu) as f32, (y - cv) as f32);
-                    if dx * dx + dy * dy <= r * r {
-                        covered[y as usize * n + x as usize] = true;
-                    }
-                }
-            }
+        if obs.anchored[p.j] {
+            anchored_covered += p.area_px;
         }
         if !sphere.contains(p.q) {
             continue;
@@ -470,14 +461,7 @@ pub fn score_points(
             acc.out.free_space += p.area_px;
         }
     }
-    if any_anchored {
-        acc.out.missed = obs
-            .anchored
-            .iter()
-            .zip(&covered)
-            .filter(|(a, c)| **a && !**c)
-            .count() as f32;
-    }
+    acc.out.missed = (obs.anchored_count as f32 - anchored_covered).max(0.0);
     acc.finish(obs, sphere, w, (n * n) as f32)
 }
 
@@ -489,7 +473,7 @@ pub fn depth_offset_points(
     sphere: &Sphere,
     gate_m: f32,
 ) -> f32 {
-    let mut diffs: Vec<f32> = landed(obs, vm, pose, 1.0)
+    let mut diffs: Vec<f32> = landed(obs, vm, pose, 1.0, usize::MAX)
         .filter(|p| sphere.contains(p.q) && obs.depth_m[p.j] > 0.0)
         .map(|p| obs.depth_m[p.j] - p.q.z)
         .filter(|d| d.abs() < gate_m)
@@ -511,7 +495,7 @@ pub fn visible_points(
     sphere: &Sphere,
 ) -> Vec<(Vec3, Vec3)> {
     let inv = pose.inverse();
-    landed(obs, vm, pose, 1.0)
+    landed(obs, vm, pose, 1.0, usize::MAX)
         .filter(|p| sphere.contains(p.q))
         .map(|p| (inv.transform_point(p.q), inv.transform_vector(p.n)))
         .collect()
@@ -526,8 +510,10 @@ type Pair = (f32, [f32; 3], [f32; 3], [f32; 3], [f32; 3]);
 pub(crate) struct Accum {
     pub out: ScoreBreakdown,
     pairs: Vec<Pair>,
-    /// Per-channel log ratios observed / rendered of the lit inliers, for the white balance.
-    log_ratios: [Vec<f32>; 3],
+    /// Per-channel ratios observed / rendered of the lit inliers, for the white balance (the
+    /// median of the ratios is the median of their logs: one logarithm per channel, not per
+    /// pixel).
+    ratios: [Vec<f32>; 3],
 }
 
 impl Accum {
@@ -544,7 +530,7 @@ impl Accum {
     ) {
         if o[0] + o[1] + o[2] > w.dark_sum && r[0] + r[1] + r[2] > w.dark_sum {
             for ch in 0..3 {
-                self.log_ratios[ch].push((ol[ch] + 0.005).ln() - (rl[ch] + 0.005).ln());
+                self.ratios[ch].push((ol[ch] + 0.005) / (rl[ch] + 0.005));
             }
         }
         self.pairs.push((weight, o, r, ol, rl));
@@ -559,7 +545,7 @@ impl Accum {
         norm: f32,
     ) -> ScoreBreakdown {
         let mut out = self.out;
-        let (pairs, mut log_ratios) = (self.pairs, self.log_ratios);
+        let (pairs, mut ratios) = (self.pairs, self.ratios);
         if !pairs.is_empty() {
             // White balance (linear light): per-channel gain, the median ratio over the lit
             // inliers (every pixel one vote: a sum would let a small bright print outvote a dark
@@ -567,10 +553,10 @@ impl Accum {
             // agreement with an extreme tint.
             let mut log_gain = [0.0f32; 3];
             for ch in 0..3 {
-                let v = &mut log_ratios[ch];
+                let v = &mut ratios[ch];
                 if !v.is_empty() {
                     let mid = v.len() / 2;
-                    log_gain[ch] = *v.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1;
+                    log_gain[ch] = v.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1.ln();
                 }
             }
             let mean = (log_gain[0] + log_gain[1] + log_gain[2]) / 3.0;

@@ -40,6 +40,10 @@ pub struct ViewModelConfig {
     pub splat_radius_spacings: f32,
     /// A model larger than this many points is sampled more sparsely (memory bound).
     pub max_points: usize,
+    /// Points one full score sums over (a random subset of what the pose sees): the sums'
+    /// relative sampling error is about 1/√n, 3 % at 1000. Sampled scores (every `stride`-th
+    /// pixel in x and y for renders) use n / stride².
+    pub points_per_score: usize,
 }
 
 impl Default for ViewModelConfig {
@@ -49,6 +53,7 @@ impl Default for ViewModelConfig {
             points_per_pixel: 2.0,
             splat_radius_spacings: 1.5,
             max_points: 150_000,
+            points_per_score: 1000,
         }
     }
 }
@@ -77,6 +82,7 @@ pub struct ViewModel {
     /// The renderer's shading: colour = albedo · (ambient + diffuse · |n · l|).
     pub(crate) ambient: f32,
     pub(crate) diffuse: f32,
+    points_per_score: usize,
 }
 
 /// Unit vectors spread evenly over the sphere (Fibonacci lattice).
@@ -224,6 +230,7 @@ impl ViewModel {
             visible,
             ambient: render.ambient,
             diffuse: render.diffuse,
+            points_per_score: cfg.points_per_score,
         }
     }
 
@@ -259,6 +266,12 @@ impl ViewModel {
         let spacing_px = self.spacing_m * f_px / z_ref;
         let keep = ((min_spacing_px / spacing_px).powi(2).floor() as usize).max(1);
         (self.visible_from(self.viewpoint_of(pose)), keep)
+    }
+
+    /// Points a score sampled at every `stride`-th pixel sums over
+    /// ([`ViewModelConfig::points_per_score`] / stride²).
+    pub fn budget(&self, stride: usize) -> usize {
+        (self.points_per_score / (stride * stride).max(1)).max(1)
     }
 
     /// The viewpoint a camera at `pose` looks from.
@@ -412,11 +425,15 @@ fn visibility(
         let y = (((b.dot(p) - lo.y) / cell) as usize).min(rows - 1);
         y * cols + x
     };
-    let mut nearest = vec![f32::MIN; if points.is_empty() { 0 } else { cols * rows }];
+    // Per cell: the nearest point's height along v and which way its face turns.
+    let mut nearest = vec![(f32::MIN, true); if points.is_empty() { 0 } else { cols * rows }];
     for (i, p) in points.iter().enumerate() {
         if facing(i) {
             let e = &mut nearest[key(*p)];
-            *e = e.max(v.dot(*p));
+            let h = v.dot(*p);
+            if h > e.0 {
+                *e = (h, normals[i].dot(v) >= 0.0);
+            }
         }
     }
     let mut seen = Vec::with_capacity(points.len() / 2);
@@ -428,7 +445,11 @@ fn visibility(
         let c = normals[i].dot(v).abs().clamp(0.3, 1.0);
         let tan = (1.0 - c * c).sqrt() / c;
         let tolerance = 2.0 * spacing + std::f32::consts::SQRT_2 * cell * tan;
-        if v.dot(*p) >= nearest[key(*p)] - tolerance {
+        let (top, top_faces_v) = nearest[key(*p)];
+        // On a two-sided mesh a face turned the other way than the cell's nearest, just behind
+        // it, is the back of a thin sheet (a pouch's far side), not more of the front.
+        let same_side = !two_sided || (normals[i].dot(v) >= 0.0) == top_faces_v;
+        if v.dot(*p) >= top - tolerance && same_side {
             seen.push(i as u32);
         }
     }
