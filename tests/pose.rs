@@ -184,9 +184,6 @@ fn run_case(
                 "      ROI centre error of the estimate (mm): {:?}",
                 (e.camera_from_object.transform_point(o) - gt_pose.transform_point(o)) * 1000.0
             );
-            let sweeps = pose::refine::axis_sweeps(&e.camera_from_object, o, 12);
-            let best = sweeps.iter().map(rerr).fold(f32::MAX, f32::min);
-            println!("      best axis sweep of the estimate: r {best:.3}");
             let d = (near.translation - gt_pose.translation) * 1000.0;
             println!(
                 "      line from near candidate (dt mm {d:?}, r {:.3}):",

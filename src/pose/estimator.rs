@@ -5,8 +5,7 @@
 use super::crop::{CropConfig, CropWindow, ObservedCrop};
 use super::hypotheses::{hypotheses, viewpoint_rotations};
 use super::refine::{
-    align_laterally, axis_sweeps, box_turns, icp, local_search, Hypothesis, RefineConfig,
-    RefineContext, Surface,
+    align_laterally, box_turns, icp, local_search, Hypothesis, RefineConfig, RefineContext, Surface,
 };
 use super::score::{
     depth_offset, depth_offset_points, score_points, score_view_sampled, ScoreBreakdown,
@@ -63,7 +62,9 @@ pub struct EstimatorConfig {
     /// The coarse shift search scores every this-many-th pixel in x and y.
     pub coarse_shift_stride: usize,
     /// What the coarse scoring and the refinement draw hypotheses from; the final rescoring
-    /// always renders the full mesh.
+    /// always renders the full mesh. A recorded configuration without the field (a study's
+    /// settings from before it existed) drew from renders, and reads so.
+    #[serde(default = "InnerLoop::recorded_before_points")]
     pub inner_loop: InnerLoop,
     pub view_model: ViewModelConfig,
 }
@@ -81,6 +82,10 @@ pub enum InnerLoop {
 }
 
 impl InnerLoop {
+    fn recorded_before_points() -> InnerLoop {
+        InnerLoop::Render
+    }
+
     pub fn uses_points(self, cpu_adapter: bool) -> bool {
         match self {
             InnerLoop::Auto => cpu_adapter,
@@ -649,37 +654,6 @@ pub fn estimate_with(
         &cfg.refine,
     )?;
     times.icp_ms += ms(t1);
-    if cfg.refine.final_turns > 0 {
-        // The search ends in the nearest basin; a part that looks alike when turned (a card
-        // front and back, a box end to end) can end in its mirror. Turn the winner once more,
-        // align and search the best turned few, and let the rescoring choose.
-        rescore_sorted(renderer, &ctx, &mut scored)?;
-        // Each turn twice: about the winner's ROI centre, and with the ROI centre put back on
-        // the anchor p, as the hypotheses were built (a mirror-image winner often sits off
-        // the part's centre by a centimetre or two, and turning about it keeps the offset).
-        let turns = box_turns(&scored[0].pose, o);
-        let re_anchored: Vec<Pose> = turns
-            .iter()
-            .map(|t| Pose::new(t.rotation, p - t.rotation * o))
-            .collect();
-        let mut turned: Vec<Hypothesis> = turns
-            .into_iter()
-            .chain(re_anchored)
-            .map(|pose| Hypothesis {
-                pose,
-                step_rad: cfg.refine.search_step_rad,
-                ..scored[0]
-            })
-            .collect();
-        align_fit_align(renderer, &ctx, &mut turned, cfg)?;
-        turned.sort_by(|a, b| b.score.score.total_cmp(&a.score.score));
-        let mut turned =
-            select_diverse(turned, cfg.refine.final_turns, cfg.keep_min_separation_rad);
-        if cfg.refine.search_rounds > 0 {
-            local_search(renderer, &ctx, &mut turned, &cfg.refine)?;
-        }
-        scored.extend(turned);
-    }
     if cfg.refine.polish_keep > 0 && cfg.refine.polish_rounds > 0 {
         rescore_sorted(renderer, &ctx, &mut scored)?;
         let mut polished = select_diverse(
@@ -687,42 +661,6 @@ pub fn estimate_with(
             cfg.refine.polish_keep,
             cfg.keep_min_separation_rad,
         );
-        if cfg.refine.sweep_hypotheses > 0 && cfg.refine.sweep_steps > 1 {
-            let sources = polished.iter().take(cfg.refine.sweep_hypotheses);
-            let poses: Vec<Pose> = sources
-                .flat_map(|h| axis_sweeps(&h.pose, o, cfg.refine.sweep_steps))
-                .collect();
-            // A turn about an axis through the ROI box's centre also moves the visible part
-            // when the box is lopsided; the shift search and ICP put it back before scoring.
-            let mut swept: Vec<Hypothesis> = poses
-                .into_iter()
-                .map(|pose| Hypothesis {
-                    pose,
-                    score: ScoreBreakdown::default(),
-                    step_rad: cfg.refine.search_step_rad,
-                })
-                .collect();
-            align_laterally(
-                renderer,
-                &ctx,
-                &mut swept,
-                &cfg.refine.align_shift_px,
-                cfg.refine.align_stride,
-            )?;
-            icp(
-                renderer,
-                &ctx,
-                &mut swept,
-                cfg.refine.sweep_icp_iterations,
-                &cfg.refine,
-            )?;
-            rescore_sorted(renderer, &ctx, &mut swept)?;
-            polished.extend(select_diverse(
-                swept,
-                cfg.refine.sweep_keep,
-                cfg.keep_min_separation_rad,
-            ));
-        }
         icp(
             renderer,
             &ctx,

@@ -69,20 +69,6 @@ pub struct RefineConfig {
     pub flip_hypotheses: usize,
     /// The best this-many turned hypotheses join the search.
     pub flip_keep: usize,
-    /// After the search, the winner is turned the same way and the best this-many turned
-    /// poses are aligned and searched too (0 = off).
-    pub final_turns: usize,
-    /// Axis sweeps: the best this-many distinct candidates are turned about each of the
-    /// model's three axes through the ROI centre by every multiple of 2π / `sweep_steps`, and
-    /// the best `sweep_keep` of those (scored only) are polished with the rest. A cap or a
-    /// round plug looks the same in depth at any turn about its axis, and only small marks
-    /// (a tab, a printed dot) tell the turn; the box turns try quarter turns only.
-    pub sweep_hypotheses: usize,
-    pub sweep_steps: usize,
-    pub sweep_keep: usize,
-    /// ICP iterations given to each swept pose (after its shift search): a turn through the
-    /// box centre also tilts a part whose axis is off the box's, which ICP corrects.
-    pub sweep_icp_iterations: usize,
     /// Before the rescoring, the best this-many distinct candidates (one per rotation basin)
     /// are each given ICP and a fresh, longer search: the winner's basin has had the most
     /// refinement, and a turned alternative would otherwise lose on polish, not on fit.
@@ -124,11 +110,6 @@ impl Default for RefineConfig {
             final_icp_iterations: 1,
             flip_hypotheses: 2,
             flip_keep: 3,
-            final_turns: 2,
-            sweep_hypotheses: 2,
-            sweep_steps: 12,
-            sweep_keep: 2,
-            sweep_icp_iterations: 3,
             polish_keep: 3,
             polish_rounds: 10,
             flip_icp_iterations: 5,
@@ -548,21 +529,6 @@ pub fn box_turns(pose: &Pose, roi_centre_model: Vec3) -> Vec<Pose> {
             }
             let d = pose.rotation * turn * pose.rotation.transpose();
             out.push(rotate_about(pose, c, d));
-        }
-    }
-    out
-}
-
-/// The pose turned about each of the model's axes through the ROI centre by every non-zero
-/// multiple of 2π / `steps`: 3 · (steps − 1) poses.
-pub fn axis_sweeps(pose: &Pose, roi_centre_model: Vec3, steps: usize) -> Vec<Pose> {
-    let c = pose.transform_point(roi_centre_model);
-    let mut out = Vec::with_capacity(3 * steps.saturating_sub(1));
-    for axis in Vec3::AXES {
-        let axis = pose.rotation * axis;
-        for k in 1..steps {
-            let angle = std::f32::consts::TAU * k as f32 / steps as f32;
-            out.push(rotate_about(pose, c, Mat3::from_axis_angle(axis, angle)));
         }
     }
     out

@@ -172,6 +172,10 @@ pub fn train_estimator_config() -> EstimatorConfig {
         },
         coarse_triangles: 1000,
         refine_triangles: 3000,
+        // Renders, as when the studies in trials/ were learned: a study's trials must all come
+        // from one estimator. `{"estimator": {"inner_loop": "auto"}}` in a train config draws
+        // from the viewpoint model on a CPU rasteriser, for new studies.
+        inner_loop: crate::pose::InnerLoop::Render,
         keep: 6,
         coarse_shift_px: vec![4],
         refine: RefineConfig {
@@ -180,11 +184,9 @@ pub fn train_estimator_config() -> EstimatorConfig {
             search_hypotheses: 3,
             flip_hypotheses: 0,
             final_icp_iterations: 1,
-            // The sweeps and the polish cost as much as the rest of a trial's estimate; the
-            // objective ranks ROIs and needs no final millimetre.
-            sweep_hypotheses: 0,
+            // The polish costs as much as the rest of a trial's estimate; the objective ranks
+            // ROIs and needs no final millimetre.
             polish_keep: 0,
-            final_turns: 0,
             ..full.refine.clone()
         },
         ..full
