@@ -24,6 +24,23 @@ fn tile(k_full: &Intrinsics, pose: &Pose, centre: Vec3, side_m: f32, px: u32) ->
     k_full.square_window(uv, side_m * k_full.fx / c.z, px)
 }
 
+/// The GPU's depth of `mesh` at `pose` in a tile of intrinsics `k`, and the view.
+fn gpu_depth(
+    renderer: &mut Renderer,
+    mesh: &partpose::render::GpuMesh,
+    pose: Pose,
+    k: Intrinsics,
+) -> (View, partpose::render::Renders) {
+    let view = View {
+        camera_from_object: pose,
+        intrinsics: k,
+    };
+    let gpu = renderer
+        .render(mesh, &[view], RenderOptions::depth_only())
+        .unwrap();
+    (view, gpu)
+}
+
 struct Comparison {
     /// Pixels both cover, and where only one does.
     both: usize,
@@ -79,13 +96,7 @@ fn splatted_viewpoint_points_match_the_rendered_depth_of_every_demo_object() {
         for dir in directions {
             let pose = looking_from(centre, dir, 0.6);
             let k = tile(&k_full, &pose, centre, 1.2 * d, 96);
-            let view = View {
-                camera_from_object: pose,
-                intrinsics: k,
-            };
-            let gpu = renderer
-                .render(&gpu_mesh, &[view], RenderOptions::depth_only())
-                .unwrap();
+            let (view, gpu) = gpu_depth(&mut renderer, &gpu_mesh, pose, k);
             let splat = vm.render(&[view], false);
             let c = compare(gpu.depth_m(0), splat.depth_m(0));
             let covered = c.both + c.only_gpu;
@@ -282,13 +293,7 @@ fn points_visible_from_a_viewpoint_lie_on_its_rendered_depth() {
         for v in (0..vm.viewpoints.len()).step_by(20) {
             let pose = looking_from(centre, vm.viewpoints[v], 0.8);
             let k = tile(&k_full, &pose, centre, 3.0 * d, 160);
-            let view = View {
-                camera_from_object: pose,
-                intrinsics: k,
-            };
-            let gpu = renderer
-                .render(&gpu_mesh, &[view], RenderOptions::depth_only())
-                .unwrap();
+            let (_, gpu) = gpu_depth(&mut renderer, &gpu_mesh, pose, k);
             let listed: std::collections::HashSet<u32> =
                 vm.visible_from(v).iter().copied().collect();
             for (i, x) in vm.points.iter().enumerate() {

@@ -240,22 +240,7 @@ pub fn align_laterally(
                     ctx.weights,
                 )
             };
-            let mut best = ([0i32, 0i32], score_at([0, 0], stride));
-            for &step in steps_px.iter().filter(|s| **s > 0) {
-                let centre = best.0;
-                for dy in -1..=1 {
-                    for dx in -1..=1 {
-                        if dx == 0 && dy == 0 {
-                            continue;
-                        }
-                        let s = [centre[0] + dx * step, centre[1] + dy * step];
-                        let sc = score_at(s, stride);
-                        if sc.score > best.1.score {
-                            best = (s, sc);
-                        }
-                    }
-                }
-            }
+            let best = best_shift(steps_px, |s| score_at(s, stride));
             h.pose = moved(best.0);
             h.score = score_points(
                 ctx.obs,
@@ -283,22 +268,7 @@ pub fn align_laterally(
         let score_at = |s: [i32; 2]| {
             score_view_sampled(ctx.obs, &renders, i, &moved(s), 0.0, s, stride, ctx.weights)
         };
-        let mut best = ([0i32, 0i32], score_at([0, 0]));
-        for &step in steps_px.iter().filter(|s| **s > 0) {
-            let centre = best.0;
-            for dy in -1..=1 {
-                for dx in -1..=1 {
-                    if dx == 0 && dy == 0 {
-                        continue;
-                    }
-                    let s = [centre[0] + dx * step, centre[1] + dy * step];
-                    let sc = score_at(s);
-                    if sc.score > best.1.score {
-                        best = (s, sc);
-                    }
-                }
-            }
-        }
+        let best = best_shift(steps_px, score_at);
         h.pose.translation += delta(best.0);
         h.score = score_view_shifted(
             ctx.obs,
@@ -311,6 +281,31 @@ pub fn align_laterally(
         );
     });
     Ok(())
+}
+
+/// The shift (pixels) that scores best over 3 × 3 grids of `steps_px`, each around the previous
+/// best, starting from no shift; and its score.
+fn best_shift(
+    steps_px: &[i32],
+    score_at: impl Fn([i32; 2]) -> ScoreBreakdown,
+) -> ([i32; 2], ScoreBreakdown) {
+    let mut best = ([0i32, 0i32], score_at([0, 0]));
+    for &step in steps_px.iter().filter(|s| **s > 0) {
+        let centre = best.0;
+        for dy in -1..=1 {
+            for dx in -1..=1 {
+                if dx == 0 && dy == 0 {
+                    continue;
+                }
+                let s = [centre[0] + dx * step, centre[1] + dy * step];
+                let sc = score_at(s);
+                if sc.score > best.1.score {
+                    best = (s, sc);
+                }
+            }
+        }
+    }
+    best
 }
 
 /// `n` ICP iterations for all hypotheses (one depth render per iteration).
