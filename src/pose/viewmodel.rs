@@ -5,11 +5,12 @@
 //! albedo), a Fibonacci sphere of viewpoints around the ROI centre, and per viewpoint the set of
 //! points visible from it (an orthographic point z-buffer along the viewpoint's direction).
 //!
-//! At run time a hypothesis takes its nearest viewpoint's points, moves them into the camera,
-//! drops those facing away and splats each as a small disc on its own tangent plane into the
-//! crop's tile with a z-buffer, shading as the renderer's shaders do. The result is a
-//! [`Renders`], so every consumer of renders (the score, ICP, the shift and rotation
-//! searches) runs on it unchanged; only the final check renders the full mesh.
+//! At run time a hypothesis takes its nearest viewpoint's points ([`ViewModel::seen_from`]),
+//! moves them into the camera and drops those facing away; the score, the depth offset and
+//! ICP's source project them into the crop (`pose::score::score_points` and its neighbours).
+//! [`ViewModel::render`] instead splats each point as a small disc on its own tangent plane into
+//! a tile with a z-buffer, shading as the renderer's shaders do, for anything that wants
+//! [`Renders`]. Only the final check renders the full mesh.
 //!
 //! Why these numbers (none was chosen on data):
 //! - `points_per_pixel` 2: the points are scattered at random (Poisson), so a disc of radius
@@ -19,7 +20,10 @@
 //!   first refinement steps take and far less than the ~30° the hypotheses are apart.
 //! - The visibility z-buffer's cell is 2 spacings (4 points per cell on average, an empty cell
 //!   1.8 %); a point is visible when it is within 2 spacings, plus what its own slope across a
-//!   cell allows, of the nearest point in its cell.
+//!   cell allows, of the nearest point in its cell, and (on a mesh that is not consistently
+//!   wound outwards) turned the same way as that nearest point.
+//! - `points_per_score` 1000: the sums' sampling error is ~1/√1000 ≈ 3 %; 3000 gave the same
+//!   success on the development seeds (79 of 96 pairs) for 1.8× the time.
 
 use crate::geometry::{Intrinsics, Pose};
 use crate::mesh::Mesh;
