@@ -16,7 +16,7 @@ use super::PoseError;
 use crate::geometry::{Intrinsics, Pose};
 use crate::mesh::{Bounds, Mesh};
 use crate::perception::Observation;
-use crate::render::{GpuMesh, RenderOptions, Renderer, View};
+use crate::render::{GpuMesh, RenderOptions, Renderer, Renders, View};
 use crate::roi::RoiParams;
 use crate::segment::Masks;
 use glam::{Mat3, Vec2, Vec3};
@@ -484,10 +484,14 @@ pub fn estimate_with(
             intrinsics: coarse_window.intrinsics,
         })
         .collect();
-    let surface = model.inner_surface(&model.coarse, d, cfg);
-    let renders = match surface {
-        Surface::Points(_) => None,
-        Surface::Mesh(_) => Some(surface.draw(renderer, &views, RenderOptions::default())?),
+    // The hypotheses drawn once: every view's tile, or the points each view projects.
+    enum Drawn<'a> {
+        Tiles(Renders),
+        Points(&'a ViewModel),
+    }
+    let drawn = match model.inner_surface(&model.coarse, d, cfg) {
+        Surface::Points(vm) => Drawn::Points(vm),
+        surface => Drawn::Tiles(surface.draw(renderer, &views, RenderOptions::default())?),
     };
     let sphere = Sphere {
         centre: p,
@@ -498,20 +502,19 @@ pub fn estimate_with(
     let mut scored: Vec<Hypothesis> = (0..initial.len())
         .into_par_iter()
         .map(|i| {
-            let offset = match (&renders, surface) {
-                (Some(r), _) => depth_offset(&obs_coarse, r, i, &sphere, gate),
-                (None, Surface::Points(vm)) => {
+            let offset = match &drawn {
+                Drawn::Tiles(r) => depth_offset(&obs_coarse, r, i, &sphere, gate),
+                Drawn::Points(vm) => {
                     depth_offset_points(&obs_coarse, vm, &initial[i], &sphere, gate)
                 }
-                (None, Surface::Mesh(_)) => 0.0,
             };
             // View i with its depth moved by `offset` along p's ray and shifted by `s`
             // crop pixels, scored on every `stride`-th pixel.
-            let score_at = |s: [i32; 2], sph: &Sphere, stride: usize| match (&renders, surface) {
-                (Some(r), _) => {
+            let score_at = |s: [i32; 2], sph: &Sphere, stride: usize| match &drawn {
+                Drawn::Tiles(r) => {
                     score_view_sampled(&obs_coarse, r, i, sph, offset, s, stride, &cfg.coarse_score)
                 }
-                (None, Surface::Points(vm)) => {
+                Drawn::Points(vm) => {
                     let mut pose = initial[i];
                     pose.translation += ray * offset + (sph.centre - sphere.centre);
                     score_points(
@@ -523,7 +526,6 @@ pub fn estimate_with(
                         &cfg.coarse_score,
                     )
                 }
-                (None, Surface::Mesh(_)) => ScoreBreakdown::default(),
             };
             // Lateral alignment by shifting the render (no new render): perception's p is off
             // the part's centre by several millimetres, which would otherwise decide the

@@ -312,14 +312,10 @@ impl ViewModel {
         let mut depth = vec![f32::INFINITY; n];
         let mut winner = vec![u32::MAX; n];
         let f = k.fx.max(k.fy);
-        let vp = self.viewpoint_of(pose);
         // Points closer together than this many tile pixels are thinned (every `keep`-th, the
         // discs grown to match): the work goes with the tile's pixels, not the model's points.
-        let z_ref = pose.transform_point(self.centre).z.max(1e-3);
-        let spacing_px = self.spacing_m * f / z_ref;
-        let keep = ((MIN_SPACING_PX / spacing_px).powi(2).floor() as usize).max(1);
+        let (visible, keep) = self.seen_from(pose, f, MIN_SPACING_PX);
         let r = self.radius_m * (keep as f32).sqrt();
-        let visible = self.visible_from(vp);
         for &i in visible.iter().step_by(keep) {
             let i = i as usize;
             let q = pose.transform_point(self.points[i]);

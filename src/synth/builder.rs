@@ -147,6 +147,19 @@ impl MeshBuilder {
         }
     }
 
+    /// The lathe profile (radius, z) of a closed cylinder of radius `r` and `height`, creased at
+    /// both rims.
+    pub fn cylinder_profile(r: f32, height: f32) -> [(f32, f32); 6] {
+        [
+            (0.0, 0.0),
+            (r, 0.0),
+            (r, 0.0),
+            (r, height),
+            (r, height),
+            (0.0, height),
+        ]
+    }
+
     /// A solid of revolution about `frame`'s z axis. The profile runs from the bottom pole to
     /// the top pole: `profile(i, angle_rad) -> (radius, z, colour)` for `i < profile_points`.
     /// Repeat a profile point to make a crease there.

@@ -192,14 +192,7 @@ pub(super) fn distractor_mesh(rng: &mut ChaCha8Rng, cfg: &SceneConfig, at: Vec2)
         (mesh, Vec2::new(half.x, half.y).length())
     } else {
         let r = size * 0.35;
-        let prof = [
-            (0.0, 0.0),
-            (r, 0.0),
-            (r, 0.0),
-            (r, height),
-            (r, height),
-            (0.0, height),
-        ];
+        let prof = MeshBuilder::cylinder_profile(r, height);
         b.lathe(
             Frame::new(Mat3::from_rotation_z(yaw), Vec3::new(at.x, at.y, 0.0)),
             prof.len(),

@@ -103,14 +103,7 @@ fn occluder_mesh(rng: &mut impl Rng, height: f32) -> (Mesh, f32) {
         (m, Vec2::new(half.x, half.y).length())
     } else {
         let r = size * 0.4;
-        let prof = [
-            (0.0, 0.0),
-            (r, 0.0),
-            (r, 0.0),
-            (r, height),
-            (r, height),
-            (0.0, height),
-        ];
+        let prof = MeshBuilder::cylinder_profile(r, height);
         b.lathe(Frame::at(Vec3::ZERO), prof.len(), 32, |i, _| {
             (prof[i].0, prof[i].1, colour)
         });
