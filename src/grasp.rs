@@ -336,7 +336,7 @@ pub fn grasps_for_estimates(
     let mut grasps = Vec::with_capacity(estimates.len());
     for e in estimates {
         if let std::collections::btree_map::Entry::Vacant(slot) = objects.entry(e.obj_id) {
-            let mesh = crate::mesh::Mesh::load(&ds.model_path(e.obj_id)?)?;
+            let mesh = ds.load_mesh(e.obj_id)?;
             let csvs: Vec<PathBuf> = csv.map(Path::to_path_buf).into_iter().collect();
             let part = rigid_part(ds, &mesh.positions, e.obj_id, spec, &csvs)?;
             let grasp = plan_grasp(e.obj_id, &part.bounds, cfg);

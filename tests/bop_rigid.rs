@@ -50,7 +50,11 @@ fn write_fixture() {
 #[test]
 fn capture_is_valid_bop_with_sensor_like_depth() {
     let ds = Dataset::open(fixture()).unwrap();
-    assert!(ds.problems().is_empty(), "{:?}", ds.problems());
+    assert!(
+        ds.problems(partpose::dataset::CheckDepth::Full).is_empty(),
+        "{:?}",
+        ds.problems(partpose::dataset::CheckDepth::Full)
+    );
     assert_eq!(
         ds.images(Split::Test, None).unwrap().len(),
         2 * VIEWS as usize
@@ -213,14 +217,17 @@ fn a_scene_without_depth_fails_per_image_and_the_csv_stays_valid() {
     copy_dir(fixture(), &root);
     std::fs::remove_dir_all(root.join("test/000001/depth")).unwrap();
     let out = dir.path().join("results.csv");
-    partpose()
+    let run = partpose()
         .args(["estimate", "--training-free", "--gt-rigid-mask", "--quiet"])
         .arg("--dataset")
         .arg(&root)
         .arg("--out")
         .arg(&out)
         .assert()
-        .success();
+        .code(3);
+    let stderr = String::from_utf8_lossy(&run.get_output().stderr).into_owned();
+    let said = format!("{VIEWS} of {} pairs failed", 2 * VIEWS);
+    assert!(stderr.contains(&said), "{stderr}");
     let lines = jsonl(&dir.path().join("results.jsonl"));
     assert_eq!(lines.len(), 2 * VIEWS as usize);
     for l in &lines {
@@ -238,10 +245,11 @@ fn a_scene_without_depth_fails_per_image_and_the_csv_stays_valid() {
     assert!(rows.iter().all(|r| r.scene_id == 2 && r.time_s > 0.0));
 }
 
-/// A depth_scale of 0 and an ROI outside [0, 1] are refused before any work, naming the file
-/// and the field.
+/// A depth_scale of 0 in one scene_camera entry fails that image's row, naming the file and
+/// the field, while the rest of the batch runs; an ROI outside [0, 1] is refused before any
+/// work.
 #[test]
-fn zero_depth_scale_and_out_of_range_roi_name_the_file_and_field() {
+fn zero_depth_scale_fails_its_image_and_out_of_range_roi_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("capture");
     copy_dir(fixture(), &root);
@@ -253,25 +261,43 @@ fn zero_depth_scale_and_out_of_range_roi_name_the_file_and_field() {
         text.replacen("\"depth_scale\": 1}", "\"depth_scale\": 0}", 1),
     )
     .unwrap();
-    let stderr = |args: &[&str]| {
-        let a = partpose()
-            .args(args)
-            .arg("--dataset")
-            .arg(&root)
-            .arg("--out")
-            .arg(dir.path().join("r.csv"))
-            .assert()
-            .failure();
-        String::from_utf8_lossy(&a.get_output().stderr).into_owned()
-    };
-    let e = stderr(&["estimate", "--quiet"]);
-    assert!(
-        e.contains("`0.depth_scale`")
-            && e.contains("must be a positive number, got 0")
-            && e.contains("000002/scene_camera.json"),
-        "{e}"
+    let out = dir.path().join("r.csv");
+    partpose()
+        .args(["estimate", "--quiet", "--training-free", "--gt-rigid-mask"])
+        .arg("--dataset")
+        .arg(&root)
+        .arg("--out")
+        .arg(&out)
+        .assert()
+        .code(3);
+    let lines = jsonl(&dir.path().join("r.jsonl"));
+    assert_eq!(lines.len(), 2 * VIEWS as usize);
+    for l in &lines {
+        if l["scene_id"] == 2 && l["im_id"] == 0 {
+            let e = l["reason"].as_str().unwrap();
+            assert!(
+                e.contains("`0.depth_scale`")
+                    && e.contains("must be a positive number, got 0")
+                    && e.contains("000002/scene_camera.json"),
+                "{e}"
+            );
+        } else {
+            assert_eq!(l["status"], "ok", "{l}");
+        }
+    }
+    assert_eq!(
+        read_results_csv(&out).unwrap().len(),
+        2 * VIEWS as usize - 1
     );
-    let e = stderr(&["estimate", "--scene", "1", "--roi", "0.5,1.5,0.5,0.5"]);
+    let a = partpose()
+        .args(["estimate", "--scene", "1", "--roi", "0.5,1.5,0.5,0.5"])
+        .arg("--dataset")
+        .arg(&root)
+        .arg("--out")
+        .arg(dir.path().join("r2.csv"))
+        .assert()
+        .failure();
+    let e = String::from_utf8_lossy(&a.get_output().stderr).into_owned();
     assert!(e.contains("`my` = 1.5 is outside [0, 1]"), "{e}");
 }
 

@@ -336,13 +336,25 @@ fn results_csv_round_trip_and_bad_line_is_named() {
 
 #[test]
 fn bop_toolkit_style_files_load() {
-    let cams = read_scene_camera(&fixture("bop_scene_camera.json")).unwrap();
+    let path = fixture("bop_scene_camera.json");
+    // Entry 10 has no depth_scale: an error naming the entry, not a guessed 1.0 ...
+    assert_names(
+        &read_scene_camera(&path).unwrap_err(),
+        "bop_scene_camera.json",
+        "`10.depth_scale`",
+    );
+    let entries = partpose::dataset::read_scene_camera_entries(&path, None).unwrap();
+    assert!(entries[&0].is_ok() && entries[&2].is_ok() && entries[&10].is_err());
+    // ... unless the user states it, and the stated value never overrides an entry's own.
+    let cams: std::collections::BTreeMap<u32, _> =
+        partpose::dataset::read_scene_camera_entries(&path, Some(0.5))
+            .unwrap()
+            .into_iter()
+            .map(|(k, v)| (k, v.unwrap()))
+            .collect();
     assert_eq!(cams.keys().copied().collect::<Vec<_>>(), vec![0, 2, 10]);
     assert_eq!(cams[&0].depth_scale, 0.1);
-    assert_eq!(
-        cams[&10].depth_scale, 1.0,
-        "BOP's default when depth_scale is absent"
-    );
+    assert_eq!(cams[&10].depth_scale, 0.5);
     assert_eq!(cams[&0].cam_k[4], 573.57043);
     assert!(cams[&2].world_from_camera.is_none());
     // world_from_camera is the inverse of the file's w2c: its translation is -Rᵀt.
@@ -636,7 +648,10 @@ fn a_valid_dataset_opens_with_no_problems() {
     let root = dir.path();
     build_dataset(root);
     let ds = Dataset::open(root).unwrap();
-    assert_eq!(ds.problems(), Vec::<String>::new());
+    assert_eq!(
+        ds.problems(partpose::dataset::CheckDepth::Full),
+        Vec::<partpose::dataset::Problem>::new()
+    );
     assert_eq!(ds.models().keys().copied().collect::<Vec<_>>(), vec![1]);
     assert_eq!(
         ds.model_path(1).unwrap(),
@@ -701,9 +716,9 @@ fn gt_obj_id_without_a_model_is_refused() {
     let err = ds.scene_gt(Split::Test, 1).unwrap_err();
     assert_names(&err, "scene_gt.json", "`3[0].obj_id`");
     assert!(err.to_string().contains("object 9 has no model"));
-    let problems = ds.problems();
+    let problems = ds.problems(partpose::dataset::CheckDepth::Full);
     assert_eq!(problems.len(), 1, "{problems:?}");
-    assert!(problems[0].contains("3[0].obj_id"));
+    assert!(problems[0].text.contains("3[0].obj_id"));
 }
 
 #[test]
@@ -729,9 +744,9 @@ fn depth_size_not_matching_rgb_is_refused() {
         "size 8x7 differs from the rgb image's 8x6",
     );
     assert!(ds.load_depth(test_image(3)).is_ok());
-    let problems = ds.problems();
+    let problems = ds.problems(partpose::dataset::CheckDepth::Full);
     assert_eq!(problems.len(), 1, "{problems:?}");
-    assert!(problems[0].contains("depth/000000.png") && problems[0].contains("8x7"));
+    assert!(problems[0].text.contains("depth/000000.png") && problems[0].text.contains("8x7"));
 }
 
 #[test]
@@ -752,7 +767,7 @@ fn problems_lists_every_broken_file() {
     );
     std::fs::create_dir_all(root.join("test/notes")).unwrap();
     let ds = Dataset::open(root).unwrap();
-    let problems = ds.problems();
+    let problems = ds.problems(partpose::dataset::CheckDepth::Full);
     let expect = [
         ("keypoint.json", "`uv`"),
         ("test/notes", "6-digit scene id"),
@@ -765,7 +780,7 @@ fn problems_lists_every_broken_file() {
         assert!(
             problems
                 .iter()
-                .any(|p| p.contains(file) && p.contains(field)),
+                .any(|p| p.text.contains(file) && p.text.contains(field)),
             "no problem names {file} and {field}: {problems:#?}"
         );
     }

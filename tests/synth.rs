@@ -81,7 +81,10 @@ struct Comparison {
 
 fn compare_test_images(root: &Path) -> BTreeMap<(u32, u32, u32), Comparison> {
     let ds = Dataset::open(root).unwrap();
-    assert_eq!(ds.problems(), Vec::<String>::new());
+    assert_eq!(
+        ds.problems(partpose::dataset::CheckDepth::Full),
+        Vec::<partpose::dataset::Problem>::new()
+    );
     let mut casters = BTreeMap::new();
     let mut out = BTreeMap::new();
     for scene_id in ds.scenes(Split::Test) {
@@ -389,7 +392,10 @@ fn the_cli_writes_one_object_with_its_category_and_resolved_config() {
     assert!(out.join("train/000006/rgb/000000.png").exists());
     assert!(out.join("reference/obj_000006/keypoint.json").exists());
     let ds = Dataset::open(&out).unwrap();
-    assert_eq!(ds.problems(), Vec::<String>::new());
+    assert_eq!(
+        ds.problems(partpose::dataset::CheckDepth::Full),
+        Vec::<partpose::dataset::Problem>::new()
+    );
 
     let assert = Command::cargo_bin("partpose")
         .unwrap()

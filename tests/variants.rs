@@ -148,7 +148,10 @@ fn every_view_of_a_scene_sees_the_rigid_part_at_the_same_world_pose() {
 #[test]
 fn masks_agree_with_depth_and_the_model_at_its_ground_truth_pose() {
     let ds = Dataset::open(clean_set()).unwrap();
-    assert_eq!(ds.problems(), Vec::<String>::new());
+    assert_eq!(
+        ds.problems(partpose::dataset::CheckDepth::Full),
+        Vec::<partpose::dataset::Problem>::new()
+    );
     let set = variants::variants(SEED, 2);
     let mut checked = 0;
     for scene in ds.scenes(Split::Test) {

@@ -147,6 +147,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             stride.to_string(),
             "--jobs".into(),
             jobs.to_string(),
+            // The report counts failed pairs; they do not stop the demo.
+            "--allow-failures".into(),
         ]
     };
     let mut csvs = Vec::new();

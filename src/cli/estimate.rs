@@ -1,8 +1,8 @@
 //! `partpose estimate`: arguments → [`EstimateOptions`] → [`batch::estimate_batch`], with a
 //! progress bar and the summary lines.
 
-use super::{progress_bar, StageArgs};
-use crate::dataset::{Dataset, Split};
+use super::{progress_bar, DatasetArgs, StageArgs};
+use crate::dataset::Split;
 use crate::pipeline::batch::{self, EstimateOptions};
 use crate::pipeline::Method;
 use crate::pose::EstimatorConfig;
@@ -11,9 +11,8 @@ use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Dataset root (BOP layout).
-    #[arg(long)]
-    dataset: PathBuf,
+    #[command(flatten)]
+    dataset: DatasetArgs,
     #[arg(long, default_value = "test")]
     split: Split,
     /// Only these objects, comma-separated (default: every object of each image's scene_gt,
@@ -57,15 +56,24 @@ pub struct Args {
     /// Estimator configuration (JSON, any subset of the fields; the rest default).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// The BOP results CSV; `results.jsonl` and `<stem>.config.json` go beside it.
+    /// The BOP results CSV; `<stem>.jsonl` (one line per pair) and `<stem>.config.json` go
+    /// beside it. Rows are appended as images finish; when the files hold a run of the same
+    /// configuration it is resumed (its finished pairs are skipped).
     #[arg(long)]
     out: PathBuf,
+    /// Start over, replacing what `--out` holds, instead of resuming it.
+    #[arg(long)]
+    fresh: bool,
+    /// Exit 0 when some pairs failed (their reasons are in the JSONL); without it such a run
+    /// exits 3. A run where every pair failed always exits 1.
+    #[arg(long)]
+    allow_failures: bool,
     #[arg(long)]
     quiet: bool,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let ds = Dataset::open(&args.dataset)?;
+    let ds = args.dataset.open()?;
     let opts = EstimateOptions {
         split: args.split,
         obj_ids: args.obj_id.clone(),
@@ -86,6 +94,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "estimator",
         )?,
         out: args.out.clone(),
+        fresh: args.fresh,
     };
     let bar = progress_bar(
         0,
@@ -111,30 +120,60 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         },
     )?;
     bar.finish_and_clear();
-    if quiet {
-        return Ok(());
-    }
-    for (obj, (ok, n, failed)) in &summary.per_object {
-        let all = n + failed;
+    let total = summary.ok + summary.failed;
+    let reasons: Vec<String> = summary
+        .reasons
+        .iter()
+        .take(3)
+        .map(|(r, n)| format!("{n}× {r}"))
+        .collect();
+    if !quiet {
+        for (obj, (ok, n, failed)) in &summary.per_object {
+            let all = n + failed;
+            println!(
+                "object {obj}: {n} estimated, {failed} failed; success vs scene_gt {ok}/{all} ({:.1} %)",
+                100.0 * *ok as f64 / all.max(1) as f64
+            );
+        }
+        let mut ms = summary.pair_ms.clone();
+        ms.sort_by(|a, b| a.total_cmp(b));
+        if !ms.is_empty() {
+            let mean = ms.iter().sum::<f64>() / ms.len() as f64;
+            println!(
+                "{}: {:.0} ms mean, {:.0} ms median per image·object ({} thread(s))",
+                opts.method.name(),
+                mean,
+                ms[ms.len() / 2],
+                summary.threads,
+            );
+        }
         println!(
-            "object {obj}: {n} estimated, {failed} failed; success vs scene_gt {ok}/{all} ({:.1} %)",
-            100.0 * *ok as f64 / all.max(1) as f64
-        );
-    }
-    let mut ms = summary.pair_ms.clone();
-    ms.sort_by(|a, b| a.total_cmp(b));
-    if !ms.is_empty() {
-        let mean = ms.iter().sum::<f64>() / ms.len() as f64;
-        println!(
-            "{}: {:.0} ms mean, {:.0} ms median per image·object ({} thread(s)); wrote {}, {} and {}",
-            opts.method.name(),
-            mean,
-            ms[ms.len() / 2],
-            summary.threads,
+            "{total} pairs: {} ok, {} failed, {} skipped (done by an earlier run of this output); wrote {}, {} and {}",
+            summary.ok,
+            summary.failed,
+            summary.resumed,
             args.out.display(),
             summary.jsonl.display(),
             summary.config.display()
         );
+        for r in &reasons {
+            println!("  failed: {r}");
+        }
+    }
+    if summary.failed == total {
+        anyhow::bail!(
+            "every one of the {total} pairs failed (see {}); most common: {}",
+            summary.jsonl.display(),
+            reasons.join("; ")
+        );
+    }
+    if summary.failed > 0 && !args.allow_failures {
+        return Err(super::SomeFailed {
+            failed: summary.failed,
+            total,
+            jsonl: summary.jsonl.clone(),
+        }
+        .into());
     }
     Ok(())
 }

@@ -8,7 +8,7 @@
 //! adds a study's optimisation history.
 
 use crate::config::read_config;
-use crate::dataset::{Dataset, Split};
+use crate::dataset::Split;
 use crate::eval::plots::read_study;
 use crate::eval::report::{console_table, ReportInputs};
 use crate::eval::summary::EvalRequest;
@@ -19,9 +19,8 @@ use std::path::{Path, PathBuf};
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Dataset root (BOP layout); the split's scenes need scene_gt.json.
-    #[arg(long)]
-    dataset: PathBuf,
+    #[command(flatten)]
+    dataset: super::DatasetArgs,
     #[arg(long, default_value = "test")]
     split: Split,
     /// BOP results CSVs, one per method (Table II rows, in this order); `A.csv+B.csv` makes one
@@ -106,7 +105,7 @@ fn named(list: &[String], flag: &str) -> anyhow::Result<Vec<MethodInput>> {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let ds = Dataset::open(&args.dataset)?;
+    let ds = args.dataset.open()?;
     let cfg: EvalConfig = read_config(args.config.as_deref(), "evaluation")?;
     if !args.names.is_empty() && args.names.len() != args.results.len() {
         bail!(

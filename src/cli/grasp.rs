@@ -2,7 +2,7 @@
 //! written as JSON (4×4 row-major matrices with millimetre translations, opening width).
 
 use crate::config::read_config;
-use crate::dataset::{read_results_csv, Dataset, Split};
+use crate::dataset::{read_results_csv, Split};
 use crate::grasp::{grasps_for_estimates, GraspConfig};
 use crate::roi::RoiSpec;
 use anyhow::Context;
@@ -10,9 +10,8 @@ use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Dataset root (BOP layout).
-    #[arg(long)]
-    dataset: PathBuf,
+    #[command(flatten)]
+    dataset: super::DatasetArgs,
     #[arg(long, default_value = "test")]
     split: Split,
     /// The BOP results CSV.
@@ -33,7 +32,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let ds = Dataset::open(&args.dataset)?;
+    let ds = args.dataset.open()?;
     let cfg: GraspConfig = read_config(args.config.as_deref(), "gripper")?;
     let estimates = read_results_csv(&args.results)?;
     let spec = args.roi.clone();

@@ -3,26 +3,23 @@
 //! finds. Exits non-zero when there are problems, so that scripts and CI can use it as a
 //! validator; the problems and their count are printed first either way.
 
-use crate::dataset::{Dataset, Split};
+use super::DatasetArgs;
+use crate::dataset::{CheckDepth, Split};
 use crate::mesh::Mesh;
-use anyhow::Context as _;
-use std::path::PathBuf;
-
-/// How far (mm) a mesh's own bounds may be from its models_info.json entry. models_info carries
-/// a few digits of mm; anything beyond a millimetre means the two describe different meshes.
-const BOUNDS_TOLERANCE_MM: f32 = 1.0;
+use std::collections::BTreeMap;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Dataset root (BOP layout: models/, reference/, train/, test/).
+    #[command(flatten)]
+    pub dataset: DatasetArgs,
+    /// Read only image headers (size and colour type), as a fast first pass; by default every
+    /// image is decoded, so a truncated PNG is found.
     #[arg(long)]
-    pub dataset: PathBuf,
+    pub quick: bool,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let ds = Dataset::open(&args.dataset)
-        .with_context(|| format!("opening dataset {}", args.dataset.display()))?;
-    let mut problems = Vec::new();
+    let ds = args.dataset.open()?;
 
     println!("dataset: {}", ds.root.display());
     println!("objects: {}", ds.models().len());
@@ -32,34 +29,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     for (&obj_id, info) in ds.models() {
         let size_mm = info.bounds.size * 1000.0;
+        // Problems with the mesh (missing, unreadable, another unit) are in the list below.
         let (triangles, mesh_name) = match ds.model_path(obj_id) {
-            Ok(path) => {
-                let name = path
-                    .file_name()
+            Ok(path) => (
+                Mesh::load(&path).map_or("?".to_string(), |m| m.triangles.len().to_string()),
+                path.file_name()
                     .map(|n| n.to_string_lossy().into_owned())
-                    .unwrap_or_default();
-                match Mesh::load(&path) {
-                    Ok(mesh) => {
-                        let b = mesh.bounds();
-                        let off_mm = ((b.min - info.bounds.min).abs().max_element())
-                            .max((b.size - info.bounds.size).abs().max_element())
-                            * 1000.0;
-                        if off_mm.is_nan() || off_mm > BOUNDS_TOLERANCE_MM {
-                            problems.push(format!(
-                                "object {obj_id}: the mesh's bounds differ from models_info.json \
-                                 by {off_mm:.2} mm: {}",
-                                path.display()
-                            ));
-                        }
-                        (mesh.triangles.len().to_string(), name)
-                    }
-                    Err(e) => {
-                        problems.push(format!("object {obj_id}: {e}"));
-                        ("?".to_string(), name)
-                    }
-                }
-            }
-            // Reported by `problems()` below.
+                    .unwrap_or_default(),
+            ),
             Err(_) => ("-".to_string(), "(missing)".to_string()),
         };
         println!(
@@ -99,10 +76,29 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
 
-    problems.extend(ds.problems());
-    println!("problems: {}", problems.len());
+    let depth = if args.quick {
+        CheckDepth::Quick
+    } else {
+        CheckDepth::Full
+    };
+    let problems = ds.problems(depth);
+    let mut by_kind: BTreeMap<&str, usize> = BTreeMap::new();
     for p in &problems {
-        println!("  - {p}");
+        *by_kind.entry(p.kind).or_default() += 1;
+    }
+    let kinds: Vec<String> = by_kind.iter().map(|(k, n)| format!("{n} {k}")).collect();
+    println!(
+        "problems: {}{} ({} check)",
+        problems.len(),
+        if kinds.is_empty() {
+            String::new()
+        } else {
+            format!(": {}", kinds.join(", "))
+        },
+        if args.quick { "header-only" } else { "full" }
+    );
+    for p in &problems {
+        println!("  - [{}] {p}", p.kind);
     }
     if !problems.is_empty() {
         anyhow::bail!(

@@ -81,6 +81,57 @@ pub fn run() -> anyhow::Result<()> {
     }
 }
 
+/// A batch that finished with some of its items failed (exit code [`SomeFailed::EXIT_CODE`]):
+/// the work is done and recorded, but not all of it succeeded.
+#[derive(Debug, thiserror::Error)]
+#[error("{failed} of {total} pairs failed (their reasons are in {}); pass --allow-failures to exit 0", jsonl.display())]
+pub struct SomeFailed {
+    pub failed: usize,
+    pub total: usize,
+    pub jsonl: PathBuf,
+}
+
+impl SomeFailed {
+    /// 1 is any error (including every item failed), 2 a usage error (clap's), 3 this.
+    pub const EXIT_CODE: i32 = 3;
+}
+
+/// The exit code for an error `run` returned.
+pub fn exit_code(err: &anyhow::Error) -> i32 {
+    if err.downcast_ref::<SomeFailed>().is_some() {
+        SomeFailed::EXIT_CODE
+    } else {
+        1
+    }
+}
+
+/// The dataset a job reads and what the user states about it where its files are silent.
+#[derive(clap::Args, Debug, Clone)]
+pub struct DatasetArgs {
+    /// Dataset root (BOP layout: models/, reference/, train/, test/).
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// depth_scale (mm per depth-PNG unit) for scene_camera entries that have none; without
+    /// it such an entry fails its image. Never overrides an entry's own value.
+    #[arg(long)]
+    pub depth_scale: Option<f32>,
+    /// The unit the mesh files are written in (`mm` or `m`); default: the format's (PLY and
+    /// OBJ in mm, glTF in m). A mesh whose size disagrees with models_info.json is refused.
+    #[arg(long)]
+    pub mesh_unit: Option<crate::dataset::MeshUnit>,
+}
+
+impl DatasetArgs {
+    pub fn open(&self) -> anyhow::Result<crate::dataset::Dataset> {
+        let options = crate::dataset::DatasetOptions {
+            depth_scale: self.depth_scale,
+            mesh_unit: self.mesh_unit,
+        };
+        crate::dataset::Dataset::open_with(&self.dataset, options)
+            .with_context(|| format!("opening dataset {}", self.dataset.display()))
+    }
+}
+
 /// The command-line choice of both model-backed stages, shared by the jobs that perceive.
 #[derive(clap::Args, Debug, Clone)]
 pub struct StageArgs {

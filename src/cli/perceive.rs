@@ -2,7 +2,7 @@
 //! (image, object) of a split, one JSON line each.
 
 use super::StageArgs;
-use crate::dataset::{Dataset, Split};
+use crate::dataset::Split;
 use crate::perception::PerceptionConfig;
 use crate::pipeline::Frame;
 use anyhow::Context;
@@ -14,9 +14,8 @@ use std::time::Instant;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Dataset root (BOP layout).
-    #[arg(long)]
-    dataset: PathBuf,
+    #[command(flatten)]
+    dataset: super::DatasetArgs,
     #[arg(long, default_value = "test")]
     split: Split,
     /// Only this object (default: every object of each image's scene_gt, or every object with
@@ -59,7 +58,7 @@ struct Line {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let ds = Dataset::open(&args.dataset)?;
+    let ds = args.dataset.open()?;
     let mut perceiver = crate::pipeline::Perceiver::new(&args.stages.stages())?;
     let cfg = PerceptionConfig::default();
     let images = ds.images(args.split, args.scene)?;

@@ -1,7 +1,6 @@
 //! `partpose render`: renders an object at its ground-truth pose with one image's camera.
 
-use crate::dataset::{self, Dataset, DepthImage, ImageId, Split};
-use crate::mesh::Mesh;
+use crate::dataset::{self, DepthImage, ImageId, Split};
 use crate::render::{RenderConfig, RenderOptions, Renderer, View};
 use anyhow::{bail, Context};
 use image::{GrayImage, Luma, Rgb, RgbImage};
@@ -9,9 +8,8 @@ use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Dataset root (BOP layout).
-    #[arg(long)]
-    dataset: PathBuf,
+    #[command(flatten)]
+    dataset: super::DatasetArgs,
     /// `train` or `test`.
     #[arg(long, default_value = "test")]
     split: Split,
@@ -27,7 +25,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let ds = Dataset::open(&args.dataset)?;
+    let ds = args.dataset.open()?;
     let id = ImageId {
         split: args.split,
         scene_id: args.scene,
@@ -49,8 +47,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             args.obj_id
         );
     };
-    let mesh_path = ds.model_path(args.obj_id)?;
-    let mesh = Mesh::load(&mesh_path)?;
+    let mesh = ds.load_mesh(args.obj_id)?;
     let mut renderer = Renderer::new(RenderConfig::default())?;
     let gpu_mesh = renderer.upload(&mesh)?;
     let renders = renderer.render(

@@ -6,16 +6,15 @@
 
 use super::{progress_bar, StageArgs};
 use crate::config::read_config;
-use crate::dataset::{Dataset, Split};
+use crate::dataset::Split;
 use crate::pipeline::track::{self, Motion, TrackOptions};
 use crate::roi::RoiSpec;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Dataset root (BOP layout).
-    #[arg(long)]
-    dataset: PathBuf,
+    #[command(flatten)]
+    dataset: super::DatasetArgs,
     #[arg(long, default_value = "test")]
     split: Split,
     #[arg(long)]
@@ -53,7 +52,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let ds = Dataset::open(&args.dataset)?;
+    let ds = args.dataset.open()?;
     let opts = TrackOptions {
         split: args.split,
         scene: args.scene,

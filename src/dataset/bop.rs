@@ -32,7 +32,7 @@ const DEPTH_PNG_MAX: f64 = u16::MAX as f64;
 
 /// What went wrong with a dataset file. Every variant names the file (`path`, last) and, where
 /// there is one, the field, key or line.
-#[derive(Debug, thiserror::Error)]
+#[derive(Debug, Clone, thiserror::Error)]
 pub enum DatasetError {
     #[error("cannot {op} {}: {reason}", path.display())]
     Io {
@@ -57,6 +57,9 @@ pub enum DatasetError {
     },
     #[error("image: {reason}: {}", path.display())]
     Image { reason: String, path: PathBuf },
+    /// A mesh that cannot be read, or whose size says it is in another unit than assumed.
+    #[error("mesh: {reason}: {}", path.display())]
+    Mesh { reason: String, path: PathBuf },
     #[error("line {line}, column `{column}`: {reason}: {}", path.display())]
     Csv {
         line: usize,
@@ -607,86 +610,157 @@ fn check_cam_k(k: &[f64; 9], field: &str, path: &Path) -> Result<(), DatasetErro
     Ok(())
 }
 
-/// Reads `scene_camera.json`. `cam_K` is required; `depth_scale` defaults to 1.0 as in BOP and
-/// must be positive; `cam_R_w2c`/`cam_t_w2c` are optional but come together.
+/// One entry of a file keyed by image id, as read: the value, or why that entry is unusable.
+/// The file's other entries are unaffected.
+pub type Entries<T> = BTreeMap<u32, Result<T, DatasetError>>;
+
+/// Reads `scene_camera.json`, strictly: the first bad entry is the error.
+/// [`read_scene_camera_entries`] with no stated `depth_scale`.
 pub fn read_scene_camera(path: &Path) -> Result<BTreeMap<u32, SceneCamera>, DatasetError> {
+    read_scene_camera_entries(path, None)?
+        .into_iter()
+        .map(|(k, v)| Ok((k, v?)))
+        .collect()
+}
+
+/// Reads `scene_camera.json` entry by entry. The file as a whole fails only when it cannot be
+/// read or parsed, or a key is not a decimal image id; a bad entry is that image's error.
+///
+/// `cam_K` is required. `depth_scale` is required too (the depth of every job is
+/// `png_value · depth_scale` mm, so a guessed scale gives depths that look valid and are
+/// wrong); `stated_depth_scale` (`--depth-scale`) is used where an entry has none, never over
+/// an entry's own value. It must be positive. `cam_R_w2c`/`cam_t_w2c` are optional but come
+/// together.
+pub fn read_scene_camera_entries(
+    path: &Path,
+    stated_depth_scale: Option<f32>,
+) -> Result<Entries<SceneCamera>, DatasetError> {
     let json = read_json(path, "scene_camera.json")?;
     let top = as_object(&json, "(top level)", path)?;
     let mut out = BTreeMap::new();
     for (key, entry) in top {
         let im_id = parse_id(key, path)?;
-        let obj = as_object(entry, key, path)?;
-        let k_field = format!("{key}.cam_K");
-        let cam_k: [f64; 9] = numbers(get(obj, "cam_K", &k_field, path)?, &k_field, path)?;
-        check_cam_k(&cam_k, &k_field, path)?;
-        let depth_scale = match obj.get("depth_scale") {
-            None => 1.0,
-            Some(v) => number(v, &format!("{key}.depth_scale"), path)? as f32,
-        };
-        if !(depth_scale.is_finite() && depth_scale > 0.0) {
-            return Err(DatasetError::field(
-                format!("{key}.depth_scale"),
-                format!("must be a positive number, got {depth_scale}"),
-                path,
-            ));
-        }
-        let world_from_camera = match (obj.contains_key("cam_R_w2c"), obj.contains_key("cam_t_w2c"))
-        {
-            (false, false) => None,
-            (true, false) => {
-                return Err(DatasetError::field(
-                    format!("{key}.cam_t_w2c"),
-                    "missing (cam_R_w2c is given)",
-                    path,
-                ))
-            }
-            (false, true) => {
-                return Err(DatasetError::field(
-                    format!("{key}.cam_R_w2c"),
-                    "missing (cam_t_w2c is given)",
-                    path,
-                ))
-            }
-            (true, true) => Some(read_pose(obj, "cam_R_w2c", "cam_t_w2c", key, path)?.inverse()),
-        };
         out.insert(
             im_id,
-            SceneCamera {
-                cam_k,
-                depth_scale,
-                world_from_camera,
-            },
+            scene_camera_entry(key, entry, stated_depth_scale, path),
         );
     }
     Ok(out)
 }
 
-/// Reads `scene_gt.json`. Does not check obj_ids against the models
-/// ([`super::Dataset::scene_gt`] does).
+fn scene_camera_entry(
+    key: &str,
+    entry: &Value,
+    stated_depth_scale: Option<f32>,
+    path: &Path,
+) -> Result<SceneCamera, DatasetError> {
+    let obj = as_object(entry, key, path)?;
+    let k_field = format!("{key}.cam_K");
+    let cam_k: [f64; 9] = numbers(get(obj, "cam_K", &k_field, path)?, &k_field, path)?;
+    check_cam_k(&cam_k, &k_field, path)?;
+    let world_from_camera = match (obj.contains_key("cam_R_w2c"), obj.contains_key("cam_t_w2c")) {
+        (false, false) => None,
+        (true, false) => {
+            return Err(DatasetError::field(
+                format!("{key}.cam_t_w2c"),
+                "missing (cam_R_w2c is given)",
+                path,
+            ))
+        }
+        (false, true) => {
+            return Err(DatasetError::field(
+                format!("{key}.cam_R_w2c"),
+                "missing (cam_t_w2c is given)",
+                path,
+            ))
+        }
+        (true, true) => Some(read_pose(obj, "cam_R_w2c", "cam_t_w2c", key, path)?.inverse()),
+    };
+    let scale_field = format!("{key}.depth_scale");
+    let depth_scale = match (obj.get("depth_scale"), stated_depth_scale) {
+        (Some(v), _) => number(v, &scale_field, path)? as f32,
+        (None, Some(stated)) => stated,
+        (None, None) => {
+            return Err(DatasetError::field(
+                scale_field,
+                "missing (depth is png_value · depth_scale mm; if the dataset really has \
+                 none, state it with --depth-scale)",
+                path,
+            ))
+        }
+    };
+    if !(depth_scale.is_finite() && depth_scale > 0.0) {
+        return Err(DatasetError::field(
+            scale_field,
+            format!("must be a positive number, got {depth_scale}"),
+            path,
+        ));
+    }
+    Ok(SceneCamera {
+        cam_k,
+        depth_scale,
+        world_from_camera,
+    })
+}
+
+/// One instance of a `scene_gt.json` entry read leniently: its object, and its pose or why the
+/// pose is unusable (a job that does not need the pose can still use the instance).
+#[derive(Debug, Clone)]
+pub struct GtRecord {
+    pub obj_id: u32,
+    pub camera_from_object: Result<Pose, DatasetError>,
+}
+
+/// Reads `scene_gt.json` strictly: the first bad entry or instance is the error. Does not
+/// check obj_ids against the models ([`super::Dataset::scene_gt`] does).
 pub fn read_scene_gt(path: &Path) -> Result<BTreeMap<u32, Vec<GtInstance>>, DatasetError> {
+    let mut out = BTreeMap::new();
+    for (im_id, records) in read_scene_gt_entries(path)? {
+        let instances = records?
+            .into_iter()
+            .map(|r| {
+                Ok(GtInstance {
+                    obj_id: r.obj_id,
+                    camera_from_object: r.camera_from_object?,
+                })
+            })
+            .collect::<Result<Vec<_>, DatasetError>>()?;
+        out.insert(im_id, instances);
+    }
+    Ok(out)
+}
+
+/// Reads `scene_gt.json` entry by entry. The file as a whole fails only when it cannot be
+/// read or parsed, or a key is not a decimal image id. An image's entry fails when it is not a
+/// list or one of its instances has no readable `obj_id` (its objects are then unknown); an
+/// instance whose pose is bad keeps its object and carries the pose's error.
+pub fn read_scene_gt_entries(path: &Path) -> Result<Entries<Vec<GtRecord>>, DatasetError> {
     let json = read_json(path, "scene_gt.json")?;
     let top = as_object(&json, "(top level)", path)?;
     let mut out = BTreeMap::new();
     for (key, entry) in top {
         let im_id = parse_id(key, path)?;
-        let list = entry.as_array().ok_or_else(|| {
-            DatasetError::field(key.as_str(), "expected a list of instances", path)
-        })?;
-        let mut instances = Vec::with_capacity(list.len());
-        for (i, inst) in list.iter().enumerate() {
-            let prefix = format!("{key}[{i}]");
-            let obj = as_object(inst, &prefix, path)?;
-            let id_field = format!("{prefix}.obj_id");
-            let obj_id = obj_id(get(obj, "obj_id", &id_field, path)?, &id_field, path)?;
-            let camera_from_object = read_pose(obj, "cam_R_m2c", "cam_t_m2c", &prefix, path)?;
-            instances.push(GtInstance {
-                obj_id,
-                camera_from_object,
-            });
-        }
-        out.insert(im_id, instances);
+        out.insert(im_id, scene_gt_entry(key, entry, path));
     }
     Ok(out)
+}
+
+fn scene_gt_entry(key: &str, entry: &Value, path: &Path) -> Result<Vec<GtRecord>, DatasetError> {
+    let list = entry
+        .as_array()
+        .ok_or_else(|| DatasetError::field(key, "expected a list of instances", path))?;
+    let mut records = Vec::with_capacity(list.len());
+    for (i, inst) in list.iter().enumerate() {
+        let prefix = format!("{key}[{i}]");
+        let obj = as_object(inst, &prefix, path)?;
+        let id_field = format!("{prefix}.obj_id");
+        let obj_id = obj_id(get(obj, "obj_id", &id_field, path)?, &id_field, path)?;
+        records.push(GtRecord {
+            obj_id,
+            camera_from_object: read_pose(obj, "cam_R_m2c", "cam_t_m2c", &prefix, path),
+        });
+    }
+    Ok(records)
 }
 
 /// Reads `keypoint.json`.

@@ -8,12 +8,16 @@ pub mod results;
 
 pub use bop::{
     image_size, mask_path, models_info_path, read_depth_png, read_keypoint, read_mask,
-    read_models_info, read_rgb, read_scene_camera, read_scene_gt, reference_dir, scene_dir,
-    write_depth_png, write_keypoint, write_models_info, write_scene_camera, write_scene_gt,
-    DatasetError, MaskKind, ROTATION_TOLERANCE,
+    read_models_info, read_rgb, read_scene_camera, read_scene_camera_entries, read_scene_gt,
+    read_scene_gt_entries, reference_dir, scene_dir, write_depth_png, write_keypoint,
+    write_models_info, write_scene_camera, write_scene_gt, DatasetError, Entries, GtRecord,
+    MaskKind, ROTATION_TOLERANCE,
 };
-pub use reader::{Dataset, MODEL_EXTENSIONS};
-pub use results::{read_results_csv, write_results_csv, RESULTS_HEADER};
+pub use reader::{
+    CheckDepth, Dataset, DatasetOptions, GtLookup, MeshUnit, Problem, SceneGtEntries,
+    BOUNDS_TOLERANCE, MODEL_EXTENSIONS, PLAUSIBLE_EXTENT_M,
+};
+pub use results::{read_results_csv, results_csv_rows, write_results_csv, RESULTS_HEADER};
 
 use crate::geometry::Pose;
 use serde::{Deserialize, Serialize};

@@ -129,6 +129,19 @@ pub fn read_results_csv(path: &Path) -> Result<Vec<Estimate>, DatasetError> {
 pub fn write_results_csv(path: &Path, estimates: &[Estimate]) -> Result<(), DatasetError> {
     let mut out = String::from(RESULTS_HEADER);
     out.push('\n');
+    out += &results_csv_rows(path, estimates)?;
+    if let Some(parent) = path.parent() {
+        if !parent.as_os_str().is_empty() {
+            std::fs::create_dir_all(parent).map_err(|e| DatasetError::io("create", &e, parent))?;
+        }
+    }
+    std::fs::write(path, out).map_err(|e| DatasetError::io("write", &e, path))
+}
+
+/// The rows of a BOP results CSV (no header), as [`write_results_csv`] writes them; `path`
+/// names the file in an error (a non-finite number).
+pub fn results_csv_rows(path: &Path, estimates: &[Estimate]) -> Result<String, DatasetError> {
+    let mut out = String::new();
     for (i, e) in estimates.iter().enumerate() {
         let (r, t) = pose_to_bop_f32(&e.camera_from_object);
         let all_finite = r.iter().chain(&t).all(|v| v.is_finite())
@@ -162,10 +175,5 @@ pub fn write_results_csv(path: &Path, estimates: &[Estimate]) -> Result<(), Data
             e.scene_id, e.im_id, e.obj_id, e.score, r_text, t_text, e.time_s
         );
     }
-    if let Some(parent) = path.parent() {
-        if !parent.as_os_str().is_empty() {
-            std::fs::create_dir_all(parent).map_err(|e| DatasetError::io("create", &e, parent))?;
-        }
-    }
-    std::fs::write(path, out).map_err(|e| DatasetError::io("write", &e, path))
+    Ok(out)
 }

@@ -306,7 +306,7 @@ pub fn write_overlays(
     let cfg = &summary.config.overlay;
     let mut written = Vec::new();
     for &obj in summary.objects.keys() {
-        let mesh = Mesh::load(&ds.model_path(obj)?)?;
+        let mesh = ds.load_mesh(obj)?;
         let rigid = summary
             .objects
             .get(&obj)

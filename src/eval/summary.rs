@@ -138,7 +138,7 @@ fn load_geometry(
     cfg: &EvalConfig,
 ) -> Result<(ObjectGeometry, Mesh), EvalError> {
     let info = ds.model(obj_id)?;
-    let mesh = Mesh::load(&ds.model_path(obj_id)?)?;
+    let mesh = ds.load_mesh(obj_id)?;
     let info_path = ds.root.join("models").join("models_info.json");
     let symmetries = match raw_info.get(obj_id.to_string()) {
         Some(entry) => {

@@ -2,15 +2,16 @@
 //! results CSV, `results.jsonl` (one line per pair: status, reason, stage timings, errors
 //! against scene_gt) and the resolved configuration beside it.
 
-use super::{gt_of, pairs, pose_errors, AnchorOptions, Frame, Method, SceneGt, Worker};
-use crate::dataset::{self, Dataset, Estimate, ImageId, Split};
+use super::{pose_errors, AnchorOptions, Frame, Method, PlannedPair, Worker};
+use crate::dataset::{self, Dataset, Estimate, Split};
 use crate::eval::{SUCCESS_R_RAD, SUCCESS_T_M};
+use crate::geometry::Pose;
 use crate::pose::{self, EstimatorConfig};
 use crate::render::RenderConfig;
 use crate::roi::{RoiChoice, RoiParams, RoiSpec};
 use crate::stages::Stages;
 use anyhow::Context;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::btree_map::Entry;
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -115,34 +116,50 @@ pub struct EstimateOptions {
     pub stride: usize,
     pub jobs: usize,
     pub estimator: EstimatorConfig,
-    /// The results CSV; results.jsonl and `<stem>.config.json` go beside it.
+    /// The results CSV; `<stem>.jsonl` and `<stem>.config.json` go beside it.
     pub out: PathBuf,
+    /// Start over even when `out` holds a run of the same configuration (else it is resumed).
+    pub fresh: bool,
 }
 
 /// What a batch did, for the summary the command prints.
 #[derive(Debug, Clone, Default)]
 pub struct BatchSummary {
     pub rois: BTreeMap<u32, RoiChoice>,
-    /// Per object: (successes against scene_gt, estimated, failed).
+    /// Per object: (successes against scene_gt, estimated, failed), this run and the resumed
+    /// one together.
     pub per_object: BTreeMap<u32, (usize, usize, usize)>,
-    /// Milliseconds of each estimated pair.
+    /// Pairs estimated, failed, and taken from an earlier run of the same output (resumed).
+    pub ok: usize,
+    pub failed: usize,
+    pub resumed: usize,
+    /// The most common failure reasons (digits and paths folded), with their counts, most
+    /// common first.
+    pub reasons: Vec<(String, usize)>,
+    /// Milliseconds of each pair estimated in this run.
     pub pair_ms: Vec<f64>,
     pub threads: usize,
     pub jsonl: PathBuf,
     pub config: PathBuf,
 }
 
-#[derive(Serialize)]
+/// One pair's line of `<stem>.jsonl`: what it did, why it failed, how long each stage took,
+/// its estimate and its errors against the ground truth. Read back on resume.
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Line {
     pub scene_id: u32,
     pub im_id: u32,
     pub obj_id: u32,
-    pub status: &'static str,
+    /// `ok` or `failed`.
+    pub status: String,
     pub reason: Option<String>,
-    pub method: &'static str,
-    pub roi: RoiParams,
-    pub roi_source: String,
+    pub method: String,
+    pub roi: Option<RoiParams>,
+    pub roi_source: Option<String>,
     pub score: Option<f32>,
+    /// The estimate (camera from object, metres), exactly as the CSV row holds it.
+    #[serde(default)]
+    pub camera_from_object: Option<Pose>,
     pub hypotheses: usize,
     pub refined: usize,
     pub perception_ms: f64,
@@ -158,15 +175,45 @@ pub struct Line {
     /// on a failure means the search missed it; below means the comparison preferred a wrong
     /// pose.
     pub score_at_truth: Option<f32>,
+    /// Why the pair's ground truth could not be used (its errors are then absent).
+    #[serde(default)]
+    pub gt_problem: Option<String>,
 }
 
+impl Line {
+    fn ok(&self) -> bool {
+        self.status == "ok"
+    }
+
+    fn key(&self) -> (u32, u32, u32) {
+        (self.scene_id, self.im_id, self.obj_id)
+    }
+
+    fn success(&self) -> bool {
+        self.t_err_mm
+            .zip(self.r_err_rad)
+            .is_some_and(|(t, r)| t <= SUCCESS_T_M * 1000.0 && r <= SUCCESS_R_RAD)
+    }
+}
+
+/// What decides a batch's results, written to `<stem>.config.json` before any work and
+/// compared on resume (the thread count is left out: it does not change the rows).
 #[derive(Serialize)]
 struct ResolvedConfig<'a> {
+    dataset: String,
+    dataset_options: crate::dataset::DatasetOptions,
+    split: Split,
+    scene: Option<u32>,
+    obj_ids: &'a [u32],
+    stride: usize,
+    stages: String,
+    reference_from: Option<u32>,
+    gt_rigid_mask: bool,
     method: &'static str,
-    jobs: usize,
     estimator: &'a EstimatorConfig,
     render: RenderConfig,
     rois: &'a BTreeMap<u32, RoiChoice>,
+    pairs: usize,
 }
 
 /// Everything a pair needs besides the worker, shared read-only by all threads.
@@ -175,62 +222,61 @@ struct Shared<'a> {
     opts: &'a EstimateOptions,
     cfg: &'a EstimatorConfig,
     rois: &'a BTreeMap<u32, RoiChoice>,
-    gts: &'a BTreeMap<(Split, u32), Option<SceneGt>>,
     method: Method,
 }
 
-/// One pair: its results.jsonl line and, when it succeeded, its CSV row.
-pub struct PairResult {
-    pub line: Line,
-    pub estimate: Option<Estimate>,
-}
-
-fn run_pair(worker: &mut Worker, sh: &Shared<'_>, id: ImageId, obj_id: u32) -> PairResult {
+fn run_pair(worker: &mut Worker, sh: &Shared<'_>, pair: &PlannedPair) -> Line {
     let started = Instant::now();
-    let choice = &sh.rois[&obj_id];
-    let gt = gt_of(
-        sh.gts
-            .get(&(id.split, id.scene_id))
-            .and_then(|g| g.as_ref()),
-        id.im_id,
-        obj_id,
-    );
-    let opts = AnchorOptions {
-        method: sh.method,
-        gt_rigid_mask: sh.opts.gt_rigid_mask.then_some(gt.map(|(i, _)| i)),
-        reference_from: sh.opts.reference_from,
-        truth: gt.map(|(_, pose)| pose),
-    };
-    let result = Frame::read(sh.ds, id)
-        .and_then(|img| worker.estimate(sh.ds, &img, obj_id, choice, sh.cfg, opts));
-    let time_s = started.elapsed().as_secs_f64();
+    let (id, obj_id) = (pair.id, pair.obj_id);
+    let choice = sh.rois.get(&obj_id);
     let mut line = Line {
         scene_id: id.scene_id,
         im_id: id.im_id,
         obj_id,
-        status: "failed",
+        status: "failed".into(),
         reason: None,
-        method: sh.method.name(),
-        roi: choice.roi,
-        roi_source: choice.source.clone(),
+        method: sh.method.name().into(),
+        roi: choice.map(|c| c.roi),
+        roi_source: choice.map(|c| c.source.clone()),
         score: None,
+        camera_from_object: None,
         hypotheses: 0,
         refined: 0,
         perception_ms: 0.0,
         p_camera_mm: None,
         mask_px: None,
         pose_times: None,
-        time_s,
+        time_s: 0.0,
         t_err_mm: None,
         r_err_rad: None,
         score_at_truth: None,
+        gt_problem: pair.truth.problem().map(str::to_string),
     };
+    let result = match (&pair.fails, choice) {
+        (Some(why), _) => Err(anyhow::anyhow!("{why}")),
+        (None, None) => Err(anyhow::anyhow!("object {obj_id} has no ROI")),
+        (None, Some(choice)) => {
+            let opts = AnchorOptions {
+                method: sh.method,
+                gt_rigid_mask: sh.opts.gt_rigid_mask.then_some(pair.truth.index()),
+                reference_from: sh.opts.reference_from,
+                truth: pair.truth.pose(),
+            };
+            Frame::read(sh.ds, id)
+                .and_then(|img| worker.estimate(sh.ds, &img, obj_id, choice, sh.cfg, opts))
+        }
+    };
+    line.time_s = started.elapsed().as_secs_f64();
     match result {
         Ok(out) => {
             let e = &out.estimate;
-            let errs = gt.map(|(_, g)| pose_errors(&e.camera_from_object, &g));
-            line.status = "ok";
+            let errs = pair
+                .truth
+                .pose()
+                .map(|g| pose_errors(&e.camera_from_object, &g));
+            line.status = "ok".into();
             line.score = Some(e.score);
+            line.camera_from_object = Some(e.camera_from_object);
             line.hypotheses = e.hypotheses;
             line.refined = e.refined;
             line.perception_ms = out.perception_ms;
@@ -240,26 +286,10 @@ fn run_pair(worker: &mut Worker, sh: &Shared<'_>, id: ImageId, obj_id: u32) -> P
             line.t_err_mm = errs.map(|(t, _)| t * 1000.0);
             line.r_err_rad = errs.map(|(_, r)| r);
             line.score_at_truth = out.truth_score;
-            PairResult {
-                estimate: Some(Estimate {
-                    scene_id: id.scene_id,
-                    im_id: id.im_id,
-                    obj_id,
-                    score: e.score,
-                    camera_from_object: e.camera_from_object,
-                    time_s: time_s as f32,
-                }),
-                line,
-            }
         }
-        Err(err) => {
-            line.reason = Some(format!("{err:#}"));
-            PairResult {
-                line,
-                estimate: None,
-            }
-        }
+        Err(err) => line.reason = Some(format!("{err:#}")),
     }
+    line
 }
 
 /// The files beside a results CSV: `<stem>.config.json`, written now with the resolved
@@ -270,13 +300,30 @@ pub struct Outputs {
     pub config_path: PathBuf,
 }
 
+/// Refuses an output path that cannot be a results file (a folder, a path under a file)
+/// before any work, and creates its folder.
+pub fn check_out_path(out: &Path) -> anyhow::Result<()> {
+    if out.is_dir() {
+        anyhow::bail!(
+            "--out {} is a folder; give the results CSV's file name (e.g. {})",
+            out.display(),
+            out.join("results.csv").display()
+        );
+    }
+    if out.file_name().is_none() {
+        anyhow::bail!("--out {} has no file name", out.display());
+    }
+    if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("--out: cannot create the folder {}", parent.display()))?;
+    }
+    Ok(())
+}
+
 /// Creates the folder of `out`, writes the resolved configuration beside it and opens the
 /// results.jsonl.
 pub fn create_outputs(out: &Path, resolved: &impl Serialize) -> anyhow::Result<Outputs> {
-    if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent)
-            .with_context(|| format!("cannot create {}", parent.display()))?;
-    }
+    check_out_path(out)?;
     let (jsonl_path, config_path) = (
         out.with_extension("jsonl"),
         out.with_extension("config.json"),
@@ -294,25 +341,11 @@ pub fn create_outputs(out: &Path, resolved: &impl Serialize) -> anyhow::Result<O
     })
 }
 
-/// BOP's time column is per image: every estimate of an image gets the sum of its pairs'
-/// times (failed pairs cost time too).
-fn set_image_times(estimates: &mut [Estimate], lines: &[(ImageId, f64)]) {
-    let mut per_image: BTreeMap<(u32, u32), f64> = BTreeMap::new();
-    for (id, t) in lines {
-        *per_image.entry((id.scene_id, id.im_id)).or_default() += t;
-    }
-    for e in estimates {
-        if let Some(t) = per_image.get(&(e.scene_id, e.im_id)) {
-            e.time_s = *t as f32;
-        }
-    }
-}
-
-/// A batch's (image, object) pairs in order, and each object's ROI.
-pub type Plan = (Vec<(ImageId, u32)>, BTreeMap<u32, RoiChoice>);
+/// A batch's pairs in order, and the ROI of each object that has a model.
+pub type Plan = (Vec<PlannedPair>, BTreeMap<u32, RoiChoice>);
 
 /// The pairs of a batch and each object's ROI, without estimating anything; `on_roi` hears
-/// every object's choice as it is made.
+/// every object's choice as it is made. A batch with no pairs is an error that says why.
 pub fn plan(
     ds: &Dataset,
     opts: &EstimateOptions,
@@ -324,102 +357,403 @@ pub fn plan(
     if opts.jobs == 0 {
         anyhow::bail!("--jobs must be at least 1");
     }
+    let known: Vec<String> = ds.models().keys().map(u32::to_string).collect();
+    for obj in &opts.obj_ids {
+        if !ds.models().contains_key(obj) {
+            anyhow::bail!(
+                "--obj-id {obj}: no such object in {} (objects: {})",
+                dataset::models_info_path(&ds.root).display(),
+                known.join(", ")
+            );
+        }
+    }
     let images = ds.images(opts.split, opts.scene)?;
-    let jobs: Vec<(ImageId, u32)> = pairs(ds, &images, &opts.obj_ids)?
-        .into_iter()
-        .step_by(opts.stride)
-        .collect();
+    let where_ = match opts.scene {
+        Some(s) => format!("scene {s} of the {} split", opts.split.dir_name()),
+        None => format!("the {} split", opts.split.dir_name()),
+    };
+    if images.is_empty() {
+        anyhow::bail!(
+            "no images in {where_} of {} (no scene_camera.json entries or rgb/ files)",
+            ds.root.display()
+        );
+    }
+    let all = super::plan_pairs(ds, &images, &opts.obj_ids)?;
+    if all.is_empty() {
+        if opts.obj_ids.is_empty() {
+            anyhow::bail!(
+                "no (image, object) pairs in {where_} of {}: no image's scene_gt.json names an \
+                 object",
+                ds.root.display()
+            );
+        }
+        anyhow::bail!(
+            "object(s) {} are in no image's ground truth in {where_} of {}",
+            opts.obj_ids
+                .iter()
+                .map(u32::to_string)
+                .collect::<Vec<_>>()
+                .join(", "),
+            ds.root.display()
+        );
+    }
+    let jobs: Vec<PlannedPair> = all.into_iter().step_by(opts.stride).collect();
     let mut rois: BTreeMap<u32, RoiChoice> = BTreeMap::new();
-    for (_, obj) in &jobs {
-        if let Entry::Vacant(slot) = rois.entry(*obj) {
-            let choice = opts.method.roi(opts.roi.as_ref(), &opts.trials, ds, *obj)?;
-            on_roi(*obj, &choice);
+    for pair in &jobs {
+        if !ds.models().contains_key(&pair.obj_id) {
+            continue;
+        }
+        if let Entry::Vacant(slot) = rois.entry(pair.obj_id) {
+            let choice = opts
+                .method
+                .roi(opts.roi.as_ref(), &opts.trials, ds, pair.obj_id)?;
+            on_roi(pair.obj_id, &choice);
             slot.insert(choice);
         }
     }
     Ok((jobs, rois))
 }
 
-/// Estimates every pair of the batch and writes the results CSV, results.jsonl and the
-/// resolved configuration. `on_roi` hears each object's ROI choice, `on_pair` each pair done
-/// (done, total).
+/// The output files of one batch, appended as pairs finish: `<stem>.jsonl` (the journal: one
+/// line per pair, in pair order) and the results CSV (an image's rows once all its pairs are
+/// done, since BOP's time column is the image's). Both are flushed and synced per write, so a
+/// run killed at any moment leaves a journal that a resume replays.
+struct Journal {
+    jsonl: std::fs::File,
+    jsonl_path: PathBuf,
+    csv: std::fs::File,
+    csv_path: PathBuf,
+}
+
+impl Journal {
+    /// Opens the outputs of `opts.out` for `config`: a fresh run writes the config and empty
+    /// files; a run whose config file matches resumes, returning the lines already done (they
+    /// must be the first pairs of `planned`, in order). A mismatch is an error naming the file.
+    fn open(
+        out: &Path,
+        config: &serde_json::Value,
+        planned: &[PlannedPair],
+        fresh: bool,
+    ) -> anyhow::Result<(Journal, Vec<Line>)> {
+        check_out_path(out)?;
+        let jsonl_path = out.with_extension("jsonl");
+        let config_path = out.with_extension("config.json");
+        let text = serde_json::to_string_pretty(config)? + "\n";
+        let previous = match std::fs::read_to_string(&config_path) {
+            Ok(t) => Some(t),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+            Err(e) => {
+                return Err(e).with_context(|| format!("cannot read {}", config_path.display()))
+            }
+        };
+        let mut done = Vec::new();
+        let resume = match previous {
+            _ if fresh => false,
+            Some(prev) => {
+                let prev: serde_json::Value = serde_json::from_str(&prev).with_context(|| {
+                    format!(
+                        "{} is not a results configuration; pass --fresh to start over",
+                        config_path.display()
+                    )
+                })?;
+                if &prev != config {
+                    anyhow::bail!(
+                        "{} holds a run with another configuration (`{}` differs); pass --fresh \
+                         to replace it, or choose another --out",
+                        config_path.display(),
+                        first_difference(&prev, config, String::new())
+                    );
+                }
+                true
+            }
+            None if out.exists() || jsonl_path.exists() => anyhow::bail!(
+                "{} exists without its {}; pass --fresh to replace it, or choose another --out",
+                out.display(),
+                config_path.display()
+            ),
+            None => false,
+        };
+        if resume {
+            done = read_journal(&jsonl_path)?;
+            for (k, (line, pair)) in done.iter().zip(planned).enumerate() {
+                if line.key() != (pair.id.scene_id, pair.id.im_id, pair.obj_id) {
+                    anyhow::bail!(
+                        "{} line {}: pair (scene {}, image {}, object {}) is not the batch's \
+                         pair {} (the dataset changed?); pass --fresh to start over",
+                        jsonl_path.display(),
+                        k + 1,
+                        line.scene_id,
+                        line.im_id,
+                        line.obj_id,
+                        k + 1
+                    );
+                }
+            }
+            if done.len() > planned.len() {
+                anyhow::bail!(
+                    "{} has {} lines for a batch of {} pairs; pass --fresh to start over",
+                    jsonl_path.display(),
+                    done.len(),
+                    planned.len()
+                );
+            }
+        } else {
+            crate::files::write_atomic(&config_path, text.as_bytes())
+                .with_context(|| format!("cannot write {}", config_path.display()))?;
+        }
+        // The journal is rewritten with exactly the lines kept (a torn last line is dropped).
+        let mut jsonl_text = String::new();
+        for line in &done {
+            jsonl_text += &serde_json::to_string(line)?;
+            jsonl_text.push('\n');
+        }
+        crate::files::write_atomic(&jsonl_path, jsonl_text.as_bytes())
+            .with_context(|| format!("cannot write {}", jsonl_path.display()))?;
+        // The CSV is rebuilt from the journal: the rows of every image whose pairs are all done.
+        let mut csv_text = String::from(dataset::RESULTS_HEADER);
+        csv_text.push('\n');
+        let mut start = 0;
+        while start < done.len() {
+            let id = planned[start].id;
+            let end = (start..done.len())
+                .find(|&j| planned[j].id != id)
+                .unwrap_or(done.len());
+            let complete = end < done.len() || end == planned.len() || planned[end].id != id;
+            if complete {
+                csv_text += &image_rows(&done[start..end], out)?;
+            }
+            start = end;
+        }
+        crate::files::write_atomic(out, csv_text.as_bytes())
+            .with_context(|| format!("cannot write {}", out.display()))?;
+        let append = |p: &Path| {
+            std::fs::OpenOptions::new()
+                .append(true)
+                .open(p)
+                .with_context(|| format!("cannot open {}", p.display()))
+        };
+        Ok((
+            Journal {
+                jsonl: append(&jsonl_path)?,
+                jsonl_path,
+                csv: append(out)?,
+                csv_path: out.to_path_buf(),
+            },
+            done,
+        ))
+    }
+
+    fn append_line(&mut self, line: &Line) -> anyhow::Result<()> {
+        let text = serde_json::to_string(line)? + "\n";
+        self.jsonl
+            .write_all(text.as_bytes())
+            .and_then(|_| self.jsonl.sync_data())
+            .with_context(|| format!("cannot write {}", self.jsonl_path.display()))
+    }
+
+    fn append_rows(&mut self, lines: &[Line]) -> anyhow::Result<()> {
+        let text = image_rows(lines, &self.csv_path)?;
+        self.csv
+            .write_all(text.as_bytes())
+            .and_then(|_| self.csv.sync_data())
+            .with_context(|| format!("cannot write {}", self.csv_path.display()))
+    }
+}
+
+/// The CSV rows of one image's pairs (its estimated ones), each with the image's time: BOP's
+/// time column is per image, the sum of its pairs' times (failed pairs cost time too).
+fn image_rows(lines: &[Line], path: &Path) -> anyhow::Result<String> {
+    let time_s: f64 = lines.iter().map(|l| l.time_s).sum();
+    let estimates: Vec<Estimate> = lines
+        .iter()
+        .filter_map(|l| {
+            Some(Estimate {
+                scene_id: l.scene_id,
+                im_id: l.im_id,
+                obj_id: l.obj_id,
+                score: l.score?,
+                camera_from_object: l.camera_from_object?,
+                time_s: time_s as f32,
+            })
+        })
+        .collect();
+    Ok(dataset::results_csv_rows(path, &estimates)?)
+}
+
+/// The lines of a journal; a last line cut off by a kill (no newline, or not JSON) is dropped,
+/// any other unreadable line is an error naming it.
+fn read_journal(path: &Path) -> anyhow::Result<Vec<Line>> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => return Err(e).with_context(|| format!("cannot read {}", path.display())),
+    };
+    let complete = match text.rfind('\n') {
+        Some(i) => &text[..=i],
+        None => "",
+    };
+    let mut out = Vec::new();
+    for (i, raw) in complete.lines().enumerate() {
+        let line: Line = serde_json::from_str(raw).with_context(|| {
+            format!(
+                "{} line {}: not a results line; pass --fresh to start over",
+                path.display(),
+                i + 1
+            )
+        })?;
+        out.push(line);
+    }
+    Ok(out)
+}
+
+/// The path of the first field where two JSON values differ (`estimator.icp_iterations`).
+fn first_difference(a: &serde_json::Value, b: &serde_json::Value, at: String) -> String {
+    use serde_json::Value;
+    match (a, b) {
+        (Value::Object(x), Value::Object(y)) => {
+            for key in x.keys().chain(y.keys()) {
+                let (va, vb) = (x.get(key), y.get(key));
+                if va != vb {
+                    let here = if at.is_empty() {
+                        key.clone()
+                    } else {
+                        format!("{at}.{key}")
+                    };
+                    return match (va, vb) {
+                        (Some(va), Some(vb)) => first_difference(va, vb, here),
+                        _ => here,
+                    };
+                }
+            }
+            at
+        }
+        _ => at,
+    }
+}
+
+/// A failure reason with its specifics folded (numbers to `#`, paths dropped), so that the same
+/// failure on many images counts as one reason.
+pub fn reason_kind(reason: &str) -> String {
+    let mut out = String::new();
+    for word in reason.split(' ') {
+        if !out.is_empty() {
+            out.push(' ');
+        }
+        if word.contains('/') {
+            out.push_str("…");
+            continue;
+        }
+        let mut last_digit = false;
+        for c in word.chars() {
+            if c.is_ascii_digit() {
+                if !last_digit {
+                    out.push('#');
+                }
+                last_digit = true;
+            } else {
+                out.push(c);
+                last_digit = false;
+            }
+        }
+    }
+    out
+}
+
+/// Estimates every pair of the batch, appending each pair's line to `<stem>.jsonl` and each
+/// image's rows to the results CSV as they finish (pair order whatever the thread count), and
+/// resumes a killed run of the same configuration. `on_roi` hears each object's ROI choice,
+/// `on_pair` each pair done (done, total).
 pub fn estimate_batch(
     ds: &Dataset,
     opts: &EstimateOptions,
     on_roi: impl FnMut(u32, &RoiChoice),
     mut on_pair: impl FnMut(usize, usize),
 ) -> anyhow::Result<BatchSummary> {
+    check_out_path(&opts.out)?;
     let (jobs, rois) = plan(ds, opts, on_roi)?;
-    let mut gts: BTreeMap<(Split, u32), Option<SceneGt>> = BTreeMap::new();
-    for (id, _) in &jobs {
-        if let Entry::Vacant(slot) = gts.entry((id.split, id.scene_id)) {
-            slot.insert(ds.scene_gt(id.split, id.scene_id)?);
-        }
-    }
     let render_cfg = RenderConfig::default();
-    let threads = opts.jobs.min(jobs.len()).max(1);
     let resolved = ResolvedConfig {
+        dataset: ds.root.display().to_string(),
+        dataset_options: ds.options,
+        split: opts.split,
+        scene: opts.scene,
+        obj_ids: &opts.obj_ids,
+        stride: opts.stride,
+        stages: format!("{:?}", opts.stages),
+        reference_from: opts.reference_from,
+        gt_rigid_mask: opts.gt_rigid_mask,
         method: opts.method.name(),
-        jobs: threads,
         estimator: &opts.estimator,
         render: render_cfg.clone(),
         rois: &rois,
+        pairs: jobs.len(),
     };
-    let Outputs {
-        mut jsonl,
-        jsonl_path,
-        config_path,
-    } = create_outputs(&opts.out, &resolved)?;
+    let config = serde_json::to_value(&resolved)?;
+    let (mut journal, mut lines) = Journal::open(&opts.out, &config, &jobs, opts.fresh)?;
+    let resumed = lines.len();
+    let todo = &jobs[resumed..];
+    let threads = opts.jobs.min(todo.len()).max(1);
     let shared = Shared {
         ds,
         opts,
         cfg: &opts.estimator,
         rois: &rois,
-        gts: &gts,
         method: opts.method,
     };
-    let mut summary = BatchSummary {
-        threads,
-        jsonl: jsonl_path.clone(),
-        config: config_path,
-        ..Default::default()
-    };
-    let mut estimates: Vec<Estimate> = Vec::new();
-    let mut times: Vec<(ImageId, f64)> = Vec::new();
-    let result = ordered_map(
-        &jobs,
+    let mut pair_ms = Vec::new();
+    on_pair(resumed, jobs.len());
+    ordered_map(
+        todo,
         threads,
         || Worker::new(&opts.stages, render_cfg.clone()),
-        |worker, &(id, obj_id)| run_pair(worker, &shared, id, obj_id),
-        |i, r: PairResult| {
-            let PairResult { line, estimate } = r;
-            let entry = summary.per_object.entry(line.obj_id).or_default();
-            if line.status == "ok" {
-                entry.1 += 1;
-                summary.pair_ms.push(line.time_s * 1000.0);
-                let ok = line
-                    .t_err_mm
-                    .zip(line.r_err_rad)
-                    .is_some_and(|(t, r)| t <= SUCCESS_T_M * 1000.0 && r <= SUCCESS_R_RAD);
-                entry.0 += ok as usize;
-            } else {
-                entry.2 += 1;
+        |worker, pair| run_pair(worker, &shared, pair),
+        |i, line: Line| {
+            let k = resumed + i;
+            journal.append_line(&line)?;
+            if line.ok() {
+                pair_ms.push(line.time_s * 1000.0);
             }
-            times.push((jobs[i].0, line.time_s));
-            estimates.extend(estimate);
-            serde_json::to_writer(&mut jsonl, &line)
-                .and_then(|_| jsonl.write_all(b"\n").map_err(serde_json::Error::io))
-                .with_context(|| format!("cannot write {}", jsonl_path.display()))?;
-            on_pair(i + 1, jobs.len());
+            lines.push(line);
+            // The image is complete: its rows go to the CSV.
+            if k + 1 == jobs.len() || jobs[k + 1].id != jobs[k].id {
+                let first = (0..=k)
+                    .rev()
+                    .take_while(|&j| jobs[j].id == jobs[k].id)
+                    .last();
+                journal.append_rows(&lines[first.unwrap_or(k)..=k])?;
+            }
+            on_pair(k + 1, jobs.len());
             Ok(())
         },
-    );
-    jsonl
-        .flush()
-        .with_context(|| format!("cannot write {}", jsonl_path.display()))?;
-    result?;
-    set_image_times(&mut estimates, &times);
-    dataset::write_results_csv(&opts.out, &estimates)?;
+    )?;
+    let mut summary = BatchSummary {
+        threads,
+        jsonl: journal.jsonl_path.clone(),
+        config: opts.out.with_extension("config.json"),
+        resumed,
+        pair_ms,
+        ..Default::default()
+    };
+    let mut reasons: BTreeMap<String, usize> = BTreeMap::new();
+    for line in &lines {
+        let entry = summary.per_object.entry(line.obj_id).or_default();
+        if line.ok() {
+            summary.ok += 1;
+            entry.1 += 1;
+            entry.0 += line.success() as usize;
+        } else {
+            summary.failed += 1;
+            entry.2 += 1;
+            *reasons
+                .entry(reason_kind(
+                    line.reason.as_deref().unwrap_or("no reason recorded"),
+                ))
+                .or_default() += 1;
+        }
+    }
+    let mut reasons: Vec<(String, usize)> = reasons.into_iter().collect();
+    reasons.sort_by(|a, b| b.1.cmp(&a.1).then_with(|| a.0.cmp(&b.0)));
+    summary.reasons = reasons;
     summary.rois = rois;
     Ok(summary)
 }
@@ -427,28 +761,20 @@ pub fn estimate_batch(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::Pose;
 
     #[test]
-    fn image_time_is_the_sum_of_its_pairs() {
-        let id = |im_id| ImageId {
-            split: Split::Test,
-            scene_id: 1,
-            im_id,
-        };
-        let est = |im_id, obj_id| Estimate {
-            scene_id: 1,
-            im_id,
-            obj_id,
-            score: 1.0,
-            camera_from_object: Pose::default(),
-            time_s: 0.0,
-        };
-        let mut e = vec![est(0, 1), est(0, 2), est(1, 1)];
-        set_image_times(&mut e, &[(id(0), 0.5), (id(0), 0.25), (id(1), 2.0)]);
+    fn reasons_fold_numbers_and_paths() {
         assert_eq!(
-            e.iter().map(|e| e.time_s).collect::<Vec<_>>(),
-            [0.75, 0.75, 2.0]
+            reason_kind("field `12.depth_scale`: missing: /data/test/000001/scene_camera.json"),
+            "field `#.depth_scale`: missing: …"
         );
+        assert_eq!(reason_kind("image 3 has 0.5 m"), "image # has #.# m");
+    }
+
+    #[test]
+    fn the_first_difference_is_named_by_its_path() {
+        let a = serde_json::json!({"estimator": {"icp": 3, "x": 1}, "m": "a"});
+        let b = serde_json::json!({"estimator": {"icp": 4, "x": 1}, "m": "a"});
+        assert_eq!(first_difference(&a, &b, String::new()), "estimator.icp");
     }
 }

@@ -12,7 +12,6 @@ pub mod track;
 use crate::dataset::{Dataset, DepthImage, GtInstance, ImageId, MaskKind, Split};
 use crate::features::FeatureExtractor;
 use crate::geometry::{rotation_error_rad, Intrinsics, Pose};
-use crate::mesh::Mesh;
 use crate::perception::{self, Observation, PerceptionConfig, Reference};
 use crate::pose::{self, Anchor, EstimatorConfig, ObjectModel};
 use crate::render::{RenderConfig, Renderer};
@@ -221,8 +220,7 @@ impl Worker {
         cfg: &EstimatorConfig,
     ) -> anyhow::Result<()> {
         if let Entry::Vacant(slot) = self.models.entry(model_key(obj_id, roi)) {
-            let path = ds.model_path(obj_id)?;
-            let mesh = Mesh::load(&path)?;
+            let mesh = ds.load_mesh(obj_id)?;
             slot.insert(ObjectModel::for_roi(
                 &mut self.renderer,
                 obj_id,
@@ -328,11 +326,57 @@ pub fn pose_errors(est: &Pose, gt: &Pose) -> (f32, f32) {
     )
 }
 
-/// The ground truth of `obj_id` in one image: its instance index and pose.
+/// The ground truth of `obj_id` in one image (strictly read): its instance index and pose.
 pub fn gt_of(gt: Option<&SceneGt>, im_id: u32, obj_id: u32) -> Option<(usize, Pose)> {
     let list = gt?.get(&im_id)?;
     let index = list.iter().position(|g| g.obj_id == obj_id)?;
     Some((index, list[index].camera_from_object))
+}
+
+/// What the ground truth of a planned pair gives.
+#[derive(Debug, Clone)]
+pub enum Truth {
+    /// No ground truth: the scene has no scene_gt.json.
+    None,
+    /// The object's instance index and pose.
+    Pose(usize, Pose),
+    /// The ground truth exists but is unusable for this pair (the reason); the instance index
+    /// when the object could still be found.
+    Unusable(Option<usize>, String),
+}
+
+impl Truth {
+    pub fn pose(&self) -> Option<Pose> {
+        match self {
+            Truth::Pose(_, p) => Some(*p),
+            _ => None,
+        }
+    }
+
+    pub fn index(&self) -> Option<usize> {
+        match self {
+            Truth::Pose(i, _) | Truth::Unusable(Some(i), _) => Some(*i),
+            _ => None,
+        }
+    }
+
+    /// Why the ground truth could not be used, when it could not.
+    pub fn problem(&self) -> Option<&str> {
+        match self {
+            Truth::Unusable(_, why) => Some(why),
+            _ => None,
+        }
+    }
+}
+
+/// One (image, object) pair of a batch, its ground truth, and why it cannot be estimated when
+/// that is known before any work (its row fails with that reason).
+#[derive(Debug, Clone)]
+pub struct PlannedPair {
+    pub id: ImageId,
+    pub obj_id: u32,
+    pub truth: Truth,
+    pub fails: Option<String>,
 }
 
 /// The (image, object) pairs to process, in order: each image's objects in its scene_gt (every
@@ -342,32 +386,121 @@ pub fn pairs(
     images: &[ImageId],
     only: &[u32],
 ) -> anyhow::Result<Vec<(ImageId, u32)>> {
-    let mut jobs = Vec::new();
-    // Object ids per image of each scene; `None` for a scene without scene_gt.json.
-    type SceneObjects = Option<BTreeMap<u32, Vec<u32>>>;
-    let mut gt_cache: BTreeMap<(Split, u32), SceneObjects> = BTreeMap::new();
+    Ok(plan_pairs(ds, images, only)?
+        .into_iter()
+        .map(|p| (p.id, p.obj_id))
+        .collect())
+}
+
+/// [`pairs`] with each pair's ground truth, reading scene_gt.json entry by entry: a bad entry
+/// is that image's problem, not the batch's.
+/// - An object named by a usable entry gets its pose; a bad pose is noted on its pair.
+/// - With `only`, an image whose entry is unusable keeps the asked objects (they are
+///   estimated; the ground truth is noted as unusable).
+/// - Without `only`, such an image's objects are unknown: one failed pair per object with a
+///   model, saying so.
+/// - An object without a model in models_info.json fails its pair.
+///
+/// A scene_gt.json that cannot be parsed at all counts as an unusable entry for every image of
+/// its scene.
+pub fn plan_pairs(
+    ds: &Dataset,
+    images: &[ImageId],
+    only: &[u32],
+) -> anyhow::Result<Vec<PlannedPair>> {
+    use crate::dataset::{GtLookup, SceneGtEntries};
+    let mut out = Vec::new();
+    let mut gt_cache: BTreeMap<(Split, u32), Result<Option<SceneGtEntries>, String>> =
+        BTreeMap::new();
+    let all_models: Vec<u32> = ds.models().keys().copied().collect();
     for id in images {
         let key = (id.split, id.scene_id);
-        if let std::collections::btree_map::Entry::Vacant(e) = gt_cache.entry(key) {
-            let gt = ds.scene_gt(id.split, id.scene_id)?.map(|gt| {
-                gt.into_iter()
-                    .map(|(im, list)| (im, list.iter().map(|g| g.obj_id).collect()))
-                    .collect()
+        let gt = gt_cache.entry(key).or_insert_with(|| {
+            ds.scene_gt_entries(id.split, id.scene_id)
+                .map_err(|e| e.to_string())
+        });
+        let mut push = |obj_id: u32, truth: Truth, fails: Option<String>| {
+            let fails = fails.or_else(|| {
+                (!ds.models().contains_key(&obj_id)).then(|| {
+                    format!(
+                        "object {obj_id} has no model in {}",
+                        crate::dataset::models_info_path(&ds.root).display()
+                    )
+                })
             });
-            e.insert(gt);
+            out.push(PlannedPair {
+                id: *id,
+                obj_id,
+                truth,
+                fails,
+            });
+        };
+        let lookup = |entries: &SceneGtEntries, obj: u32| match entries.lookup(id.im_id, obj) {
+            GtLookup::Found(i, Ok(pose)) => Some(Truth::Pose(i, pose)),
+            GtLookup::Found(i, Err(e)) => Some(Truth::Unusable(Some(i), e.to_string())),
+            GtLookup::Absent => None,
+            GtLookup::Unknown(e) => Some(Truth::Unusable(None, e.to_string())),
+        };
+        match (&*gt, only.is_empty()) {
+            (Ok(None), true) => {
+                for &obj in &all_models {
+                    push(obj, Truth::None, None);
+                }
+            }
+            (Ok(None), false) => {
+                for &obj in only {
+                    push(obj, Truth::None, None);
+                }
+            }
+            (Err(why), false) => {
+                for &obj in only {
+                    push(obj, Truth::Unusable(None, why.clone()), None);
+                }
+            }
+            (Err(why), true) => {
+                for &obj in &all_models {
+                    push(
+                        obj,
+                        Truth::Unusable(None, why.clone()),
+                        Some(unknown_objects(why)),
+                    );
+                }
+            }
+            (Ok(Some(entries)), false) => {
+                // With --obj-id, those of its objects the image's ground truth names (or may
+                // name, when its entry is unusable), in the order given.
+                for &obj in only {
+                    if let Some(truth) = lookup(entries, obj) {
+                        push(obj, truth, None);
+                    }
+                }
+            }
+            (Ok(Some(entries)), true) => match entries.objects(id.im_id) {
+                Ok(objects) => {
+                    for obj in objects {
+                        let truth = lookup(entries, obj).unwrap_or(Truth::None);
+                        push(obj, truth, None);
+                    }
+                }
+                Err(e) => {
+                    let why = e.to_string();
+                    for &obj in &all_models {
+                        push(
+                            obj,
+                            Truth::Unusable(None, why.clone()),
+                            Some(unknown_objects(&why)),
+                        );
+                    }
+                }
+            },
         }
-        let named = |obj: &u32| match &gt_cache[&key] {
-            Some(gt) => gt.get(&id.im_id).is_some_and(|l| l.contains(obj)),
-            None => true,
-        };
-        let objects: Vec<u32> = match &gt_cache[&key] {
-            // With --obj-id, those of its objects the image's ground truth names (all of
-            // them, without gt), in the order given.
-            _ if !only.is_empty() => only.iter().copied().filter(named).collect(),
-            Some(gt) => gt.get(&id.im_id).cloned().unwrap_or_default(),
-            None => ds.models().keys().copied().collect(),
-        };
-        jobs.extend(objects.into_iter().map(|o| (*id, o)));
     }
-    Ok(jobs)
+    Ok(out)
+}
+
+fn unknown_objects(why: &str) -> String {
+    format!(
+        "the image's objects are unknown, since its ground truth is unusable \
+         (pass --obj-id to estimate without it): {why}"
+    )
 }

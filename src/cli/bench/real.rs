@@ -74,7 +74,7 @@ pub fn run(args: RealArgs) -> anyhow::Result<()> {
         if let std::collections::btree_map::Entry::Vacant(e) = references.entry(obj_id) {
             e.insert(perception::load_reference(&ds, obj_id, features.as_mut())?);
             reference_rgb.insert(obj_id, ds.reference(obj_id)?.0);
-            let mesh = crate::mesh::Mesh::load(&ds.model_path(obj_id)?)?;
+            let mesh = ds.load_mesh(obj_id)?;
             points.insert(obj_id, subsample(&mesh.positions, 2000));
         }
         if let std::collections::btree_map::Entry::Vacant(e) = gts.entry(id.scene_id) {

@@ -654,6 +654,8 @@ pub fn run(args: SuiteArgs) -> anyhow::Result<()> {
             args.stride.max(1).to_string(),
             "--jobs".into(),
             jobs.to_string(),
+            // The table counts failed pairs; they do not stop the suite.
+            "--allow-failures".into(),
         ];
         a.extend(flags.iter().map(|f| f.to_string()));
         run_to(&format!("estimate {me}"), &csv, a)?;

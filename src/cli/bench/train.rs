@@ -5,7 +5,6 @@
 
 use crate::cli::StageArgs;
 use crate::dataset::Dataset;
-use crate::mesh::Mesh;
 use crate::pose::{EstimatorConfig, ObjectModel};
 use crate::roi::RoiParams;
 use crate::train::{self, load_train_set, workers, TrainConfig, TrialParams};
@@ -204,7 +203,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             estimator: EstimatorConfig::default(),
             ..cfg.clone()
         };
-        let mesh = Mesh::load(&ds.model_path(args.obj_id)?)?;
+        let mesh = ds.load_mesh(args.obj_id)?;
         let full_model = ObjectModel::new(
             &mut worker.renderer,
             args.obj_id,
