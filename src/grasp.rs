@@ -156,8 +156,10 @@ pub fn rigid_part(
         // estimated with (which says which part the estimate compared).
         Some(RoiSpec::File(path)) if RoiFile::read(path)?.obj_id != obj_id => {}
         Some(spec) => {
+            // The ROI only describes which part an estimate compared, so a roi.json learned on
+            // another mesh is taken as named (its source says so), as `--force-roi` would.
             chosen = spec
-                .resolve(ds, obj_id)?
+                .resolve(ds, obj_id, true)?
                 .map(|choice| (choice.roi, choice.source));
         }
         None => {}

@@ -183,7 +183,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 "semantic",
                 vec!["--reference-from".into(), other.to_string()],
             ),
-            ("geometric", vec!["--roi".into(), s(&other_roi)]),
+            (
+                "geometric",
+                vec!["--roi".into(), s(&other_roi), "--force-roi".into()],
+            ),
             (
                 "combined",
                 vec![
@@ -191,6 +194,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     other.to_string(),
                     "--roi".into(),
                     s(&other_roi),
+                    "--force-roi".into(),
                 ],
             ),
         ];

@@ -28,6 +28,10 @@ pub struct Args {
     /// whole box.
     #[arg(long, conflicts_with_all = ["training_free", "whole_object"])]
     roi: Option<RoiSpec>,
+    /// Use a roi.json learned for another object (geometric knowledge transfer) or on another
+    /// mesh than the dataset's; without it, either is an error.
+    #[arg(long)]
+    force_roi: bool,
     /// Baseline: the whole-box ROI, no learned parameters.
     #[arg(long, conflicts_with = "whole_object")]
     training_free: bool,
@@ -71,6 +75,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         obj_ids: args.obj_id.clone(),
         scene: args.scene,
         roi: args.roi.clone(),
+        force_roi: args.force_roi,
         trials: args.trials.clone(),
         method: Method {
             training_free: args.training_free,

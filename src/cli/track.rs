@@ -29,6 +29,10 @@ pub struct Args {
     /// else the whole box.
     #[arg(long, conflicts_with = "training_free")]
     roi: Option<RoiSpec>,
+    /// Use a roi.json learned for another object or on another mesh than the dataset's;
+    /// without it, either is an error.
+    #[arg(long)]
+    force_roi: bool,
     /// The whole-box ROI, no learned parameters.
     #[arg(long)]
     training_free: bool,
@@ -60,6 +64,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         obj_id: args.obj_id,
         motion: args.motion,
         roi: args.roi.clone(),
+        force_roi: args.force_roi,
         training_free: args.training_free,
         trials: args.trials.clone(),
         stages: args.stages.stages(),

@@ -104,6 +104,8 @@ pub struct EstimateOptions {
     pub scene: Option<u32>,
     /// `--roi`; `None`: the learned ROI in `trials` when it fits the dataset's mesh.
     pub roi: Option<RoiSpec>,
+    /// `--force-roi`: use a roi.json learned for another object or mesh anyway.
+    pub force_roi: bool,
     pub trials: PathBuf,
     pub method: Method,
     pub stages: Stages,
@@ -332,7 +334,9 @@ pub fn plan(
     let mut rois: BTreeMap<u32, RoiChoice> = BTreeMap::new();
     for (_, obj) in &jobs {
         if let Entry::Vacant(slot) = rois.entry(*obj) {
-            let choice = opts.method.roi(opts.roi.as_ref(), &opts.trials, ds, *obj)?;
+            let choice =
+                opts.method
+                    .roi(opts.roi.as_ref(), opts.force_roi, &opts.trials, ds, *obj)?;
             on_roi(*obj, &choice);
             slot.insert(choice);
         }

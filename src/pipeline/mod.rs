@@ -48,10 +48,12 @@ impl Method {
 
     /// The ROI of one object: the baselines' whole box; else `spec` (`--roi`), falling back to
     /// the whole box for an object it has nothing for; else the learned ROI in `trials` when it
-    /// was learned on this dataset's mesh ([`RoiChoice::learned_or_whole_box`]).
+    /// was learned on this dataset's mesh ([`RoiChoice::learned_or_whole_box`]). `force_roi`
+    /// (`--force-roi`) takes a roi.json learned for another object or mesh anyway.
     pub fn roi(
         &self,
         spec: Option<&RoiSpec>,
+        force_roi: bool,
         trials: &Path,
         ds: &Dataset,
         obj_id: u32,
@@ -68,9 +70,11 @@ impl Method {
         Ok(
             match (
                 spec,
-                spec.map(|s| s.resolve(ds, obj_id)).transpose()?.flatten(),
+                spec.map(|s| s.resolve(ds, obj_id, force_roi))
+                    .transpose()?
+                    .flatten(),
             ) {
-                (None, _) => RoiChoice::learned_or_whole_box(trials, ds, obj_id)?,
+                (None, _) => RoiChoice::learned_or_whole_box(trials, ds, obj_id, force_roi)?,
                 (Some(_), Some(choice)) => choice,
                 // Only a trials folder can lack the object.
                 (Some(spec), None) => {

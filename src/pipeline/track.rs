@@ -240,6 +240,8 @@ pub struct TrackOptions {
     pub motion: Motion,
     /// `--roi`; `None`: the learned ROI in `trials` when it fits the dataset's mesh.
     pub roi: Option<RoiSpec>,
+    /// `--force-roi`: use a roi.json learned for another object or mesh anyway.
+    pub force_roi: bool,
     pub training_free: bool,
     pub trials: PathBuf,
     pub stages: Stages,
@@ -298,7 +300,13 @@ pub fn track_scene(
         training_free: opts.training_free,
         whole_object: false,
     };
-    let choice = method.roi(opts.roi.as_ref(), &opts.trials, ds, opts.obj_id)?;
+    let choice = method.roi(
+        opts.roi.as_ref(),
+        opts.force_roi,
+        &opts.trials,
+        ds,
+        opts.obj_id,
+    )?;
     on_roi(&choice);
     let render = RenderConfig::default();
     let resolved = ResolvedConfig {

@@ -6,8 +6,8 @@
 //! - `roi.json` ([`RoiFile`]): its path in a study folder, its typed provenance (study,
 //!   trials, objective, the mesh's content hash) and its crash-safe write;
 //! - the one `--roi` grammar every command takes ([`RoiSpec`]) and its resolution into the
-//!   ROI an object is estimated with ([`RoiChoice`]), which refuses a study learned on another
-//!   mesh unless asked for by name;
+//!   ROI an object is estimated with ([`RoiChoice`]), which refuses a roi.json learned for
+//!   another object or on another mesh unless `--force-roi`;
 //! - the ROI's 3D position observed in an image ([`position`], PartPose III-C).
 //!
 //! Owns no segmentation, no pose search and no training.
@@ -56,6 +56,18 @@ pub enum RoiError {
     Write { reason: String, path: PathBuf },
     #[error("--roi {text:?}: {reason}")]
     Text { text: String, reason: String },
+    #[error("{} was learned for object {learned_for}, not object {obj_id}; pass --force-roi to use it anyway", path.display())]
+    OtherObject {
+        path: PathBuf,
+        learned_for: u32,
+        obj_id: u32,
+    },
+    #[error("{} was learned on another mesh than object {obj_id}'s {} (the mesh_sha256 it records differs); pass --force-roi to use it anyway", path.display(), mesh.display())]
+    OtherMesh {
+        path: PathBuf,
+        obj_id: u32,
+        mesh: PathBuf,
+    },
     #[error("--roi rigid-box: {reason}")]
     NoRigidBox { reason: String },
     #[error(transparent)]

@@ -4,7 +4,8 @@
 //! `demo-rigid`: the rigid-part box a dataset records in `models/rigid_parts.json`) or
 //! `mx,my,mz,md`. Without `--roi`, `estimate` looks in `trials/`, and takes a study's ROI only
 //! when the study recorded the same mesh the dataset has (its content hash): a study of
-//! another dataset's object with the same id is not this object's.
+//! another dataset's object with the same id is not this object's. A roi.json named by
+//! `--roi` for another object, or learned on another mesh, is an error unless `--force-roi`.
 
 use super::{mesh_hash, RoiError, RoiFile, RoiParams};
 use crate::dataset::Dataset;
@@ -19,8 +20,8 @@ pub const DEFAULT_TRIALS_DIR: &str = "trials";
 /// Where an object's ROI comes from (`--roi`).
 #[derive(Debug, Clone, PartialEq)]
 pub enum RoiSpec {
-    /// One roi.json, used for every object asked for (for another object than the one it was
-    /// learned for, that is geometric knowledge transfer).
+    /// One roi.json, for the object it was learned for (for another object, geometric
+    /// knowledge transfer, only with `--force-roi`).
     File(PathBuf),
     /// A trials folder: `DIR/obj_XXXXXX/roi.json`.
     Dir(PathBuf),
@@ -101,11 +102,13 @@ impl RoiChoice {
     }
 
     /// Without `--roi`: the study in `trials` when it was learned on this dataset's mesh,
-    /// else the whole box, saying why.
+    /// else the whole box, saying why. With `force_roi` a study learned on another mesh, or
+    /// one that records no mesh, is used, and its source says so.
     pub fn learned_or_whole_box(
         trials: &Path,
         ds: &Dataset,
         obj_id: u32,
+        force_roi: bool,
     ) -> Result<RoiChoice, RoiError> {
         let path = RoiFile::path_for(trials, obj_id);
         if !path.is_file() {
@@ -115,12 +118,21 @@ impl RoiChoice {
             ));
         }
         let file = RoiFile::read(&path)?;
+        let source = path.display().to_string();
         match learned_on_this_mesh(&file, ds, obj_id)? {
-            Some(true) => Ok(RoiChoice::from_file(&file, path.display().to_string())),
+            Some(true) => Ok(RoiChoice::from_file(&file, source)),
+            Some(false) if force_roi => Ok(RoiChoice::from_file(
+                &file,
+                source + " (learned on another mesh; --force-roi)",
+            )),
+            None if force_roi => Ok(RoiChoice::from_file(
+                &file,
+                source + " (records no mesh hash; --force-roi)",
+            )),
             Some(false) => Ok(RoiChoice::whole_box(
                 0,
                 format!(
-                    "default whole box ({} was learned on another mesh than {}; pass --roi {} to use it anyway)",
+                    "default whole box ({} was learned on another mesh than {}; pass --roi {} --force-roi to use it anyway)",
                     path.display(),
                     ds.model_path(obj_id)?.display(),
                     path.display()
@@ -151,29 +163,58 @@ fn learned_on_this_mesh(
     Ok(Some(recorded == mesh_hash(&ds.model_path(obj_id)?)?))
 }
 
+/// A roi.json named by `--roi` (itself or through its trials folder), checked against the
+/// object and the mesh it is asked for: learned for another object, or on another mesh, it is
+/// an error unless `force_roi`, and then used with a source that says so. A file that records
+/// no mesh hash (hand-written, or written before the hash was recorded) cannot be checked
+/// against the mesh: it is used, and its source says it was not checked.
+fn learned(path: &Path, ds: &Dataset, obj_id: u32, force_roi: bool) -> Result<RoiChoice, RoiError> {
+    let file = RoiFile::read(path)?;
+    let mut source = path.display().to_string();
+    if file.obj_id != obj_id {
+        if !force_roi {
+            return Err(RoiError::OtherObject {
+                path: path.to_path_buf(),
+                learned_for: file.obj_id,
+                obj_id,
+            });
+        }
+        source += &format!(" (learned for object {}; --force-roi)", file.obj_id);
+        return Ok(RoiChoice::from_file(&file, source));
+    }
+    match learned_on_this_mesh(&file, ds, obj_id)? {
+        Some(true) => {}
+        Some(false) if force_roi => source += " (learned on another mesh; --force-roi)",
+        Some(false) => {
+            return Err(RoiError::OtherMesh {
+                path: path.to_path_buf(),
+                obj_id,
+                mesh: ds.model_path(obj_id)?,
+            })
+        }
+        None => source += " (records no mesh hash: not checked against the mesh)",
+    }
+    Ok(RoiChoice::from_file(&file, source))
+}
+
 impl RoiSpec {
     /// The ROI this spec gives `obj_id`; `None` when it has none for it (a trials folder
-    /// without the object's study). A study learned on another mesh is used, since it was asked
-    /// for by name, and its source says so.
-    pub fn resolve(&self, ds: &Dataset, obj_id: u32) -> Result<Option<RoiChoice>, RoiError> {
-        let learned = |path: &Path| -> Result<RoiChoice, RoiError> {
-            let file = RoiFile::read(path)?;
-            let mut source = path.display().to_string();
-            if file.obj_id != obj_id {
-                source += &format!(" (learned for object {})", file.obj_id);
-            } else if learned_on_this_mesh(&file, ds, obj_id)? == Some(false) {
-                source += " (learned on another mesh)";
-            }
-            Ok(RoiChoice::from_file(&file, source))
-        };
+    /// without the object's study). A roi.json learned for another object or on another mesh
+    /// is an error unless `force_roi` (see [`learned`]).
+    pub fn resolve(
+        &self,
+        ds: &Dataset,
+        obj_id: u32,
+        force_roi: bool,
+    ) -> Result<Option<RoiChoice>, RoiError> {
         Ok(Some(match self {
-            RoiSpec::File(path) => learned(path)?,
+            RoiSpec::File(path) => learned(path, ds, obj_id, force_roi)?,
             RoiSpec::Dir(dir) => {
                 let path = RoiFile::path_for(dir, obj_id);
                 if !path.is_file() {
                     return Ok(None);
                 }
-                learned(&path)?
+                learned(&path, ds, obj_id, force_roi)?
             }
             RoiSpec::RigidBox => RoiChoice::rigid_box(ds, obj_id)?,
             RoiSpec::Params(m) => RoiChoice::params(*m, "--roi".into()),

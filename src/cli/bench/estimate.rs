@@ -30,6 +30,9 @@ pub struct EstimateArgs {
     /// else the whole box.
     #[arg(long)]
     roi: Option<crate::roi::RoiSpec>,
+    /// Use a roi.json learned for another object or on another mesh (as for `estimate`).
+    #[arg(long)]
+    force_roi: bool,
     #[arg(long, default_value = "trials")]
     trials: PathBuf,
     #[command(flatten)]
@@ -137,7 +140,13 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
     let mut ours: Vec<(Option<bool>, f64)> = Vec::new();
     for (n, (id, obj_id)) in jobs.iter().copied().enumerate() {
         if let std::collections::btree_map::Entry::Vacant(e) = rois.entry(obj_id) {
-            e.insert(Method::default().roi(args.roi.as_ref(), &args.trials, &ds, obj_id)?);
+            e.insert(Method::default().roi(
+                args.roi.as_ref(),
+                args.force_roi,
+                &args.trials,
+                &ds,
+                obj_id,
+            )?);
         }
         if let std::collections::btree_map::Entry::Vacant(e) = gts.entry(id.scene_id) {
             e.insert(ds.scene_gt(id.split, id.scene_id)?);

@@ -50,6 +50,9 @@ pub struct TrainArgs {
     /// (repeatable).
     #[arg(long = "roi")]
     rois: Vec<String>,
+    /// Use a `--roi` roi.json learned for another object or mesh (as for `estimate`).
+    #[arg(long)]
+    force_roi: bool,
     /// Rank with the train estimator only (the full one takes ~2 s per view).
     #[arg(long)]
     no_full: bool,
@@ -217,7 +220,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             // As `estimate --roi` reads it (a roi.json, `mx,my,mz,md` or `demo-rigid`).
             let roi = text
                 .parse::<crate::roi::RoiSpec>()?
-                .resolve(&ds, args.obj_id)?
+                .resolve(&ds, args.obj_id, args.force_roi)?
                 .map_or(RoiParams::WHOLE_BOX, |c| c.roi);
             candidates.push((
                 text.chars().take(16).collect(),
