@@ -61,6 +61,21 @@ pub enum TrainError {
         im_id: u32,
         path: PathBuf,
     },
+    #[error("train scene {scene_id} image {im_id}: the rgb image is {}×{} but the depth image {}×{}", rgb.0, rgb.1, depth.0, depth.1)]
+    ViewSize {
+        scene_id: u32,
+        im_id: u32,
+        rgb: (u32, u32),
+        depth: (u32, u32),
+    },
+    #[error("none of the {views} train views of object {obj_id} can be read; the first: {first}")]
+    NoReadableViews {
+        obj_id: u32,
+        views: usize,
+        first: String,
+    },
+    #[error("--jobs must be at least 1")]
+    NoJobs,
     #[error("no view pairs: every train scene of object {obj_id} has fewer than 2 views")]
     NoPairs { obj_id: u32 },
     #[error("cannot {action} the perception cache: {reason}: {}", path.display())]

@@ -355,6 +355,9 @@ pub fn run_study(
     progress: &mut dyn StudyProgress,
 ) -> Result<StudyOutcome, TrainError> {
     let obj_id = opts.obj_id;
+    if opts.jobs == 0 {
+        return Err(TrainError::NoJobs);
+    }
     ds.model(obj_id)?;
     let cfg = &opts.config;
     let mesh_path = ds.model_path(obj_id)?;
@@ -493,7 +496,7 @@ pub fn run_study(
         };
         study.optimize(
             opts.trials,
-            opts.jobs.max(1),
+            opts.jobs,
             objective(&pool, &set, cfg),
             &mut on_trial,
         )?;

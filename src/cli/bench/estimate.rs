@@ -119,6 +119,9 @@ fn stats(mut v: Vec<f64>) -> (f64, f64) {
 }
 
 pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
+    if args.peer_threads == 0 {
+        anyhow::bail!("--peer-threads must be at least 1");
+    }
     let ds = Dataset::open(&args.dataset)?;
     let mut est: EstimatorConfig =
         crate::config::read_config(args.config.as_deref(), "estimator configuration")?;

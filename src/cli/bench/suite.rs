@@ -554,6 +554,9 @@ pub fn tables(
 }
 
 pub fn run(args: SuiteArgs) -> anyhow::Result<()> {
+    if args.jobs == Some(0) {
+        anyhow::bail!("--jobs must be at least 1");
+    }
     let out = args
         .out
         .clone()
