@@ -142,5 +142,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         out.roi_path.display(),
         out.history_path.display()
     );
+    if let Some(p) = &out.roi.provenance {
+        if let Some(unreadable) = p.unreadable_views.filter(|n| *n > 0) {
+            println!(
+                "object {}: {unreadable} train view(s) could not be read and count as views without an estimate ({} failed views in the best trial, roi.json `failed_views`)",
+                args.obj_id,
+                p.failed_views.unwrap_or(0)
+            );
+        }
+    }
     Ok(())
 }

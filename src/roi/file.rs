@@ -48,6 +48,10 @@ pub struct Provenance {
     /// Completed trials when written, and the best trial's train views whose estimate failed.
     pub trials: usize,
     pub failed_views: Option<u64>,
+    /// Of those failed views, the ones whose images or camera entry could not be read (`None`
+    /// in files written before it was recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub unreadable_views: Option<u64>,
     pub sampler: String,
     pub seed: u64,
     pub train_mask: bool,

@@ -84,6 +84,12 @@ pub enum CacheEvent {
         image: ImageId,
         ms: f64,
     },
+    /// The view's images or camera entry could not be read: no entry was looked up, and the
+    /// view is kept as one without an estimate.
+    Skipped {
+        image: ImageId,
+        reason: String,
+    },
     /// The entry was unreadable and has been recomputed.
     Recomputed {
         image: ImageId,

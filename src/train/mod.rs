@@ -40,6 +40,8 @@ pub(crate) const CACHE_VERSION: u32 = 2;
 pub const CACHE_DIR: &str = "cache";
 /// Trial user attributes written by [`TrialEvaluation::user_attrs`].
 pub const ATTR_FAILED_VIEWS: &str = "failed_views";
+/// Trial user attribute: paired views that could not be read ([`TrialEvaluation::unreadable_views`]).
+pub const ATTR_UNREADABLE_VIEWS: &str = "unreadable_views";
 /// User attribute with a trial's [`TrialEvaluation::anchor_in_box`] (`[mx, my, mz]`).
 pub const ATTR_ANCHOR_IN_BOX: &str = "anchor_in_box";
 

@@ -3,7 +3,7 @@
 
 use super::{
     choose_mask, error_chain, ObjectiveConfig, TrainConfig, TrainError, TrainSet, TrainView,
-    ViewPerception, ATTR_ANCHOR_IN_BOX, ATTR_FAILED_VIEWS,
+    ViewPerception, ATTR_ANCHOR_IN_BOX, ATTR_FAILED_VIEWS, ATTR_UNREADABLE_VIEWS,
 };
 use crate::dataset::{ImageId, Split};
 use crate::geometry::Pose;
@@ -177,14 +177,17 @@ pub struct TrialEvaluation {
     pub consistency: Consistency,
     pub views: Vec<ViewResult>,
     pub ms: f64,
+    /// Paired views whose images or camera could not be read (each also counted in
+    /// [`Consistency::failed_views`], with the same penalty).
+    pub unreadable_views: usize,
     /// The median over views of [`ViewResult::p_model`] as ROI parameters (`mx`, `my`, `mz`):
     /// where this trial's estimates say the keypoint's region lies in the model's box.
     pub anchor_in_box: Option<[f64; 3]>,
 }
 
 impl TrialEvaluation {
-    /// The user attributes a trial records: failed view count, mean translation and rotation
-    /// disagreement, and its duration.
+    /// The user attributes a trial records: failed view count (and how many of those could not
+    /// be read), mean translation and rotation disagreement, and its duration.
     pub fn user_attrs(&self) -> BTreeMap<String, serde_json::Value> {
         let c = &self.consistency;
         let num = |v: f64| {
@@ -194,6 +197,10 @@ impl TrialEvaluation {
         };
         [
             (ATTR_FAILED_VIEWS, serde_json::Value::from(c.failed_views)),
+            (
+                ATTR_UNREADABLE_VIEWS,
+                serde_json::Value::from(self.unreadable_views),
+            ),
             ("mean_t_m", num(c.mean_t_m)),
             ("mean_r_rad", num(c.mean_r_rad)),
             ("trial_ms", num(self.ms)),
@@ -316,6 +323,12 @@ pub fn evaluate(
         consistency: consistency(&world, &set.pairs, &cfg.objective),
         views,
         ms: started.elapsed().as_secs_f64() * 1000.0,
+        unreadable_views: set
+            .views
+            .iter()
+            .zip(&used)
+            .filter(|(v, used)| **used && v.unreadable)
+            .count(),
         anchor_in_box,
     }
 }

@@ -7,7 +7,8 @@
 
 use super::{
     evaluate, keypoint_on_model, AnchorProposals, CacheEvent, KeypointOnModel, ObjectiveConfig,
-    TrainConfig, TrainError, TrainSet, TrialParams, ATTR_FAILED_VIEWS, CACHE_DIR,
+    TrainConfig, TrainError, TrainSet, TrialParams, ATTR_FAILED_VIEWS, ATTR_UNREADABLE_VIEWS,
+    CACHE_DIR,
 };
 use crate::dataset::Dataset;
 use crate::mesh::Mesh;
@@ -232,6 +233,10 @@ pub fn load_train_set(
             match event {
                 CacheEvent::Hit { .. } => hits += 1,
                 CacheEvent::Computed { .. } => computed += 1,
+                CacheEvent::Skipped { image, reason } => progress.warning(&format!(
+                    "train scene {} image {} skipped, counted as a view without an estimate: {reason}",
+                    image.scene_id, image.im_id
+                )),
                 CacheEvent::Recomputed {
                     image,
                     reason,
@@ -248,11 +253,13 @@ pub fn load_train_set(
             }
         },
     )?;
-    let failed = set.views.iter().filter(|v| v.perception.is_err()).count();
+    let unreadable = set.unreadable().count();
+    let failed = set.views.iter().filter(|v| v.perception.is_err()).count() - unreadable;
     progress.info(&format!(
-        "object {obj_id}: {} train views in {} pairs; perception {hits} cached, {computed} computed, {failed} failed ({})",
+        "object {obj_id}: {} train views in {} pairs; {unreadable} unreadable (skipped: no estimate, penalty {} each); perception {hits} cached, {computed} computed, {failed} failed ({})",
         set.views.len(),
         set.pairs.len(),
+        cfg.objective.missing_view_penalty,
         cache_dir.display()
     ));
     Ok(set)
@@ -314,6 +321,10 @@ fn roi_file(best: &FrozenTrial, completed: usize, rec: &Record<'_>) -> Option<Ro
             failed_views: best
                 .user_attrs
                 .get(ATTR_FAILED_VIEWS)
+                .and_then(|v| v.as_u64()),
+            unreadable_views: best
+                .user_attrs
+                .get(ATTR_UNREADABLE_VIEWS)
                 .and_then(|v| v.as_u64()),
             sampler: rec.opts.sampler.name().to_string(),
             seed: rec.opts.seed,

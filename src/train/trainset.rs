@@ -26,15 +26,44 @@ pub struct ViewPerception {
     pub p_camera: Result<Vec3, String>,
 }
 
+/// How the perception of a view that could not be read begins.
+const UNREADABLE: &str = "unreadable view: ";
+
 /// One train view, loaded once per process.
 pub struct TrainView {
     pub id: ImageId,
+    /// Empty (0 × 0) when the view could not be read ([`TrainView::unreadable`]).
     pub rgb: image::RgbImage,
     pub depth: DepthImage,
     pub intrinsics: Intrinsics,
     pub world_from_camera: Pose,
-    /// `Err`: the front end failed on this view (its reason).
+    /// `Err`: the front end failed on this view, or the view could not be read (its reason).
+    /// Either way the view has no estimate in any trial and costs the objective's
+    /// `missing_view_penalty`.
     pub perception: Result<ViewPerception, String>,
+    /// Whether the view's images or camera could not be read (see [`TrainView::unreadable`]).
+    pub unreadable: bool,
+}
+
+impl TrainView {
+    /// A view whose rgb, depth or camera entry could not be read: kept in its pair, with no
+    /// pixels and a failed perception, so that every trial counts it as a view without an
+    /// estimate (the same penalty) instead of the study stopping.
+    pub fn unreadable(id: ImageId, reason: String) -> TrainView {
+        TrainView {
+            id,
+            rgb: image::RgbImage::new(0, 0),
+            depth: DepthImage {
+                width: 0,
+                height: 0,
+                depth_m: Vec::new(),
+            },
+            intrinsics: Intrinsics::from_cam_k(&[0.0; 9], 0, 0),
+            world_from_camera: Pose::IDENTITY,
+            perception: Err(format!("{UNREADABLE}{reason}")),
+            unreadable: true,
+        }
+    }
 }
 
 /// An object's training data: views with cached perception, and the pairs.
@@ -44,6 +73,45 @@ pub struct TrainSet {
     pub pairs: Vec<(usize, usize)>,
     /// Whether views keep their three masks (`--train-mask`).
     pub train_mask: bool,
+}
+
+impl TrainSet {
+    /// The views that could not be read, with their reasons.
+    pub fn unreadable(&self) -> impl Iterator<Item = (&ImageId, &str)> {
+        self.views.iter().filter(|v| v.unreadable).map(|v| {
+            let reason = v.perception.as_ref().err().map_or("", |e| e.as_str());
+            (&v.id, reason.strip_prefix(UNREADABLE).unwrap_or(reason))
+        })
+    }
+}
+
+/// A train view's pixels and camera, or why they cannot be read.
+fn read_view(
+    ds: &Dataset,
+    id: ImageId,
+) -> Result<(image::RgbImage, DepthImage, Intrinsics, Pose), TrainError> {
+    let rgb = ds.load_rgb(id)?;
+    let depth = ds.load_depth(id)?;
+    let k = ds.intrinsics(id)?;
+    if (depth.width, depth.height) != (rgb.width(), rgb.height()) {
+        return Err(TrainError::ViewSize {
+            scene_id: id.scene_id,
+            im_id: id.im_id,
+            rgb: (rgb.width(), rgb.height()),
+            depth: (depth.width, depth.height),
+        });
+    }
+    let world_from_camera =
+        ds.camera(id)?
+            .world_from_camera
+            .ok_or_else(|| TrainError::NoCameraPose {
+                scene_id: id.scene_id,
+                im_id: id.im_id,
+                path: ds
+                    .scene_dir(id.split, id.scene_id)
+                    .join("scene_camera.json"),
+            })?;
+    Ok((rgb, depth, k, world_from_camera))
 }
 
 /// The train images of an object: those of train scenes whose scene_gt names it, or every
@@ -104,19 +172,22 @@ impl TrainSet {
         let object = perception::object_size(ds, obj_id);
         let mut views = Vec::with_capacity(ids.len());
         for (n, &id) in ids.iter().enumerate() {
-            let rgb = ds.load_rgb(id)?;
-            let depth = ds.load_depth(id)?;
-            let k = ds.intrinsics(id)?;
-            let world_from_camera =
-                ds.camera(id)?
-                    .world_from_camera
-                    .ok_or_else(|| TrainError::NoCameraPose {
-                        scene_id: id.scene_id,
-                        im_id: id.im_id,
-                        path: ds
-                            .scene_dir(id.split, id.scene_id)
-                            .join("scene_camera.json"),
-                    })?;
+            let (rgb, depth, k, world_from_camera) = match read_view(ds, id) {
+                Ok(view) => view,
+                Err(e) => {
+                    let reason = super::error_chain(&e);
+                    on_event(
+                        &CacheEvent::Skipped {
+                            image: id,
+                            reason: reason.clone(),
+                        },
+                        n,
+                        ids.len(),
+                    );
+                    views.push(TrainView::unreadable(id, reason));
+                    continue;
+                }
+            };
             let key = cache.key(ds, id);
             let cached = cache.read(id, &key, (rgb.width(), rgb.height()));
             let (entry, masks_img) = match cached {
@@ -169,6 +240,21 @@ impl TrainSet {
                 intrinsics: k,
                 world_from_camera,
                 perception,
+                unreadable: false,
+            });
+        }
+        if views.iter().all(|v| v.unreadable) {
+            let set = TrainSet {
+                obj_id,
+                views,
+                pairs,
+                train_mask,
+            };
+            let first = set.unreadable().next().map(|(_, r)| r.to_string());
+            return Err(TrainError::NoReadableViews {
+                obj_id,
+                views: set.views.len(),
+                first: first.unwrap_or_default(),
             });
         }
         Ok(TrainSet {
