@@ -339,6 +339,48 @@ impl Mesh {
         self.uvs.clear();
     }
 
+    /// A copy with every triangle split in four at its edges' midpoints (shared edges share
+    /// their midpoint, and every per-vertex attribute is interpolated): the same surface with
+    /// four times the triangles, e.g. to stand in for a dense scan.
+    pub fn subdivided(&self) -> Mesh {
+        let n = self.positions.len();
+        let (normals, colors, uvs) = (
+            self.normals.len() == n,
+            self.colors.len() == n,
+            self.uvs.len() == n,
+        );
+        let mut out = self.clone();
+        let mut midpoints: std::collections::HashMap<(u32, u32), u32> =
+            std::collections::HashMap::with_capacity(self.triangles.len() * 3 / 2);
+        let mut midpoint = |out: &mut Mesh, a: u32, b: u32| -> u32 {
+            *midpoints.entry((a.min(b), a.max(b))).or_insert_with(|| {
+                let (i, j) = (a as usize, b as usize);
+                out.positions
+                    .push((self.positions[i] + self.positions[j]) * 0.5);
+                if normals {
+                    out.normals
+                        .push((self.normals[i] + self.normals[j]).normalize_or_zero());
+                }
+                if colors {
+                    out.colors.push((self.colors[i] + self.colors[j]) * 0.5);
+                }
+                if uvs {
+                    out.uvs.push((self.uvs[i] + self.uvs[j]) * 0.5);
+                }
+                (out.positions.len() - 1) as u32
+            })
+        };
+        let mut triangles = Vec::with_capacity(self.triangles.len() * 4);
+        for &[a, b, c] in &self.triangles {
+            let ab = midpoint(&mut out, a, b);
+            let bc = midpoint(&mut out, b, c);
+            let ca = midpoint(&mut out, c, a);
+            triangles.extend([[a, ab, ca], [ab, b, bc], [ca, bc, c], [ab, bc, ca]]);
+        }
+        out.triangles = triangles;
+        out
+    }
+
     /// A copy with at most `max_triangles` triangles, with default [`SimplifyConfig`].
     pub fn simplified(&self, max_triangles: usize) -> Mesh {
         self.simplified_with(max_triangles, &SimplifyConfig::default())
@@ -491,6 +533,41 @@ fn pad_attribute<T: Copy>(mine: &mut Vec<T>, theirs: &[T], n_self: usize, n_othe
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn subdividing_quadruples_the_triangles_and_keeps_the_surface() {
+        let mut m = Mesh {
+            positions: vec![Vec3::ZERO, Vec3::X, Vec3::Y, Vec3::new(1.0, 1.0, 0.0)],
+            colors: vec![Vec3::ZERO, Vec3::ONE, Vec3::ONE, Vec3::ONE],
+            triangles: vec![[0, 1, 2], [1, 3, 2]],
+            ..Mesh::default()
+        };
+        m.compute_normals();
+        let s = m.subdivided();
+        assert_eq!(s.triangles.len(), 8);
+        // 4 corners + 5 edges (the diagonal is shared, so it gets one midpoint).
+        assert_eq!(s.positions.len(), 9);
+        assert_eq!(s.colors.len(), 9);
+        assert_eq!(s.normals.len(), 9);
+        assert_eq!(s.bounds(), m.bounds());
+        let area = |m: &Mesh| -> f32 {
+            m.triangles
+                .iter()
+                .map(|t| {
+                    let [a, b, c] = t.map(|i| m.positions[i as usize]);
+                    0.5 * (b - a).cross(c - a).length()
+                })
+                .sum()
+        };
+        assert!((area(&s) - area(&m)).abs() < 1e-6);
+        // The midpoint of the edge 0–1 takes the mean colour.
+        let mid = s
+            .positions
+            .iter()
+            .position(|p| *p == Vec3::new(0.5, 0.0, 0.0))
+            .unwrap();
+        assert_eq!(s.colors[mid], Vec3::splat(0.5));
+    }
+
     #[test]
     fn within_sphere_keeps_the_triangles_near_the_centre_and_their_attributes() {
         use super::*;

@@ -160,6 +160,9 @@ pub struct Line {
     /// on a failure means the search missed it; below means the comparison preferred a wrong
     /// pose.
     pub score_at_truth: Option<f32>,
+    /// Set when the mesh was over the rescoring budget and the final rescoring used it
+    /// decimated (`EstimatorConfig::rescore_triangles_per_px`).
+    pub rescoring_decimated: Option<pose::Decimation>,
 }
 
 #[derive(Serialize)]
@@ -226,6 +229,7 @@ fn run_pair(worker: &mut Worker, sh: &Shared<'_>, id: ImageId, obj_id: u32) -> P
         t_err_mm: None,
         r_err_rad: None,
         score_at_truth: None,
+        rescoring_decimated: None,
     };
     match result {
         Ok(out) => {
@@ -242,6 +246,7 @@ fn run_pair(worker: &mut Worker, sh: &Shared<'_>, id: ImageId, obj_id: u32) -> P
             line.t_err_mm = errs.map(|(t, _)| t * 1000.0);
             line.r_err_rad = errs.map(|(_, r)| r);
             line.score_at_truth = out.truth_score;
+            line.rescoring_decimated = out.rescoring_decimated;
             PairResult {
                 estimate: Some(Estimate {
                     scene_id: id.scene_id,

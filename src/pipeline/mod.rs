@@ -124,6 +124,8 @@ pub struct Outcome {
     pub mask_px: usize,
     /// The final rescoring's score of [`AnchorOptions::truth`], when given.
     pub truth_score: Option<f32>,
+    /// `Some` when the rescoring mesh was decimated to its budget.
+    pub rescoring_decimated: Option<pose::Decimation>,
 }
 
 /// How a full estimate finds its anchor.
@@ -316,6 +318,7 @@ impl Worker {
             p_camera: p,
             mask_px: mask.iter().filter(|m| **m).count(),
             truth_score,
+            rescoring_decimated: model.rescoring_decimated,
         })
     }
 }

@@ -30,9 +30,17 @@ use std::time::Instant;
 pub struct EstimatorConfig {
     pub crop: CropConfig,
     /// Triangle budgets of the coarse and the refinement meshes; the rescoring uses the full
-    /// mesh.
+    /// mesh up to [`EstimatorConfig::rescore_triangles`].
     pub coarse_triangles: usize,
     pub refine_triangles: usize,
+    /// The rescoring mesh's triangle budget, per pixel of the fine crop (`crop.fine_px`²):
+    /// a (cropped) mesh over it is decimated to it for the rescoring too, and the per-pair
+    /// results say so. 8 per pixel (73,728 triangles for the 96 px crop) leaves about 4
+    /// camera-facing triangles per pixel even when the mesh fills the whole crop (about half
+    /// of a closed mesh faces away), so the decimated render differs from the full one by
+    /// less than a pixel; a scan of millions of triangles would otherwise take tens of
+    /// seconds per image to rasterise on a CPU. 0 = always the full mesh.
+    pub rescore_triangles_per_px: f32,
     /// Hypotheses refined after the coarse scoring.
     pub keep: usize,
     /// Kept hypotheses differ in rotation by at least this much (radians): the coarse score's
@@ -101,6 +109,7 @@ impl Default for EstimatorConfig {
             crop: CropConfig::default(),
             coarse_triangles: 2000,
             refine_triangles: 2000,
+            rescore_triangles_per_px: 8.0,
             keep: 8,
             keep_min_separation_rad: 0.4,
             coarse_score: ScoreWeights {
@@ -134,13 +143,25 @@ impl Default for EstimatorConfig {
     }
 }
 
+/// A mesh decimated to a budget: how many triangles it had and has.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Decimation {
+    pub from_triangles: usize,
+    pub to_triangles: usize,
+    pub budget: usize,
+}
+
 /// One object's meshes on one renderer.
 pub struct ObjectModel {
     pub obj_id: u32,
     pub bounds: Bounds,
     pub coarse: GpuMesh,
     pub refine: GpuMesh,
+    /// The rescoring mesh: the (cropped) mesh at full detail, or decimated to
+    /// [`EstimatorConfig::rescore_triangles`] when it has more ([`Self::rescoring_decimated`]).
     pub full: GpuMesh,
+    /// `Some` when the rescoring mesh was decimated: the crop's triangles and the kept ones.
+    pub rescoring_decimated: Option<Decimation>,
     /// The ROI the meshes were cropped to (`EstimatorConfig::mesh_crop_diameters`); `None`:
     /// the whole model, usable with any ROI.
     pub cropped_for: Option<RoiParams>,
@@ -204,6 +225,22 @@ impl ObjectModel {
         let mut flat = part.clone();
         // Decimation keeps vertex colours, not textures; bake first so colour survives.
         flat.bake_texture_into_colors();
+        // Over the rescoring budget, every mesh below comes from the decimated one: the
+        // rescoring renders it, and simplifying it further is cheaper than the whole again.
+        let budget = cfg.rescore_triangles();
+        let (part, rescoring_decimated) = match budget {
+            Some(budget) if part.triangles.len() > budget => {
+                let from_triangles = part.triangles.len();
+                flat = flat.simplified(budget);
+                let decimation = Decimation {
+                    from_triangles,
+                    to_triangles: flat.triangles.len(),
+                    budget,
+                };
+                (flat.clone(), Some(decimation))
+            }
+            _ => (part, None),
+        };
         let coarse = flat.simplified(cfg.coarse_triangles);
         let coarse_gpu = renderer.upload(&coarse)?;
         // Equal budgets give the same mesh: upload it once.
@@ -237,6 +274,7 @@ impl ObjectModel {
             coarse: coarse_gpu,
             refine: refine_gpu,
             full: renderer.upload(&part)?,
+            rescoring_decimated,
             cropped_for,
             points,
             source,
@@ -277,6 +315,14 @@ impl ObjectModel {
 }
 
 impl EstimatorConfig {
+    /// The rescoring mesh's triangle budget (`rescore_triangles_per_px` · `crop.fine_px`²);
+    /// `None`: no budget.
+    pub fn rescore_triangles(&self) -> Option<usize> {
+        let px = self.crop.fine_px as f32;
+        let budget = (self.rescore_triangles_per_px * px * px).ceil();
+        (budget >= 1.0).then_some(budget as usize)
+    }
+
     /// How far from the keypoint the anchor's mask may reach for this ROI (metres; 0 = no
     /// limit).
     pub fn anchor_reach_m(&self, roi: &RoiParams, bounds: &Bounds) -> f32 {
