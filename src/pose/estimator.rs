@@ -1,6 +1,7 @@
 //! The estimator: hypotheses around the ROI position → coarse scoring of all of them (one
 //! render call, decimated mesh, small tiles) → refinement of the best few → rescoring at full
-//! detail → `camera_from_object`, its score and stage timings.
+//! detail (up to [`EstimatorConfig::rescore_triangles`]) → `camera_from_object`, its score and
+//! stage timings.
 
 use super::crop::{CropConfig, CropWindow, ObservedCrop};
 use super::hypotheses::{hypotheses, viewpoint_rotations};
@@ -70,8 +71,9 @@ pub struct EstimatorConfig {
     /// The coarse shift search scores every this-many-th pixel in x and y.
     pub coarse_shift_stride: usize,
     /// What the coarse scoring and the refinement draw hypotheses from; the final rescoring
-    /// always renders the full mesh. A recorded configuration without the field (a study's
-    /// settings from before it existed) drew from renders, and reads so.
+    /// always renders the mesh (at full detail up to its budget). A recorded configuration
+    /// without the field (a study's settings from before it existed) drew from renders, and
+    /// reads so.
     #[serde(default = "InnerLoop::recorded_before_points")]
     pub inner_loop: InnerLoop,
     pub view_model: ViewModelConfig,
