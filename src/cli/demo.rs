@@ -74,6 +74,9 @@ fn seed_study(from: &Path, to: &Path) -> anyhow::Result<()> {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    if args.jobs == Some(0) {
+        anyhow::bail!("--jobs must be at least 1");
+    }
     let started = Instant::now();
     let out = &args.out;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
@@ -185,7 +188,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 "semantic",
                 vec!["--reference-from".into(), other.to_string()],
             ),
-            ("geometric", vec!["--roi".into(), s(&other_roi)]),
+            (
+                "geometric",
+                vec!["--roi".into(), s(&other_roi), "--force-roi".into()],
+            ),
             (
                 "combined",
                 vec![
@@ -193,6 +199,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     other.to_string(),
                     "--roi".into(),
                     s(&other_roi),
+                    "--force-roi".into(),
                 ],
             ),
         ];

@@ -1,7 +1,6 @@
 //! `partpose train`: arguments → [`StudyOptions`] → [`train::run_study`], with progress bars.
 
 use super::{progress_bar, StageArgs};
-use crate::dataset::Dataset;
 use crate::optimize::SamplerKind;
 use crate::train::{self, StudyOptions, StudyProgress, TrainConfig};
 use indicatif::ProgressBar;
@@ -9,9 +8,8 @@ use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Dataset root (BOP layout) with a train split.
-    #[arg(long)]
-    pub dataset: PathBuf,
+    #[command(flatten)]
+    pub dataset: super::DatasetArgs,
     #[arg(long)]
     pub obj_id: u32,
     /// Study directory (journal.jsonl, cache/, roi.json, history.png). Default:
@@ -76,7 +74,7 @@ impl StudyProgress for Bars {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let ds = Dataset::open(&args.dataset)?;
+    let ds = args.dataset.open()?;
     let mut config: TrainConfig = crate::config::read_config(args.config.as_deref(), "train")?;
     if let Some(w_r) = args.w_r {
         config.objective.w_r = w_r;
@@ -142,5 +140,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         out.roi_path.display(),
         out.history_path.display()
     );
+    if let Some(p) = &out.roi.provenance {
+        if let Some(unreadable) = p.unreadable_views.filter(|n| *n > 0) {
+            println!(
+                "object {}: {unreadable} train view(s) could not be read and count as views without an estimate ({} failed views in the best trial, roi.json `failed_views`)",
+                args.obj_id,
+                p.failed_views.unwrap_or(0)
+            );
+        }
+    }
     Ok(())
 }

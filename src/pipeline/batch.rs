@@ -105,6 +105,8 @@ pub struct EstimateOptions {
     pub scene: Option<u32>,
     /// `--roi`; `None`: the learned ROI in `trials` when it fits the dataset's mesh.
     pub roi: Option<RoiSpec>,
+    /// `--force-roi`: use a roi.json learned for another object or mesh anyway.
+    pub force_roi: bool,
     pub trials: PathBuf,
     pub method: Method,
     pub stages: Stages,
@@ -178,6 +180,10 @@ pub struct Line {
     /// Why the pair's ground truth could not be used (its errors are then absent).
     #[serde(default)]
     pub gt_problem: Option<String>,
+    /// Set when the mesh was over the rescoring budget and the final rescoring used it
+    /// decimated (`EstimatorConfig::rescore_triangles_per_px`).
+    #[serde(default)]
+    pub rescoring_decimated: Option<pose::Decimation>,
 }
 
 impl Line {
@@ -251,6 +257,7 @@ fn run_pair(worker: &mut Worker, sh: &Shared<'_>, pair: &PlannedPair) -> Line {
         r_err_rad: None,
         score_at_truth: None,
         gt_problem: pair.truth.problem().map(str::to_string),
+        rescoring_decimated: None,
     };
     let result = match (&pair.fails, choice) {
         (Some(why), _) => Err(anyhow::anyhow!("{why}")),
@@ -286,6 +293,7 @@ fn run_pair(worker: &mut Worker, sh: &Shared<'_>, pair: &PlannedPair) -> Line {
             line.t_err_mm = errs.map(|(t, _)| t * 1000.0);
             line.r_err_rad = errs.map(|(_, r)| r);
             line.score_at_truth = out.truth_score;
+            line.rescoring_decimated = out.rescoring_decimated;
         }
         Err(err) => line.reason = Some(format!("{err:#}")),
     }
@@ -404,9 +412,13 @@ pub fn plan(
             continue;
         }
         if let Entry::Vacant(slot) = rois.entry(pair.obj_id) {
-            let choice = opts
-                .method
-                .roi(opts.roi.as_ref(), &opts.trials, ds, pair.obj_id)?;
+            let choice = opts.method.roi(
+                opts.roi.as_ref(),
+                opts.force_roi,
+                &opts.trials,
+                ds,
+                pair.obj_id,
+            )?;
             on_roi(pair.obj_id, &choice);
             slot.insert(choice);
         }

@@ -7,10 +7,10 @@
 
 use super::{
     evaluate, keypoint_on_model, AnchorProposals, CacheEvent, KeypointOnModel, ObjectiveConfig,
-    TrainConfig, TrainError, TrainSet, TrialParams, ATTR_FAILED_VIEWS, CACHE_DIR,
+    TrainConfig, TrainError, TrainSet, TrialParams, ATTR_FAILED_VIEWS, ATTR_UNREADABLE_VIEWS,
+    CACHE_DIR,
 };
 use crate::dataset::Dataset;
-use crate::mesh::Mesh;
 use crate::optimize::{FrozenTrial, SamplerKind, SearchSpace, Study, TrialOutcome, TrialState};
 use crate::perception::PerceptionConfig;
 use crate::pose::{EstimatorConfig, ObjectModel};
@@ -194,7 +194,7 @@ pub fn workers(
     cfg: &TrainConfig,
     jobs: usize,
 ) -> Result<Vec<Worker>, TrainError> {
-    let mesh = Mesh::load(&ds.model_path(obj_id)?)?;
+    let mesh = ds.load_mesh(obj_id)?;
     (0..jobs.max(1))
         .map(|_| {
             let mut renderer =
@@ -232,6 +232,10 @@ pub fn load_train_set(
             match event {
                 CacheEvent::Hit { .. } => hits += 1,
                 CacheEvent::Computed { .. } => computed += 1,
+                CacheEvent::Skipped { image, reason } => progress.warning(&format!(
+                    "train scene {} image {} skipped, counted as a view without an estimate: {reason}",
+                    image.scene_id, image.im_id
+                )),
                 CacheEvent::Recomputed {
                     image,
                     reason,
@@ -248,11 +252,13 @@ pub fn load_train_set(
             }
         },
     )?;
-    let failed = set.views.iter().filter(|v| v.perception.is_err()).count();
+    let unreadable = set.unreadable().count();
+    let failed = set.views.iter().filter(|v| v.perception.is_err()).count() - unreadable;
     progress.info(&format!(
-        "object {obj_id}: {} train views in {} pairs; perception {hits} cached, {computed} computed, {failed} failed ({})",
+        "object {obj_id}: {} train views in {} pairs; {unreadable} unreadable (skipped: no estimate, penalty {} each); perception {hits} cached, {computed} computed, {failed} failed ({})",
         set.views.len(),
         set.pairs.len(),
+        cfg.objective.missing_view_penalty,
         cache_dir.display()
     ));
     Ok(set)
@@ -315,6 +321,10 @@ fn roi_file(best: &FrozenTrial, completed: usize, rec: &Record<'_>) -> Option<Ro
                 .user_attrs
                 .get(ATTR_FAILED_VIEWS)
                 .and_then(|v| v.as_u64()),
+            unreadable_views: best
+                .user_attrs
+                .get(ATTR_UNREADABLE_VIEWS)
+                .and_then(|v| v.as_u64()),
             sampler: rec.opts.sampler.name().to_string(),
             seed: rec.opts.seed,
             train_mask: rec.opts.train_mask,
@@ -355,6 +365,9 @@ pub fn run_study(
     progress: &mut dyn StudyProgress,
 ) -> Result<StudyOutcome, TrainError> {
     let obj_id = opts.obj_id;
+    if opts.jobs == 0 {
+        return Err(TrainError::NoJobs);
+    }
     ds.model(obj_id)?;
     let cfg = &opts.config;
     let mesh_path = ds.model_path(obj_id)?;
@@ -429,7 +442,7 @@ pub fn run_study(
                 .map_err(|e| TrainError::Stages(format!("{e:#}")))?;
             let reference = crate::perception::load_reference(ds, obj_id, features.as_mut())
                 .map_err(|source| TrainError::Reference { obj_id, source })?;
-            let mesh = Mesh::load(&mesh_path)?;
+            let mesh = ds.load_mesh(obj_id)?;
             let mut renderer =
                 Renderer::new(RenderConfig::default()).map_err(crate::pose::PoseError::from)?;
             let found = keypoint_on_model(&mut renderer, &mesh, &reference, features.as_mut())?;
@@ -493,7 +506,7 @@ pub fn run_study(
         };
         study.optimize(
             opts.trials,
-            opts.jobs.max(1),
+            opts.jobs,
             objective(&pool, &set, cfg),
             &mut on_trial,
         )?;
