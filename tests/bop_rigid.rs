@@ -3,6 +3,10 @@
 //! with the whole-box ROI, and bad inputs give errors naming the file and field, or recorded
 //! per-image failures, with the CSV still valid.
 
+mod common;
+
+use common::{copy_dir, jsonl, partpose};
+
 #[path = "data/bop_rigid/fixture.rs"]
 mod fixture;
 
@@ -19,23 +23,9 @@ use std::path::Path;
 const VIEWS: u32 = 3;
 const STEP_DEG: f32 = 50.0;
 
-fn partpose() -> assert_cmd::Command {
-    let mut cmd = assert_cmd::Command::cargo_bin("partpose").unwrap();
-    cmd.env("XDG_RUNTIME_DIR", std::env::temp_dir());
-    cmd
-}
-
 fn fixture() -> &'static Path {
     static DIR: std::sync::OnceLock<tempfile::TempDir> = std::sync::OnceLock::new();
     DIR.get_or_init(|| fixture::build(VIEWS, STEP_DEG)).path()
-}
-
-fn jsonl(path: &Path) -> Vec<serde_json::Value> {
-    std::fs::read_to_string(path)
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect()
 }
 
 /// Writes the fixture to `PARTPOSE_BOP_RIGID_OUT` for a look (`--ignored`).
@@ -193,19 +183,6 @@ fn estimate_job_on_the_capture() {
         lines.iter().filter(|l| l["status"] == "ok").count()
     );
     assert!(ok >= 2 * VIEWS as usize - 1, "{ok} correct: {lines:#?}");
-}
-
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for entry in std::fs::read_dir(from).unwrap() {
-        let entry = entry.unwrap();
-        let target = to.join(entry.file_name());
-        if entry.file_type().unwrap().is_dir() {
-            copy_dir(&entry.path(), &target);
-        } else {
-            std::fs::copy(entry.path(), target).unwrap();
-        }
-    }
 }
 
 /// A scene without depth images is a recorded failure per image naming the missing file; the

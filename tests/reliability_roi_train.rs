@@ -3,8 +3,9 @@
 //! views and counts them, `--jobs 0` is refused everywhere, and a mesh over the rescoring
 //! budget is decimated for the rescoring with a note in results.jsonl.
 
-#[allow(dead_code)] // shared helpers this test does not use
 mod common;
+
+use common::partpose;
 
 use partpose::dataset::Dataset;
 use partpose::mesh::{write_ply, Mesh};
@@ -12,12 +13,6 @@ use partpose::pipeline::Method;
 use partpose::roi::{mesh_hash, Provenance, RoiFile, RoiParams, RoiSpec};
 use partpose::train::{self, StudyOptions, StudyProgress, TrainConfig};
 use std::path::{Path, PathBuf};
-
-fn partpose() -> assert_cmd::Command {
-    let mut cmd = assert_cmd::Command::cargo_bin("partpose").unwrap();
-    cmd.env("XDG_RUNTIME_DIR", std::env::temp_dir());
-    cmd
-}
 
 fn stderr_of(assert: &assert_cmd::assert::Assert) -> String {
     String::from_utf8_lossy(&assert.get_output().stderr).into_owned()

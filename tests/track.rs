@@ -2,6 +2,10 @@
 //! (`tests/data/bop_rigid/fixture.rs`): a full estimate on the first image, tracking steps from
 //! the camera-moved pose after it, re-initialisation when the track is lost, and its refusals.
 
+mod common;
+
+use common::{copy_dir, jsonl, partpose};
+
 #[path = "data/bop_rigid/fixture.rs"]
 mod fixture;
 
@@ -12,23 +16,9 @@ use std::path::Path;
 const VIEWS: u32 = 4;
 const STEP_DEG: f32 = 20.0;
 
-fn partpose() -> assert_cmd::Command {
-    let mut cmd = assert_cmd::Command::cargo_bin("partpose").unwrap();
-    cmd.env("XDG_RUNTIME_DIR", std::env::temp_dir());
-    cmd
-}
-
 fn fixture() -> &'static Path {
     static DIR: std::sync::OnceLock<tempfile::TempDir> = std::sync::OnceLock::new();
     DIR.get_or_init(|| fixture::build(VIEWS, STEP_DEG)).path()
-}
-
-fn jsonl(path: &Path) -> Vec<serde_json::Value> {
-    std::fs::read_to_string(path)
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect()
 }
 
 fn track(root: &Path, out: &Path, extra: &[&str]) -> Vec<serde_json::Value> {
@@ -55,19 +45,6 @@ fn track(root: &Path, out: &Path, extra: &[&str]) -> Vec<serde_json::Value> {
 fn correct(l: &serde_json::Value, t_mm: f64, r_rad: f64) -> bool {
     l["t_err_mm"].as_f64().is_some_and(|t| t <= t_mm)
         && l["r_err_rad"].as_f64().is_some_and(|r| r <= r_rad)
-}
-
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for entry in std::fs::read_dir(from).unwrap() {
-        let entry = entry.unwrap();
-        let target = to.join(entry.file_name());
-        if entry.file_type().unwrap().is_dir() {
-            copy_dir(&entry.path(), &target);
-        } else {
-            std::fs::copy(entry.path(), target).unwrap();
-        }
-    }
 }
 
 /// With the camera's motion, every image after the first is a tracking step (no full

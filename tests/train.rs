@@ -1,7 +1,6 @@
 //! ROI learning end to end: the objective on true poses, and a real `partpose train` process
 //! killed with SIGKILL at random moments, resumed, and stopped at `--trials` completed trials.
 
-#[allow(dead_code)] // shared helpers this test does not use
 mod common;
 
 use partpose::dataset::{Dataset, Split};

@@ -68,6 +68,9 @@ pub struct Args {
     /// Start over, replacing what `--out` holds, instead of resuming it.
     #[arg(long)]
     fresh: bool,
+    /// On resume, run the pairs that failed before again (after fixing their data).
+    #[arg(long, conflicts_with = "fresh")]
+    retry_failed: bool,
     /// Exit 0 when some pairs failed (their reasons are in the JSONL); without it such a run
     /// exits 3. A run where every pair failed always exits 1.
     #[arg(long)]
@@ -100,6 +103,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         )?,
         out: args.out.clone(),
         fresh: args.fresh,
+        retry_failed: args.retry_failed,
     };
     let bar = progress_bar(
         0,

@@ -45,7 +45,8 @@ pub enum Command {
     Render(render::Args),
     /// Keypoint transfer, segmentation and the ROI's 3D position for every image.
     Perceive(perceive::Args),
-    /// The full pipeline: BOP results CSV plus results.jsonl (status, reasons, timings).
+    /// The full pipeline: BOP results CSV plus `<stem>.jsonl` (status, reasons, timings),
+    /// streamed and resumable.
     Estimate(estimate::Args),
     /// Track one object through a scene: a full estimate, then refinement from the previous
     /// pose (moved by the camera's motion), re-initialised when lost.

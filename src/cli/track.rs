@@ -48,7 +48,7 @@ pub struct Args {
     /// Tracking configuration (JSON, any subset of [`TrackConfig`]'s fields).
     #[arg(long)]
     track_config: Option<PathBuf>,
-    /// The BOP results CSV; `results.jsonl` and `<stem>.config.json` go beside it.
+    /// The BOP results CSV; `<stem>.jsonl` and `<stem>.config.json` go beside it.
     #[arg(long)]
     out: PathBuf,
     #[arg(long)]

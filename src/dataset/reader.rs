@@ -330,7 +330,7 @@ impl Dataset {
         let mm = |m: f32| format!("{:.4} mm", m * 1000.0);
         let off =
             (mesh.size - info.bounds.size).abs().max_element() / info_m.max(f32::MIN_POSITIVE);
-        if !(off <= BOUNDS_TOLERANCE) {
+        if off.is_nan() || off > BOUNDS_TOLERANCE {
             let ratio = mesh_m / info_m;
             let hint = if (ratio / 1000.0 - 1.0).abs() < 0.1 {
                 let other = if read_as == MeshUnit::M { "mm" } else { "µm" };

@@ -1,6 +1,7 @@
 //! A batch of (image, object) pairs estimated on parallel workers, in pair order: the BOP
-//! results CSV, `results.jsonl` (one line per pair: status, reason, stage timings, errors
-//! against scene_gt) and the resolved configuration beside it.
+//! results CSV, `<stem>.jsonl` (the journal, one line per pair: status, reason, stage timings,
+//! the estimate, errors against scene_gt) and the resolved configuration beside it, all written
+//! as pairs finish and resumed from the journal after a kill.
 
 use super::{pose_errors, AnchorOptions, Frame, Method, PlannedPair, Worker};
 use crate::dataset::{self, Dataset, Estimate, Split};
@@ -122,6 +123,8 @@ pub struct EstimateOptions {
     pub out: PathBuf,
     /// Start over even when `out` holds a run of the same configuration (else it is resumed).
     pub fresh: bool,
+    /// On resume, run the pairs that failed before again (their new lines replace the old).
+    pub retry_failed: bool,
 }
 
 /// What a batch did, for the summary the command prints.
@@ -427,26 +430,35 @@ pub fn plan(
 }
 
 /// The output files of one batch, appended as pairs finish: `<stem>.jsonl` (the journal: one
-/// line per pair, in pair order) and the results CSV (an image's rows once all its pairs are
-/// done, since BOP's time column is the image's). Both are flushed and synced per write, so a
-/// run killed at any moment leaves a journal that a resume replays.
+/// line per finished pair, in the order they finish) and the results CSV (an image's rows once
+/// all its pairs are done, since BOP's time column is the image's; put back in pair order at the
+/// end). Both are flushed and synced per write, so a run killed at any moment leaves a journal
+/// that a resume replays.
 struct Journal {
     jsonl: std::fs::File,
     jsonl_path: PathBuf,
     csv: std::fs::File,
     csv_path: PathBuf,
+    /// Each pair's image: the range of pair indices that share it (pairs are grouped by image).
+    images: Vec<std::ops::Range<usize>>,
 }
+
+/// The lines of finished pairs by pair index.
+type Done = BTreeMap<usize, Line>;
 
 impl Journal {
     /// Opens the outputs of `opts.out` for `config`: a fresh run writes the config and empty
-    /// files; a run whose config file matches resumes, returning the lines already done (they
-    /// must be the first pairs of `planned`, in order). A mismatch is an error naming the file.
+    /// files; a run whose config file matches resumes, returning the pairs already done (every
+    /// journal line must be one of `planned`'s pairs; the last line for a pair counts). With
+    /// `retry_failed`, failed lines are dropped so that their pairs run again. A mismatch is an
+    /// error naming the file.
     fn open(
         out: &Path,
         config: &serde_json::Value,
         planned: &[PlannedPair],
         fresh: bool,
-    ) -> anyhow::Result<(Journal, Vec<Line>)> {
+        retry_failed: bool,
+    ) -> anyhow::Result<(Journal, Done)> {
         check_out_path(out)?;
         let jsonl_path = out.with_extension("jsonl");
         let config_path = out.with_extension("config.json");
@@ -458,7 +470,6 @@ impl Journal {
                 return Err(e).with_context(|| format!("cannot read {}", config_path.display()))
             }
         };
-        let mut done = Vec::new();
         let resume = match previous {
             _ if fresh => false,
             Some(prev) => {
@@ -470,10 +481,10 @@ impl Journal {
                 })?;
                 if &prev != config {
                     anyhow::bail!(
-                        "{} holds a run with another configuration (`{}` differs); pass --fresh \
-                         to replace it, or choose another --out",
+                        "{} holds a run with another configuration ({}); pass --fresh to \
+                         replace it, or choose another --out",
                         config_path.display(),
-                        first_difference(&prev, config, String::new())
+                        name_differences(&prev, config)
                     );
                 }
                 true
@@ -485,90 +496,108 @@ impl Journal {
             ),
             None => false,
         };
+        let index: BTreeMap<(u32, u32, u32), usize> = planned
+            .iter()
+            .enumerate()
+            .map(|(i, p)| ((p.id.scene_id, p.id.im_id, p.obj_id), i))
+            .collect();
+        let mut done = Done::new();
         if resume {
-            done = read_journal(&jsonl_path)?;
-            for (k, (line, pair)) in done.iter().zip(planned).enumerate() {
-                if line.key() != (pair.id.scene_id, pair.id.im_id, pair.obj_id) {
+            for (n, line) in read_journal(&jsonl_path)?.into_iter().enumerate() {
+                let Some(&i) = index.get(&line.key()) else {
                     anyhow::bail!(
-                        "{} line {}: pair (scene {}, image {}, object {}) is not the batch's \
-                         pair {} (the dataset changed?); pass --fresh to start over",
+                        "{} line {}: pair (scene {}, image {}, object {}) is not one of this \
+                         batch's (the dataset changed?); pass --fresh to start over",
                         jsonl_path.display(),
-                        k + 1,
+                        n + 1,
                         line.scene_id,
                         line.im_id,
-                        line.obj_id,
-                        k + 1
+                        line.obj_id
                     );
+                };
+                if retry_failed && !line.ok() {
+                    done.remove(&i);
+                } else {
+                    done.insert(i, line);
                 }
-            }
-            if done.len() > planned.len() {
-                anyhow::bail!(
-                    "{} has {} lines for a batch of {} pairs; pass --fresh to start over",
-                    jsonl_path.display(),
-                    done.len(),
-                    planned.len()
-                );
             }
         } else {
             crate::files::write_atomic(&config_path, text.as_bytes())
                 .with_context(|| format!("cannot write {}", config_path.display()))?;
         }
-        // The journal is rewritten with exactly the lines kept (a torn last line is dropped).
+        let mut images = Vec::with_capacity(planned.len());
+        let mut start = 0;
+        for i in 0..planned.len() {
+            if i + 1 == planned.len() || planned[i + 1].id != planned[i].id {
+                images.extend(std::iter::repeat_n(start..i + 1, i + 1 - start));
+                start = i + 1;
+            }
+        }
+        // The journal is rewritten with exactly the lines kept (a torn last line, retried
+        // failures and superseded lines are dropped), in pair order.
         let mut jsonl_text = String::new();
-        for line in &done {
+        for line in done.values() {
             jsonl_text += &serde_json::to_string(line)?;
             jsonl_text.push('\n');
         }
         crate::files::write_atomic(&jsonl_path, jsonl_text.as_bytes())
             .with_context(|| format!("cannot write {}", jsonl_path.display()))?;
-        // The CSV is rebuilt from the journal: the rows of every image whose pairs are all done.
-        let mut csv_text = String::from(dataset::RESULTS_HEADER);
-        csv_text.push('\n');
-        let mut start = 0;
-        while start < done.len() {
-            let id = planned[start].id;
-            let end = (start..done.len())
-                .find(|&j| planned[j].id != id)
-                .unwrap_or(done.len());
-            let complete = end < done.len() || end == planned.len() || planned[end].id != id;
-            if complete {
-                csv_text += &image_rows(&done[start..end], out)?;
-            }
-            start = end;
-        }
-        crate::files::write_atomic(out, csv_text.as_bytes())
-            .with_context(|| format!("cannot write {}", out.display()))?;
         let append = |p: &Path| {
             std::fs::OpenOptions::new()
                 .append(true)
                 .open(p)
                 .with_context(|| format!("cannot open {}", p.display()))
         };
-        Ok((
-            Journal {
-                jsonl: append(&jsonl_path)?,
-                jsonl_path,
-                csv: append(out)?,
-                csv_path: out.to_path_buf(),
-            },
-            done,
-        ))
+        let jsonl = append(&jsonl_path)?;
+        let mut journal = Journal {
+            jsonl,
+            jsonl_path,
+            csv_path: out.to_path_buf(),
+            // Replaced below, once the CSV exists.
+            csv: tempfile::tempfile()?,
+            images,
+        };
+        journal.rewrite_csv(&done)?;
+        journal.csv = append(out)?;
+        Ok((journal, done))
     }
 
-    fn append_line(&mut self, line: &Line) -> anyhow::Result<()> {
-        let text = serde_json::to_string(line)? + "\n";
+    /// Writes the CSV afresh (atomically): the rows of every image whose pairs are all done,
+    /// in pair order.
+    fn rewrite_csv(&self, done: &Done) -> anyhow::Result<()> {
+        let mut text = String::from(dataset::RESULTS_HEADER);
+        text.push('\n');
+        let mut i = 0;
+        while i < self.images.len() {
+            let range = self.images[i].clone();
+            if range.clone().all(|j| done.contains_key(&j)) {
+                let lines: Vec<Line> = range.clone().map(|j| done[&j].clone()).collect();
+                text += &image_rows(&lines, &self.csv_path)?;
+            }
+            i = range.end;
+        }
+        crate::files::write_atomic(&self.csv_path, text.as_bytes())
+            .with_context(|| format!("cannot write {}", self.csv_path.display()))
+    }
+
+    /// Records pair `k`'s line, and its image's rows once the image is complete.
+    fn finish(&mut self, k: usize, line: Line, done: &mut Done) -> anyhow::Result<()> {
+        let text = serde_json::to_string(&line)? + "\n";
         self.jsonl
             .write_all(text.as_bytes())
             .and_then(|_| self.jsonl.sync_data())
-            .with_context(|| format!("cannot write {}", self.jsonl_path.display()))
-    }
-
-    fn append_rows(&mut self, lines: &[Line]) -> anyhow::Result<()> {
-        let text = image_rows(lines, &self.csv_path)?;
-        self.csv
-            .write_all(text.as_bytes())
-            .and_then(|_| self.csv.sync_data())
-            .with_context(|| format!("cannot write {}", self.csv_path.display()))
+            .with_context(|| format!("cannot write {}", self.jsonl_path.display()))?;
+        done.insert(k, line);
+        let range = self.images[k].clone();
+        if range.clone().all(|j| done.contains_key(&j)) {
+            let lines: Vec<Line> = range.map(|j| done[&j].clone()).collect();
+            let rows = image_rows(&lines, &self.csv_path)?;
+            self.csv
+                .write_all(rows.as_bytes())
+                .and_then(|_| self.csv.sync_data())
+                .with_context(|| format!("cannot write {}", self.csv_path.display()))?;
+        }
+        Ok(())
     }
 }
 
@@ -618,28 +647,47 @@ fn read_journal(path: &Path) -> anyhow::Result<Vec<Line>> {
     Ok(out)
 }
 
-/// The path of the first field where two JSON values differ (`estimator.icp_iterations`).
-fn first_difference(a: &serde_json::Value, b: &serde_json::Value, at: String) -> String {
+/// The paths of the fields where two JSON values differ (`estimator.icp_iterations`), in key
+/// order.
+fn differences(a: &serde_json::Value, b: &serde_json::Value, at: &str, out: &mut Vec<String>) {
     use serde_json::Value;
     match (a, b) {
         (Value::Object(x), Value::Object(y)) => {
-            for key in x.keys().chain(y.keys()) {
-                let (va, vb) = (x.get(key), y.get(key));
-                if va != vb {
-                    let here = if at.is_empty() {
-                        key.clone()
-                    } else {
-                        format!("{at}.{key}")
-                    };
-                    return match (va, vb) {
-                        (Some(va), Some(vb)) => first_difference(va, vb, here),
-                        _ => here,
-                    };
+            let keys: std::collections::BTreeSet<&String> = x.keys().chain(y.keys()).collect();
+            for key in keys {
+                let here = if at.is_empty() {
+                    key.clone()
+                } else {
+                    format!("{at}.{key}")
+                };
+                match (x.get(key), y.get(key)) {
+                    (Some(va), Some(vb)) => differences(va, vb, &here, out),
+                    _ => out.push(here),
                 }
             }
-            at
         }
-        _ => at,
+        _ if a != b => out.push(at.to_string()),
+        _ => {}
+    }
+}
+
+/// The differing fields, named for a message: up to three, then how many more.
+fn name_differences(a: &serde_json::Value, b: &serde_json::Value) -> String {
+    let mut all = Vec::new();
+    differences(a, b, "", &mut all);
+    let mut text = all
+        .iter()
+        .take(3)
+        .map(|d| format!("`{d}`"))
+        .collect::<Vec<_>>()
+        .join(", ");
+    if all.len() > 3 {
+        text += &format!(" and {} more", all.len() - 3);
+    }
+    text + if all.len() == 1 {
+        " differs"
+    } else {
+        " differ"
     }
 }
 
@@ -652,7 +700,7 @@ pub fn reason_kind(reason: &str) -> String {
             out.push(' ');
         }
         if word.contains('/') {
-            out.push_str("…");
+            out.push('…');
             continue;
         }
         let mut last_digit = false;
@@ -701,9 +749,10 @@ pub fn estimate_batch(
         pairs: jobs.len(),
     };
     let config = serde_json::to_value(&resolved)?;
-    let (mut journal, mut lines) = Journal::open(&opts.out, &config, &jobs, opts.fresh)?;
-    let resumed = lines.len();
-    let todo = &jobs[resumed..];
+    let (mut journal, mut done) =
+        Journal::open(&opts.out, &config, &jobs, opts.fresh, opts.retry_failed)?;
+    let resumed = done.len();
+    let todo: Vec<usize> = (0..jobs.len()).filter(|i| !done.contains_key(i)).collect();
     let threads = opts.jobs.min(todo.len()).max(1);
     let shared = Shared {
         ds,
@@ -715,29 +764,21 @@ pub fn estimate_batch(
     let mut pair_ms = Vec::new();
     on_pair(resumed, jobs.len());
     ordered_map(
-        todo,
+        &todo,
         threads,
         || Worker::new(&opts.stages, render_cfg.clone()),
-        |worker, pair| run_pair(worker, &shared, pair),
+        |worker, &k| run_pair(worker, &shared, &jobs[k]),
         |i, line: Line| {
-            let k = resumed + i;
-            journal.append_line(&line)?;
             if line.ok() {
                 pair_ms.push(line.time_s * 1000.0);
             }
-            lines.push(line);
-            // The image is complete: its rows go to the CSV.
-            if k + 1 == jobs.len() || jobs[k + 1].id != jobs[k].id {
-                let first = (0..=k)
-                    .rev()
-                    .take_while(|&j| jobs[j].id == jobs[k].id)
-                    .last();
-                journal.append_rows(&lines[first.unwrap_or(k)..=k])?;
-            }
-            on_pair(k + 1, jobs.len());
+            journal.finish(todo[i], line, &mut done)?;
+            on_pair(resumed + i + 1, jobs.len());
             Ok(())
         },
     )?;
+    // Rows were appended as images completed; a resumed run's may be out of pair order.
+    journal.rewrite_csv(&done)?;
     let mut summary = BatchSummary {
         threads,
         jsonl: journal.jsonl_path.clone(),
@@ -747,7 +788,7 @@ pub fn estimate_batch(
         ..Default::default()
     };
     let mut reasons: BTreeMap<String, usize> = BTreeMap::new();
-    for line in &lines {
+    for line in done.values() {
         let entry = summary.per_object.entry(line.obj_id).or_default();
         if line.ok() {
             summary.ok += 1;
@@ -784,9 +825,9 @@ mod tests {
     }
 
     #[test]
-    fn the_first_difference_is_named_by_its_path() {
-        let a = serde_json::json!({"estimator": {"icp": 3, "x": 1}, "m": "a"});
-        let b = serde_json::json!({"estimator": {"icp": 4, "x": 1}, "m": "a"});
-        assert_eq!(first_difference(&a, &b, String::new()), "estimator.icp");
+    fn differences_are_named_by_their_paths() {
+        let a = serde_json::json!({"estimator": {"icp": 3, "x": 1}, "m": "a", "s": 1});
+        let b = serde_json::json!({"estimator": {"icp": 4, "x": 1}, "m": "a", "s": 2});
+        assert_eq!(name_differences(&a, &b), "`estimator.icp`, `s` differ");
     }
 }

@@ -416,7 +416,7 @@ pub fn plan_pairs(
     only: &[u32],
 ) -> anyhow::Result<Vec<PlannedPair>> {
     use crate::dataset::{GtLookup, SceneGtEntries};
-    let mut out = Vec::new();
+    let mut out: Vec<PlannedPair> = Vec::new();
     let mut gt_cache: BTreeMap<(Split, u32), Result<Option<SceneGtEntries>, String>> =
         BTreeMap::new();
     let all_models: Vec<u32> = ds.models().keys().copied().collect();
@@ -427,6 +427,11 @@ pub fn plan_pairs(
                 .map_err(|e| e.to_string())
         });
         let mut push = |obj_id: u32, truth: Truth, fails: Option<String>| {
+            // An object named twice in one image is one pair (the estimate finds one instance).
+            let mut this_image = out.iter().rev().take_while(|p| p.id == *id);
+            if this_image.any(|p| p.obj_id == obj_id) {
+                return;
+            }
             let fails = fails.or_else(|| {
                 (!ds.models().contains_key(&obj_id)).then(|| {
                     format!(

@@ -248,7 +248,7 @@ pub struct TrackOptions {
     pub gt_rigid_mask: bool,
     pub estimator: EstimatorConfig,
     pub track: TrackConfig,
-    /// The results CSV; results.jsonl and `<stem>.config.json` go beside it.
+    /// The results CSV; `<stem>.jsonl` and `<stem>.config.json` go beside it.
     pub out: PathBuf,
 }
 
