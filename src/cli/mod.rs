@@ -209,6 +209,14 @@ pub(crate) fn run_to(label: &str, out_csv: &Path, mut args: Vec<String>) -> anyh
         .and_then(|s| s.to_str())
         .unwrap_or("results");
     let tmp = out_csv.with_file_name(format!("{stem}.partial.csv"));
+    // A killed step's leftovers may be of another configuration (another binary's): redone.
+    for ext in ["jsonl", "config.json", "csv"] {
+        let stale = tmp.with_extension(ext);
+        if stale.exists() {
+            std::fs::remove_file(&stale)
+                .with_context(|| format!("cannot remove {}", stale.display()))?;
+        }
+    }
     args.extend(["--out".into(), s(&tmp)]);
     run_step(label, &args)?;
     // The CSV last: its presence marks the step done.
