@@ -68,6 +68,10 @@ pub struct Args {
     /// Start over, replacing what `--out` holds, instead of resuming it.
     #[arg(long)]
     fresh: bool,
+    /// Only shard I of N (0 <= I < N): the batch's images dealt round-robin, so that N
+    /// processes cover it exactly once; `partpose merge` joins their outputs.
+    #[arg(long)]
+    shard: Option<batch::Shard>,
     /// On resume, run the pairs that failed before again (after fixing their data).
     #[arg(long, conflicts_with = "fresh")]
     retry_failed: bool,
@@ -104,6 +108,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         out: args.out.clone(),
         fresh: args.fresh,
         retry_failed: args.retry_failed,
+        shard: args.shard,
     };
     let bar = progress_bar(
         0,
@@ -168,6 +173,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         for r in &reasons {
             println!("  failed: {r}");
         }
+    }
+    if total == 0 {
+        // Only a shard can be empty (more shards than images); the batch's emptiness is an
+        // error before any work.
+        eprintln!(
+            "shard {}: no pairs",
+            args.shard.map(|s| s.to_string()).unwrap_or_default()
+        );
+        return Ok(());
     }
     if summary.failed == total {
         anyhow::bail!(

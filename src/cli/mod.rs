@@ -18,6 +18,7 @@ mod estimate;
 mod eval;
 mod grasp;
 mod info;
+mod merge;
 mod perceive;
 mod render;
 mod synth;
@@ -48,6 +49,9 @@ pub enum Command {
     /// The full pipeline: BOP results CSV plus `<stem>.jsonl` (status, reasons, timings),
     /// streamed and resumable.
     Estimate(estimate::Args),
+    /// Join the outputs of a sharded `estimate` (`--shard I/N`) into one CSV and JSONL,
+    /// checking that every pair is there exactly once.
+    Merge(merge::Args),
     /// Track one object through a scene: a full estimate, then refinement from the previous
     /// pose (moved by the camera's motion), re-initialised when lost.
     Track(track::Args),
@@ -73,6 +77,7 @@ pub fn run() -> anyhow::Result<()> {
         Command::Render(args) => render::run(args),
         Command::Perceive(args) => perceive::run(args),
         Command::Estimate(args) => estimate::run(args),
+        Command::Merge(args) => merge::run(args),
         Command::Track(args) => track::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Grasp(args) => grasp::run(args),

@@ -33,7 +33,10 @@ pub struct Args {
     /// Write the three masks as MDIR/{scene:06}_{im:06}_{obj:06}_{k}.png.
     #[arg(long)]
     masks_out: Option<PathBuf>,
-    /// Output JSON lines.
+    /// Only shard I of N (0 <= I < N): the images dealt round-robin, as `estimate --shard`.
+    #[arg(long)]
+    shard: Option<crate::pipeline::batch::Shard>,
+    /// Output JSON lines, one per pair, flushed as each is done.
     #[arg(long)]
     out: PathBuf,
     /// No progress bar.
@@ -62,7 +65,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut perceiver = crate::pipeline::Perceiver::new(&args.stages.stages())?;
     let cfg = PerceptionConfig::default();
     let images = ds.images(args.split, args.scene)?;
-    let jobs = crate::pipeline::pairs(&ds, &images, args.obj_id.as_slice())?;
+    let mut jobs = crate::pipeline::pairs(&ds, &images, args.obj_id.as_slice())?;
+    if let Some(shard) = args.shard {
+        jobs = shard.select(jobs, |(id, _)| *id);
+    }
     if let Some(dir) = &args.masks_out {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
@@ -132,6 +138,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         };
         serde_json::to_writer(&mut out, &line)?;
         out.write_all(b"\n")?;
+        out.flush()?;
         bar.inc(1);
     }
     bar.finish_and_clear();

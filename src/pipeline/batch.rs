@@ -97,6 +97,60 @@ where
     Ok(())
 }
 
+/// One of N shards of a batch (`--shard I/N`, I from 0): the images of the batch, in order,
+/// dealt round-robin, so that N processes cover every pair exactly once and an image's pairs
+/// (whose times make its CSV time) stay in one shard.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    pub index: usize,
+    pub count: usize,
+}
+
+impl std::str::FromStr for Shard {
+    type Err = String;
+    /// `I/N` with 0 ≤ I < N, as `$SLURM_ARRAY_TASK_ID/$SLURM_ARRAY_TASK_COUNT` or
+    /// `$JOB_COMPLETION_INDEX/N` give it.
+    fn from_str(text: &str) -> Result<Shard, String> {
+        let bad = || format!("--shard {text:?}: expected I/N with 0 <= I < N, e.g. 0/4");
+        let (i, n) = text.split_once('/').ok_or_else(bad)?;
+        let (index, count) = (
+            i.trim().parse::<usize>().map_err(|_| bad())?,
+            n.trim().parse::<usize>().map_err(|_| bad())?,
+        );
+        if count == 0 || index >= count {
+            return Err(bad());
+        }
+        Ok(Shard { index, count })
+    }
+}
+
+impl std::fmt::Display for Shard {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.index, self.count)
+    }
+}
+
+impl Shard {
+    /// The items of this shard: those whose group (an image) is dealt to it, the groups
+    /// numbered in order of first appearance.
+    pub fn select<T, K: PartialEq>(&self, items: Vec<T>, group: impl Fn(&T) -> K) -> Vec<T> {
+        let mut ordinal = 0usize;
+        let mut last: Option<K> = None;
+        let mut out = Vec::new();
+        for item in items {
+            let g = group(&item);
+            if last.as_ref().is_some_and(|l| *l != g) {
+                ordinal += 1;
+            }
+            last = Some(g);
+            if ordinal % self.count == self.index {
+                out.push(item);
+            }
+        }
+        out
+    }
+}
+
 /// Everything `partpose estimate` decides.
 #[derive(Debug, Clone)]
 pub struct EstimateOptions {
@@ -125,6 +179,8 @@ pub struct EstimateOptions {
     pub fresh: bool,
     /// On resume, run the pairs that failed before again (their new lines replace the old).
     pub retry_failed: bool,
+    /// Only this shard of the batch's pairs.
+    pub shard: Option<Shard>,
 }
 
 /// What a batch did, for the summary the command prints.
@@ -152,6 +208,9 @@ pub struct BatchSummary {
 /// its estimate and its errors against the ground truth. Read back on resume.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Line {
+    /// The pair's number in the whole batch (before sharding), which orders merged shards.
+    #[serde(default)]
+    pub pair: usize,
     pub scene_id: u32,
     pub im_id: u32,
     pub obj_id: u32,
@@ -222,7 +281,10 @@ struct ResolvedConfig<'a> {
     estimator: &'a EstimatorConfig,
     render: RenderConfig,
     rois: &'a BTreeMap<u32, RoiChoice>,
+    /// This shard's pairs, the whole batch's, and the shard (`None`: the whole batch).
     pairs: usize,
+    batch_pairs: usize,
+    shard: Option<Shard>,
 }
 
 /// Everything a pair needs besides the worker, shared read-only by all threads.
@@ -239,6 +301,7 @@ fn run_pair(worker: &mut Worker, sh: &Shared<'_>, pair: &PlannedPair) -> Line {
     let (id, obj_id) = (pair.id, pair.obj_id);
     let choice = sh.rois.get(&obj_id);
     let mut line = Line {
+        pair: pair.pair,
         scene_id: id.scene_id,
         im_id: id.im_id,
         obj_id,
@@ -408,7 +471,10 @@ pub fn plan(
             ds.root.display()
         );
     }
-    let jobs: Vec<PlannedPair> = all.into_iter().step_by(opts.stride).collect();
+    let mut jobs: Vec<PlannedPair> = all.into_iter().step_by(opts.stride).collect();
+    for (n, pair) in jobs.iter_mut().enumerate() {
+        pair.pair = n;
+    }
     let mut rois: BTreeMap<u32, RoiChoice> = BTreeMap::new();
     for pair in &jobs {
         if !ds.models().contains_key(&pair.obj_id) {
@@ -730,7 +796,12 @@ pub fn estimate_batch(
     mut on_pair: impl FnMut(usize, usize),
 ) -> anyhow::Result<BatchSummary> {
     check_out_path(&opts.out)?;
-    let (jobs, rois) = plan(ds, opts, on_roi)?;
+    let (all, rois) = plan(ds, opts, on_roi)?;
+    let batch_pairs = all.len();
+    let jobs = match opts.shard {
+        Some(shard) => shard.select(all, |p| p.id),
+        None => all,
+    };
     let render_cfg = RenderConfig::default();
     let resolved = ResolvedConfig {
         dataset: ds.root.display().to_string(),
@@ -747,6 +818,8 @@ pub fn estimate_batch(
         render: render_cfg.clone(),
         rois: &rois,
         pairs: jobs.len(),
+        batch_pairs,
+        shard: opts.shard,
     };
     let config = serde_json::to_value(&resolved)?;
     let (mut journal, mut done) =
@@ -811,9 +884,224 @@ pub fn estimate_batch(
     Ok(summary)
 }
 
+/// What `merge_shards` joined.
+#[derive(Debug, Clone, Default)]
+pub struct MergeSummary {
+    pub shards: usize,
+    pub pairs: usize,
+    pub ok: usize,
+    pub failed: usize,
+}
+
+/// One shard's outputs as `merge_shards` reads them.
+struct ShardOutput {
+    csv: PathBuf,
+    config: serde_json::Value,
+    shard: Option<Shard>,
+    pairs: usize,
+    batch_pairs: usize,
+    lines: Done,
+}
+
+fn read_shard(csv: &Path) -> anyhow::Result<ShardOutput> {
+    let config_path = csv.with_extension("config.json");
+    let text = std::fs::read_to_string(&config_path).with_context(|| {
+        format!(
+            "cannot read {} (every shard's CSV needs its config beside it)",
+            config_path.display()
+        )
+    })?;
+    let config: serde_json::Value = serde_json::from_str(&text)
+        .with_context(|| format!("{} is not a results configuration", config_path.display()))?;
+    let field = |key: &str| -> anyhow::Result<usize> {
+        config[key].as_u64().map(|v| v as usize).with_context(|| {
+            format!(
+                "{}: no `{key}` (written by an older partpose? re-run the shard)",
+                config_path.display()
+            )
+        })
+    };
+    let (pairs, batch_pairs) = (field("pairs")?, field("batch_pairs")?);
+    let shard: Option<Shard> = serde_json::from_value(config["shard"].clone())
+        .with_context(|| format!("{}: `shard` is not I/N", config_path.display()))?;
+    let mut lines = Done::new();
+    for line in read_journal(&csv.with_extension("jsonl"))? {
+        lines.insert(line.pair, line);
+    }
+    Ok(ShardOutput {
+        csv: csv.to_path_buf(),
+        config,
+        shard,
+        pairs,
+        batch_pairs,
+        lines,
+    })
+}
+
+/// Joins the outputs of a sharded batch (`estimate --shard I/N` for every I) into one CSV,
+/// JSONL and config, in the batch's pair order, after checking that the shards are of one
+/// batch (the same configuration but for the shard and the dataset's path), that every shard is
+/// there once and complete, and that no pair is in two shards; each problem is an error naming
+/// the shards and pairs concerned. The joined CSV is the one a single process writes (the time
+/// column aside).
+pub fn merge_shards(inputs: &[PathBuf], out: &Path) -> anyhow::Result<MergeSummary> {
+    if inputs.is_empty() {
+        anyhow::bail!("merge: no shard CSVs given");
+    }
+    check_out_path(out)?;
+    if inputs.iter().any(|i| i == out) {
+        anyhow::bail!("merge: --out {} is one of the shards", out.display());
+    }
+    let shards: Vec<ShardOutput> = inputs
+        .iter()
+        .map(|p| read_shard(p))
+        .collect::<anyhow::Result<_>>()?;
+    let comparable = |c: &serde_json::Value| {
+        let mut c = c.clone();
+        if let Some(m) = c.as_object_mut() {
+            for key in ["dataset", "shard", "pairs"] {
+                m.remove(key);
+            }
+        }
+        c
+    };
+    let first = comparable(&shards[0].config);
+    for s in &shards[1..] {
+        let c = comparable(&s.config);
+        if c != first {
+            anyhow::bail!(
+                "{} is not a shard of the same batch as {} ({})",
+                s.csv.display(),
+                shards[0].csv.display(),
+                name_differences(&first, &c)
+            );
+        }
+    }
+    let count = shards[0].shard.map_or(1, |s| s.count);
+    let mut by_index: BTreeMap<usize, &ShardOutput> = BTreeMap::new();
+    for s in &shards {
+        let shard = s.shard.unwrap_or(Shard { index: 0, count: 1 });
+        if shard.count != count {
+            anyhow::bail!(
+                "{} is shard {shard}, {} is of {count} shards",
+                s.csv.display(),
+                shards[0].csv.display()
+            );
+        }
+        if let Some(other) = by_index.insert(shard.index, s) {
+            anyhow::bail!(
+                "shard {shard} is given twice: {} and {}",
+                other.csv.display(),
+                s.csv.display()
+            );
+        }
+    }
+    let missing: Vec<String> = (0..count)
+        .filter(|i| !by_index.contains_key(i))
+        .map(|i| format!("{i}/{count}"))
+        .collect();
+    if !missing.is_empty() {
+        anyhow::bail!("shard(s) {} missing", missing.join(", "));
+    }
+    let mut merged = Done::new();
+    for s in by_index.values() {
+        if s.lines.len() != s.pairs {
+            anyhow::bail!(
+                "{} is incomplete: {} of its {} pairs are done (resume it with the same command)",
+                s.csv.display(),
+                s.lines.len(),
+                s.pairs
+            );
+        }
+        for (pair, line) in &s.lines {
+            if let Some(other) = merged.insert(*pair, line.clone()) {
+                let in_other = by_index
+                    .values()
+                    .find(|o| o.csv != s.csv && o.lines.contains_key(pair))
+                    .map_or(String::new(), |o| o.csv.display().to_string());
+                anyhow::bail!(
+                    "pair {pair} (scene {}, image {}, object {}) is in two shards: {} and {}",
+                    other.scene_id,
+                    other.im_id,
+                    other.obj_id,
+                    in_other,
+                    s.csv.display()
+                );
+            }
+        }
+    }
+    let batch_pairs = shards[0].batch_pairs;
+    if merged.len() != batch_pairs {
+        let absent: Vec<String> = (0..batch_pairs)
+            .filter(|p| !merged.contains_key(p))
+            .take(5)
+            .map(|p| p.to_string())
+            .collect();
+        anyhow::bail!(
+            "the shards hold {} of the batch's {batch_pairs} pairs (missing pair numbers: {}…)",
+            merged.len(),
+            absent.join(", ")
+        );
+    }
+    // The joined files: config without the shard, journal and CSV in pair order.
+    let mut config = shards[0].config.clone();
+    if let Some(m) = config.as_object_mut() {
+        m.insert("shard".into(), serde_json::Value::Null);
+        m.insert("pairs".into(), batch_pairs.into());
+    }
+    crate::files::write_atomic(
+        &out.with_extension("config.json"),
+        (serde_json::to_string_pretty(&config)? + "\n").as_bytes(),
+    )?;
+    let mut jsonl = String::new();
+    let mut csv = String::from(dataset::RESULTS_HEADER);
+    csv.push('\n');
+    let lines: Vec<&Line> = merged.values().collect();
+    let mut start = 0;
+    while start < lines.len() {
+        let image = (lines[start].scene_id, lines[start].im_id);
+        let end = (start..lines.len())
+            .find(|&j| (lines[j].scene_id, lines[j].im_id) != image)
+            .unwrap_or(lines.len());
+        let group: Vec<Line> = lines[start..end].iter().map(|l| (*l).clone()).collect();
+        csv += &image_rows(&group, out)?;
+        start = end;
+    }
+    for line in &lines {
+        jsonl += &serde_json::to_string(line)?;
+        jsonl.push('\n');
+    }
+    crate::files::write_atomic(&out.with_extension("jsonl"), jsonl.as_bytes())?;
+    crate::files::write_atomic(out, csv.as_bytes())?;
+    let ok = lines.iter().filter(|l| l.ok()).count();
+    Ok(MergeSummary {
+        shards: count,
+        pairs: lines.len(),
+        ok,
+        failed: lines.len() - ok,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn shards_deal_whole_groups_round_robin_and_cover_everything_once() {
+        let items: Vec<(u32, u32)> = vec![(1, 0), (1, 0), (1, 1), (2, 0), (2, 1), (2, 1), (3, 0)];
+        let shard = |text: &str| text.parse::<Shard>().unwrap();
+        let parts: Vec<Vec<(u32, u32)>> = (0..3)
+            .map(|i| shard(&format!("{i}/3")).select(items.clone(), |x| x.0 * 10 + x.1))
+            .collect();
+        assert_eq!(parts[0], vec![(1, 0), (1, 0), (2, 1), (2, 1)]);
+        assert_eq!(parts[1], vec![(1, 1), (3, 0)]);
+        assert_eq!(parts[2], vec![(2, 0)]);
+        assert_eq!(parts.iter().map(Vec::len).sum::<usize>(), items.len());
+        for bad in ["3/3", "1", "a/2", "0/0"] {
+            let e = bad.parse::<Shard>().unwrap_err();
+            assert!(e.contains("expected I/N"), "{e}");
+        }
+    }
 
     #[test]
     fn reasons_fold_numbers_and_paths() {

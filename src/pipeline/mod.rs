@@ -380,6 +380,8 @@ impl Truth {
 /// that is known before any work (its row fails with that reason).
 #[derive(Debug, Clone)]
 pub struct PlannedPair {
+    /// The pair's number in its batch (set by the batch's plan, after `--stride`).
+    pub pair: usize,
     pub id: ImageId,
     pub obj_id: u32,
     pub truth: Truth,
@@ -441,6 +443,7 @@ pub fn plan_pairs(
                 })
             });
             out.push(PlannedPair {
+                pair: out.len(),
                 id: *id,
                 obj_id,
                 truth,
