@@ -133,3 +133,42 @@ fn three_shards_merged_are_the_single_process_csv() {
         "{said}"
     );
 }
+
+/// `--log-format json`: one JSON object per event on stderr (start, one per pair, end), each
+/// with the counts, the rate and the ETA, and each pair's ids and status; no bar.
+#[test]
+fn json_log_has_one_event_per_pair() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = partpose()
+        .args(["estimate", "--training-free", "--gt-rigid-mask", "--quiet"])
+        .args(["--scene", "2", "--log-format", "json", "--dataset"])
+        .arg(capture())
+        .arg("--out")
+        .arg(dir.path().join("r.csv"))
+        .assert()
+        .success();
+    let stderr = String::from_utf8_lossy(&a.get_output().stderr).into_owned();
+    let events: Vec<serde_json::Value> = stderr
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}")))
+        .collect();
+    let kinds: Vec<&str> = events
+        .iter()
+        .map(|e| e["event"].as_str().unwrap())
+        .collect();
+    assert_eq!(kinds, ["start", "item", "item", "item", "end"]);
+    for (k, e) in events[1..4].iter().enumerate() {
+        assert_eq!(e["job"], "estimate");
+        assert_eq!(e["done"], k + 1);
+        assert_eq!(e["total"], 3);
+        assert_eq!(
+            (e["scene_id"].as_u64(), e["status"].as_str()),
+            (Some(2), Some("ok"))
+        );
+        assert!(e["items_per_s"].as_f64().unwrap() > 0.0 && e["eta_s"].is_number());
+    }
+    assert_eq!(
+        (events[4]["ok"].as_u64(), events[4]["failed"].as_u64()),
+        (Some(3), Some(0))
+    );
+}

@@ -1,7 +1,7 @@
 //! `partpose estimate`: arguments → [`EstimateOptions`] → [`batch::estimate_batch`], with a
 //! progress bar and the summary lines.
 
-use super::{progress_bar, DatasetArgs, StageArgs};
+use super::{DatasetArgs, StageArgs};
 use crate::dataset::Split;
 use crate::pipeline::batch::{self, EstimateOptions};
 use crate::pipeline::Method;
@@ -81,6 +81,9 @@ pub struct Args {
     allow_failures: bool,
     #[arg(long)]
     quiet: bool,
+    /// `json`: one JSON line per pair (and at start and end) on stderr instead of the bar.
+    #[arg(long, value_enum, default_value = "text")]
+    log_format: super::progress::LogFormat,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -110,11 +113,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         retry_failed: args.retry_failed,
         shard: args.shard,
     };
-    let bar = progress_bar(
-        0,
-        args.quiet,
-        "{bar:40} {pos}/{len} images·objects {per_sec} eta {eta}",
-    );
+    let mut progress =
+        super::progress::Progress::new("estimate", "images·objects", args.quiet, args.log_format);
     let quiet = args.quiet;
     let summary = batch::estimate_batch(
         &ds,
@@ -128,13 +128,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 );
             }
         },
-        |done, total| {
-            bar.set_length(total as u64);
-            bar.set_position(done as u64);
+        |done, total, line| {
+            let item = line.map(|l| {
+                serde_json::json!({
+                    "scene_id": l.scene_id, "im_id": l.im_id, "obj_id": l.obj_id,
+                    "status": l.status, "reason": l.reason, "time_s": l.time_s,
+                    "score": l.score, "t_err_mm": l.t_err_mm, "r_err_rad": l.r_err_rad,
+                })
+            });
+            progress.item(done, total, item);
         },
     )?;
-    bar.finish_and_clear();
     let total = summary.ok + summary.failed;
+    progress.finish(
+        total,
+        total,
+        serde_json::json!({
+            "ok": summary.ok, "failed": summary.failed, "skipped": summary.resumed,
+            "reasons": summary.reasons.iter().take(3).collect::<Vec<_>>(),
+        }),
+    );
     let reasons: Vec<String> = summary
         .reasons
         .iter()

@@ -6,8 +6,6 @@
 use crate::stages::{FeatureSpec, SegmentSpec, Stages};
 use anyhow::{bail, Context};
 use clap::{Parser, Subcommand};
-use indicatif::{ProgressBar, ProgressStyle};
-use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 
 use std::time::Instant;
@@ -20,6 +18,7 @@ mod grasp;
 mod info;
 mod merge;
 mod perceive;
+mod progress;
 mod render;
 mod synth;
 mod track;
@@ -162,17 +161,7 @@ impl StageArgs {
     }
 }
 
-/// The one progress bar: hidden when quiet or when stderr is no terminal. `template` is
-/// indicatif's (`{bar:40} {pos}/{len} …`).
-pub fn progress_bar(len: u64, quiet: bool, template: &str) -> ProgressBar {
-    if quiet || !std::io::stderr().is_terminal() {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(len).with_style(
-            ProgressStyle::with_template(template).unwrap_or_else(|_| ProgressStyle::default_bar()),
-        )
-    }
-}
+pub use progress::progress_bar;
 
 /// Runs one of this binary's subcommands as a child process (the steps of `demo` and
 /// `bench suite`), failing with the step's label and command line.

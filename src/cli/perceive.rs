@@ -42,6 +42,9 @@ pub struct Args {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    /// `json`: one JSON line per pair (and at start and end) on stderr instead of the bar.
+    #[arg(long, value_enum, default_value = "text")]
+    log_format: super::progress::LogFormat,
 }
 
 #[derive(Serialize)]
@@ -76,11 +79,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         std::fs::File::create(&args.out)
             .with_context(|| format!("cannot create {}", args.out.display()))?,
     );
-    let bar = super::progress_bar(
-        jobs.len() as u64,
-        args.quiet,
-        "{bar:40} {pos}/{len} images·objects {per_sec} eta {eta}",
-    );
+    let mut progress =
+        super::progress::Progress::new("perceive", "images·objects", args.quiet, args.log_format);
+    let total = jobs.len();
+    progress.item(0, total, None);
     let (mut ok, mut failed) = (0usize, 0usize);
     for (id, obj_id) in jobs {
         let started = Instant::now();
@@ -139,9 +141,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         serde_json::to_writer(&mut out, &line)?;
         out.write_all(b"\n")?;
         out.flush()?;
-        bar.inc(1);
+        progress.item(
+            ok + failed,
+            total,
+            Some(serde_json::json!({
+                "scene_id": line.scene_id, "im_id": line.im_id, "obj_id": line.obj_id,
+                "status": if line.error.is_none() { "ok" } else { "failed" },
+                "reason": line.error, "time_s": line.time_s,
+            })),
+        );
     }
-    bar.finish_and_clear();
+    progress.finish(
+        ok + failed,
+        total,
+        serde_json::json!({"ok": ok, "failed": failed}),
+    );
     out.flush()?;
     if !args.quiet {
         println!(

@@ -4,7 +4,7 @@
 //! with `--motion camera`, unchanged with `none`) and is refined twice; when the score says the
 //! track is lost, a full estimate re-initialises it and its results.jsonl line says so.
 
-use super::{progress_bar, StageArgs};
+use super::StageArgs;
 use crate::config::read_config;
 use crate::dataset::Split;
 use crate::pipeline::track::{self, Motion, TrackOptions};
@@ -53,6 +53,9 @@ pub struct Args {
     out: PathBuf,
     #[arg(long)]
     quiet: bool,
+    /// `json`: one JSON line per image (and at start and end) on stderr instead of the bar.
+    #[arg(long, value_enum, default_value = "text")]
+    log_format: super::progress::LogFormat,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -72,11 +75,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         track: read_config(args.track_config.as_deref(), "tracking")?,
         out: args.out.clone(),
     };
-    let bar = progress_bar(
-        0,
-        args.quiet,
-        "{bar:40} {pos}/{len} images {per_sec} eta {eta}",
-    );
+    let mut progress =
+        super::progress::Progress::new("track", "images", args.quiet, args.log_format);
     let quiet = args.quiet;
     let s = track::track_scene(
         &ds,
@@ -91,11 +91,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
         },
         |done, total| {
-            bar.set_length(total as u64);
-            bar.set_position(done as u64);
+            let item = (done > 0).then(|| serde_json::json!({}));
+            progress.item(done, total, item);
         },
     )?;
-    bar.finish_and_clear();
+    progress.finish(
+        s.images,
+        s.images,
+        serde_json::json!({
+            "tracked": s.tracked, "estimated": s.estimated, "failed": s.failed,
+            "reinitialised": s.reinitialised,
+        }),
+    );
     if !quiet {
         let mut ms = s.track_ms.clone();
         ms.sort_by(|a, b| a.total_cmp(b));

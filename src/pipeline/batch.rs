@@ -788,12 +788,13 @@ pub fn reason_kind(reason: &str) -> String {
 /// Estimates every pair of the batch, appending each pair's line to `<stem>.jsonl` and each
 /// image's rows to the results CSV as they finish (pair order whatever the thread count), and
 /// resumes a killed run of the same configuration. `on_roi` hears each object's ROI choice,
-/// `on_pair` each pair done (done, total).
+/// `on_pair` each pair done (done, total, its line; no line for the count a resumed run starts
+/// from).
 pub fn estimate_batch(
     ds: &Dataset,
     opts: &EstimateOptions,
     on_roi: impl FnMut(u32, &RoiChoice),
-    mut on_pair: impl FnMut(usize, usize),
+    mut on_pair: impl FnMut(usize, usize, Option<&Line>),
 ) -> anyhow::Result<BatchSummary> {
     check_out_path(&opts.out)?;
     let (all, rois) = plan(ds, opts, on_roi)?;
@@ -835,7 +836,7 @@ pub fn estimate_batch(
         method: opts.method,
     };
     let mut pair_ms = Vec::new();
-    on_pair(resumed, jobs.len());
+    on_pair(resumed, jobs.len(), None);
     ordered_map(
         &todo,
         threads,
@@ -845,8 +846,8 @@ pub fn estimate_batch(
             if line.ok() {
                 pair_ms.push(line.time_s * 1000.0);
             }
+            on_pair(resumed + i + 1, jobs.len(), Some(&line));
             journal.finish(todo[i], line, &mut done)?;
-            on_pair(resumed + i + 1, jobs.len());
             Ok(())
         },
     )?;
