@@ -194,6 +194,9 @@ pub struct Worker {
     pub perceiver: Perceiver,
     /// Uploaded models by object and the ROI their meshes were cropped to (f32 bits).
     models: BTreeMap<(u32, [u32; 4]), ObjectModel>,
+    /// Meshes that could not be loaded, by object: the same reason for every later pair,
+    /// without loading the file again.
+    unloadable: BTreeMap<u32, String>,
 }
 
 fn model_key(obj_id: u32, roi: &RoiParams) -> (u32, [u32; 4]) {
@@ -206,6 +209,7 @@ impl Worker {
             renderer: Renderer::new(render)?,
             perceiver: Perceiver::new(stages)?,
             models: BTreeMap::new(),
+            unloadable: BTreeMap::new(),
         })
     }
 
@@ -225,8 +229,13 @@ impl Worker {
         roi: &RoiParams,
         cfg: &EstimatorConfig,
     ) -> anyhow::Result<()> {
+        if let Some(reason) = self.unloadable.get(&obj_id) {
+            anyhow::bail!("{reason}");
+        }
         if let Entry::Vacant(slot) = self.models.entry(model_key(obj_id, roi)) {
-            let mesh = ds.load_mesh(obj_id)?;
+            let mesh = ds.load_mesh(obj_id).inspect_err(|e| {
+                self.unloadable.insert(obj_id, e.to_string());
+            })?;
             slot.insert(ObjectModel::for_roi(
                 &mut self.renderer,
                 obj_id,
