@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use partpose::optimize::{
     FrozenTrial, OptimizeError, SamplerKind, SearchSpace, Study, StudyConfig, TrialOutcome,
-    TrialState, FAIL_REASON_ATTR, INTERRUPTED_REASON, JOURNAL_FILE,
+    TrialState, FAIL_REASON_ATTR, INTERRUPTED_REASON, JOURNAL_FILE, STALE_REASON, WORKERS_DIR,
 };
 use serde_json::{json, Value};
 
@@ -167,7 +167,8 @@ fn we_read_a_study_optuna_wrote() {
             json!(t.user_attrs).as_object().unwrap().get("pairs"),
             w["user_attrs"].get("pairs")
         );
-        // The asked-but-never-told trial 12 is what a crash leaves: FAIL after our open.
+        // The asked-but-never-told trial 12 is what a crash of an Optuna worker leaves: days
+        // old, past the stale-trial timeout, so FAIL after our open.
         let want_state = if w["state"] == "RUNNING" {
             "FAIL"
         } else {
@@ -180,7 +181,7 @@ fn we_read_a_study_optuna_wrote() {
     assert_eq!(study.trials()[8].user_attrs["worst"], json!("Infinity"));
     assert_eq!(
         study.trials()[12].user_attrs[FAIL_REASON_ATTR],
-        json!(INTERRUPTED_REASON)
+        json!(STALE_REASON)
     );
     assert_eq!(study.completed(), 10);
     let best = study.best().unwrap();
@@ -303,33 +304,65 @@ fn a_corrupt_line_elsewhere_is_an_error_naming_its_line() {
     );
 }
 
+/// A RUNNING trial's CREATE_TRIAL line as worker `worker_id` writes it, started at `start`.
+fn running_trial(worker_id: &str, start: &str) -> Value {
+    json!({"op_code": 4, "worker_id": worker_id, "study_id": 0,
+        "datetime_start": start, "state": 0, "value": null,
+        "values": null, "params": {"mx": 0.5, "my": 0.5, "mz": 0.5},
+        "distributions": {"mx": SearchSpace::distribution_json(),
+            "my": SearchSpace::distribution_json(), "mz": SearchSpace::distribution_json()},
+        "user_attrs": {}, "system_attrs": {}, "intermediate_values": {}})
+}
+
+fn append(journal: &Path, line: &Value) {
+    let mut f = std::fs::OpenOptions::new()
+        .append(true)
+        .open(journal)
+        .unwrap();
+    writeln!(f, "{line}").unwrap();
+}
+
+/// A timestamp `secs_ago` seconds before now, as Python's isoformat writes UTC.
+fn iso_ago(secs_ago: u64) -> String {
+    let out = Command::new(python())
+        .arg("-c")
+        .arg("import datetime, sys; print((datetime.datetime.now(datetime.timezone.utc) - datetime.timedelta(seconds=int(sys.argv[1]))).isoformat(timespec='microseconds'))")
+        .arg(secs_ago.to_string())
+        .output()
+        .expect("python3 runs");
+    String::from_utf8(out.stdout).unwrap().trim().to_string()
+}
+
 #[test]
-fn a_trial_left_running_by_a_crash_is_failed_on_reopen_and_not_counted() {
+fn a_dead_workers_trial_is_failed_on_reopen_and_not_counted() {
     let dir = tempfile::tempdir().unwrap();
     let journal = dir.path().join(JOURNAL_FILE);
     {
         let mut study = Study::open(dir.path(), "ours", &space(), SamplerKind::Tpe, 1).unwrap();
         study.optimize(3, 1, ok, |_| {}).unwrap();
     }
-    // What a SIGKILL during trial 3's objective leaves: its CREATE_TRIAL and nothing after.
-    let create = json!({"op_code": 4, "worker_id": "dead-0", "study_id": 0,
-        "datetime_start": "2026-01-01T00:00:00.000000+00:00", "state": 0, "value": null,
-        "values": null, "params": {"mx": 0.5, "my": 0.5, "mz": 0.5},
-        "distributions": {"mx": SearchSpace::distribution_json(),
-            "my": SearchSpace::distribution_json(), "mz": SearchSpace::distribution_json()},
-        "user_attrs": {}, "system_attrs": {}, "intermediate_values": {}});
-    let mut f = std::fs::OpenOptions::new()
-        .append(true)
-        .open(&journal)
-        .unwrap();
-    writeln!(f, "{create}").unwrap();
-    drop(f);
+    // What a SIGKILL during trial 3's objective leaves: its CREATE_TRIAL and nothing after,
+    // and the dead worker's lock file, which nobody holds any more.
+    let dead = "0b7e3c1a-6a0e-4d0c-9a51-3f1f2a0c9d11";
+    std::fs::write(
+        dir.path().join(WORKERS_DIR).join(format!("{dead}.lock")),
+        "",
+    )
+    .unwrap();
+    append(&journal, &running_trial(&format!("{dead}-0"), &iso_ago(1)));
     {
         let mut study = Study::open(dir.path(), "ours", &space(), SamplerKind::Tpe, 1).unwrap();
         let t = &study.trials()[3];
         assert_eq!(t.state, TrialState::Fail);
         assert_eq!(t.user_attrs[FAIL_REASON_ATTR], json!(INTERRUPTED_REASON));
         assert_eq!(study.completed(), 3);
+        assert!(
+            !dir.path()
+                .join(WORKERS_DIR)
+                .join(format!("{dead}.lock"))
+                .exists(),
+            "the dead worker's lock file is removed once its trial is failed"
+        );
         // Resuming to 5 COMPLETE adds exactly two trials.
         study.optimize(5, 1, ok, |_| {}).unwrap();
         assert_eq!(study.trials().len(), 6);
@@ -342,17 +375,83 @@ fn a_trial_left_running_by_a_crash_is_failed_on_reopen_and_not_counted() {
         py["trials"][3]["user_attrs"][FAIL_REASON_ATTR],
         INTERRUPTED_REASON
     );
+    // A clean exit leaves no worker lock behind.
+    assert_eq!(
+        std::fs::read_dir(dir.path().join(WORKERS_DIR))
+            .unwrap()
+            .count(),
+        0
+    );
 }
 
 #[test]
-fn one_study_is_locked_against_a_second_opener_until_dropped() {
+fn a_trial_without_a_partpose_worker_lock_is_failed_only_past_the_stale_timeout() {
     let dir = tempfile::tempdir().unwrap();
-    let study = Study::open(dir.path(), "ours", &space(), SamplerKind::Tpe, 1).unwrap();
-    let err = Study::open(dir.path(), "ours", &space(), SamplerKind::Tpe, 1).unwrap_err();
-    assert!(matches!(err, OptimizeError::Locked { .. }), "{err:?}");
-    assert!(err.to_string().contains("in use"), "{err}");
-    drop(study);
+    let journal = dir.path().join(JOURNAL_FILE);
     Study::open(dir.path(), "ours", &space(), SamplerKind::Tpe, 1).unwrap();
+    // A Python Optuna worker's trial (uuid and thread ident, no lock file), one minute old,
+    // and one two days old.
+    let python = "d61c9e05-1a73-43c0-8cfa-56deaca6e026-139700157762432";
+    append(&journal, &running_trial(python, &iso_ago(60)));
+    append(&journal, &running_trial(python, &iso_ago(2 * 86_400)));
+    let mut study = Study::open(dir.path(), "ours", &space(), SamplerKind::Tpe, 1).unwrap();
+    assert_eq!(study.trials()[0].state, TrialState::Running, "left alone");
+    assert_eq!(study.trials()[1].state, TrialState::Fail);
+    assert_eq!(
+        study.trials()[1].user_attrs[FAIL_REASON_ATTR],
+        json!(STALE_REASON)
+    );
+    // The young foreign trial does not hold the study back: 3 COMPLETE are reached without
+    // waiting for it, and it stays RUNNING.
+    study.optimize(3, 2, ok, |_| {}).unwrap();
+    assert_eq!(study.completed(), 3);
+    assert_eq!(study.trials().len(), 5);
+    assert_eq!(study.trials()[0].state, TrialState::Running);
+    drop(study);
+    // With a one-minute timeout it is stale too.
+    let config = StudyConfig {
+        stale_trial_secs: 30.0,
+        ..StudyConfig::default()
+    };
+    let study =
+        Study::open_with(dir.path(), "ours", &space(), SamplerKind::Tpe, 1, config).unwrap();
+    assert_eq!(study.trials()[0].state, TrialState::Fail);
+    assert_eq!(
+        study.trials()[0].user_attrs[FAIL_REASON_ATTR],
+        json!(STALE_REASON)
+    );
+}
+
+#[test]
+fn two_openers_share_a_study_and_a_live_workers_trial_is_left_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut a = Study::open(dir.path(), "ours", &space(), SamplerKind::Tpe, 1).unwrap();
+    // While `a` evaluates trial 0, a second opener must neither be refused nor fail that
+    // trial, and sees it as running (a liar for its sampler).
+    let opened = AtomicUsize::new(0);
+    a.optimize(
+        1,
+        1,
+        |p| {
+            let b = Study::open(dir.path(), "ours", &space(), SamplerKind::Tpe, 2).unwrap();
+            assert_eq!(b.trials().len(), 1);
+            assert_eq!(b.trials()[0].state, TrialState::Running);
+            opened.fetch_add(1, Ordering::SeqCst);
+            ok(p)
+        },
+        |_| {},
+    )
+    .unwrap();
+    assert_eq!(opened.load(Ordering::SeqCst), 1);
+    let mut b = Study::open(dir.path(), "ours", &space(), SamplerKind::Tpe, 2).unwrap();
+    assert_ne!(a.worker_prefix(), b.worker_prefix());
+    b.optimize(3, 1, ok, |_| {}).unwrap();
+    a.refresh().unwrap();
+    for s in [&a, &b] {
+        let numbers: Vec<usize> = s.trials().iter().map(|t| t.number).collect();
+        assert_eq!(numbers, vec![0, 1, 2]);
+        assert!(s.trials().iter().all(|t| t.state == TrialState::Complete));
+    }
 }
 
 #[cfg(unix)]
@@ -434,7 +533,7 @@ fn parallel_workers_stop_at_exactly_the_requested_complete_count() {
                 }
                 ok(p)
             },
-            |t| seen.push((t.number, t.state)),
+            |f| seen.push((f.trial.number, f.trial.state)),
         )
         .unwrap();
     assert_eq!(study.completed(), 24);

@@ -1,14 +1,16 @@
 //! The study's storage: Optuna's `JournalFileBackend` format, an append-only file with one
 //! JSON operation per line, replayed on open.
 //!
-//! Two locks protect it:
+//! Two kinds of lock file:
 //! - the **append lock**, Optuna's `JournalFileSymlinkLock` (`journal.jsonl.lock`, a symlink
 //!   to the journal created atomically, removed by rename + unlink), held only while a batch
-//!   of lines is read and written, so Optuna processes writing the same file and we never
-//!   interleave lines;
-//! - the **owner lock**, an exclusive `flock` on `study.lock` held for the life of a
-//!   [`Journal`], so two partpose processes never run one study at once. The kernel drops it
-//!   when the holder dies, so a SIGKILLed run never blocks the next.
+//!   of lines is read and written, so that any number of partpose and Optuna processes append
+//!   to one file without interleaving lines; every batch first applies what the others
+//!   appended;
+//! - one **worker lock** per open [`Journal`]: an exclusive `flock` on
+//!   `workers/<uuid>.lock`, the uuid being the prefix of this process's worker ids. The kernel
+//!   drops it when the process dies, so another worker can tell a dead worker's RUNNING
+//!   trials (lock free) from a live one's (lock held); see [`Journal::liveness`].
 //!
 //! Every operation is written with one `write` of the whole line, then flushed and fsynced
 //! before the next, so a crash loses at most the line being written; such a torn last line
@@ -32,8 +34,8 @@ pub const JOURNAL_FILE: &str = "journal.jsonl";
 const APPEND_LOCK_SUFFIX: &str = ".lock";
 /// Optuna's suffix for the rename that releases a lock (`RENAME_FILE_SUFFIX`).
 const RENAME_SUFFIX: &str = ".rename";
-/// The owner lock's file name inside a study directory.
-pub const OWNER_LOCK_FILE: &str = "study.lock";
+/// The folder, inside a study directory, of the partpose workers' liveness locks.
+pub const WORKERS_DIR: &str = "workers";
 
 /// Optuna's `JournalOperation` codes.
 pub(crate) mod op {
@@ -91,6 +93,9 @@ pub(crate) struct Replay {
     pub studies: Vec<StudyRecord>,
     /// Trial id → (study id, index in that study's trials).
     pub trial_index: Vec<(usize, usize)>,
+    /// Trial id → the `worker_id` that created it or last moved it to RUNNING ("" when the
+    /// line had none).
+    pub trial_workers: Vec<String>,
 }
 
 impl Replay {
@@ -179,11 +184,13 @@ impl Replay {
                 };
                 let start = opt_str(log, "datetime_start");
                 let complete = opt_str(log, "datetime_complete");
+                let mut started = false;
                 if let Some(t) = self.updatable(id) {
                     // A RUNNING → RUNNING update is another worker losing a pop race.
                     if !(state == TrialState::Running && t.state == TrialState::Running) {
                         if state == TrialState::Running {
                             t.datetime_start = start;
+                            started = true;
                         }
                         if state.is_finished() {
                             t.datetime_complete = complete;
@@ -192,6 +199,12 @@ impl Replay {
                         if let Some(v) = values {
                             t.value = v.first().copied();
                         }
+                    }
+                }
+                // The worker that moved it to RUNNING (a WAITING trial popped) now owns it.
+                if started {
+                    if let Some(w) = self.trial_workers.get_mut(id) {
+                        *w = opt_str(log, "worker_id").unwrap_or_default();
                     }
                 }
             }
@@ -258,6 +271,8 @@ impl Replay {
             datetime_complete: opt_str(log, "datetime_complete"),
         });
         self.trial_index.push((study_id, index));
+        self.trial_workers
+            .push(opt_str(log, "worker_id").unwrap_or_default());
         Ok(())
     }
 }
@@ -409,7 +424,36 @@ pub(crate) fn utc_now_iso() -> String {
         .unwrap_or_else(|_| now.unix_timestamp().to_string())
 }
 
-/// An open journal: the replayed state, the file, and the owner lock.
+/// What a RUNNING trial's worker is, as far as the worker locks tell.
+#[derive(Debug)]
+pub(crate) enum Liveness {
+    /// This journal's own worker (this process).
+    Own,
+    /// A partpose worker whose lock is held: it is running.
+    Alive,
+    /// A partpose worker whose lock is free: it died. Holds the lock until [`DeadWorker::forget`].
+    Dead(DeadWorker),
+    /// A worker without a partpose worker lock: a Python Optuna worker, a partpose run from
+    /// before worker locks, or a worker id that is not `<uuid>-<n>`.
+    Unknown,
+}
+
+/// A dead worker's lock file, locked by us.
+#[derive(Debug)]
+pub(crate) struct DeadWorker {
+    path: PathBuf,
+    _lock: File,
+}
+
+impl DeadWorker {
+    /// Deletes the lock file once the worker's trials are failed (another reaper may already
+    /// have deleted it).
+    pub fn forget(self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
+/// An open journal: the replayed state, the file, and this worker's lock.
 #[derive(Debug)]
 pub(crate) struct Journal {
     pub path: PathBuf,
@@ -419,21 +463,47 @@ pub(crate) struct Journal {
     offset: u64,
     lines: usize,
     worker_prefix: String,
+    workers_dir: PathBuf,
     config: JournalConfig,
     pub replay: Replay,
-    /// Held (flock) for as long as this value lives.
-    _owner: File,
+    /// `workers/<worker_prefix>.lock`, held (flock) for as long as this value lives.
+    worker_lock: File,
+}
+
+impl Drop for Journal {
+    /// Removes this worker's lock file unless one of its trials is still RUNNING (a journal
+    /// error cut the run short): then the file stays, and the next worker to look finds it
+    /// free once we exit and fails those trials at once.
+    fn drop(&mut self) {
+        let prefix = format!("{}-", self.worker_prefix);
+        let running = self.replay.studies.iter().any(|s| {
+            s.trials.iter().any(|t| {
+                t.state == TrialState::Running
+                    && self
+                        .replay
+                        .trial_workers
+                        .get(t.trial_id)
+                        .is_some_and(|w| w.starts_with(&prefix))
+            })
+        });
+        if !running {
+            let _ = std::fs::remove_file(self.worker_lock_path());
+        }
+        let _ = self.worker_lock.unlock();
+    }
 }
 
 impl Journal {
-    /// Takes the owner lock, opens or creates `dir/journal.jsonl` and replays it.
+    /// Takes a new worker lock, opens or creates `dir/journal.jsonl` and replays it.
     pub fn open(dir: &Path, config: JournalConfig) -> Result<Journal, OptimizeError> {
-        std::fs::create_dir_all(dir).map_err(|source| OptimizeError::Io {
+        let workers_dir = dir.join(WORKERS_DIR);
+        std::fs::create_dir_all(&workers_dir).map_err(|source| OptimizeError::Io {
             action: "creating",
             source,
-            path: dir.to_path_buf(),
+            path: workers_dir.clone(),
         })?;
-        let owner = take_owner_lock(&dir.join(OWNER_LOCK_FILE))?;
+        let worker_prefix = random_uuid();
+        let worker_lock = take_worker_lock(&workers_dir.join(format!("{worker_prefix}.lock")))?;
         let path = dir.join(JOURNAL_FILE);
         let file = OpenOptions::new()
             .read(true)
@@ -453,10 +523,11 @@ impl Journal {
             file,
             offset: 0,
             lines: 0,
-            worker_prefix: random_uuid(),
+            worker_prefix,
+            workers_dir,
             config,
             replay: Replay::default(),
-            _owner: owner,
+            worker_lock,
         };
         journal.transaction(|_| Ok(()))?;
         Ok(journal)
@@ -465,6 +536,48 @@ impl Journal {
     /// Optuna's worker id: a per-process uuid plus the worker (thread) index.
     pub fn worker_id(&self, worker: usize) -> String {
         format!("{}-{worker}", self.worker_prefix)
+    }
+
+    /// The uuid every worker id of this journal starts with.
+    pub fn worker_prefix(&self) -> &str {
+        &self.worker_prefix
+    }
+
+    fn worker_lock_path(&self) -> PathBuf {
+        self.workers_dir
+            .join(format!("{}.lock", self.worker_prefix))
+    }
+
+    /// Whether the worker `worker_id` (`<uuid>-<n>`, Optuna's form) is alive: a partpose
+    /// worker holds `workers/<uuid>.lock` while it runs. A lock we can take belongs to a dead
+    /// worker; a missing file means the worker is not one we can check.
+    pub fn liveness(&self, worker_id: &str) -> Result<Liveness, OptimizeError> {
+        let Some(prefix) = worker_id
+            .rsplit_once('-')
+            .map(|(p, _)| p)
+            .filter(|p| uuid::Uuid::parse_str(p).is_ok())
+        else {
+            return Ok(Liveness::Unknown);
+        };
+        if prefix == self.worker_prefix {
+            return Ok(Liveness::Own);
+        }
+        let path = self.workers_dir.join(format!("{prefix}.lock"));
+        let io = |action, source| OptimizeError::Io {
+            action,
+            source,
+            path: path.clone(),
+        };
+        let file = match OpenOptions::new().read(true).open(&path) {
+            Ok(f) => f,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Liveness::Unknown),
+            Err(e) => return Err(io("opening the worker lock", e)),
+        };
+        match file.try_lock() {
+            Ok(()) => Ok(Liveness::Dead(DeadWorker { path, _lock: file })),
+            Err(std::fs::TryLockError::WouldBlock) => Ok(Liveness::Alive),
+            Err(std::fs::TryLockError::Error(e)) => Err(io("testing the worker lock", e)),
+        }
     }
 
     /// Runs `f` holding the append lock, after applying what other writers appended.
@@ -657,7 +770,9 @@ fn make_lock(_target: &std::ffi::OsStr, lock: &Path) -> std::io::Result<()> {
         .map(drop)
 }
 
-fn take_owner_lock(path: &Path) -> Result<File, OptimizeError> {
+/// Creates and locks this worker's lock file, writing the pid and host into it for people
+/// looking at a busy study.
+fn take_worker_lock(path: &Path) -> Result<File, OptimizeError> {
     let io = |action, source| OptimizeError::Io {
         action,
         source,
@@ -670,18 +785,11 @@ fn take_owner_lock(path: &Path) -> Result<File, OptimizeError> {
         .truncate(false)
         .open(path)
         .map_err(|e| io("opening", e))?;
-    match f.try_lock() {
-        Ok(()) => {}
-        Err(std::fs::TryLockError::WouldBlock) => {
-            return Err(OptimizeError::Locked {
-                path: path.to_path_buf(),
-            })
-        }
-        Err(std::fs::TryLockError::Error(e)) => return Err(io("locking", e)),
-    }
-    // The holder's pid, for people looking at a busy study.
-    f.set_len(0).map_err(|e| io("writing", e))?;
-    writeln!(f, "{}", std::process::id()).map_err(|e| io("writing", e))?;
+    // A fresh uuid's file: nobody else locks it except a reaper testing it, which only looks
+    // at workers with RUNNING trials, and we have none yet.
+    f.lock().map_err(|e| io("locking", e))?;
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
+    writeln!(f, "pid {} host {}", std::process::id(), host.trim()).map_err(|e| io("writing", e))?;
     Ok(f)
 }
 

@@ -9,7 +9,8 @@
 //! - [`Sampler`]: [`TpeSampler`] (Optuna 5 semantics and defaults, multivariate, constant
 //!   liar) and [`RandomSampler`]; each trial draws from its own ChaCha8 stream keyed by
 //!   (seed, trial number), so a resumed study proposes what an uninterrupted one would.
-//! - [`Study`]: the loop (`jobs` worker threads), crash recovery (RUNNING → FAIL on open).
+//! - [`Study`]: the loop (`jobs` worker threads; any number of processes, partpose or
+//!   Optuna, on one journal), crash recovery (a dead worker's RUNNING trial → FAIL).
 //! - journal: `STUDY/journal.jsonl` in Optuna's `JournalFileBackend` format (one operation
 //!   per line, fsynced), so `optuna.load_study` and optuna-dashboard open our studies and we
 //!   open theirs. A trial is written as one `CREATE_TRIAL` carrying its params (Optuna's
@@ -38,10 +39,12 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
-pub use journal::{JournalConfig, JOURNAL_FILE, OWNER_LOCK_FILE};
+pub use journal::{JournalConfig, JOURNAL_FILE, WORKERS_DIR};
 pub use sampler::{trial_rng, FixedValues, PartialFixedSampler, RandomSampler, Sampler};
 pub use space::SearchSpace;
-pub use study::{best_of, Study, StudyConfig, FAIL_REASON_ATTR, INTERRUPTED_REASON};
+pub use study::{
+    best_of, Finished, Study, StudyConfig, FAIL_REASON_ATTR, INTERRUPTED_REASON, STALE_REASON,
+};
 pub use tpe::{TpeConfig, TpeSampler};
 
 /// Which sampler proposes the parameters (`--sampler tpe|random`).

@@ -11,7 +11,9 @@ use super::{
     CACHE_DIR,
 };
 use crate::dataset::Dataset;
-use crate::optimize::{FrozenTrial, SamplerKind, SearchSpace, Study, TrialOutcome, TrialState};
+use crate::optimize::{
+    Finished, FrozenTrial, SamplerKind, SearchSpace, Study, TrialOutcome, TrialState,
+};
 use crate::perception::PerceptionConfig;
 use crate::pose::{EstimatorConfig, ObjectModel};
 use crate::render::{RenderConfig, Renderer};
@@ -176,7 +178,8 @@ pub struct StudyOutcome {
     pub roi_path: PathBuf,
     pub history_path: PathBuf,
     pub completed: usize,
-    /// Trials run by this call, and their wall time.
+    /// COMPLETE trials run by this call (not by other workers on the study), and its wall
+    /// time.
     pub ran: usize,
     pub seconds: f64,
 }
@@ -382,7 +385,8 @@ pub fn run_study(
     })?;
     let space = SearchSpace::new(super::param_names(opts.train_mask));
     let name = study_name(obj_id);
-    // Opened first: its lock keeps a second run off this study (and off its cache).
+    // Other `train` processes (and Optuna workers) may have the study open too: the journal
+    // is shared trial by trial, the cache's files are written atomically.
     let mut study = Study::open(&dir, &name, &space, opts.sampler, opts.seed)?;
     let now = StudySettings::new(obj_id, opts.train_mask, &mesh, &opts.stages, cfg);
     // Kept as a JSON string: strings survive the journal exactly.
@@ -408,7 +412,26 @@ pub fn run_study(
             })
         }
         Some(_) => {}
-        None => study.set_user_attr(SETTINGS_ATTR, serde_json::Value::String(now_text))?,
+        None => {
+            // A worker starting at the same moment may have recorded its own settings first.
+            let held = study.set_user_attr_if_absent(
+                SETTINGS_ATTR,
+                serde_json::Value::String(now_text.clone()),
+            )?;
+            if held.as_str() != Some(now_text.as_str()) {
+                if let Some((old, text)) =
+                    StudySettings::of(&study).map_err(TrainError::Settings)?
+                {
+                    if !old.admits(&now) {
+                        return Err(TrainError::OtherSettings {
+                            dir: dir.clone(),
+                            old: text,
+                            now: now_text,
+                        });
+                    }
+                }
+            }
+        }
     }
     let resolved = serde_json::to_value(Resolved {
         train: cfg,
@@ -448,8 +471,14 @@ pub fn run_study(
             let found = keypoint_on_model(&mut renderer, &mesh, &reference, features.as_mut())?;
             let value =
                 serde_json::to_value(found).map_err(|e| TrainError::Settings(e.to_string()))?;
-            study.set_user_attr(KEYPOINT_ATTR, value)?;
-            found
+            // Of workers starting together, the first to record it wins; all use that one.
+            let held = study.set_user_attr_if_absent(KEYPOINT_ATTR, value)?;
+            serde_json::from_value::<Option<KeypointOnModel>>(held).map_err(|e| {
+                TrainError::Settings(format!(
+                    "study attribute {KEYPOINT_ATTR} of {}: {e}",
+                    dir.display()
+                ))
+            })?
         }
     };
     if before < opts.trials {
@@ -474,6 +503,8 @@ pub fn run_study(
     let roi_path = dir.join(ROI_FILE);
     let history_path = dir.join("history.png");
     let started = Instant::now();
+    // COMPLETE trials this process ran (other workers' count towards `completed` only).
+    let mut ran = 0usize;
     if before < opts.trials {
         let set = load_train_set(
             ds,
@@ -487,22 +518,23 @@ pub fn run_study(
         let pool = Mutex::new(workers(ds, obj_id, cfg, opts.jobs)?);
         let mut best = study.best().and_then(|t| Some((t.value?, t.number)));
         progress.trials(before, opts.trials, best);
-        let mut complete = before;
-        // roi.json follows the best trial as the study runs, so a killed run leaves one.
-        let mut on_trial = |t: &FrozenTrial| {
-            if t.state != TrialState::Complete {
-                return;
+        // roi.json follows the study's best trial (any worker's) as the study runs, so a
+        // killed run leaves one.
+        let mut on_trial = |f: &Finished| {
+            if f.trial.state == TrialState::Complete {
+                ran += 1;
             }
-            complete += 1;
-            if let Some(v) = t.value.filter(|v| best.is_none_or(|(b, _)| *v < b)) {
-                best = Some((v, t.number));
-                if let Some(file) = roi_file(t, complete, &record) {
-                    if let Err(e) = file.write(&roi_path) {
-                        progress.warning(&e.to_string());
+            if let Some(t) = &f.best {
+                if let Some(v) = t.value.filter(|v| best.is_none_or(|(b, _)| *v < b)) {
+                    best = Some((v, t.number));
+                    if let Some(file) = roi_file(t, f.complete, &record) {
+                        if let Err(e) = file.write(&roi_path) {
+                            progress.warning(&e.to_string());
+                        }
                     }
                 }
             }
-            progress.trials(complete, opts.trials, best);
+            progress.trials(f.complete, opts.trials, best);
         };
         study.optimize(
             opts.trials,
@@ -511,7 +543,8 @@ pub fn run_study(
             &mut on_trial,
         )?;
     }
-    let ran = study.completed().saturating_sub(before);
+    // Other workers may have finished trials since our last one.
+    study.refresh()?;
     let file = study
         .best()
         .and_then(|best| roi_file(best, study.completed(), &record))

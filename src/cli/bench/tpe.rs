@@ -1,14 +1,20 @@
 //! `partpose bench tpe`: our samplers on standard test functions, best value after 50/100/200
 //! trials and the time per suggestion near the end; benches/tpe_vs_optuna.py runs Optuna on
 //! the same functions and compares.
+//!
+//! With `--study DIR` it instead runs one worker of a journaled study (`Study`, the code
+//! `partpose train` runs) on the test function, each trial taking at least `--sleep-ms`:
+//! a cheap objective for running several worker processes on one study.
 
 use std::collections::BTreeMap;
-use std::time::Instant;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
 use crate::optimize::{
-    FrozenTrial, RandomSampler, Sampler, SearchSpace, TpeConfig, TpeSampler, TrialState,
+    FrozenTrial, RandomSampler, Sampler, SamplerKind, SearchSpace, Study, TpeConfig, TpeSampler,
+    TrialOutcome, TrialState,
 };
 
 /// Checkpoints (trial counts) at which the best value is reported.
@@ -86,6 +92,61 @@ pub struct TpeArgs {
     /// Print JSON instead of the table.
     #[arg(long)]
     pub json: bool,
+    /// Run one worker of the study in DIR (journal.jsonl, study `bench`, parameters x0…)
+    /// until it holds --trials COMPLETE trials, every worker's; other processes may work on
+    /// it at the same time.
+    #[arg(long)]
+    pub study: Option<PathBuf>,
+    /// With --study: the least time a trial takes (ms), standing in for an expensive
+    /// objective.
+    #[arg(long, default_value_t = 0)]
+    pub sleep_ms: u64,
+    /// With --study: worker threads in this process.
+    #[arg(long, default_value_t = 1)]
+    pub jobs: usize,
+    /// With --study: the sampler's seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+/// The study name `--study` uses.
+pub const BENCH_STUDY: &str = "bench";
+
+/// One worker of a journaled study on the test function (`--study`).
+fn run_study(args: &TpeArgs, dir: &std::path::Path) -> anyhow::Result<()> {
+    let space = SearchSpace::new((0..args.dim).map(|i| format!("x{i}")));
+    let kind = match args.sampler {
+        BenchSampler::Tpe => SamplerKind::Tpe,
+        BenchSampler::Random => SamplerKind::Random,
+    };
+    let mut study = Study::open(dir, BENCH_STUDY, &space, kind, args.seed)?;
+    // The first line names this worker, so that a script can find its trials and its lock.
+    println!("worker {}", study.worker_prefix());
+    let (function, sleep) = (args.function, Duration::from_millis(args.sleep_ms));
+    let t0 = Instant::now();
+    let mut ran = 0usize;
+    study.optimize(
+        args.trials,
+        args.jobs,
+        |p| {
+            std::thread::sleep(sleep);
+            let point: Vec<f64> = space.names.iter().map(|n| p[n]).collect();
+            Ok(TrialOutcome {
+                value: function.eval(&point),
+                user_attrs: BTreeMap::new(),
+            })
+        },
+        |f| ran += usize::from(f.trial.state == TrialState::Complete),
+    )?;
+    study.refresh()?;
+    println!(
+        "ran {ran} trials in {:.2} s; the study has {} COMPLETE of {} trials, best {:.6}",
+        t0.elapsed().as_secs_f64(),
+        study.completed(),
+        study.trials().len(),
+        study.best().and_then(|t| t.value).unwrap_or(f64::NAN)
+    );
+    Ok(())
 }
 
 #[derive(Serialize)]
@@ -114,6 +175,10 @@ pub fn run(args: TpeArgs) -> anyhow::Result<()> {
         args.dim >= 2 && args.trials > 0,
         "--dim must be at least 2 (Rosenbrock) and --trials positive"
     );
+    anyhow::ensure!(args.jobs > 0, "--jobs must be at least 1");
+    if let Some(dir) = &args.study {
+        return run_study(&args, dir);
+    }
     let space = SearchSpace::new((0..args.dim).map(|i| format!("x{i}")));
     let checkpoints: Vec<usize> = CHECKPOINTS
         .iter()
