@@ -568,7 +568,8 @@ impl Journal {
             source,
             path: path.clone(),
         };
-        let file = match OpenOptions::new().read(true).open(&path) {
+        // Opened for writing too: on NFS a `flock` is an fcntl lock, which needs it.
+        let file = match OpenOptions::new().read(true).write(true).open(&path) {
             Ok(f) => f,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Liveness::Unknown),
             Err(e) => return Err(io("opening the worker lock", e)),

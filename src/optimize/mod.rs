@@ -151,7 +151,9 @@ pub enum OptimizeError {
         reason: String,
         path: PathBuf,
     },
-    #[error("the study is in use by another process (lock {path} is held)")]
+    /// The append lock stayed taken past `JournalConfig::lock_timeout_secs` (a live writer
+    /// that never releases it).
+    #[error("the journal's append lock {path} is still held after the lock timeout (a writer that never releases it; delete the symlink if no process is writing)")]
     Locked { path: PathBuf },
     #[error("invalid search space: {reason}")]
     InvalidSpace { reason: String },

@@ -66,7 +66,8 @@ pub struct Finished {
 }
 
 /// A minimisation study stored in `DIR/journal.jsonl` (see the module docs of
-/// [`crate::optimize`]). Holds the study's owner lock while it lives.
+/// [`crate::optimize`]). Holds a worker lock (`workers/<uuid>.lock`) while it lives, which
+/// tells other processes on the study that its RUNNING trials are alive.
 pub struct Study {
     dir: PathBuf,
     name: String,
@@ -534,9 +535,9 @@ fn reap(j: &mut Journal, study_id: usize, stale_secs: f64) -> Result<usize, Opti
     Ok(live)
 }
 
-/// A journal timestamp: `YYYY-MM-DDTHH:MM:SS[.ffffff][±HH:MM]`. Optuna writes local time
-/// without an offset; that is read as UTC (a few hours off at most, against a stale-trial
-/// timeout of a day).
+/// A journal timestamp: `YYYY-MM-DDTHH:MM:SS[.ffffff][±HH:MM]`. Optuna 5 and partpose write
+/// UTC with its offset; a time without an offset (older Optuna wrote local time) is read as
+/// UTC, a few hours off at most against a stale-trial timeout of a day.
 fn parse_iso(s: &str) -> Option<time::OffsetDateTime> {
     let num = |r: std::ops::Range<usize>| s.get(r)?.parse::<i32>().ok();
     let b = s.as_bytes();
@@ -626,7 +627,7 @@ mod tests {
     fn journal_timestamps_parse_with_and_without_an_offset() {
         let utc = parse_iso("2026-12-17T02:20:42.123456+00:00").unwrap();
         assert_eq!(utc.unix_timestamp(), 1_797_474_042);
-        // Optuna's naive local time is read as UTC; an offset is honoured.
+        // A time without an offset is read as UTC; an offset is honoured.
         assert_eq!(
             parse_iso("2026-12-17T02:20:42.5").unwrap(),
             utc.replace_nanosecond(0).unwrap()

@@ -99,13 +99,13 @@ pub struct TpeArgs {
     pub study: Option<PathBuf>,
     /// With --study: the least time a trial takes (ms), standing in for an expensive
     /// objective.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, requires = "study", default_value_t = 0)]
     pub sleep_ms: u64,
     /// With --study: worker threads in this process.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, requires = "study", default_value_t = 1)]
     pub jobs: usize,
     /// With --study: the sampler's seed.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, requires = "study", default_value_t = 0)]
     pub seed: u64,
 }
 
