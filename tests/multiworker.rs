@@ -204,8 +204,10 @@ fn three_workers_share_thirty_trials_and_a_killed_ones_trial_is_failed_not_count
     wait_for("the victim's trial", || {
         trials(&journal).iter().any(|t| mine(&victim.prefix, t))
     });
-    let a = spawn_worker(dir.path(), 30, 100, 0);
-    let b = spawn_worker(dir.path(), 30, 100, 1);
+    // 200 ms trials: a alone needs about 6 s for the 29 the victim leaves, so b surely starts
+    // in time to take some.
+    let a = spawn_worker(dir.path(), 30, 200, 0);
+    let b = spawn_worker(dir.path(), 30, 200, 1);
     wait_for("both live workers' trials", || {
         let t = trials(&journal);
         t.iter().any(|t| mine(&a.prefix, t)) && t.iter().any(|t| mine(&b.prefix, t))
@@ -264,7 +266,7 @@ fn a_killed_lone_workers_trial_is_failed_by_the_next_start() {
     both_replay_the_same(dir.path());
 }
 
-/// Python: an Optuna worker on the same study, `n_trials` argv[2], each trial 50 ms.
+/// Python: an Optuna worker on the same study, `n_trials` argv[2], each trial 100 ms.
 const PYTHON_WORKER: &str = r#"
 import sys, time
 import optuna
@@ -275,7 +277,7 @@ storage = JournalStorage(JournalFileBackend(sys.argv[1]))
 study = optuna.create_study(study_name="bench", storage=storage, load_if_exists=True,
                             sampler=optuna.samplers.TPESampler(seed=0, constant_liar=True))
 def objective(t):
-    time.sleep(0.05)
+    time.sleep(0.1)
     return sum((t.suggest_float(f"x{i}", 0.0, 1.0) - 0.5) ** 2 for i in range(3))
 study.optimize(objective, n_trials=int(sys.argv[2]))
 "#;
@@ -293,6 +295,10 @@ fn a_rust_and_a_python_optuna_worker_share_one_study() {
         .arg("15")
         .spawn()
         .unwrap();
+    // Started once Optuna (slow to import) has created the study, so the two overlap.
+    wait_for("Optuna's study", || {
+        std::fs::read_to_string(&journal).is_ok_and(|t| t.contains("\"bench\""))
+    });
     let rust = spawn_worker(dir.path(), 30, 50, 0);
     let prefix = format!("{}-", rust.prefix);
     finish(rust);
