@@ -9,7 +9,8 @@
 //! - [`Sampler`]: [`TpeSampler`] (Optuna 5 semantics and defaults, multivariate, constant
 //!   liar) and [`RandomSampler`]; each trial draws from its own ChaCha8 stream keyed by
 //!   (seed, trial number), so a resumed study proposes what an uninterrupted one would.
-//! - [`Study`]: the loop (`jobs` worker threads), crash recovery (RUNNING → FAIL on open).
+//! - [`Study`]: the loop (`jobs` worker threads; any number of processes, partpose or
+//!   Optuna, on one journal), crash recovery (a dead worker's RUNNING trial → FAIL).
 //! - journal: `STUDY/journal.jsonl` in Optuna's `JournalFileBackend` format (one operation
 //!   per line, fsynced), so `optuna.load_study` and optuna-dashboard open our studies and we
 //!   open theirs. A trial is written as one `CREATE_TRIAL` carrying its params (Optuna's
@@ -38,10 +39,12 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
-pub use journal::{JournalConfig, JOURNAL_FILE, OWNER_LOCK_FILE};
+pub use journal::{JournalConfig, JOURNAL_FILE, WORKERS_DIR};
 pub use sampler::{trial_rng, FixedValues, PartialFixedSampler, RandomSampler, Sampler};
 pub use space::SearchSpace;
-pub use study::{best_of, Study, StudyConfig, FAIL_REASON_ATTR, INTERRUPTED_REASON};
+pub use study::{
+    best_of, Finished, Study, StudyConfig, FAIL_REASON_ATTR, INTERRUPTED_REASON, STALE_REASON,
+};
 pub use tpe::{TpeConfig, TpeSampler};
 
 /// Which sampler proposes the parameters (`--sampler tpe|random`).
@@ -148,7 +151,9 @@ pub enum OptimizeError {
         reason: String,
         path: PathBuf,
     },
-    #[error("the study is in use by another process (lock {path} is held)")]
+    /// The append lock stayed taken past `JournalConfig::lock_timeout_secs` (a live writer
+    /// that never releases it).
+    #[error("the journal's append lock {path} is still held after the lock timeout (a writer that never releases it; delete the symlink if no process is writing)")]
     Locked { path: PathBuf },
     #[error("invalid search space: {reason}")]
     InvalidSpace { reason: String },
