@@ -303,6 +303,28 @@ fn case2_a_glb_in_millimetres_is_refused_unless_its_unit_is_stated() {
     assert_eq!(run.rows.len(), VIEWS as usize);
 }
 
+/// models_info.json in metres with the mesh in mm: the message blames models_info.json, since
+/// its size is the implausible one.
+#[test]
+fn case2_models_info_in_metres_is_named_as_the_file_to_fix() {
+    let (_dir, root) = copy();
+    edit_json(&root.join("models/models_info.json"), |v| {
+        for (_, e) in v.as_object_mut().unwrap() {
+            for (_, x) in e.as_object_mut().unwrap() {
+                *x = serde_json::json!(x.as_f64().unwrap() / 1000.0);
+            }
+        }
+    });
+    let (code, said) = info(&root, &["--quick"]);
+    assert_ne!(code, 0);
+    assert!(
+        said.contains("2 bad mesh")
+            && said
+                .contains("models_info.json looks like it is in m, not mm (BOP writes mm); fix it"),
+        "{said}"
+    );
+}
+
 /// Mesh and models_info both in metres (a 0.1 mm object) agree with each other, and are
 /// refused as implausible by `info` and `estimate`.
 #[test]

@@ -332,32 +332,46 @@ impl Dataset {
             (mesh.size - info.bounds.size).abs().max_element() / info_m.max(f32::MIN_POSITIVE);
         if off.is_nan() || off > BOUNDS_TOLERANCE {
             let ratio = mesh_m / info_m;
-            let hint = if (ratio / 1000.0 - 1.0).abs() < 0.1 {
-                let other = if read_as == MeshUnit::M { "mm" } else { "µm" };
-                format!(
-                    "1000× larger than models_info.json: the mesh looks like it is in {other}, \
-                     not {} (state its unit with --mesh-unit)",
-                    read_as.name()
-                )
-            } else if (ratio * 1000.0 - 1.0).abs() < 0.1 {
-                let other = if read_as == MeshUnit::Mm { "m" } else { "km" };
-                format!(
-                    "1000× smaller than models_info.json: the mesh looks like it is in {other}, \
-                     not {} (state its unit with --mesh-unit), or models_info.json is not in mm",
-                    read_as.name()
-                )
+            let (lo, hi) = PLAUSIBLE_EXTENT_M;
+            let plausible = |m: f32| (lo..=hi).contains(&m);
+            // Which file is off: the one whose size is implausible for a graspable object.
+            let blame_info = plausible(mesh_m) && !plausible(info_m);
+            let hint = if (ratio / 1000.0 - 1.0).abs() < 0.1 || (ratio * 1000.0 - 1.0).abs() < 0.1 {
+                let larger = ratio > 1.0;
+                if blame_info {
+                    format!(
+                        "1000× {} than the mesh: models_info.json looks like it is in {}, not mm \
+                         (BOP writes mm); fix it",
+                        if larger { "smaller" } else { "larger" },
+                        if larger { "m" } else { "µm" }
+                    )
+                } else {
+                    let other = match (read_as, larger) {
+                        (MeshUnit::M, true) => "mm",
+                        (MeshUnit::Mm, true) => "µm",
+                        (MeshUnit::Mm, false) => "m",
+                        (MeshUnit::M, false) => "km",
+                    };
+                    format!(
+                        "1000× {} than models_info.json: the mesh looks like it is in {other}, \
+                         not {} (state its unit with --mesh-unit)",
+                        if larger { "larger" } else { "smaller" },
+                        read_as.name()
+                    )
+                }
             } else {
-                "models_info.json describes another mesh".to_string()
+                format!(
+                    "box sizes differ by {:.0} %: models_info.json describes another mesh",
+                    off * 100.0
+                )
             };
             return Err(DatasetError::Mesh {
                 reason: format!(
-                    "object {obj_id}: read in {} it is {} across, {} says {} (box sizes differ \
-                     by {:.0} %): {hint}",
+                    "object {obj_id}: read in {} it is {} across, {} says {}: {hint}",
                     read_as.name(),
                     mm(mesh_m),
                     info_path.display(),
                     mm(info_m),
-                    off * 100.0,
                 ),
                 path: path.to_path_buf(),
             });
