@@ -311,3 +311,41 @@ fn the_shipped_studies_resume_under_the_current_settings() {
         assert_eq!(now.mesh_sha256, then.mesh_sha256, "object {obj_id}");
     }
 }
+
+/// `train --log-format json`: the views' and the trials' progress as JSON events on stderr,
+/// one `item` per finished trial with the best value so far, and an `end` with the count.
+#[test]
+fn train_reports_json_events_per_trial() {
+    let data = common::train_dataset(&[1], 1, 2, true);
+    let study = data.path().join("study");
+    let out = train_cmd(data.path(), &study, 2)
+        .args(["--log-format", "json"])
+        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let events: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stderr)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}")))
+        .collect();
+    let trials: Vec<&serde_json::Value> = events
+        .iter()
+        .filter(|e| e["job"] == "train" && e["event"] == "item" && e["done"].as_u64() > Some(0))
+        .collect();
+    assert_eq!(trials.len(), 2, "{events:#?}");
+    assert!(trials
+        .iter()
+        .all(|e| e["best_value"].is_number() && e["total"] == 2));
+    let end = events
+        .iter()
+        .find(|e| e["job"] == "train" && e["event"] == "end")
+        .unwrap();
+    assert_eq!(end["ran"], 2);
+    assert!(events
+        .iter()
+        .any(|e| e["job"] == "train-views" && e["event"] == "end"));
+}

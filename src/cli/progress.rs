@@ -90,6 +90,8 @@ impl Progress {
         self.bar.set_length(total as u64);
         self.bar.set_position(done as u64);
         if self.first.is_none() {
+            // The rate and ETA count from the first item on (a job may prepare before it).
+            self.started = Instant::now();
             self.first = Some(done);
             if self.json {
                 self.emit("start", done, total, json!({}));
@@ -97,6 +99,19 @@ impl Progress {
         }
         if let (true, Some(item)) = (self.json, item) {
             self.emit("item", done, total, item);
+        }
+    }
+
+    /// A message (`event` is e.g. `warning`): a JSON event in JSON mode, else printed above the
+    /// bar (warnings on stderr, the rest on stdout unless quiet).
+    pub fn message(&self, event: &str, text: &str, quiet: bool) {
+        if self.json {
+            let (done, total) = (self.bar.position() as usize, self.bar.length().unwrap_or(0));
+            self.emit(event, done, total as usize, json!({ "text": text }));
+        } else if event == "warning" {
+            self.bar.suspend(|| eprintln!("warning: {text}"));
+        } else if !quiet {
+            self.bar.suspend(|| println!("{text}"));
         }
     }
 

@@ -1,9 +1,10 @@
-//! `partpose train`: arguments → [`StudyOptions`] → [`train::run_study`], with progress bars.
+//! `partpose train`: arguments → [`StudyOptions`] → [`train::run_study`], with its progress
+//! (bars, or JSON events).
 
-use super::{progress_bar, StageArgs};
+use super::progress::Progress;
+use super::StageArgs;
 use crate::optimize::SamplerKind;
 use crate::train::{self, StudyOptions, StudyProgress, TrainConfig};
-use indicatif::ProgressBar;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -39,37 +40,39 @@ pub struct Args {
     pub stages: StageArgs,
     #[arg(long)]
     pub quiet: bool,
+    /// `json`: one JSON line per event (views perceived, each finished trial with the best so
+    /// far, warnings) on stderr instead of the bars.
+    #[arg(long, value_enum, default_value = "text")]
+    pub log_format: super::progress::LogFormat,
 }
 
-/// Bars for the views and the trials, and the study's lines on stdout.
+/// The progress of the views and of the trials (bars, or JSON events), and the study's lines.
 struct Bars {
     quiet: bool,
-    views: ProgressBar,
-    trials: ProgressBar,
+    views: Progress,
+    trials: Progress,
 }
 
 impl StudyProgress for Bars {
     fn info(&mut self, text: &str) {
-        if !self.quiet {
-            self.views.suspend(|| println!("{text}"));
-        }
+        self.views.message("info", text, self.quiet);
     }
     fn warning(&mut self, text: &str) {
-        self.trials.suspend(|| eprintln!("warning: {text}"));
+        self.trials.message("warning", text, self.quiet);
     }
     fn views(&mut self, done: usize, total: usize) {
-        self.views.set_length(total as u64);
-        self.views.set_position(done as u64);
+        self.views
+            .item(done, total, (done > 0).then(|| serde_json::json!({})));
         if done == total {
-            self.views.finish_and_clear();
+            self.views.finish(done, total, serde_json::json!({}));
         }
     }
     fn trials(&mut self, complete: usize, total: usize, best: Option<(f64, usize)>) {
-        self.trials.set_length(total as u64);
-        self.trials.set_position(complete as u64);
-        if let Some((v, n)) = best {
-            self.trials.set_message(format!("best {v:.4} (trial {n})"));
-        }
+        let item = serde_json::json!({
+            "best_value": best.map(|b| b.0),
+            "best_trial": best.map(|b| b.1),
+        });
+        self.trials.item(complete, total, Some(item));
     }
 }
 
@@ -92,19 +95,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let mut bars = Bars {
         quiet: args.quiet,
-        views: progress_bar(
-            0,
+        views: Progress::new(
+            "train-views",
+            "views perceived (cached after)",
             args.quiet,
-            "{bar:40} {pos}/{len} views perceived (cached after) {msg}",
+            args.log_format,
         ),
-        trials: progress_bar(
-            0,
-            args.quiet,
-            "{bar:40} {pos}/{len} trials {per_sec} eta {eta} {msg}",
-        ),
+        trials: Progress::new("train", "trials", args.quiet, args.log_format),
     };
     let out = train::run_study(&ds, &opts, &mut bars)?;
-    bars.trials.finish_and_clear();
+    bars.trials.finish(
+        out.completed,
+        args.trials,
+        serde_json::json!({ "ran": out.ran, "seconds": out.seconds }),
+    );
     if args.quiet {
         return Ok(());
     }
