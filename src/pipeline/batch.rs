@@ -45,7 +45,8 @@ where
     let mut taken = 0usize;
     let (tx, rx) = std::sync::mpsc::channel::<Message<R>>();
     std::thread::scope(|scope| -> anyhow::Result<()> {
-        for _ in 0..threads.clamp(1, items.len().max(1)) {
+        // No items, no workers (a resumed run with nothing left starts no renderer).
+        for _ in 0..threads.max(1).min(items.len()) {
             let tx = tx.clone();
             let (next, make, work) = (&next, &make, &work);
             scope.spawn(move || {
@@ -614,36 +615,15 @@ impl Journal {
                 .open(p)
                 .with_context(|| format!("cannot open {}", p.display()))
         };
-        let jsonl = append(&jsonl_path)?;
-        let mut journal = Journal {
-            jsonl,
+        write_csv(out, &images, &done)?;
+        let journal = Journal {
+            jsonl: append(&jsonl_path)?,
             jsonl_path,
+            csv: append(out)?,
             csv_path: out.to_path_buf(),
-            // Replaced below, once the CSV exists.
-            csv: tempfile::tempfile()?,
             images,
         };
-        journal.rewrite_csv(&done)?;
-        journal.csv = append(out)?;
         Ok((journal, done))
-    }
-
-    /// Writes the CSV afresh (atomically): the rows of every image whose pairs are all done,
-    /// in pair order.
-    fn rewrite_csv(&self, done: &Done) -> anyhow::Result<()> {
-        let mut text = String::from(dataset::RESULTS_HEADER);
-        text.push('\n');
-        let mut i = 0;
-        while i < self.images.len() {
-            let range = self.images[i].clone();
-            if range.clone().all(|j| done.contains_key(&j)) {
-                let lines: Vec<Line> = range.clone().map(|j| done[&j].clone()).collect();
-                text += &image_rows(&lines, &self.csv_path)?;
-            }
-            i = range.end;
-        }
-        crate::files::write_atomic(&self.csv_path, text.as_bytes())
-            .with_context(|| format!("cannot write {}", self.csv_path.display()))
     }
 
     /// Records pair `k`'s line, and its image's rows once the image is complete.
@@ -665,6 +645,24 @@ impl Journal {
         }
         Ok(())
     }
+}
+
+/// Writes the results CSV afresh (atomically): the rows of every image whose pairs are all
+/// done, in pair order. `images` gives each pair's image as the range of pairs sharing it.
+fn write_csv(path: &Path, images: &[std::ops::Range<usize>], done: &Done) -> anyhow::Result<()> {
+    let mut text = String::from(dataset::RESULTS_HEADER);
+    text.push('\n');
+    let mut i = 0;
+    while i < images.len() {
+        let range = images[i].clone();
+        if range.clone().all(|j| done.contains_key(&j)) {
+            let lines: Vec<Line> = range.clone().map(|j| done[&j].clone()).collect();
+            text += &image_rows(&lines, path)?;
+        }
+        i = range.end;
+    }
+    crate::files::write_atomic(path, text.as_bytes())
+        .with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// The CSV rows of one image's pairs (its estimated ones), each with the image's time: BOP's
@@ -852,7 +850,7 @@ pub fn estimate_batch(
         },
     )?;
     // Rows were appended as images completed; a resumed run's may be out of pair order.
-    journal.rewrite_csv(&done)?;
+    write_csv(&opts.out, &journal.images, &done)?;
     let mut summary = BatchSummary {
         threads,
         jsonl: journal.jsonl_path.clone(),

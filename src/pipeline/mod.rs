@@ -465,58 +465,43 @@ pub fn plan_pairs(
             GtLookup::Absent => None,
             GtLookup::Unknown(e) => Some(Truth::Unusable(None, e.to_string())),
         };
-        match (&*gt, only.is_empty()) {
-            (Ok(None), true) => {
-                for &obj in &all_models {
-                    push(obj, Truth::None, None);
-                }
+        let asked: &[u32] = if only.is_empty() { &all_models } else { only };
+        // Why this image's ground truth cannot say which objects it holds, when it cannot.
+        let unusable = match &*gt {
+            Err(why) => Some(why.clone()),
+            Ok(Some(entries)) if only.is_empty() => {
+                entries.objects(id.im_id).err().map(|e| e.to_string())
             }
-            (Ok(None), false) => {
-                for &obj in only {
-                    push(obj, Truth::None, None);
-                }
+            _ => None,
+        };
+        if let Some(why) = unusable {
+            // With --obj-id the asked objects are estimated without ground truth; without it
+            // every object with a model fails, since the image's objects are unknown.
+            for &obj in asked {
+                let fails = only.is_empty().then(|| unknown_objects(&why));
+                push(obj, Truth::Unusable(None, why.clone()), fails);
             }
-            (Err(why), false) => {
-                for &obj in only {
-                    push(obj, Truth::Unusable(None, why.clone()), None);
-                }
-            }
-            (Err(why), true) => {
-                for &obj in &all_models {
-                    push(
-                        obj,
-                        Truth::Unusable(None, why.clone()),
-                        Some(unknown_objects(why)),
-                    );
-                }
-            }
-            (Ok(Some(entries)), false) => {
-                // With --obj-id, those of its objects the image's ground truth names (or may
-                // name, when its entry is unusable), in the order given.
-                for &obj in only {
+            continue;
+        }
+        match &*gt {
+            // Those objects (of --obj-id, in the order given, else of the entry) the image's
+            // ground truth names.
+            Ok(Some(entries)) => {
+                let objects = match only.is_empty() {
+                    true => entries.objects(id.im_id).unwrap_or_default(),
+                    false => only.to_vec(),
+                };
+                for obj in objects {
                     if let Some(truth) = lookup(entries, obj) {
                         push(obj, truth, None);
                     }
                 }
             }
-            (Ok(Some(entries)), true) => match entries.objects(id.im_id) {
-                Ok(objects) => {
-                    for obj in objects {
-                        let truth = lookup(entries, obj).unwrap_or(Truth::None);
-                        push(obj, truth, None);
-                    }
+            _ => {
+                for &obj in asked {
+                    push(obj, Truth::None, None);
                 }
-                Err(e) => {
-                    let why = e.to_string();
-                    for &obj in &all_models {
-                        push(
-                            obj,
-                            Truth::Unusable(None, why.clone()),
-                            Some(unknown_objects(&why)),
-                        );
-                    }
-                }
-            },
+            }
         }
     }
     Ok(out)
