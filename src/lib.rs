@@ -18,7 +18,7 @@
 //! [`segment`] and [`features`] (the model-backed stages, built-in or ONNX), [`stages`]
 //! (their choice), [`roi`] (the ROI: parameters, roi.json, `--roi`, its 3D position),
 //! [`perception`] (keypoint → masks), [`pose`] (hypotheses, score, refinement), [`grasp`] and
-//! [`eval`] (reports), [`synth`] (the demo and variant data generator), [`pipeline`] (one (image, object), a batch, a track), [`optimize`]
+//! [`eval`] (reports), [`record`] (Rerun recordings), [`synth`] (the demo and variant data generator), [`pipeline`] (one (image, object), a batch, a track), [`optimize`]
 //! (samplers, studies, journal), [`train`] (learning the ROI), and [`cli`] (one file per
 //! command: arguments → options → one library call).
 
@@ -36,6 +36,7 @@ pub mod optimize;
 pub mod perception;
 pub mod pipeline;
 pub mod pose;
+pub mod record;
 pub mod render;
 pub mod roi;
 pub mod segment;

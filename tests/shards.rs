@@ -172,3 +172,104 @@ fn json_log_has_one_event_per_pair() {
         (Some(3), Some(0))
     );
 }
+
+/// The capture with a third scene, a copy of scene 2 (object 2 again): object 2 is then in
+/// scenes 2 and 3, object 1 only in scene 1.
+fn two_scene_capture() -> &'static Path {
+    static DIR: std::sync::OnceLock<tempfile::TempDir> = std::sync::OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        common::copy_dir(capture(), dir.path());
+        common::copy_dir(
+            &dir.path().join("test/000002"),
+            &dir.path().join("test/000003"),
+        );
+        dir
+    })
+    .path()
+}
+
+fn track(out: &Path, extra: &[&str]) -> std::process::Child {
+    std::process::Command::new(assert_cmd::cargo::cargo_bin("partpose"))
+        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+        .args(["track", "--obj-id", "2", "--training-free", "--quiet"])
+        .arg("--dataset")
+        .arg(two_scene_capture())
+        .arg("--out")
+        .arg(out)
+        .args(extra)
+        .spawn()
+        .unwrap()
+}
+
+/// `track` without `--scene` tracks every scene whose ground truth names the object, each on
+/// its own; `--shard I/N` deals whole scenes; `merge` joins track shards into the single
+/// process's CSV and journal.
+#[test]
+fn track_shards_deal_whole_scenes_and_merge_to_the_single_process_track() {
+    let dir = tempfile::tempdir().unwrap();
+    let single = dir.path().join("single.csv");
+    let shards: Vec<PathBuf> = (0..2)
+        .map(|i| dir.path().join(format!("track{i}.csv")))
+        .collect();
+    let children: Vec<_> = shards
+        .iter()
+        .enumerate()
+        .map(|(i, out)| track(out, &["--shard", &format!("{i}/2")]))
+        .collect();
+    assert!(track(&single, &[]).wait().unwrap().success());
+    for mut c in children {
+        assert!(c.wait().unwrap().success());
+    }
+    let lines = common::jsonl(&single.with_extension("jsonl"));
+    let ids: Vec<(u64, u64, &str)> = lines
+        .iter()
+        .map(|l| {
+            (
+                l["scene_id"].as_u64().unwrap(),
+                l["im_id"].as_u64().unwrap(),
+                l["mode"].as_str().unwrap(),
+            )
+        })
+        .collect();
+    // Scene 1 has no object 2; each of scenes 2 and 3 starts with a full estimate.
+    assert_eq!(
+        ids,
+        [
+            (2, 0, "estimate"),
+            (2, 1, "track"),
+            (2, 2, "track"),
+            (3, 0, "estimate"),
+            (3, 1, "track"),
+            (3, 2, "track")
+        ]
+    );
+    for (shard, scene) in shards.iter().zip([2u32, 3]) {
+        let r = read_results_csv(shard).unwrap();
+        assert!(r.iter().all(|e| e.scene_id == scene), "{shard:?}");
+        assert_eq!(r.len(), 3);
+    }
+    let merged = dir.path().join("merged.csv");
+    let (ok, said) = merge(&merged, &shards);
+    assert!(ok, "{said}");
+    assert!(said.contains("6 pairs, 6 ok, 0 failed"), "{said}");
+    assert_eq!(rows(&merged), rows(&single));
+    let modes = |p: &Path| -> Vec<(u64, String)> {
+        common::jsonl(&p.with_extension("jsonl"))
+            .iter()
+            .map(|l| (l["pair"].as_u64().unwrap(), l["mode"].to_string()))
+            .collect()
+    };
+    assert_eq!(modes(&merged), modes(&single));
+    // A track shard and an estimate shard are not one batch.
+    let est = dir.path().join("est.csv");
+    assert!(estimate(&est, &["--shard", "1/2"])
+        .wait()
+        .unwrap()
+        .success());
+    let (ok, said) = merge(&dir.path().join("m.csv"), &[shards[0].clone(), est]);
+    assert!(
+        !ok && said.contains("is not a shard of the same batch"),
+        "{said}"
+    );
+}

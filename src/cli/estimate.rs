@@ -72,6 +72,11 @@ pub struct Args {
     /// processes cover it exactly once; `partpose merge` joins their outputs.
     #[arg(long)]
     shard: Option<batch::Shard>,
+    /// Also write a Rerun recording (`.rrd`, for the Rerun viewer) of the pairs this run
+    /// estimates: camera, images, observed points, mesh at the estimate and the truth, ROI,
+    /// best hypotheses, grasp. Needs a build with `--features rerun`.
+    #[arg(long, value_name = "OUT.rrd")]
+    rerun: Option<PathBuf>,
     /// On resume, run the pairs that failed before again (after fixing their data).
     #[arg(long, conflicts_with = "fresh")]
     retry_failed: bool,
@@ -112,6 +117,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         fresh: args.fresh,
         retry_failed: args.retry_failed,
         shard: args.shard,
+        rerun: args.rerun.clone(),
     };
     let mut progress =
         super::progress::Progress::new("estimate", "images·objects", args.quiet, args.log_format);

@@ -1,5 +1,5 @@
-//! `partpose track`: arguments → [`TrackOptions`] → [`track::track_scene`]; one object
-//! through one scene's images in order. The first image gets a
+//! `partpose track`: arguments → [`TrackOptions`] → [`track::track_scenes`]; one object
+//! through each scene's images in order. The first image gets a
 //! full estimate; each next one starts from the previous pose (moved by the known camera motion
 //! with `--motion camera`, unchanged with `none`) and is refined twice; when the score says the
 //! track is lost, a full estimate re-initialises it and its results.jsonl line says so.
@@ -17,8 +17,10 @@ pub struct Args {
     dataset: super::DatasetArgs,
     #[arg(long, default_value = "test")]
     split: Split,
+    /// The scene; without it, every scene of the split whose ground truth names the object,
+    /// each tracked on its own.
     #[arg(long)]
-    scene: u32,
+    scene: Option<u32>,
     #[arg(long)]
     obj_id: u32,
     #[arg(long, value_enum, default_value = "camera")]
@@ -51,6 +53,14 @@ pub struct Args {
     /// The BOP results CSV; `<stem>.jsonl` and `<stem>.config.json` go beside it.
     #[arg(long)]
     out: PathBuf,
+    /// Only shard I of N (0 <= I < N): the scenes dealt round-robin (a scene is never split),
+    /// so that N processes cover the batch exactly once; `partpose merge` joins their outputs.
+    #[arg(long, conflicts_with = "scene")]
+    shard: Option<crate::pipeline::batch::Shard>,
+    /// Also write a Rerun recording (`.rrd`) of the track, one step per image on the `image`
+    /// timeline. Needs a build with `--features rerun`.
+    #[arg(long, value_name = "OUT.rrd")]
+    rerun: Option<PathBuf>,
     #[arg(long)]
     quiet: bool,
     /// `json`: one JSON line per image (and at start and end) on stderr instead of the bar.
@@ -74,11 +84,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         estimator: read_config(args.config.as_deref(), "estimator")?,
         track: read_config(args.track_config.as_deref(), "tracking")?,
         out: args.out.clone(),
+        shard: args.shard,
+        rerun: args.rerun.clone(),
     };
     let mut progress =
         super::progress::Progress::new("track", "images", args.quiet, args.log_format);
     let quiet = args.quiet;
-    let s = track::track_scene(
+    let s = track::track_scenes(
         &ds,
         &opts,
         |choice| {
@@ -108,9 +120,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ms.sort_by(|a, b| a.total_cmp(b));
         let median = ms.get(ms.len() / 2).copied().unwrap_or(f64::NAN);
         println!(
-            "{} images: {} tracked, {} full estimates ({} re-initialisations), {} failed; \
+            "{} images of scene(s) {:?}: {} tracked, {} full estimates ({} re-initialisations), {} failed; \
              success vs scene_gt {}; tracking step median {median:.1} ms; wrote {}, {} and {}",
             s.images,
+            s.scenes,
             s.tracked,
             s.estimated,
             s.reinitialised,

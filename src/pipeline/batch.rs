@@ -4,7 +4,7 @@
 //! as pairs finish and resumed from the journal after a kill.
 
 use super::{pose_errors, AnchorOptions, Frame, Method, PlannedPair, Worker};
-use crate::dataset::{self, Dataset, Estimate, Split};
+use crate::dataset::{self, Dataset, Estimate, ImageId, Split};
 use crate::eval::{SUCCESS_R_RAD, SUCCESS_T_M};
 use crate::geometry::Pose;
 use crate::pose::{self, EstimatorConfig};
@@ -182,6 +182,8 @@ pub struct EstimateOptions {
     pub retry_failed: bool,
     /// Only this shard of the batch's pairs.
     pub shard: Option<Shard>,
+    /// Also write a Rerun recording of the pairs this run estimates (`--rerun`).
+    pub rerun: Option<PathBuf>,
 }
 
 /// What a batch did, for the summary the command prints.
@@ -297,7 +299,8 @@ struct Shared<'a> {
     method: Method,
 }
 
-fn run_pair(worker: &mut Worker, sh: &Shared<'_>, pair: &PlannedPair) -> Line {
+/// One pair's line and, for a recording, its refined hypotheses best first.
+fn run_pair(worker: &mut Worker, sh: &Shared<'_>, pair: &PlannedPair) -> (Line, Vec<(Pose, f32)>) {
     let started = Instant::now();
     let (id, obj_id) = (pair.id, pair.obj_id);
     let choice = sh.rois.get(&obj_id);
@@ -341,8 +344,14 @@ fn run_pair(worker: &mut Worker, sh: &Shared<'_>, pair: &PlannedPair) -> Line {
         }
     };
     line.time_s = started.elapsed().as_secs_f64();
+    let mut hypotheses = Vec::new();
     match result {
         Ok(out) => {
+            if sh.opts.rerun.is_some() {
+                hypotheses = out.estimate.candidates.clone();
+                hypotheses.sort_by(|a, b| b.1.total_cmp(&a.1));
+                hypotheses.truncate(crate::record::RECORDED_HYPOTHESES);
+            }
             let e = &out.estimate;
             let errs = pair
                 .truth
@@ -364,7 +373,7 @@ fn run_pair(worker: &mut Worker, sh: &Shared<'_>, pair: &PlannedPair) -> Line {
         }
         Err(err) => line.reason = Some(format!("{err:#}")),
     }
-    line
+    (line, hypotheses)
 }
 
 /// The files beside a results CSV: `<stem>.config.json`, written now with the resolved
@@ -688,17 +697,9 @@ fn image_rows(lines: &[Line], path: &Path) -> anyhow::Result<String> {
 /// The lines of a journal; a last line cut off by a kill (no newline, or not JSON) is dropped,
 /// any other unreadable line is an error naming it.
 fn read_journal(path: &Path) -> anyhow::Result<Vec<Line>> {
-    let text = match std::fs::read_to_string(path) {
-        Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
-        Err(e) => return Err(e).with_context(|| format!("cannot read {}", path.display())),
-    };
-    let complete = match text.rfind('\n') {
-        Some(i) => &text[..=i],
-        None => "",
-    };
+    let lines = complete_lines(path)?;
     let mut out = Vec::new();
-    for (i, raw) in complete.lines().enumerate() {
+    for (i, raw) in lines.iter().enumerate() {
         let line: Line = serde_json::from_str(raw).with_context(|| {
             format!(
                 "{} line {}: not a results line; pass --fresh to start over",
@@ -795,6 +796,10 @@ pub fn estimate_batch(
     mut on_pair: impl FnMut(usize, usize, Option<&Line>),
 ) -> anyhow::Result<BatchSummary> {
     check_out_path(&opts.out)?;
+    let mut recorder = match &opts.rerun {
+        Some(path) => Some(crate::record::Recorder::create(path, "partpose estimate")?),
+        None => None,
+    };
     let (all, rois) = plan(ds, opts, on_roi)?;
     let batch_pairs = all.len();
     let jobs = match opts.shard {
@@ -834,21 +839,47 @@ pub fn estimate_batch(
         method: opts.method,
     };
     let mut pair_ms = Vec::new();
+    // The recording's `image` timeline: each image's place in this batch.
+    let mut sequence: BTreeMap<ImageId, i64> = BTreeMap::new();
+    for p in &jobs {
+        let next = sequence.len() as i64;
+        sequence.entry(p.id).or_insert(next);
+    }
     on_pair(resumed, jobs.len(), None);
     ordered_map(
         &todo,
         threads,
         || Worker::new(&opts.stages, render_cfg.clone()),
         |worker, &k| run_pair(worker, &shared, &jobs[k]),
-        |i, line: Line| {
+        |i, (line, hypotheses): (Line, Vec<(Pose, f32)>)| {
             if line.ok() {
                 pair_ms.push(line.time_s * 1000.0);
+            }
+            if let Some(rec) = recorder.as_mut() {
+                let p = &jobs[todo[i]];
+                let record = crate::record::PairRecord {
+                    sequence: sequence[&p.id],
+                    obj_id: p.obj_id,
+                    estimate: line.camera_from_object,
+                    score: line.score,
+                    reason: line.reason.as_deref(),
+                    truth: p.truth.pose(),
+                    roi: line.roi,
+                    hypotheses: &hypotheses,
+                    t_err_mm: line.t_err_mm,
+                    r_err_rad: line.r_err_rad,
+                    note: None,
+                };
+                rec.log_pair(ds, p.id, &record)?;
             }
             on_pair(resumed + i + 1, jobs.len(), Some(&line));
             journal.finish(todo[i], line, &mut done)?;
             Ok(())
         },
     )?;
+    if let Some(rec) = recorder {
+        rec.finish()?;
+    }
     // Rows were appended as images completed; a resumed run's may be out of pair order.
     write_csv(&opts.out, &journal.images, &done)?;
     let mut summary = BatchSummary {
@@ -892,14 +923,15 @@ pub struct MergeSummary {
     pub failed: usize,
 }
 
-/// One shard's outputs as `merge_shards` reads them.
+/// One shard's outputs as `merge_shards` reads them: its journal's lines as JSON by pair
+/// number (an `estimate` line or a `track` line).
 struct ShardOutput {
     csv: PathBuf,
     config: serde_json::Value,
     shard: Option<Shard>,
     pairs: usize,
     batch_pairs: usize,
-    lines: Done,
+    lines: BTreeMap<usize, serde_json::Value>,
 }
 
 fn read_shard(csv: &Path) -> anyhow::Result<ShardOutput> {
@@ -923,9 +955,20 @@ fn read_shard(csv: &Path) -> anyhow::Result<ShardOutput> {
     let (pairs, batch_pairs) = (field("pairs")?, field("batch_pairs")?);
     let shard: Option<Shard> = serde_json::from_value(config["shard"].clone())
         .with_context(|| format!("{}: `shard` is not I/N", config_path.display()))?;
-    let mut lines = Done::new();
-    for line in read_journal(&csv.with_extension("jsonl"))? {
-        lines.insert(line.pair, line);
+    let mut lines = BTreeMap::new();
+    let jsonl = csv.with_extension("jsonl");
+    for (i, raw) in complete_lines(&jsonl)?.iter().enumerate() {
+        let line: serde_json::Value = serde_json::from_str(raw)
+            .ok()
+            .filter(|l: &serde_json::Value| l["pair"].is_u64())
+            .with_context(|| {
+                format!(
+                    "{} line {}: not a results line with a `pair` number",
+                    jsonl.display(),
+                    i + 1
+                )
+            })?;
+        lines.insert(line["pair"].as_u64().unwrap_or_default() as usize, line);
     }
     Ok(ShardOutput {
         csv: csv.to_path_buf(),
@@ -935,6 +978,21 @@ fn read_shard(csv: &Path) -> anyhow::Result<ShardOutput> {
         batch_pairs,
         lines,
     })
+}
+
+/// The complete lines of a journal (a last line cut off by a kill, without its newline, is
+/// left out); none when the file does not exist.
+fn complete_lines(path: &Path) -> anyhow::Result<Vec<String>> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => return Err(e).with_context(|| format!("cannot read {}", path.display())),
+    };
+    let complete = match text.rfind('\n') {
+        Some(i) => &text[..=i],
+        None => "",
+    };
+    Ok(complete.lines().map(str::to_string).collect())
 }
 
 /// Joins the outputs of a sharded batch (`estimate --shard I/N` for every I) into one CSV,
@@ -1002,7 +1060,7 @@ pub fn merge_shards(inputs: &[PathBuf], out: &Path) -> anyhow::Result<MergeSumma
     if !missing.is_empty() {
         anyhow::bail!("shard(s) {} missing", missing.join(", "));
     }
-    let mut merged = Done::new();
+    let mut merged: BTreeMap<usize, serde_json::Value> = BTreeMap::new();
     for s in by_index.values() {
         if s.lines.len() != s.pairs {
             anyhow::bail!(
@@ -1020,9 +1078,9 @@ pub fn merge_shards(inputs: &[PathBuf], out: &Path) -> anyhow::Result<MergeSumma
                     .map_or(String::new(), |o| o.csv.display().to_string());
                 anyhow::bail!(
                     "pair {pair} (scene {}, image {}, object {}) is in two shards: {} and {}",
-                    other.scene_id,
-                    other.im_id,
-                    other.obj_id,
+                    other["scene_id"],
+                    other["im_id"],
+                    other["obj_id"],
                     in_other,
                     s.csv.display()
                 );
@@ -1044,6 +1102,7 @@ pub fn merge_shards(inputs: &[PathBuf], out: &Path) -> anyhow::Result<MergeSumma
     }
     // The joined files: config without the shard, journal and CSV in pair order.
     let mut config = shards[0].config.clone();
+    let is_track = config.get("track").is_some();
     if let Some(m) = config.as_object_mut() {
         m.insert("shard".into(), serde_json::Value::Null);
         m.insert("pairs".into(), batch_pairs.into());
@@ -1053,31 +1112,69 @@ pub fn merge_shards(inputs: &[PathBuf], out: &Path) -> anyhow::Result<MergeSumma
         (serde_json::to_string_pretty(&config)? + "\n").as_bytes(),
     )?;
     let mut jsonl = String::new();
-    let mut csv = String::from(dataset::RESULTS_HEADER);
-    csv.push('\n');
-    let lines: Vec<&Line> = merged.values().collect();
-    let mut start = 0;
-    while start < lines.len() {
-        let image = (lines[start].scene_id, lines[start].im_id);
-        let end = (start..lines.len())
-            .find(|&j| (lines[j].scene_id, lines[j].im_id) != image)
-            .unwrap_or(lines.len());
-        let group: Vec<Line> = lines[start..end].iter().map(|l| (*l).clone()).collect();
-        csv += &image_rows(&group, out)?;
-        start = end;
-    }
-    for line in &lines {
+    for line in merged.values() {
         jsonl += &serde_json::to_string(line)?;
         jsonl.push('\n');
     }
+    let csv = if is_track {
+        // A track's rows are one per image with a pose, in the images' (pairs') order.
+        let order: BTreeMap<(u64, u64), usize> = merged
+            .iter()
+            .map(|(pair, l)| {
+                let id = (
+                    l["scene_id"].as_u64().unwrap_or_default(),
+                    l["im_id"].as_u64().unwrap_or_default(),
+                );
+                (id, *pair)
+            })
+            .collect();
+        // The shards' rows are copied as written (read back and rewritten, a float could
+        // change in its last digit); each is checked to be a results row first.
+        let mut rows: Vec<(Option<usize>, String)> = Vec::new();
+        for s in by_index.values() {
+            dataset::read_results_csv(&s.csv)?;
+            let text = std::fs::read_to_string(&s.csv)
+                .with_context(|| format!("cannot read {}", s.csv.display()))?;
+            for row in text.lines().skip(1).filter(|r| !r.trim().is_empty()) {
+                let mut cols = row.split(',').map(|c| c.trim().parse::<u64>().ok());
+                let id = cols.next().flatten().zip(cols.next().flatten());
+                rows.push((
+                    id.and_then(|id| order.get(&id).copied()),
+                    format!("{row}\n"),
+                ));
+            }
+        }
+        rows.sort_by_key(|(pair, _)| *pair);
+        rows.into_iter().map(|(_, r)| r).collect()
+    } else {
+        let lines: Vec<Line> = merged
+            .iter()
+            .map(|(pair, l)| {
+                serde_json::from_value(l.clone())
+                    .with_context(|| format!("pair {pair}: not an estimate's results line"))
+            })
+            .collect::<anyhow::Result<_>>()?;
+        let mut csv = String::new();
+        let mut start = 0;
+        while start < lines.len() {
+            let image = (lines[start].scene_id, lines[start].im_id);
+            let end = (start..lines.len())
+                .find(|&j| (lines[j].scene_id, lines[j].im_id) != image)
+                .unwrap_or(lines.len());
+            csv += &image_rows(&lines[start..end], out)?;
+            start = end;
+        }
+        csv
+    };
+    let csv = format!("{}\n{csv}", dataset::RESULTS_HEADER);
     crate::files::write_atomic(&out.with_extension("jsonl"), jsonl.as_bytes())?;
     crate::files::write_atomic(out, csv.as_bytes())?;
-    let ok = lines.iter().filter(|l| l.ok()).count();
+    let ok = merged.values().filter(|l| l["status"] == "ok").count();
     Ok(MergeSummary {
         shards: count,
-        pairs: lines.len(),
+        pairs: merged.len(),
         ok,
-        failed: lines.len() - ok,
+        failed: merged.len() - ok,
     })
 }
 

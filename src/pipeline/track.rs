@@ -1,11 +1,11 @@
-//! Tracking one object through one scene's images in order: the first image gets a full
+//! Tracking one object through each scene's images in order: the first image gets a full
 //! estimate; each next one starts from the previous pose (moved by the known camera motion
 //! with [`Motion::Camera`], unchanged with `None`) and is refined; when the score says the
 //! track is lost, a full estimate re-initialises it and its results.jsonl line says so.
 
-use super::batch::{create_outputs, Outputs};
+use super::batch::{create_outputs, Outputs, Shard};
 use super::{gt_of, pose_errors, pose_is_finite, AnchorOptions, Frame, Method, Outcome, Worker};
-use crate::dataset::{self, Dataset, DatasetError, Estimate, Split};
+use crate::dataset::{self, Dataset, DatasetError, Estimate, ImageId, Split};
 use crate::eval::{SUCCESS_R_RAD, SUCCESS_T_M};
 use crate::geometry::Pose;
 use crate::pose::{self, EstimatorConfig, PoseTimes, TrackConfig, TrackStep};
@@ -13,6 +13,7 @@ use crate::render::RenderConfig;
 use crate::roi::{RoiChoice, RoiSpec};
 use crate::stages::Stages;
 use serde::Serialize;
+use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -31,6 +32,9 @@ pub enum Motion {
 /// One image's results.jsonl line.
 #[derive(Serialize)]
 pub struct Line {
+    /// The image's number in the whole batch (every scene, before sharding), which orders
+    /// merged shards.
+    pair: usize,
     scene_id: u32,
     im_id: u32,
     obj_id: u32,
@@ -55,13 +59,24 @@ pub struct Line {
     r_err_rad: Option<f32>,
 }
 
+/// What decides a track's rows, written to `<stem>.config.json`; shards of one track differ
+/// only in `shard` and `pairs` (and `dataset`, the root's path).
 #[derive(Serialize)]
 struct ResolvedConfig<'a> {
+    dataset: String,
+    split: Split,
+    obj_id: u32,
+    scene: Option<u32>,
+    batch_scenes: &'a [u32],
     motion: Motion,
     estimator: &'a EstimatorConfig,
     track: &'a TrackConfig,
     render: RenderConfig,
     roi: &'a RoiChoice,
+    /// This shard's images, the whole batch's, and the shard (`None`: the whole batch).
+    pairs: usize,
+    batch_pairs: usize,
+    shard: Option<Shard>,
 }
 
 /// The pose being tracked, with the camera it is in and its reference quality.
@@ -235,7 +250,9 @@ impl Tracker<'_> {
 #[derive(Debug, Clone)]
 pub struct TrackOptions {
     pub split: Split,
-    pub scene: u32,
+    /// One scene; `None`: every scene of the split whose ground truth names the object (and
+    /// every scene without ground truth), each tracked on its own.
+    pub scene: Option<u32>,
     pub obj_id: u32,
     pub motion: Motion,
     /// `--roi`; `None`: the learned ROI in `trials` when it fits the dataset's mesh.
@@ -250,12 +267,18 @@ pub struct TrackOptions {
     pub track: TrackConfig,
     /// The results CSV; `<stem>.jsonl` and `<stem>.config.json` go beside it.
     pub out: PathBuf,
+    /// Only this shard of the scenes (dealt round-robin; a scene is never split).
+    pub shard: Option<Shard>,
+    /// Also write a Rerun recording of the track (`--rerun`), one step per image.
+    pub rerun: Option<PathBuf>,
 }
 
 /// What a tracking run did.
 #[derive(Debug, Clone)]
 pub struct TrackSummary {
     pub roi: RoiChoice,
+    /// The scenes this run (shard) tracked.
+    pub scenes: Vec<u32>,
     pub images: usize,
     pub tracked: usize,
     pub estimated: usize,
@@ -268,34 +291,80 @@ pub struct TrackSummary {
     pub config: PathBuf,
 }
 
-/// Tracks one object through one scene's images in order and writes the results CSV,
-/// results.jsonl and the resolved configuration. `on_roi` hears the ROI choice, `on_image`
-/// each image done (done, total).
-pub fn track_scene(
+/// The scenes a track covers before sharding: the one asked for, or every scene of the split
+/// whose ground truth names the object (a scene without ground truth is kept: nothing says
+/// the object is absent).
+fn batch_scenes(ds: &Dataset, opts: &TrackOptions) -> anyhow::Result<Vec<u32>> {
+    if let Some(scene) = opts.scene {
+        return Ok(vec![scene]);
+    }
+    let mut out = Vec::new();
+    for scene in ds.scenes(opts.split) {
+        let named = match ds.scene_gt(opts.split, scene)? {
+            Some(gt) => gt
+                .values()
+                .any(|objects| objects.iter().any(|o| o.obj_id == opts.obj_id)),
+            None => true,
+        };
+        if named {
+            out.push(scene);
+        }
+    }
+    if out.is_empty() {
+        anyhow::bail!(
+            "object {} is in no scene's ground truth in the {:?} split of {}",
+            opts.obj_id,
+            opts.split,
+            ds.root.display()
+        );
+    }
+    Ok(out)
+}
+
+/// Tracks one object through each scene's images in order (each scene on its own: the first
+/// image of a scene gets a full estimate) and writes the results CSV, results.jsonl and the
+/// resolved configuration. `on_roi` hears the ROI choice, `on_image` each image done (done,
+/// total).
+pub fn track_scenes(
     ds: &Dataset,
     opts: &TrackOptions,
     on_roi: impl FnOnce(&RoiChoice),
     mut on_image: impl FnMut(usize, usize),
 ) -> anyhow::Result<TrackSummary> {
     let (est, track) = (opts.estimator.clone(), opts.track.clone());
-    let images = ds.images(opts.split, Some(opts.scene))?;
-    let cams = ds.scene_camera(opts.split, opts.scene)?;
-    if opts.motion == Motion::Camera {
-        let path = ds
-            .scene_dir(opts.split, opts.scene)
-            .join("scene_camera.json");
-        if let Some((im_id, _)) = cams.iter().find(|(_, c)| c.world_from_camera.is_none()) {
-            return Err(DatasetError::Field {
-                field: format!("{im_id}.cam_R_w2c"),
-                reason: "missing; --motion camera needs every image's camera pose \
-                         (cam_R_w2c and cam_t_w2c), or use --motion none"
-                    .into(),
-                path,
-            }
-            .into());
-        }
+    let all_scenes = batch_scenes(ds, opts)?;
+    // Every image of the batch, numbered before sharding (a line's `pair`).
+    let mut batch_images = Vec::new();
+    for &scene in &all_scenes {
+        batch_images.extend(ds.images(opts.split, Some(scene))?);
     }
-    let gt = ds.scene_gt(opts.split, opts.scene)?;
+    let scenes = match opts.shard {
+        Some(shard) => shard.select(all_scenes.clone(), |s| *s),
+        None => all_scenes.clone(),
+    };
+    let mut cams = BTreeMap::new();
+    let mut gts = BTreeMap::new();
+    for &scene in &scenes {
+        let scene_cams = ds.scene_camera(opts.split, scene)?;
+        if opts.motion == Motion::Camera {
+            let path = ds.scene_dir(opts.split, scene).join("scene_camera.json");
+            if let Some((im_id, _)) = scene_cams
+                .iter()
+                .find(|(_, c)| c.world_from_camera.is_none())
+            {
+                return Err(DatasetError::Field {
+                    field: format!("{im_id}.cam_R_w2c"),
+                    reason: "missing; --motion camera needs every image's camera pose \
+                             (cam_R_w2c and cam_t_w2c), or use --motion none"
+                        .into(),
+                    path,
+                }
+                .into());
+            }
+        }
+        cams.insert(scene, scene_cams);
+        gts.insert(scene, ds.scene_gt(opts.split, scene)?);
+    }
     let method = Method {
         training_free: opts.training_free,
         whole_object: false,
@@ -309,12 +378,30 @@ pub fn track_scene(
     )?;
     on_roi(&choice);
     let render = RenderConfig::default();
+    let images: Vec<(usize, ImageId)> = batch_images
+        .iter()
+        .copied()
+        .enumerate()
+        .filter(|(_, id)| scenes.contains(&id.scene_id))
+        .collect();
     let resolved = ResolvedConfig {
+        dataset: ds.root.display().to_string(),
+        split: opts.split,
+        obj_id: opts.obj_id,
+        scene: opts.scene,
+        batch_scenes: &all_scenes,
         motion: opts.motion,
         estimator: &est,
         track: &track,
         render: render.clone(),
         roi: &choice,
+        pairs: images.len(),
+        batch_pairs: batch_images.len(),
+        shard: opts.shard,
+    };
+    let mut recorder = match &opts.rerun {
+        Some(path) => Some(crate::record::Recorder::create(path, "partpose track")?),
+        None => None,
     };
     let Outputs {
         mut jsonl,
@@ -339,10 +426,18 @@ pub fn track_scene(
     let mut estimates = Vec::new();
     let (mut tracked, mut reinit, mut failed, mut ok) = (0usize, 0usize, 0usize, 0usize);
     let mut track_ms = Vec::new();
-    for id in images {
+    let mut scene_now = None;
+    for (pair, id) in images {
+        if scene_now != Some(id.scene_id) {
+            // A new scene starts afresh: its first image gets a full estimate.
+            scene_now = Some(id.scene_id);
+            state = None;
+        }
         let started = Instant::now();
-        let cam = cams.get(&id.im_id).and_then(|c| c.world_from_camera);
-        let gt_here = gt_of(gt.as_ref(), id.im_id, opts.obj_id);
+        let cam = cams[&id.scene_id]
+            .get(&id.im_id)
+            .and_then(|c| c.world_from_camera);
+        let gt_here = gt_of(gts[&id.scene_id].as_ref(), id.im_id, opts.obj_id);
         // A bad image (no depth, unreadable) is a failed line that keeps the last pose and its
         // camera; a failed full estimate leaves nothing to track from.
         let loaded = Frame::read(ds, id);
@@ -351,6 +446,7 @@ pub fn track_scene(
             .and_then(|img| tracker.frame(&img, state.as_ref(), cam, gt_here.map(|(i, _)| i)));
         let time_s = started.elapsed().as_secs_f64();
         let mut line = Line {
+            pair,
             scene_id: id.scene_id,
             im_id: id.im_id,
             obj_id: opts.obj_id,
@@ -370,6 +466,7 @@ pub fn track_scene(
             t_err_mm: None,
             r_err_rad: None,
         };
+        let mut pose = None;
         match result {
             Ok(f) if pose_is_finite(&f.pose) && f.score.is_finite() => {
                 let errs = gt_here.map(|(_, g)| pose_errors(&f.pose, &g));
@@ -389,6 +486,7 @@ pub fn track_scene(
                 line.track_ms = f.track_ms;
                 line.t_err_mm = errs.map(|(t, _)| t * 1000.0);
                 line.r_err_rad = errs.map(|(_, r)| r);
+                pose = Some(f.pose);
                 state = Some(State {
                     camera_from_object: f.pose,
                     world_from_camera: cam,
@@ -418,12 +516,41 @@ pub fn track_scene(
         }
         serde_json::to_writer(&mut jsonl, &line)?;
         jsonl.write_all(b"\n")?;
+        if let Some(rec) = recorder.as_mut() {
+            let note = match (pose.is_some(), line.reinitialised) {
+                (true, true) => format!(
+                    "{}: re-initialised ({})",
+                    line.mode,
+                    line.lost.as_deref().unwrap_or("")
+                ),
+                (true, false) => format!("{} step", line.mode),
+                (false, _) => String::new(),
+            };
+            let record = crate::record::PairRecord {
+                sequence: pair as i64,
+                obj_id: opts.obj_id,
+                estimate: pose,
+                score: line.score,
+                reason: line.reason.as_deref(),
+                truth: gt_here.map(|(_, g)| g),
+                roi: Some(choice.roi),
+                hypotheses: &[],
+                t_err_mm: line.t_err_mm,
+                r_err_rad: line.r_err_rad,
+                note: Some(note.as_str()),
+            };
+            rec.log_pair(ds, id, &record)?;
+        }
         on_image(estimates.len() + failed, total);
+    }
+    if let Some(rec) = recorder {
+        rec.finish()?;
     }
     jsonl.flush()?;
     dataset::write_results_csv(&opts.out, &estimates)?;
     Ok(TrackSummary {
         roi: choice,
+        scenes,
         images: estimates.len() + failed,
         tracked,
         estimated: estimates.len() - tracked,
