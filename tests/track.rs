@@ -155,3 +155,28 @@ fn a_missing_depth_image_is_a_recorded_failure_and_the_track_goes_on() {
     assert_eq!(rows.len(), VIEWS as usize - 1);
     assert!(rows.iter().all(|r| r.im_id != 1));
 }
+
+/// Without `--scene`, an object that no scene's ground truth names is refused before any
+/// work, naming the object and the split.
+#[test]
+fn an_object_in_no_scene_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("capture");
+    copy_dir(fixture(), &root);
+    std::fs::remove_dir_all(root.join("test/000001")).unwrap();
+    let out = dir.path().join("t.csv");
+    let a = partpose()
+        .args(["track", "--obj-id", "1", "--training-free", "--quiet"])
+        .arg("--dataset")
+        .arg(&root)
+        .arg("--out")
+        .arg(&out)
+        .assert()
+        .failure();
+    let err = String::from_utf8_lossy(&a.get_output().stderr).into_owned();
+    assert!(
+        err.contains("object 1 is in no scene's ground truth in the test split"),
+        "{err}"
+    );
+    assert!(!out.with_extension("jsonl").exists());
+}

@@ -312,9 +312,9 @@ fn batch_scenes(ds: &Dataset, opts: &TrackOptions) -> anyhow::Result<Vec<u32>> {
     }
     if out.is_empty() {
         anyhow::bail!(
-            "object {} is in no scene's ground truth in the {:?} split of {}",
+            "object {} is in no scene's ground truth in the {} split of {}",
             opts.obj_id,
-            opts.split,
+            opts.split.dir_name(),
             ds.root.display()
         );
     }
