@@ -137,13 +137,22 @@ mod imp {
         grasps: BTreeMap<[u32; 4], Option<ObjectGrasp>>,
     }
 
+    /// The image being recorded, read once for all its objects.
+    struct Shown {
+        id: ImageId,
+        rgb: image::RgbImage,
+        depth: crate::dataset::DepthImage,
+        k: crate::geometry::Intrinsics,
+        world_from_camera: Pose,
+    }
+
     /// An open recording. Pairs are logged as they come; the file is complete after
     /// [`Recorder::finish`].
     pub struct Recorder {
         rec: rerun::RecordingStream,
         objects: BTreeMap<u32, Object>,
         /// The image whose camera and pixels were logged last.
-        last_image: Option<ImageId>,
+        shown: Option<Shown>,
     }
 
     impl Recorder {
@@ -159,7 +168,7 @@ mod imp {
             Ok(Recorder {
                 rec,
                 objects: BTreeMap::new(),
-                last_image: None,
+                shown: None,
             })
         }
 
@@ -187,15 +196,15 @@ mod imp {
             }
         }
 
+        /// Logs the image's camera and pixels unless they are the last image's, and keeps
+        /// them for its objects.
         fn log_image(&mut self, ds: &Dataset, id: ImageId) -> anyhow::Result<()> {
-            if self.last_image == Some(id) {
+            if self.shown.as_ref().is_some_and(|s| s.id == id) {
                 return Ok(());
             }
-            self.last_image = Some(id);
             let scene = image_of(id);
-            let cam = ds.camera(id)?;
             let k = ds.intrinsics(id)?;
-            let world_from_camera = cam.world_from_camera.unwrap_or_default();
+            let world_from_camera = ds.camera(id)?.world_from_camera.unwrap_or_default();
             let camera = format!("{scene}/camera");
             self.rec
                 .log(camera.as_str(), &transform(&world_from_camera))?;
@@ -226,6 +235,13 @@ mod imp {
                 )
                 .with_meter(1.0),
             )?;
+            self.shown = Some(Shown {
+                id,
+                rgb: ds.load_rgb(id)?,
+                depth,
+                k,
+                world_from_camera,
+            });
             Ok(())
         }
 
@@ -268,8 +284,8 @@ mod imp {
                     &rerun::Ellipsoids3D::from_centers_and_radii([centre.to_array()], [radius])
                         .with_colors([rerun::Color::from_unmultiplied_rgba(255, 200, 0, 90)]),
                 )?;
-                self.log_grasp(ds, &base, pair.obj_id, &roi, &est, id)?;
-                self.log_observed(ds, id, &base, est.transform_point(centre), radius)?;
+                self.log_grasp(ds, &base, pair.obj_id, &roi, &est)?;
+                self.log_observed(&base, est.transform_point(centre), radius)?;
             }
             let top: Vec<&(Pose, f32)> = pair.hypotheses.iter().take(RECORDED_HYPOTHESES).collect();
             let half = (0.5 * bounds.size).to_array();
@@ -306,11 +322,14 @@ mod imp {
             obj_id: u32,
             roi: &RoiParams,
             est: &Pose,
-            id: ImageId,
         ) -> anyhow::Result<()> {
-            let world_from_camera = ds.camera(id)?.world_from_camera.unwrap_or_default();
+            let world_from_camera = self
+                .shown
+                .as_ref()
+                .context("no image logged")?
+                .world_from_camera;
             let obj = self.object(ds, obj_id)?;
-            let key = [roi.mx, roi.my, roi.mz, roi.md].map(f32::to_bits);
+            let key = roi.key();
             let bounds = obj.bounds;
             let positions = &obj.positions;
             let plan = obj
@@ -356,17 +375,8 @@ mod imp {
         }
 
         /// The capture's points inside the ROI sphere at the estimate (camera frame).
-        fn log_observed(
-            &mut self,
-            ds: &Dataset,
-            id: ImageId,
-            base: &str,
-            centre: Vec3,
-            radius: f32,
-        ) -> anyhow::Result<()> {
-            let depth = ds.load_depth(id)?;
-            let rgb = ds.load_rgb(id)?;
-            let k = ds.intrinsics(id)?;
+        fn log_observed(&mut self, base: &str, centre: Vec3, radius: f32) -> anyhow::Result<()> {
+            let Shown { rgb, depth, k, .. } = self.shown.as_ref().context("no image logged")?;
             let (mut points, mut colors) = (Vec::new(), Vec::new());
             for y in 0..depth.height {
                 for x in 0..depth.width {
@@ -374,11 +384,7 @@ mod imp {
                     if !z.is_finite() || z <= 0.0 {
                         continue;
                     }
-                    let p = Vec3::new(
-                        (x as f32 - k.cx) * z / k.fx,
-                        (y as f32 - k.cy) * z / k.fy,
-                        z,
-                    );
+                    let p = k.unproject(glam::Vec2::new(x as f32, y as f32), z);
                     if p.distance(centre) <= radius {
                         points.push(p.to_array());
                         let c = rgb.get_pixel(x, y).0;

@@ -200,7 +200,7 @@ pub struct Worker {
 }
 
 fn model_key(obj_id: u32, roi: &RoiParams) -> (u32, [u32; 4]) {
-    (obj_id, [roi.mx, roi.my, roi.mz, roi.md].map(f32::to_bits))
+    (obj_id, roi.key())
 }
 
 impl Worker {

@@ -123,6 +123,11 @@ impl Default for RoiParams {
 }
 
 impl RoiParams {
+    /// The four values' bits: a map key for "the same ROI" (meshes cropped to it, its grasp).
+    pub fn key(&self) -> [u32; 4] {
+        [self.mx, self.my, self.mz, self.md].map(f32::to_bits)
+    }
+
     pub const WHOLE_BOX: RoiParams = RoiParams {
         mx: 0.5,
         my: 0.5,
