@@ -144,7 +144,9 @@ fn cpu_and_gpu_scoring_agree_on_the_same_hypotheses() {
     use partpose::mesh::Mesh;
     use partpose::perception::Observation;
     use partpose::pose::refine::{RefineContext, Surface};
-    use partpose::pose::{self, Anchor, EstimatorConfig, InnerLoop, ObjectModel};
+    use partpose::pose::{
+        self, Anchor, EstimatorConfig, InnerLoop, ObjectModel, ScoreModel, ScoreWeights,
+    };
     use partpose::roi::RoiParams;
 
     let dir = common_small();
@@ -207,59 +209,66 @@ fn cpu_and_gpu_scoring_agree_on_the_same_hypotheses() {
                 turn(Vec3::new(1.0, 1.0, 0.0), std::f32::consts::PI),
                 shifted,
             ];
-            let context = |surface| RefineContext {
-                obs: &crop,
-                surface,
-                roi_centre_model: o,
-                radius_m: cfg.fine_score.roi_radius_scale * d,
-                weights: &cfg.fine_score,
-            };
-            let gpu = context(Surface::Mesh(&model.full))
-                .score_all(&mut renderer, &hyps)
-                .unwrap();
-            let cpu = context(Surface::Points(&points))
-                .score_all(&mut renderer, &hyps)
-                .unwrap();
-            let spread = gpu.iter().map(|s| s.score).fold(f32::MIN, f32::max)
-                - gpu.iter().map(|s| s.score).fold(f32::MAX, f32::min);
-            // Not closer than ~15 %: 1000 random points carry ~3 % sampling error, the GPU draws the cropped mesh two-sided and so shows its
-            // inside through the cut, where the points of a consistently wound mesh are culled
-            // as back faces; and splat-free sums miss the renderer's one-pixel colour blur.
-            for (i, (g, c)) in gpu.iter().zip(&cpu).enumerate() {
-                assert!(
-                    (g.score - c.score).abs() <= 0.15 * spread.max(1.0),
-                    "object {obj_id} {id:?} hypothesis {i}: GPU {:.2}, points {:.2} (spread {spread:.2})",
-                    g.score,
-                    c.score
-                );
-            }
-            // Hypotheses the GPU tells apart by more than a tenth of the spread are ordered
-            // the same way by the points.
-            for a in 0..hyps.len() {
-                for b in 0..hyps.len() {
-                    if gpu[a].score > gpu[b].score + 0.1 * spread {
-                        assert!(
-                            cpu[a].score > cpu[b].score,
-                            "object {obj_id} {id:?}: hypotheses {a} and {b} swap on points"
-                        );
+            // Both scores: the weighted one (the default) and the likelihood.
+            for score_model in [ScoreModel::Weighted, ScoreModel::Likelihood] {
+                let weights = &ScoreWeights {
+                    model: score_model,
+                    ..cfg.fine_score.clone()
+                };
+                let context = |surface| RefineContext {
+                    obs: &crop,
+                    surface,
+                    roi_centre_model: o,
+                    radius_m: cfg.fine_score.roi_radius_scale * d,
+                    weights,
+                };
+                let gpu = context(Surface::Mesh(&model.full))
+                    .score_all(&mut renderer, &hyps)
+                    .unwrap();
+                let cpu = context(Surface::Points(&points))
+                    .score_all(&mut renderer, &hyps)
+                    .unwrap();
+                let spread = gpu.iter().map(|s| s.score).fold(f32::MIN, f32::max)
+                    - gpu.iter().map(|s| s.score).fold(f32::MAX, f32::min);
+                // Not closer than ~15 %: 1000 random points carry ~3 % sampling error, the GPU draws the cropped mesh two-sided and so shows its
+                // inside through the cut, where the points of a consistently wound mesh are culled
+                // as back faces; and splat-free sums miss the renderer's one-pixel colour blur.
+                for (i, (g, c)) in gpu.iter().zip(&cpu).enumerate() {
+                    assert!(
+                        (g.score - c.score).abs() <= 0.15 * spread.max(1.0),
+                        "{score_model:?}: object {obj_id} {id:?} hypothesis {i}: GPU {:.2}, points {:.2} (spread {spread:.2})",
+                        g.score,
+                        c.score
+                    );
+                }
+                // Hypotheses the GPU tells apart by more than a tenth of the spread are ordered
+                // the same way by the points.
+                for a in 0..hyps.len() {
+                    for b in 0..hyps.len() {
+                        if gpu[a].score > gpu[b].score + 0.1 * spread {
+                            assert!(
+                                cpu[a].score > cpu[b].score,
+                                "{score_model:?}: object {obj_id} {id:?}: hypotheses {a} and {b} swap on points"
+                            );
+                        }
                     }
                 }
+                let best = |s: &[partpose::pose::ScoreBreakdown]| {
+                    (0..s.len())
+                        .max_by(|&a, &b| s[a].score.total_cmp(&s[b].score))
+                        .unwrap()
+                };
+                assert_eq!(
+                    best(&gpu),
+                    0,
+                    "{score_model:?}: object {obj_id} {id:?}: GPU prefers a wrong pose"
+                );
+                assert_eq!(
+                    best(&cpu),
+                    0,
+                    "{score_model:?}: object {obj_id} {id:?}: points prefer a wrong pose"
+                );
             }
-            let best = |s: &[partpose::pose::ScoreBreakdown]| {
-                (0..s.len())
-                    .max_by(|&a, &b| s[a].score.total_cmp(&s[b].score))
-                    .unwrap()
-            };
-            assert_eq!(
-                best(&gpu),
-                0,
-                "object {obj_id} {id:?}: GPU prefers a wrong pose"
-            );
-            assert_eq!(
-                best(&cpu),
-                0,
-                "object {obj_id} {id:?}: points prefer a wrong pose"
-            );
             compared += 1;
         }
     }

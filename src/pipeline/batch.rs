@@ -242,6 +242,11 @@ pub struct Line {
     /// on a failure means the search missed it; below means the comparison preferred a wrong
     /// pose.
     pub score_at_truth: Option<f32>,
+    /// The terms of the estimate's final score and of the truth's.
+    #[serde(default)]
+    pub breakdown: Option<pose::ScoreBreakdown>,
+    #[serde(default)]
+    pub breakdown_at_truth: Option<pose::ScoreBreakdown>,
     /// Why the pair's ground truth could not be used (its errors are then absent).
     #[serde(default)]
     pub gt_problem: Option<String>,
@@ -326,6 +331,8 @@ fn run_pair(worker: &mut Worker, sh: &Shared<'_>, pair: &PlannedPair) -> (Line, 
         t_err_mm: None,
         r_err_rad: None,
         score_at_truth: None,
+        breakdown: None,
+        breakdown_at_truth: None,
         gt_problem: pair.truth.problem().map(str::to_string),
         rescoring_decimated: None,
     };
@@ -368,7 +375,9 @@ fn run_pair(worker: &mut Worker, sh: &Shared<'_>, pair: &PlannedPair) -> (Line, 
             line.pose_times = Some(e.times);
             line.t_err_mm = errs.map(|(t, _)| t * 1000.0);
             line.r_err_rad = errs.map(|(_, r)| r);
-            line.score_at_truth = out.truth_score;
+            line.score_at_truth = out.truth_score.map(|b| b.score);
+            line.breakdown = Some(e.breakdown);
+            line.breakdown_at_truth = out.truth_score;
             line.rescoring_decimated = out.rescoring_decimated;
         }
         Err(err) => line.reason = Some(format!("{err:#}")),

@@ -122,7 +122,7 @@ pub struct Outcome {
     pub p_camera: glam::Vec3,
     pub mask_px: usize,
     /// The final rescoring's score of [`AnchorOptions::truth`], when given.
-    pub truth_score: Option<f32>,
+    pub truth_score: Option<pose::ScoreBreakdown>,
     /// `Some` when the rescoring mesh was decimated to its budget.
     pub rescoring_decimated: Option<pose::Decimation>,
 }
@@ -312,7 +312,7 @@ impl Worker {
         let truth_score = match opts.truth {
             Some(t) => pose::score_poses(renderer, model, obs, &anchor, &choice.roi, cfg, &[t])?
                 .first()
-                .map(|s| s.score),
+                .copied(),
             None => None,
         };
         if !pose_is_finite(&estimate.camera_from_object) || !estimate.score.is_finite() {

@@ -5,6 +5,7 @@
 //! Renders for scoring and refinement use the window's intrinsics, so a render pixel and an
 //! observation pixel of the same index look along the same ray.
 
+use super::likelihood::CropStats;
 use super::PoseError;
 use crate::dataset::DepthImage;
 use crate::geometry::Intrinsics;
@@ -123,6 +124,8 @@ pub struct ObservedCrop {
     pub anchored_count: usize,
     /// The anchor (perception's p, camera frame); `None` until [`ObservedCrop::anchor_at`].
     pub anchor: Option<Vec3>,
+    /// Noise, depth range and colour statistics for the likelihood score.
+    pub stats: CropStats,
 }
 
 impl ObservedCrop {
@@ -196,7 +199,9 @@ impl ObservedCrop {
         // Neighbours one source pixel apart at least, so an upsampled window still has a baseline.
         let step = ((kw.width as f32 / window.side_px).round() as usize).max(1);
         let normals = normals_of(&points, &depth_m, n, step, cfg.normal_max_jump_m);
+        let stats = CropStats::measure(&depth_m, &linear, n, step);
         Ok(ObservedCrop {
+            stats,
             window: *window,
             depth_m,
             points,

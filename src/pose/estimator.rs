@@ -5,6 +5,7 @@
 
 use super::crop::{CropConfig, CropWindow, ObservedCrop};
 use super::hypotheses::{hypotheses, viewpoint_rotations};
+use super::likelihood::LikelihoodParams;
 use super::refine::{
     align_laterally, box_turns, icp, local_search, Hypothesis, RefineConfig, RefineContext, Surface,
 };
@@ -117,6 +118,15 @@ impl Default for EstimatorConfig {
             coarse_score: ScoreWeights {
                 depth_inlier_m: 0.015,
                 free_space_margin_m: 0.015,
+                // The likelihood's pose error: a coarse hypothesis is off by up to half the
+                // in-plane spacing of the hypotheses (π / 6); uniform over ±that, its RMS is
+                // that / √3.
+                likelihood: LikelihoodParams {
+                    pose_sigma_rad: std::f32::consts::PI
+                        / super::hypotheses::IN_PLANE_ROTATIONS as f32
+                        / 3f32.sqrt(),
+                    ..LikelihoodParams::default()
+                },
                 ..ScoreWeights::default()
             },
             // A white face takes a tint from its surroundings (a wooden table's warm bounce

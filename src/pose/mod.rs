@@ -9,6 +9,7 @@
 pub mod crop;
 pub mod estimator;
 pub mod hypotheses;
+pub mod likelihood;
 pub mod refine;
 pub mod score;
 pub mod track;
@@ -20,9 +21,10 @@ pub use estimator::{
     Decimation, EstimatorConfig, InnerLoop, ObjectModel, PoseEstimate, PoseTimes,
 };
 pub use hypotheses::{hypotheses, viewpoint_rotations, IN_PLANE_ROTATIONS, VIEWPOINTS};
+pub use likelihood::LikelihoodParams;
 pub use refine::RefineConfig;
 pub use refine::Surface;
-pub use score::{ScoreBreakdown, ScoreWeights};
+pub use score::{ScoreBreakdown, ScoreModel, ScoreWeights};
 pub use track::{predict_camera_motion, quality, track_score, track_step, TrackConfig, TrackStep};
 pub use viewmodel::{ViewModel, ViewModelConfig};
 

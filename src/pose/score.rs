@@ -11,6 +11,7 @@
 //! makes a shiny red part disagree with its own red render.
 
 use super::crop::ObservedCrop;
+use super::likelihood::{self, LikelihoodParams, Sample};
 use super::viewmodel::{linear_to_srgb_u8, ViewModel};
 use crate::geometry::Pose;
 use crate::render::Renders;
@@ -64,6 +65,23 @@ pub struct ScoreWeights {
     /// depth credit, so a wrong pose that puts more of the mesh inside the ROI sphere (a box
     /// turned end to end, seen from a side that shows more of it) can outscore the true one.
     pub colour_disagreement: f32,
+    /// Which score: the weighted sum of the terms above, or the log-likelihood ratio of
+    /// [`super::likelihood`] (which uses only `roi_radius_scale`, the anchor prior and the
+    /// white balance's gate `depth_inlier_m` of the fields above).
+    pub model: ScoreModel,
+    pub likelihood: LikelihoodParams,
+}
+
+/// The score's form.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ScoreModel {
+    /// Weighted depth, colour, free-space and silhouette terms (the default: the likelihood
+    /// does not yet match it on the development seeds, see docs/design.md).
+    #[default]
+    Weighted,
+    /// Per-pixel log-likelihood ratio (sensor noise, free space, colour, mask).
+    Likelihood,
 }
 
 impl Default for ScoreWeights {
@@ -85,6 +103,8 @@ impl Default for ScoreWeights {
             anchor: 3.0,
             anchor_tolerance: 0.15,
             colour_disagreement: 0.0,
+            model: ScoreModel::default(),
+            likelihood: LikelihoodParams::default(),
         }
     }
 }
@@ -111,6 +131,17 @@ pub struct ScoreBreakdown {
     pub missed: f32,
     /// The anchor prior's penalty (score units).
     pub anchor_penalty: f32,
+    /// The likelihood score's summed log-likelihood ratio (nats × crop pixels); 0 under the
+    /// weighted score.
+    #[serde(default)]
+    pub log_ratio: f32,
+    /// Its depth, colour and mask parts.
+    #[serde(default)]
+    pub log_ratio_depth: f32,
+    #[serde(default)]
+    pub log_ratio_colour: f32,
+    #[serde(default)]
+    pub log_ratio_mask: f32,
 }
 
 /// The ROI sphere in the camera frame.
@@ -267,7 +298,7 @@ pub fn score_view_sampled(
         None
     };
     let mut acc = Accum::default();
-    let lin = linear_lut();
+    let region = compared_region(obs, sphere, w);
     let (sx, sy) = (shift_px[0] as i64, shift_px[1] as i64);
     let side = n as i64;
     let sampled = (0..n)
@@ -292,11 +323,21 @@ pub fn score_view_sampled(
         }
         let z = z + offset_m;
         let q = k.unproject(Vec2::new((j % n) as f32, (j / n) as f32), z);
-        if !sphere.contains(q) {
+        if !region.contains(q) {
             continue;
         }
         acc.out.rendered += 1.0;
         let e = zo - z;
+        if w.model == ScoreModel::Likelihood {
+            acc.samples.push(Sample {
+                area: 1.0,
+                residual_m: (zo > 0.0).then_some(e),
+                z,
+                mask: obs.mask[j],
+                observed: obs.rgb_linear[j],
+                model: colours.map(|cs| render_linear(cs, rd, rx, ry, side, w.render_blur_px)),
+            });
+        }
         // A sensor hole inside the observed object mask (a glossy or dark face) counts as a
         // partial inlier, so that covering the part's holes is worth something: otherwise a
         // hypothesis gains by sliding off a part with holes onto the table, whose every pixel
@@ -317,27 +358,7 @@ pub fn score_view_sampled(
                     c[1] as f32 / 255.0,
                     c[2] as f32 / 255.0,
                 ];
-                let rl = if w.render_blur_px > 0 {
-                    // The render's colour averaged over its covered neighbours: a capture's
-                    // print is blurred by optics and resampling where the render is sharp.
-                    let b = w.render_blur_px as i64;
-                    let (mut acc, mut m) = ([0.0f32; 3], 0.0f32);
-                    for yy in (ry - b).max(0)..=(ry + b).min(side - 1) {
-                        for xx in (rx - b).max(0)..=(rx + b).min(side - 1) {
-                            let q = (yy * side + xx) as usize;
-                            if rd[q] > 0.0 {
-                                let cq = cs[q];
-                                for ch in 0..3 {
-                                    acc[ch] += lin[cq[ch] as usize];
-                                }
-                                m += 1.0;
-                            }
-                        }
-                    }
-                    acc.map(|v| v / m.max(1.0))
-                } else {
-                    [lin[c[0] as usize], lin[c[1] as usize], lin[c[2] as usize]]
-                };
+                let rl = render_linear(cs, rd, rx, ry, side, w.render_blur_px);
                 acc.inlier(weight, o, r, obs.rgb_linear[j], rl, w);
             }
         } else if e > w.free_space_margin_m {
@@ -345,6 +366,52 @@ pub fn score_view_sampled(
         }
     }
     acc.finish(obs, sphere, w, counted.max(1) as f32)
+}
+
+/// Where a score compares: the hypothesis's ROI sphere, or under the likelihood with
+/// [`likelihood::Region::Anchor`] the sphere of the same radius around the anchor
+/// (perception's p) when the crop has one.
+fn compared_region(obs: &ObservedCrop, sphere: &Sphere, w: &ScoreWeights) -> Sphere {
+    match (w.model, w.likelihood.region, obs.anchor) {
+        (ScoreModel::Likelihood, likelihood::Region::Anchor, Some(p)) => Sphere {
+            centre: p,
+            radius: sphere.radius,
+        },
+        _ => *sphere,
+    }
+}
+
+/// The render's linear colour at (rx, ry): the pixel's, or with `blur_px` > 0 the mean over
+/// its covered neighbours (a capture's print is blurred by optics and resampling where the
+/// render is sharp).
+fn render_linear(
+    cs: &[[u8; 4]],
+    rd: &[f32],
+    rx: i64,
+    ry: i64,
+    side: i64,
+    blur_px: u32,
+) -> [f32; 3] {
+    let lin = linear_lut();
+    if blur_px == 0 {
+        let c = cs[(ry * side + rx) as usize];
+        return [lin[c[0] as usize], lin[c[1] as usize], lin[c[2] as usize]];
+    }
+    let b = blur_px as i64;
+    let (mut acc, mut m) = ([0.0f32; 3], 0.0f32);
+    for yy in (ry - b).max(0)..=(ry + b).min(side - 1) {
+        for xx in (rx - b).max(0)..=(rx + b).min(side - 1) {
+            let q = (yy * side + xx) as usize;
+            if rd[q] > 0.0 {
+                let cq = cs[q];
+                for ch in 0..3 {
+                    acc[ch] += lin[cq[ch] as usize];
+                }
+                m += 1.0;
+            }
+        }
+    }
+    acc.map(|v| v / m.max(1.0))
 }
 
 /// Where a model point of the viewpoint model lands in the crop: camera point, camera normal,
@@ -426,6 +493,7 @@ pub fn score_points(
         nearest[p.j] = nearest[p.j].min(p.q.z);
     }
     let mut anchored_covered = 0.0f32;
+    let region = compared_region(obs, sphere, w);
     for p in points {
         // Points of one surface in one pixel differ in depth by its slope across the pixel.
         let cos = (p.n.dot(p.q).abs() / p.q.length().max(1e-6)).max(0.25);
@@ -437,12 +505,24 @@ pub fn score_points(
         if obs.anchored[p.j] {
             anchored_covered += p.area_px;
         }
-        if !sphere.contains(p.q) {
+        if !region.contains(p.q) {
             continue;
         }
         acc.out.rendered += p.area_px;
         let zo = obs.depth_m[p.j];
         let e = zo - p.q.z;
+        if w.model == ScoreModel::Likelihood {
+            let lambert = p.n.dot(-p.q.normalize_or_zero()).abs();
+            let shade = vm.ambient + vm.diffuse * lambert;
+            acc.samples.push(Sample {
+                area: p.area_px,
+                residual_m: (zo > 0.0).then_some(e),
+                z: p.q.z,
+                mask: obs.mask[p.j],
+                observed: obs.rgb_linear[p.j],
+                model: Some(vm.albedo[p.i].map(|a| (a * shade).min(1.0))),
+            });
+        }
         let hole = zo <= 0.0 && obs.mask[p.j];
         if zo <= 0.0 && !hole {
             continue;
@@ -514,6 +594,8 @@ pub(crate) struct Accum {
     /// median of the ratios is the median of their logs: one logarithm per channel, not per
     /// pixel).
     ratios: [Vec<f32>; 3],
+    /// Every compared pixel, for the likelihood score.
+    pub samples: Vec<Sample>,
 }
 
 impl Accum {
@@ -545,22 +627,22 @@ impl Accum {
         norm: f32,
     ) -> ScoreBreakdown {
         let mut out = self.out;
-        let (pairs, mut ratios) = (self.pairs, self.ratios);
-        if !pairs.is_empty() {
-            // White balance (linear light): per-channel gain, the median ratio over the lit
-            // inliers (every pixel one vote: a sum would let a small bright print outvote a dark
-            // body), normalised to geometric mean 1 and bounded, so that a wrong pose cannot buy
-            // agreement with an extreme tint.
-            let mut log_gain = [0.0f32; 3];
-            for ch in 0..3 {
-                let v = &mut ratios[ch];
-                if !v.is_empty() {
-                    let mid = v.len() / 2;
-                    log_gain[ch] = v.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1.ln();
-                }
+        let (pairs, mut ratios, samples) = (self.pairs, self.ratios, self.samples);
+        // White balance (linear light): per-channel gain, the median ratio over the lit
+        // inliers (every pixel one vote: a sum would let a small bright print outvote a dark
+        // body), normalised to geometric mean 1 and bounded, so that a wrong pose cannot buy
+        // agreement with an extreme tint.
+        let mut log_gain = [0.0f32; 3];
+        for ch in 0..3 {
+            let v = &mut ratios[ch];
+            if !v.is_empty() {
+                let mid = v.len() / 2;
+                log_gain[ch] = v.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1.ln();
             }
-            let mean = (log_gain[0] + log_gain[1] + log_gain[2]) / 3.0;
-            let gain = log_gain.map(|g| (g - mean).exp().clamp(0.5, 2.0));
+        }
+        let mean = (log_gain[0] + log_gain[1] + log_gain[2]) / 3.0;
+        let gain = log_gain.map(|g| (g - mean).exp().clamp(0.5, 2.0));
+        if !pairs.is_empty() {
             // One brightness gain for the hypothesis: the ratio of the summed brightness.
             let (lum_o, lum_r) = pairs
                 .iter()
@@ -600,13 +682,26 @@ impl Accum {
             let excess = (off.length() / d.max(1e-6) - w.anchor_tolerance).max(0.0);
             out.anchor_penalty = w.anchor * 100.0 * excess * excess;
         }
-        out.score = (w.depth * out.depth + w.colour * out.colour
-            - w.colour_disagreement * out.colour_miss
-            - w.free_space * out.free_space
-            - w.silhouette * out.missed)
-            / norm
-            * 100.0
-            - out.anchor_penalty;
+        let sum = match w.model {
+            ScoreModel::Weighted => {
+                w.depth * out.depth + w.colour * out.colour
+                    - w.colour_disagreement * out.colour_miss
+                    - w.free_space * out.free_space
+                    - w.silhouette * out.missed
+            }
+            ScoreModel::Likelihood => {
+                let [d, c, m] =
+                    likelihood::log_ratio(obs, &samples, gain, sphere.radius, &w.likelihood);
+                (
+                    out.log_ratio_depth,
+                    out.log_ratio_colour,
+                    out.log_ratio_mask,
+                ) = (d, c, m);
+                out.log_ratio = d + c + m;
+                out.log_ratio
+            }
+        };
+        out.score = sum / norm * 100.0 - out.anchor_penalty;
         out
     }
 }

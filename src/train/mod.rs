@@ -185,7 +185,12 @@ pub fn train_estimator_config() -> EstimatorConfig {
         // the full estimator's final choice is where it matters (see ScoreWeights).
         fine_score: ScoreWeights {
             colour_disagreement: 0.0,
+            model: crate::pose::ScoreModel::Weighted,
             ..full.fine_score.clone()
+        },
+        coarse_score: ScoreWeights {
+            model: crate::pose::ScoreModel::Weighted,
+            ..full.coarse_score.clone()
         },
         coarse_triangles: 1000,
         refine_triangles: 3000,
