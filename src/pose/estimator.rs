@@ -5,7 +5,6 @@
 
 use super::crop::{CropConfig, CropWindow, ObservedCrop};
 use super::hypotheses::{hypotheses, viewpoint_rotations};
-use super::likelihood::LikelihoodParams;
 use super::refine::{
     align_laterally, box_turns, icp, local_search, Hypothesis, RefineConfig, RefineContext, Surface,
 };
@@ -118,15 +117,6 @@ impl Default for EstimatorConfig {
             coarse_score: ScoreWeights {
                 depth_inlier_m: 0.015,
                 free_space_margin_m: 0.015,
-                // The likelihood's pose error: a coarse hypothesis is off by up to half the
-                // in-plane spacing of the hypotheses (π / 6); uniform over ±that, its RMS is
-                // that / √3.
-                likelihood: LikelihoodParams {
-                    pose_sigma_rad: std::f32::consts::PI
-                        / super::hypotheses::IN_PLANE_ROTATIONS as f32
-                        / 3f32.sqrt(),
-                    ..LikelihoodParams::default()
-                },
                 ..ScoreWeights::default()
             },
             // A white face takes a tint from its surroundings (a wooden table's warm bounce
@@ -152,6 +142,25 @@ impl Default for EstimatorConfig {
             inner_loop: InnerLoop::Auto,
             view_model: ViewModelConfig::default(),
         }
+    }
+}
+
+impl EstimatorConfig {
+    /// The configuration with its derived values filled in: a likelihood score's pose error
+    /// left at 0 becomes its stage's. A coarse hypothesis is off by up to half the in-plane
+    /// spacing of the hypotheses (π / 6), uniformly, so by that / √3 in RMS; a refined one by
+    /// the search's last step (`refine.search_min_step_rad`).
+    pub fn resolved(&self) -> EstimatorConfig {
+        let mut c = self.clone();
+        let coarse = &mut c.coarse_score.likelihood.pose_sigma_rad;
+        if *coarse <= 0.0 {
+            *coarse =
+                std::f32::consts::PI / super::hypotheses::IN_PLANE_ROTATIONS as f32 / 3f32.sqrt();
+        }
+        if c.fine_score.likelihood.pose_sigma_rad <= 0.0 {
+            c.fine_score.likelihood.pose_sigma_rad = c.refine.search_min_step_rad;
+        }
+        c
     }
 }
 
@@ -512,7 +521,7 @@ pub fn estimate_with(
         out.dedup();
         out
     };
-    let mut scaled_cfg = cfg.clone();
+    let mut scaled_cfg = cfg.resolved();
     scaled_cfg.refine.align_shift_px =
         scaled(&cfg.refine.align_shift_px, cfg.crop.fine_px, inner_px);
     scaled_cfg.coarse_shift_px = scaled(
@@ -851,6 +860,7 @@ pub fn score_poses(
     cfg: &EstimatorConfig,
     poses: &[Pose],
 ) -> Result<Vec<ScoreBreakdown>, PoseError> {
+    let cfg = &cfg.resolved();
     let d = roi.diameter(&model.bounds).max(1e-3);
     let crop = fine_crop(obs, anchor, roi, &model.bounds, cfg)?;
     let ctx = RefineContext {

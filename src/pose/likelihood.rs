@@ -37,8 +37,8 @@ pub struct LikelihoodParams {
     pub see_through: f32,
     /// The pose error of the hypotheses being compared, as an angle about the ROI centre
     /// (radians); its depth effect, this × the ROI sphere's radius / √2 (the RMS over the
-    /// sphere), adds to the sensor's noise. Set per stage from the search's resolution (see
-    /// `EstimatorConfig::default`).
+    /// sphere), adds to the sensor's noise. 0 = the stage's own, from the hypotheses' spacing
+    /// or the search's last step (`EstimatorConfig::resolved`).
     pub pose_sigma_rad: f32,
     /// Probability that a model pixel's colour follows its albedo (0.5: no preference; the
     /// rest are highlights, print misregistration, shadows).
@@ -46,6 +46,11 @@ pub struct LikelihoodParams {
     /// Standard deviation of the scan's albedo chromaticity against the object's, with the
     /// light's colour removed by the white balance (chromaticity r/(r+g+b), linear light).
     pub albedo_sigma: f32,
+    /// Standard deviation of the observed brightness against the model's shaded albedo after
+    /// one gain for the hypothesis (natural log of the ratio of r + g + b): the renderer's
+    /// shading (ambient + Lambert towards the camera) against the real light and the scan's
+    /// albedo. 0 = chromaticity only.
+    pub brightness_sigma: f32,
     /// The segmentation's error rate per pixel (misses and false alarms alike).
     pub mask_error: f32,
     /// EM rounds fitting the model's own misfit σ per hypothesis (0 = none), and where they
@@ -76,10 +81,11 @@ impl Default for LikelihoodParams {
         Self {
             visible_prior: 0.5,
             see_through: 0.1,
-            pose_sigma_rad: 0.02,
+            pose_sigma_rad: 0.0,
             colour_prior: 0.5,
             albedo_sigma: 0.03,
             mask_error: 0.1,
+            brightness_sigma: 0.25,
             fit_rounds: 3,
             fit_start_m: 0.005,
             region: Region::default(),
@@ -99,9 +105,13 @@ pub struct CropStats {
     pub colour_noise: f32,
     /// The crop's chromaticity histogram as a density over (r, g) chromaticity, `BINS`².
     hist: Vec<f32>,
+    /// The crop's brightness histogram as a density over ln(r + g + b), `BRIGHT_BINS` bins
+    /// from ln(`dark_sum`) to ln 3.
+    bright: Vec<f32>,
 }
 
 const BINS: usize = 32;
+const BRIGHT_BINS: usize = 32;
 
 /// Chromaticity (r, g) of a linear colour, `None` when too dark to have one.
 pub fn chromaticity(c: [f32; 3], min_sum: f32) -> Option<[f32; 2]> {
@@ -185,7 +195,21 @@ impl CropStats {
         for h in &mut hist {
             *h = (*h + 1.0) * norm;
         }
+        let mut bright = vec![0.0f32; BRIGHT_BINS];
+        let (lo, hi) = (min_sum.ln(), 3f32.ln());
+        let width = (hi - lo) / BRIGHT_BINS as f32;
+        for c in rgb_linear {
+            let sum = c[0] + c[1] + c[2];
+            if sum > min_sum {
+                bright[bright_bin(sum.ln(), lo, width)] += 1.0;
+            }
+        }
+        let norm = 1.0 / ((total + BRIGHT_BINS as f32) * width);
+        for b in &mut bright {
+            *b = (*b + 1.0) * norm;
+        }
         CropStats {
+            bright,
             noise_m,
             noise_depth_m,
             range_m: range_m.max(10.0 * noise_m).max(1e-3),
@@ -205,11 +229,22 @@ impl CropStats {
         self.hist[bin(c)]
     }
 
+    /// The crop's density at brightness `sum` (r + g + b, linear), per unit of its log.
+    pub fn brightness_density(&self, sum: f32) -> f32 {
+        let (lo, hi) = (self.dark_sum().ln(), 3f32.ln());
+        let width = (hi - lo) / BRIGHT_BINS as f32;
+        self.bright[bright_bin(sum.max(1e-6).ln(), lo, width)]
+    }
+
     /// Pixels darker than this (r + g + b, linear) carry no chromaticity: its noise there
     /// would exceed a tenth.
     pub fn dark_sum(&self) -> f32 {
         10.0 * self.colour_noise
     }
+}
+
+fn bright_bin(log_sum: f32, lo: f32, width: f32) -> usize {
+    (((log_sum - lo) / width.max(1e-6)).max(0.0) as usize).min(BRIGHT_BINS - 1)
 }
 
 fn bin(c: [f32; 2]) -> usize {
@@ -286,6 +321,27 @@ pub fn log_ratio(
     let mask_llr = ((1.0 - p.mask_error) / p.mask_error).ln();
     let dark = stats.dark_sum();
     let inv_sqrt_2pi = 1.0 / (2.0 * std::f32::consts::PI).sqrt();
+    // One brightness gain for the hypothesis (the light's strength): the median log ratio of
+    // observed to model brightness over the pixels within 2σ in depth.
+    let sum3 = |c: [f32; 3]| c[0] + c[1] + c[2];
+    let mut logs: Vec<f32> = samples
+        .iter()
+        .filter(|s| {
+            let sigma2 = stats.depth_sigma(s.z).powi(2) + pose_sigma * pose_sigma;
+            s.residual_m.is_some_and(|e| e * e < 4.0 * sigma2)
+        })
+        .filter_map(|s| {
+            let m = s.model?;
+            let (so, sm) = (sum3(s.observed), sum3(m));
+            (so > dark && sm > dark).then(|| (so / sm).ln())
+        })
+        .collect();
+    let log_gain = if logs.is_empty() {
+        0.0
+    } else {
+        let mid = logs.len() / 2;
+        *logs.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1
+    };
     let mut total = [0.0f32; 3];
     for s in samples {
         // The depth's posterior that this pixel shows the model (1/2 for a hole on the mask:
@@ -318,7 +374,13 @@ pub fn log_ratio(
                 let sc2 = p.albedo_sigma * p.albedo_sigma + noise * noise;
                 let d2 = (co[0] - cm[0]).powi(2) + (co[1] - cm[1]).powi(2);
                 let n2 = (-0.5 * d2 / sc2).exp() / (2.0 * std::f32::consts::PI * sc2);
-                let ratio = n2 / stats.crop_density(co);
+                let mut ratio = n2 / stats.crop_density(co);
+                if p.brightness_sigma > 0.0 {
+                    let sb2 = p.brightness_sigma.powi(2) + noise * noise;
+                    let r = (sum / sum3(m)).ln() - log_gain;
+                    let n1 = inv_sqrt_2pi / sb2.sqrt() * (-0.5 * r * r / sb2).exp();
+                    ratio *= n1 / stats.brightness_density(sum);
+                }
                 total[1] += s.area * shows * (1.0 - p.colour_prior + p.colour_prior * ratio).ln();
             }
         }

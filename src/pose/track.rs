@@ -156,12 +156,13 @@ pub fn track_step(
 
     let t0 = Instant::now();
     let refine_cfg = cfg.refine_config(&est.refine);
+    let fine_score = est.resolved().fine_score;
     let ctx = RefineContext {
         obs: &crop,
         surface: model.inner_surface(&model.refine, d, est),
         roi_centre_model: o,
         radius_m: est.fine_score.roi_radius_scale * d,
-        weights: &est.fine_score,
+        weights: &fine_score,
     };
     let mut hyps = [Hypothesis {
         pose: *start,
@@ -226,6 +227,7 @@ pub fn track_score(
         est.crop.fine_px,
     )?;
     let crop = ObservedCrop::new(&window, k, obs.rgb, obs.depth, None, &est.crop)?;
+    let fine_score = est.resolved().fine_score;
     let ctx = RefineContext {
         obs: &crop,
         surface: if cfg.score_full_mesh {
@@ -235,7 +237,7 @@ pub fn track_score(
         },
         roi_centre_model: o,
         radius_m: est.fine_score.roi_radius_scale * d,
-        weights: &est.fine_score,
+        weights: &fine_score,
     };
     let b = ctx
         .score_all(renderer, &[*pose])?
