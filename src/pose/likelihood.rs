@@ -51,7 +51,8 @@ pub struct LikelihoodParams {
     /// shading (ambient + Lambert towards the camera) against the real light and the scan's
     /// albedo. 0 = chromaticity only.
     pub brightness_sigma: f32,
-    /// The segmentation's error rate per pixel (misses and false alarms alike).
+    /// The segmentation's error rate per pixel (misses and false alarms alike): 0.1, chosen
+    /// on the development seeds from 0.1, 0.25 and 0.3.
     pub mask_error: f32,
     /// EM rounds fitting the model's own misfit σ per hypothesis (0 = none), and where they
     /// start (metres).
