@@ -313,3 +313,66 @@ fn the_crop_measures_the_sensors_depth_noise() {
         crop.stats.noise_m * 1000.0
     );
 }
+
+/// The polish's two optimisers (the score-driven search and argmin's Nelder–Mead) both climb
+/// from a pose 0.12 rad and 6.7 mm off back to within 2 mm of the truth and 0.08 rad (weighted
+/// score) or 0.03 rad (likelihood).
+#[test]
+fn both_polish_solvers_climb_back_to_the_truth() {
+    use partpose::pose::refine::{
+        local_search, nelder_mead, Hypothesis, PolishSolver, RefineConfig, RefineContext, Surface,
+    };
+    let mesh = printed_box();
+    let d = 0.11;
+    let vm = model_of(&mesh, d);
+    let c = capture(3);
+    let mut renderer = partpose::render::Renderer::new(RenderConfig::default()).unwrap();
+    for w in [ScoreWeights::default(), likelihood()] {
+        let crop = crop_of(&c, d, &w);
+        let ctx = RefineContext {
+            obs: &crop,
+            surface: Surface::Points(&vm),
+            roi_centre_model: Vec3::ZERO,
+            radius_m: w.roi_radius_scale * d,
+            weights: &w,
+        };
+        let mut start = c.truth;
+        start.rotation =
+            Mat3::from_axis_angle(Vec3::new(1.0, 1.0, 0.0).normalize(), 0.12) * start.rotation;
+        start.translation += Vec3::new(0.006, -0.003, 0.0);
+        for solver in [PolishSolver::Search, PolishSolver::NelderMead] {
+            let cfg = RefineConfig {
+                search_rounds: 10,
+                polish_solver: solver,
+                ..RefineConfig::default()
+            };
+            let mut hyps = vec![Hypothesis {
+                pose: start,
+                score: ctx.score_all(&mut renderer, &[start]).unwrap()[0],
+                step_rad: 0.5 * cfg.search_step_rad,
+            }];
+            let before = hyps[0].score.score;
+            match solver {
+                PolishSolver::Search => local_search(&mut renderer, &ctx, &mut hyps, &cfg),
+                PolishSolver::NelderMead => nelder_mead(&mut renderer, &ctx, &mut hyps, &cfg),
+            }
+            .unwrap();
+            let h = &hyps[0];
+            let t_mm = (h.pose.translation - c.truth.translation).length() * 1000.0;
+            let r = partpose::geometry::rotation_error_rad(&h.pose.rotation, &c.truth.rotation);
+            // The likelihood's depth term is as sharp as the sensor and the search's resolution
+            // (σ of a few mm); the weighted one is flat within its 8 mm band.
+            let max_rad = if w.model == ScoreModel::Likelihood {
+                0.03
+            } else {
+                0.08
+            };
+            assert!(
+                h.score.score > before && t_mm < 2.0 && r < max_rad,
+                "{:?} {solver:?}: score {before:.1} → {:.1}, {t_mm:.1} mm, {r:.3} rad off",
+                w.model,
+                h.score.score
+            );
+        }
+    }
+}

@@ -6,7 +6,8 @@
 use super::crop::{CropConfig, CropWindow, ObservedCrop};
 use super::hypotheses::{hypotheses, viewpoint_rotations};
 use super::refine::{
-    align_laterally, box_turns, icp, local_search, Hypothesis, RefineConfig, RefineContext, Surface,
+    align_laterally, box_turns, icp, local_search, nelder_mead, Hypothesis, PolishSolver,
+    RefineConfig, RefineContext, Surface,
 };
 use super::score::{
     depth_offset, depth_offset_points, score_points, score_view_sampled, ScoreBreakdown,
@@ -745,7 +746,10 @@ pub fn estimate_with(
             search_rounds: cfg.refine.polish_rounds,
             ..cfg.refine.clone()
         };
-        local_search(renderer, &ctx, &mut polished, &search)?;
+        match cfg.refine.polish_solver {
+            PolishSolver::Search => local_search(renderer, &ctx, &mut polished, &search)?,
+            PolishSolver::NelderMead => nelder_mead(renderer, &ctx, &mut polished, &search)?,
+        }
         scored.extend(polished);
     }
     times.refine_ms = ms(t0);

@@ -32,6 +32,8 @@ use crate::roi::RoiParams;
 
 #[derive(Debug, thiserror::Error)]
 pub enum PoseError {
+    #[error("the polish's solver failed: {0}")]
+    Solver(String),
     #[error("the ROI position {p_mm:?} mm is behind or on the camera")]
     BehindCamera { p_mm: [f32; 3] },
     #[error("the crop window has no valid depth ({pixels} px)")]

@@ -4,9 +4,10 @@
 //! ICP fixes translation and the tilt of a part but leaves a cap's rotation about its axis where
 //! the hypothesis put it (30 % success in the first design's measurement); the render-and-compare search, which sees
 //! colour, settles that (67–100 %). Every iteration renders all hypotheses being refined in one
-//! call. argmin is not used: the normal equations are a 6×6 solve, and the search evaluates
-//! all hypotheses' candidates in one batched render per round, which argmin's one-point-at-a-
-//! time solvers cannot drive.
+//! call. The normal equations are a 6×6 solve, written out. The polish may instead use argmin's
+//! Nelder–Mead (`polish_solver`), one score at a time: on the development seeds it found 76 of
+//! 96 poses against the search's 79, at 3 % less time (docs/design.md), so the search stays
+//! the default.
 
 use super::crop::{normals_of, ObservedCrop};
 use super::score::{
@@ -75,6 +76,9 @@ pub struct RefineConfig {
     pub polish_keep: usize,
     /// Rounds of that search (its step starts at half of `search_step_rad`).
     pub polish_rounds: usize,
+    /// What polishes: the score-driven search, or argmin's Nelder–Mead over the six pose
+    /// parameters (same starting steps, 10 iterations per search round).
+    pub polish_solver: PolishSolver,
     /// ICP iterations given to each flipped hypothesis.
     pub flip_icp_iterations: usize,
     /// The search stops once every step is below this (radians).
@@ -112,12 +116,95 @@ impl Default for RefineConfig {
             flip_keep: 3,
             polish_keep: 3,
             polish_rounds: 10,
+            polish_solver: PolishSolver::default(),
             flip_icp_iterations: 5,
             search_min_step_rad: 0.02,
             align_shift_px: vec![16, 8, 4, 2, 1],
             align_stride: 2,
         }
     }
+}
+
+/// The polish's optimiser.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PolishSolver {
+    #[default]
+    Search,
+    NelderMead,
+}
+
+/// The pose `x` = (rotation vector about `c`, translation; radians and metres) away from `pose`.
+fn moved_by(pose: &Pose, c: Vec3, x: &[f64]) -> Pose {
+    let r = Vec3::new(x[0] as f32, x[1] as f32, x[2] as f32);
+    let mut p = rotate_about(pose, c, exp_so3(r));
+    p.translation += Vec3::new(x[3] as f32, x[4] as f32, x[5] as f32);
+    p
+}
+
+struct NegativeScore<'a, 'b> {
+    renderer: std::cell::RefCell<&'a mut Renderer>,
+    ctx: &'a RefineContext<'b>,
+    start: Pose,
+    centre: Vec3,
+}
+
+impl argmin::core::CostFunction for NegativeScore<'_, '_> {
+    type Param = Vec<f64>;
+    type Output = f64;
+    fn cost(&self, x: &Vec<f64>) -> Result<f64, argmin::core::Error> {
+        let pose = moved_by(&self.start, self.centre, x);
+        let s = self
+            .ctx
+            .score_all(&mut self.renderer.borrow_mut(), &[pose])?;
+        Ok(-(s[0].score as f64))
+    }
+}
+
+/// The polish by Nelder–Mead (argmin): from each hypothesis, a simplex of its rotation step
+/// about the camera axes through the ROI centre and the search's matching translation steps,
+/// `cfg.search_rounds` × 10 iterations at most. Keeps a result only when it scores higher.
+pub fn nelder_mead(
+    renderer: &mut Renderer,
+    ctx: &RefineContext<'_>,
+    hyps: &mut [Hypothesis],
+    cfg: &RefineConfig,
+) -> Result<(), PoseError> {
+    use argmin::core::{Executor, State};
+    for h in hyps.iter_mut() {
+        let centre = h.pose.transform_point(ctx.roi_centre_model);
+        let step_m = cfg.search_step_diameters * 2.0 * ctx.radius_m * h.step_rad
+            / cfg.search_step_rad.max(1e-6);
+        let steps = [h.step_rad, h.step_rad, h.step_rad, step_m, step_m, step_m];
+        let mut simplex = vec![vec![0.0f64; 6]];
+        for (i, s) in steps.iter().enumerate() {
+            let mut v = vec![0.0f64; 6];
+            v[i] = *s as f64;
+            simplex.push(v);
+        }
+        let cost = NegativeScore {
+            renderer: std::cell::RefCell::new(&mut *renderer),
+            ctx,
+            start: h.pose,
+            centre,
+        };
+        let solver = argmin::solver::neldermead::NelderMead::new(simplex)
+            .with_sd_tolerance(1e-3)
+            .map_err(|e| PoseError::Solver(e.to_string()))?;
+        let res = Executor::new(cost, solver)
+            .configure(|st| st.max_iters((cfg.search_rounds * 10) as u64))
+            .run()
+            .map_err(|e| PoseError::Solver(e.to_string()))?;
+        let state = res.state();
+        if let Some(x) = state.get_best_param() {
+            if -state.get_best_cost() > h.score.score as f64 {
+                let pose = moved_by(&h.pose, centre, x);
+                h.score = ctx.score_all(renderer, &[pose])?[0];
+                h.pose = pose;
+            }
+        }
+    }
+    Ok(())
 }
 
 /// One hypothesis being refined.
