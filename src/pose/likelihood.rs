@@ -13,8 +13,8 @@
 //!   ln(1 − π_colour + π_colour · N₂(chromaticity residual; σ_c) / p_crop(observed
 //!   chromaticity)), p_crop the crop's own chromaticity histogram, so a colour the crop is full
 //!   of says little and a rare one (a printed band, a cap) says much;
-//! - mask (when the observation has one): ln((1 − ε) / ε) on a mask pixel, 0 off it (the mask
-//!   is the anchor part's, the model may hold more than that part).
+//! - mask (when the observation has one): −ln((1 − ε) / ε) for each anchored mask pixel (the
+//!   mask within the anchor sphere, fixed by the observation) that the model leaves uncovered.
 //!
 //! The score is 100 × the summed log-ratios over the compared area, per crop pixel, minus the
 //! anchor prior (as in the weighted score).
@@ -301,13 +301,15 @@ fn fitted_sigma(
     fit
 }
 
-/// The summed log-likelihood ratio of `samples`, as its depth, colour and mask parts (white-balance `gain` applied to the model's
+/// The summed log-likelihood ratio of `samples` and of the `missed_px` anchored mask pixels
+/// the model leaves uncovered, as its depth, colour and mask parts (white-balance `gain` applied to the model's
 /// colours), with the sphere's radius `radius_m` setting the pose term.
 pub fn log_ratio(
     obs: &ObservedCrop,
     samples: &[Sample],
     gain: [f32; 3],
     radius_m: f32,
+    missed_px: f32,
     p: &LikelihoodParams,
 ) -> [f32; 3] {
     let stats = &obs.stats;
@@ -344,6 +346,13 @@ pub fn log_ratio(
         *logs.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1
     };
     let mut total = [0.0f32; 3];
+    // The mask's evidence, over the region the observation fixes (the anchored mask pixels,
+    // the same for every hypothesis): each one the model leaves uncovered is explained by
+    // the background, against the mask's word. Counted in each hypothesis's own sphere
+    // instead, a turn that brings more of the part into that sphere would gain for that alone.
+    if use_mask {
+        total[2] = -mask_llr * missed_px;
+    }
     for s in samples {
         // The depth's posterior that this pixel shows the model (1/2 for a hole on the mask:
         // no reading says neither way).
@@ -361,11 +370,6 @@ pub fn log_ratio(
             };
             total[0] += s.area * (model + rest).ln();
             shows = model / (model + rest);
-        }
-        // Off the mask says nothing: the mask is the anchor part's, and the model compared
-        // may hold more than that part (a cable's root, a strap's end).
-        if use_mask && s.mask {
-            total[2] += s.area * mask_llr;
         }
         if let (true, Some(m)) = (shows > 0.0, s.model) {
             let m = [m[0] * gain[0], m[1] * gain[1], m[2] * gain[2]];

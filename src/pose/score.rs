@@ -690,8 +690,14 @@ impl Accum {
                     - w.silhouette * out.missed
             }
             ScoreModel::Likelihood => {
-                let [d, c, m] =
-                    likelihood::log_ratio(obs, &samples, gain, sphere.radius, &w.likelihood);
+                let [d, c, m] = likelihood::log_ratio(
+                    obs,
+                    &samples,
+                    gain,
+                    sphere.radius,
+                    out.missed,
+                    &w.likelihood,
+                );
                 (
                     out.log_ratio_depth,
                     out.log_ratio_colour,
