@@ -297,7 +297,7 @@ fn the_crop_measures_the_sensors_depth_noise() {
     let cfg = CropConfig::default();
     let window = CropWindow::around(&k, Vec3::new(0.0, 0.0, 0.6), 0.1, cfg.scale, 64).unwrap();
     let crop = ObservedCrop::new(&window, &k, &c.rgb, &depth, None, &cfg).unwrap();
-    let s = &crop.stats;
+    let s = crop.stats();
     assert!(
         (s.noise_m - 0.0015).abs() < 0.0003,
         "measured σ {:.2} mm, made 1.5 mm",
@@ -308,9 +308,9 @@ fn the_crop_measures_the_sensors_depth_noise() {
     // The capture's own noise (σ = 1 mm on the box and the table).
     let crop = crop_of(&c, 0.11, &likelihood());
     assert!(
-        (crop.stats.noise_m - 0.001).abs() < 0.0003,
+        (crop.stats().noise_m - 0.001).abs() < 0.0003,
         "measured σ {:.2} mm, made 1 mm",
-        crop.stats.noise_m * 1000.0
+        crop.stats().noise_m * 1000.0
     );
 }
 

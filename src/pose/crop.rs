@@ -124,8 +124,12 @@ pub struct ObservedCrop {
     pub anchored_count: usize,
     /// The anchor (perception's p, camera frame); `None` until [`ObservedCrop::anchor_at`].
     pub anchor: Option<Vec3>,
-    /// Noise, depth range and colour statistics for the likelihood score.
-    pub stats: CropStats,
+    /// Source pixels between neighbouring crop pixels (at least 1): the baseline of the normals
+    /// and of the likelihood's noise measurement.
+    pub source_step: usize,
+    /// Noise, depth range and colour statistics for the likelihood score, measured on first use
+    /// ([`ObservedCrop::stats`]): the weighted score never needs them.
+    stats: std::sync::OnceLock<CropStats>,
 }
 
 impl ObservedCrop {
@@ -199,9 +203,9 @@ impl ObservedCrop {
         // Neighbours one source pixel apart at least, so an upsampled window still has a baseline.
         let step = ((kw.width as f32 / window.side_px).round() as usize).max(1);
         let normals = normals_of(&points, &depth_m, n, step, cfg.normal_max_jump_m);
-        let stats = CropStats::measure(&depth_m, &linear, n, step);
         Ok(ObservedCrop {
-            stats,
+            source_step: step,
+            stats: std::sync::OnceLock::new(),
             window: *window,
             depth_m,
             points,
@@ -218,6 +222,14 @@ impl ObservedCrop {
 }
 
 impl ObservedCrop {
+    /// The crop's noise, depth range and colour statistics (measured once).
+    pub fn stats(&self) -> &CropStats {
+        self.stats.get_or_init(|| {
+            let n = self.window.intrinsics.width as usize;
+            CropStats::measure(&self.depth_m, &self.rgb_linear, n, self.source_step)
+        })
+    }
+
     /// Marks the observed object pixels within `radius_m` of `centre` (camera frame). A mask
     /// pixel without a depth reading (a sensor hole on a shiny or dark part) is placed at the
     /// centre's depth: holes are part of the object the hypotheses must cover, or a hypothesis

@@ -312,7 +312,7 @@ pub fn log_ratio(
     missed_px: f32,
     p: &LikelihoodParams,
 ) -> [f32; 3] {
-    let stats = &obs.stats;
+    let stats = obs.stats();
     let pose_sigma = p.pose_sigma_rad * radius_m / std::f32::consts::SQRT_2;
     let fit = if p.fit_rounds > 0 {
         fitted_sigma(stats, samples, pose_sigma, p)
@@ -320,6 +320,8 @@ pub fn log_ratio(
         0.0
     };
     let pose_sigma = (pose_sigma * pose_sigma + fit * fit).sqrt();
+    // The depth residual's variance at model depth z.
+    let variance = |z: f32| stats.depth_sigma(z).powi(2) + pose_sigma * pose_sigma;
     let use_mask = obs.anchored_count > 0;
     let mask_llr = ((1.0 - p.mask_error) / p.mask_error).ln();
     let dark = stats.dark_sum();
@@ -329,10 +331,7 @@ pub fn log_ratio(
     let sum3 = |c: [f32; 3]| c[0] + c[1] + c[2];
     let mut logs: Vec<f32> = samples
         .iter()
-        .filter(|s| {
-            let sigma2 = stats.depth_sigma(s.z).powi(2) + pose_sigma * pose_sigma;
-            s.residual_m.is_some_and(|e| e * e < 4.0 * sigma2)
-        })
+        .filter(|s| s.residual_m.is_some_and(|e| e * e < 4.0 * variance(s.z)))
         .filter_map(|s| {
             let m = s.model?;
             let (so, sm) = (sum3(s.observed), sum3(m));
@@ -358,8 +357,7 @@ pub fn log_ratio(
         // no reading says neither way).
         let mut shows = if s.mask { 0.5 } else { 0.0 };
         if let Some(e) = s.residual_m {
-            let sd = s.z;
-            let sigma2 = stats.depth_sigma(sd).powi(2) + pose_sigma * pose_sigma;
+            let sigma2 = variance(s.z);
             let sigma = sigma2.sqrt();
             let density = inv_sqrt_2pi / sigma * (-0.5 * e * e / sigma2).exp();
             let model = p.visible_prior * density * stats.range_m;

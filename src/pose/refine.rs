@@ -125,6 +125,14 @@ impl Default for RefineConfig {
     }
 }
 
+impl RefineConfig {
+    /// The search's translation step for a rotation step of `step_rad` in a ROI sphere of
+    /// `radius_m`: `search_step_diameters` of its diameter at the first step, shrinking with it.
+    fn translation_step_m(&self, radius_m: f32, step_rad: f32) -> f32 {
+        self.search_step_diameters * 2.0 * radius_m * step_rad / self.search_step_rad.max(1e-6)
+    }
+}
+
 /// The polish's optimiser.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -173,8 +181,7 @@ pub fn nelder_mead(
     use argmin::core::{Executor, State};
     for h in hyps.iter_mut() {
         let centre = h.pose.transform_point(ctx.roi_centre_model);
-        let step_m = cfg.search_step_diameters * 2.0 * ctx.radius_m * h.step_rad
-            / cfg.search_step_rad.max(1e-6);
+        let step_m = cfg.translation_step_m(ctx.radius_m, h.step_rad);
         let steps = [h.step_rad, h.step_rad, h.step_rad, step_m, step_m, step_m];
         let mut simplex = vec![vec![0.0f64; 6]];
         for (i, s) in steps.iter().enumerate() {
@@ -632,10 +639,7 @@ pub fn local_search(
         // ± rotation about each camera axis, ± translation along each: depth alone does not
         // settle a flat part's distance when the ICP that would was given to another basin.
         let per = 12;
-        let step_m = |h: &Hypothesis| {
-            cfg.search_step_diameters * 2.0 * ctx.radius_m * h.step_rad
-                / cfg.search_step_rad.max(1e-6)
-        };
+        let step_m = |h: &Hypothesis| cfg.translation_step_m(ctx.radius_m, h.step_rad);
         let mut poses = Vec::with_capacity(hyps.len() * per);
         for h in hyps.iter() {
             let c = h.pose.transform_point(ctx.roi_centre_model);

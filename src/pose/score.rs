@@ -511,16 +511,20 @@ pub fn score_points(
         acc.out.rendered += p.area_px;
         let zo = obs.depth_m[p.j];
         let e = zo - p.q.z;
-        if w.model == ScoreModel::Likelihood {
+        // The renderer's shading: albedo · (ambient + diffuse · |n · l|), l to the camera.
+        let model_colour = || {
             let lambert = p.n.dot(-p.q.normalize_or_zero()).abs();
             let shade = vm.ambient + vm.diffuse * lambert;
+            vm.albedo[p.i].map(|a| (a * shade).min(1.0))
+        };
+        if w.model == ScoreModel::Likelihood {
             acc.samples.push(Sample {
                 area: p.area_px,
                 residual_m: (zo > 0.0).then_some(e),
                 z: p.q.z,
                 mask: obs.mask[p.j],
                 observed: obs.rgb_linear[p.j],
-                model: Some(vm.albedo[p.i].map(|a| (a * shade).min(1.0))),
+                model: Some(model_colour()),
             });
         }
         let hole = zo <= 0.0 && obs.mask[p.j];
@@ -531,10 +535,7 @@ pub fn score_points(
             let r = e / w.depth_inlier_m;
             let weight = p.area_px * if hole { w.hole_credit } else { 1.0 - r * r };
             acc.out.depth += weight;
-            // The renderer's shading: albedo · (ambient + diffuse · |n · l|), l to the camera.
-            let lambert = p.n.dot(-p.q.normalize_or_zero()).abs();
-            let shade = vm.ambient + vm.diffuse * lambert;
-            let rl = vm.albedo[p.i].map(|a| (a * shade).min(1.0));
+            let rl = model_colour();
             let r = rl.map(|c| linear_to_srgb_u8(c) as f32 / 255.0);
             acc.inlier(weight, obs.rgb[p.j], r, obs.rgb_linear[p.j], rl, w);
         } else if e > w.free_space_margin_m {
