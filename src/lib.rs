@@ -22,6 +22,7 @@
 //! (samplers, studies, journal), [`train`] (learning the ROI), and [`cli`] (one file per
 //! command: arguments → options → one library call).
 
+pub mod articulated;
 pub mod cli;
 pub mod config;
 pub mod dataset;
