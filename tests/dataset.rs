@@ -127,10 +127,12 @@ fn scene_gt_round_trip_keeps_order_poses_and_mm() {
             GtInstance {
                 obj_id: 4,
                 camera_from_object: a,
+                joint_states: Default::default(),
             },
             GtInstance {
                 obj_id: 1,
                 camera_from_object: b,
+                joint_states: Default::default(),
             },
         ],
     );
@@ -598,6 +600,7 @@ fn build_dataset(root: &Path) {
                 vec![GtInstance {
                     obj_id: 1,
                     camera_from_object,
+                    joint_states: Default::default(),
                 }],
             );
             std::fs::create_dir_all(dir.join("rgb")).unwrap();

@@ -10,49 +10,8 @@ use partpose::pose::{CropConfig, CropWindow, ObservedCrop, ScoreModel, ScoreWeig
 use partpose::render::raycast::RayCaster;
 use partpose::render::RenderConfig;
 
-/// Appends an axis-aligned box from `min` to `max` with one colour (sRGB) to `mesh`, faces
-/// wound outwards, 4 own vertices per face (flat colour and normal).
-fn add_box(mesh: &mut Mesh, min: Vec3, max: Vec3, colour: Vec3) {
-    let c = |i: u32| {
-        Vec3::new(
-            if i & 1 == 0 { min.x } else { max.x },
-            if i & 2 == 0 { min.y } else { max.y },
-            if i & 4 == 0 { min.z } else { max.z },
-        )
-    };
-    // Each face's corners counter-clockwise seen from outside.
-    let faces: [[u32; 4]; 6] = [
-        [0, 2, 3, 1],
-        [4, 5, 7, 6],
-        [0, 1, 5, 4],
-        [2, 6, 7, 3],
-        [0, 4, 6, 2],
-        [1, 3, 7, 5],
-    ];
-    for f in faces {
-        let base = mesh.positions.len() as u32;
-        let p: Vec<Vec3> = f.iter().map(|&i| c(i)).collect();
-        let n = (p[1] - p[0]).cross(p[2] - p[0]).normalize();
-        for q in p {
-            mesh.positions.push(q);
-            mesh.normals.push(n);
-            mesh.colors.push(colour);
-        }
-        mesh.triangles.push([base, base + 1, base + 2]);
-        mesh.triangles.push([base, base + 2, base + 3]);
-    }
-}
-
-fn empty() -> Mesh {
-    Mesh {
-        positions: vec![],
-        normals: vec![],
-        colors: vec![],
-        uvs: vec![],
-        texture: None,
-        triangles: vec![],
-    }
-}
+mod common;
+use common::boxes::{add_box, empty, Noise};
 
 /// A 100 × 40 × 30 mm grey box with a red band over its last 20 mm (x from 30 to 50 mm),
 /// centred on the origin: turned end to end about z it has the same shape, the band at the
@@ -73,22 +32,6 @@ fn printed_box() -> Mesh {
         Vec3::new(0.75, 0.1, 0.1),
     );
     m
-}
-
-/// Deterministic standard normal samples (LCG + Box–Muller).
-struct Noise(u64);
-impl Noise {
-    fn uniform(&mut self) -> f32 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((self.0 >> 40) as f32 + 0.5) / (1u64 << 24) as f32
-    }
-    fn normal(&mut self) -> f32 {
-        let (a, b) = (self.uniform(), self.uniform());
-        (-2.0 * a.ln()).sqrt() * (std::f32::consts::TAU * b).cos()
-    }
 }
 
 struct Capture {

@@ -1,1 +1,480 @@
-//! The joint-state search (filled in below).
+//! The joint-state search: given the free (anchor) part's pose from the pose stage, every
+//! movable joint's state is found by render-and-compare over the joint's range, then the
+//! anchor's pose and all states are refined together.
+//!
+//! Each link is rendered on its own (its decimated mesh, uploaded once per object) at the poses
+//! the candidate states give it, all candidates of a step in one render call per link; the
+//! links' tiles are composited by depth (so one part occludes another as in the capture) and
+//! the composite is scored with the pose stage's fine score over the object's bounding
+//! sphere, in a crop around the whole object. The object frame's pose follows from the
+//! anchor's: `camera_from_object(q) = camera_from_anchor · anchor_from_object(q)`.
+
+use super::Articulated;
+use crate::geometry::Pose;
+use crate::perception::Observation;
+use crate::pose::score::{score_view, Sphere};
+use crate::pose::{CropConfig, CropWindow, ObservedCrop, PoseError, ScoreWeights};
+use crate::render::{GpuMesh, RenderOptions, Renderer, Renders, View};
+use glam::{Mat3, Vec3};
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+
+/// Every tunable of the joint search.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct JointSearchConfig {
+    /// States tried, evenly over the limits, in a joint's coarse sweep.
+    pub sweep_states: usize,
+
+    /// Halvings of the sweep's step around the best state.
+    pub refine_rounds: usize,
+    /// Rounds of the joint refinement (the anchor's six pose parameters and every state, each
+    /// tried one step either way, the steps halved every round; 0 = off).
+    pub polish_rounds: usize,
+    /// The joint refinement's first steps: translation (metres) and rotation (radians); a
+    /// state's first step is the sweep's last one.
+    pub polish_translation_m: f32,
+    pub polish_rotation_rad: f32,
+    /// Crop side in pixels (square), around the whole object's bounding sphere.
+    pub crop_px: u32,
+    /// The crop's side over the bounding sphere's diameter.
+    pub crop_scale: f32,
+    /// Triangles per link for the search's renders (decimated when a link has more).
+    pub link_triangles: usize,
+    /// The anchor (free) link by name; `None`: the link the ROI's centre falls in.
+    pub anchor: Option<String>,
+    /// The pose stage renders the anchor link alone (true) or the whole reference model
+    /// (false, the default), each in the ROI's sphere.
+    pub pose_anchor_only: bool,
+}
+
+impl Default for JointSearchConfig {
+    fn default() -> Self {
+        JointSearchConfig {
+            sweep_states: 24,
+            refine_rounds: 4,
+            polish_rounds: 3,
+            polish_translation_m: 0.002,
+            polish_rotation_rad: 0.02,
+            crop_px: 96,
+            crop_scale: 1.1,
+            link_triangles: 3000,
+            anchor: None,
+            pose_anchor_only: false,
+        }
+    }
+}
+
+/// One object's links on one renderer, and the bounding sphere of the object over its range.
+pub struct LinkMeshes {
+    pub meshes: Vec<GpuMesh>,
+    /// Centre (object frame, reference state) and radius of a sphere holding every link at
+    /// every state with any one link held where the reference model has it.
+    pub reach_centre: Vec3,
+    pub reach_radius_m: f32,
+    pub anchor: usize,
+}
+
+impl LinkMeshes {
+    /// Uploads each link (decimated to `cfg.link_triangles`) and measures the object's reach
+    /// about the anchor over states sampled across the limits.
+    pub fn upload(
+        renderer: &mut Renderer,
+        model: &Articulated,
+        anchor: usize,
+        q_ref: &[f32],
+        cfg: &JointSearchConfig,
+    ) -> Result<LinkMeshes, PoseError> {
+        let mut meshes = Vec::with_capacity(model.links.len());
+        for link in &model.links {
+            let m = if link.mesh.triangles.len() > cfg.link_triangles {
+                link.mesh.simplified(cfg.link_triangles)
+            } else {
+                link.mesh.clone()
+            };
+            meshes.push(renderer.upload(&m)?);
+        }
+        // Every link's vertices at the limits' corners (each joint at lower, middle and upper;
+        // joints are few, so the sample is small).
+        let movable = model.movable_joints();
+        let mut points = Vec::new();
+        let samples = 3usize.pow(movable.len().min(4) as u32);
+        for s in 0..samples {
+            let mut q: Vec<f32> = model.joints.iter().map(|j| j.lower).collect();
+            let mut code = s;
+            for &j in movable.iter().take(4) {
+                let t = (code % 3) as f32 / 2.0;
+                code /= 3;
+                let joint = &model.joints[j];
+                q[j] = joint.lower + t * (joint.upper - joint.lower);
+            }
+            // Each link in turn held where the reference model has it (the joint search
+            // starts from every such hold), in the object frame at the reference state.
+            let poses = model.object_from_links(&q);
+            let reference = model.object_from_links(q_ref);
+            for held in 0..model.links.len() {
+                let object_from_moved = reference[held].compose(&poses[held].inverse());
+                for (l, link) in model.links.iter().enumerate() {
+                    let p = object_from_moved.compose(&poses[l]);
+                    points.extend(
+                        link.mesh
+                            .positions
+                            .iter()
+                            .step_by(4)
+                            .map(|v| p.transform_point(*v)),
+                    );
+                }
+            }
+        }
+        let (lo, hi) = points.iter().fold(
+            (Vec3::splat(f32::MAX), Vec3::splat(f32::MIN)),
+            |(l, h), p| (l.min(*p), h.max(*p)),
+        );
+        let centre = (lo + hi) * 0.5;
+        let radius = points
+            .iter()
+            .map(|p| p.distance(centre))
+            .fold(0.0f32, f32::max);
+        Ok(LinkMeshes {
+            meshes,
+            reach_centre: centre,
+            reach_radius_m: radius,
+            anchor,
+        })
+    }
+}
+
+/// What the joint search found.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JointEstimate {
+    /// The object (root link) frame's pose after the joint refinement.
+    pub camera_from_object: Pose,
+    /// Every joint's state (one entry per joint; fixed joints 0).
+    pub q: Vec<f32>,
+    /// Every link's pose in the camera frame.
+    pub camera_from_links: Vec<Pose>,
+    /// The composite's score at the sweep's start (the pose stage's anchor, reference states)
+    /// and at the end.
+    pub score_before: f32,
+    pub score: f32,
+    /// Render-and-score calls made, and the stage's wall time.
+    pub evaluations: usize,
+    pub time_ms: f64,
+}
+
+/// One candidate: the held link, its pose and the states.
+#[derive(Debug, Clone)]
+struct Candidate {
+    held: usize,
+    camera_from_held: Pose,
+    q: Vec<f32>,
+}
+
+struct Search<'a> {
+    model: &'a Articulated,
+    meshes: &'a [GpuMesh],
+    crop: ObservedCrop,
+    sphere: Sphere,
+    weights: &'a ScoreWeights,
+    evaluations: usize,
+}
+
+impl Search<'_> {
+    fn link_poses(&self, c: &Candidate) -> Vec<Pose> {
+        let poses = self.model.object_from_links(&c.q);
+        let camera_from_object = c.camera_from_held.compose(&poses[c.held].inverse());
+        poses
+            .iter()
+            .map(|p| camera_from_object.compose(p))
+            .collect()
+    }
+
+    /// Renders every candidate (each link in one call), composites by depth and scores.
+    fn score(
+        &mut self,
+        renderer: &mut Renderer,
+        cands: &[Candidate],
+    ) -> Result<Vec<f32>, PoseError> {
+        if cands.is_empty() {
+            return Ok(Vec::new());
+        }
+        self.evaluations += cands.len();
+        let k = self.crop.window.intrinsics;
+        let poses: Vec<Vec<Pose>> = cands.iter().map(|c| self.link_poses(c)).collect();
+        let n = (k.width * k.height) as usize;
+        let mut depth = vec![0.0f32; n * cands.len()];
+        let mut colour = vec![[0u8; 4]; n * cands.len()];
+        for (l, mesh) in self.meshes.iter().enumerate() {
+            let views: Vec<View> = poses
+                .iter()
+                .map(|p| View {
+                    camera_from_object: p[l],
+                    intrinsics: k,
+                })
+                .collect();
+            let r = renderer.render(mesh, &views, RenderOptions::default())?;
+            for i in 0..cands.len() {
+                let (rd, rc) = (r.depth_m(i), r.color(i));
+                for px in 0..n {
+                    let z = rd[px];
+                    let d = &mut depth[i * n + px];
+                    if z > 0.0 && (*d <= 0.0 || z < *d) {
+                        *d = z;
+                        if !rc.is_empty() {
+                            colour[i * n + px] = rc[px];
+                        }
+                    }
+                }
+            }
+        }
+        let renders = Renders::from_tiles(k.width, k.height, cands.len(), depth, colour);
+        Ok((0..cands.len())
+            .map(|i| score_view(&self.crop, &renders, i, &self.sphere, 0.0, self.weights).score)
+            .collect())
+    }
+
+    /// The best of `cands` with its score, or `best` when none beats it.
+    fn keep_best(
+        &mut self,
+        renderer: &mut Renderer,
+        best: (Candidate, f32),
+        cands: Vec<Candidate>,
+    ) -> Result<(Candidate, f32), PoseError> {
+        let scores = self.score(renderer, &cands)?;
+        let mut best = best;
+        for (c, s) in cands.into_iter().zip(scores) {
+            if s > best.1 {
+                best = (c, s);
+            }
+        }
+        Ok(best)
+    }
+}
+
+/// Finds every movable joint's state and refines the free part's pose with them.
+///
+/// `camera_from_object_ref` is the pose stage's estimate, made with the model at state `q_ref`
+/// (the reference state of `models/obj_XXXXXX.ply`). Which part that estimate got right is not
+/// known: the anchor's ROI may have matched another part that covers it (a closed lid seen
+/// from above). So the search starts from every link held where the estimate puts it, sweeps
+/// the joints around it, and keeps the hold whose composite scores best.
+#[allow(clippy::too_many_arguments)]
+pub fn estimate_joints(
+    renderer: &mut Renderer,
+    model: &Articulated,
+    links: &LinkMeshes,
+    obs: Observation<'_>,
+    camera_from_object_ref: &Pose,
+    q_ref: &[f32],
+    weights: &ScoreWeights,
+    cfg: &JointSearchConfig,
+) -> Result<JointEstimate, PoseError> {
+    let t0 = Instant::now();
+    let centre = camera_from_object_ref.transform_point(links.reach_centre);
+    let diameter = 2.0 * links.reach_radius_m;
+    let window = CropWindow::around(
+        obs.intrinsics,
+        centre,
+        diameter,
+        cfg.crop_scale,
+        cfg.crop_px,
+    )?;
+    let crop = ObservedCrop::new(
+        &window,
+        obs.intrinsics,
+        obs.rgb,
+        obs.depth,
+        None,
+        &CropConfig::default(),
+    )?;
+    let mut search = Search {
+        model,
+        crop,
+        sphere: Sphere {
+            centre,
+            radius: links.reach_radius_m,
+        },
+        weights,
+        evaluations: 0,
+        meshes: &links.meshes,
+    };
+    let reference = model.object_from_links(q_ref);
+    let holds: Vec<Candidate> = reference
+        .iter()
+        .enumerate()
+        .map(|(held, object_from_held)| Candidate {
+            held,
+            camera_from_held: camera_from_object_ref.compose(object_from_held),
+            q: q_ref.to_vec(),
+        })
+        .collect();
+    let score_before = search.score(renderer, &holds[..1])?[0];
+    // Every start swept coarsely; the best refined.
+    let mut best: Option<(Candidate, f32)> = None;
+    for start in holds {
+        let found = sweep_joints(&mut search, renderer, start, cfg)?;
+        if best.as_ref().is_none_or(|b| found.1 > b.1) {
+            best = Some(found);
+        }
+    }
+    let Some(best) = best else {
+        return Err(PoseError::NoObservedDepth { pixels: 0 });
+    };
+    let (mut best, mut steps) = refine_joints(&mut search, renderer, best, cfg)?;
+    let (mut ht, mut hr) = (cfg.polish_translation_m, cfg.polish_rotation_rad);
+    for _ in 0..cfg.polish_rounds {
+        let mut cands = Vec::new();
+        let base = best.0.clone();
+        let c_held = base.camera_from_held;
+        for axis in [Vec3::X, Vec3::Y, Vec3::Z] {
+            for sign in [-1.0f32, 1.0] {
+                let mut c = base.clone();
+                c.camera_from_held.translation += axis * (sign * ht);
+                cands.push(c);
+                // Rotation about the held part's own origin (camera axes), so it does not
+                // swing the part across the image.
+                let mut c = base.clone();
+                let pivot = c_held.translation;
+                let r = Mat3::from_axis_angle(axis, sign * hr);
+                c.camera_from_held = Pose::new(
+                    r * c_held.rotation,
+                    r * (c_held.translation - pivot) + pivot,
+                );
+                cands.push(c);
+            }
+        }
+        for j in model.movable_joints() {
+            let joint = &model.joints[j];
+            for sign in [-1.0f32, 1.0] {
+                let mut c = base.clone();
+                c.q[j] = (c.q[j] + sign * steps[j]).clamp(joint.lower, joint.upper);
+                cands.push(c);
+            }
+        }
+        best = search.keep_best(renderer, best, cands)?;
+        ht *= 0.5;
+        hr *= 0.5;
+        for s in &mut steps {
+            *s *= 0.5;
+        }
+    }
+    let (c, score) = best;
+    let camera_from_links = search.link_poses(&c);
+    let camera_from_object = camera_from_links[model.root];
+    Ok(JointEstimate {
+        camera_from_object,
+        q: c.q,
+        camera_from_links,
+        score_before,
+        score,
+        evaluations: search.evaluations,
+        time_ms: t0.elapsed().as_secs_f64() * 1000.0,
+    })
+}
+
+/// Every movable joint swept over its limits (root outwards) around `start`'s held link:
+/// the best candidate and its score.
+fn sweep_joints(
+    search: &mut Search<'_>,
+    renderer: &mut Renderer,
+    start: Candidate,
+    cfg: &JointSearchConfig,
+) -> Result<(Candidate, f32), PoseError> {
+    let model = search.model;
+    let mut best = (start, f32::NEG_INFINITY);
+    for j in model.movable_joints() {
+        let joint = &model.joints[j];
+        let n = cfg.sweep_states.max(2);
+        let step = (joint.upper - joint.lower) / (n - 1) as f32;
+        let sweep: Vec<Candidate> = (0..n)
+            .map(|i| {
+                let mut c = best.0.clone();
+                c.q[j] = joint.lower + step * i as f32;
+                c
+            })
+            .collect();
+        // The sweep replaces the state whatever it was: the start is a guess, not a result.
+        let scores = search.score(renderer, &sweep)?;
+        let (i, s) = scores
+            .iter()
+            .enumerate()
+            .fold(
+                (0, f32::NEG_INFINITY),
+                |acc, (i, &s)| if s > acc.1 { (i, s) } else { acc },
+            );
+        best = (sweep[i].clone(), s);
+    }
+    Ok(best)
+}
+
+/// Each movable joint's state refined around `best` by halving steps from the sweep's.
+fn refine_joints(
+    search: &mut Search<'_>,
+    renderer: &mut Renderer,
+    mut best: (Candidate, f32),
+    cfg: &JointSearchConfig,
+) -> Result<((Candidate, f32), Vec<f32>), PoseError> {
+    let model = search.model;
+    let mut steps = vec![0.0f32; model.joints.len()];
+    for j in model.movable_joints() {
+        let joint = &model.joints[j];
+        let mut h = (joint.upper - joint.lower) / (cfg.sweep_states.max(2) - 1) as f32;
+        for _ in 0..cfg.refine_rounds {
+            h *= 0.5;
+            let cands = [-h, h]
+                .iter()
+                .map(|d| {
+                    let mut c = best.0.clone();
+                    c.q[j] = (c.q[j] + d).clamp(joint.lower, joint.upper);
+                    c
+                })
+                .collect();
+            best = search.keep_best(renderer, best, cands)?;
+        }
+        steps[j] = h;
+    }
+    Ok((best, steps))
+}
+
+/// The anchor link: the one named by `cfg.anchor`, else the one an ROI centre (object frame,
+/// at state `q_ref`) falls in: the link whose bounding box, placed at `q_ref`, is nearest
+/// (0 inside), ties going to the nearer box centre. The ROI learning's offset thus chooses
+/// the anchor part.
+pub fn anchor_link(
+    model: &Articulated,
+    q_ref: &[f32],
+    roi_centre_object: Vec3,
+    cfg: &JointSearchConfig,
+) -> Result<usize, super::ArticulatedError> {
+    if let Some(name) = &cfg.anchor {
+        return model
+            .link_index(name)
+            .ok_or_else(|| super::ArticulatedError::State {
+                joint: format!("joints.anchor = {name}"),
+                reason: format!(
+                    "model '{}' has no link of that name (links: {})",
+                    model.name,
+                    model
+                        .links
+                        .iter()
+                        .map(|l| l.name.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            });
+    }
+    let poses = model.object_from_links(q_ref);
+    let mut best = ((f32::INFINITY, f32::INFINITY), model.root);
+    for (l, link) in model.links.iter().enumerate() {
+        let b = link.mesh.bounds();
+        let p = poses[l].inverse().transform_point(roi_centre_object);
+        let key = (
+            (p - p.clamp(b.min, b.max())).length(),
+            p.distance(b.center()),
+        );
+        if key < best.0 {
+            best = (key, l);
+        }
+    }
+    Ok(best.1)
+}

@@ -25,6 +25,8 @@ use std::path::PathBuf;
 pub enum ArticulatedError {
     #[error("cannot read URDF {}: {reason}", path.display())]
     Io { reason: String, path: PathBuf },
+    #[error("cannot write URDF {}: {reason}", path.display())]
+    Write { reason: String, path: PathBuf },
     #[error("bad URDF XML: {reason}: {}", path.display())]
     Xml { reason: String, path: PathBuf },
     #[error("joint '{joint}' has type '{kind}', which partpose does not support (revolute, continuous, prismatic or fixed): {}", path.display())]
@@ -52,7 +54,7 @@ pub enum ArticulatedError {
     Mesh {
         link: String,
         #[source]
-        source: crate::mesh::MeshError,
+        source: Box<crate::mesh::MeshError>,
     },
     #[error("joint '{joint}' names {role} link '{link}', which is not defined: {}", path.display())]
     UnknownLink {

@@ -26,6 +26,11 @@ pub struct Args {
     /// seeds from 1000 up are for reporting only.
     #[arg(long, value_name = "K")]
     pub variants: Option<u32>,
+    /// Write the articulated objects instead of the demo: a hinged-lid box (revolute), a
+    /// drawer unit (prismatic) and pliers (revolute), ids 7 to 9, with URDF models and joint
+    /// states in scene_gt.json (docs/dataset.md).
+    #[arg(long, conflicts_with = "variants")]
+    pub articulated: bool,
     /// With --variants: train patterns × views and test patterns × views per instance
     /// (default 3x6 and 4x6).
     #[arg(long, value_name = "PxV")]
@@ -64,6 +69,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     if args.no_noise {
         cfg.noise = false;
+    }
+    if args.articulated {
+        cfg.articulated = true;
+        cfg.objects = crate::synth::articulated::ARTICULATED_OBJECT_IDS.to_vec();
     }
     if !args.objects.is_empty() {
         cfg.objects = args.objects.clone();

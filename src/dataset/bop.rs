@@ -351,7 +351,17 @@ pub fn write_scene_gt(
             fmt_array_f32(&mut out, &r);
             out.push_str(", \"cam_t_m2c\": ");
             fmt_array_mm(&mut out, &t);
-            let _ = write!(out, ", \"obj_id\": {}}}", inst.obj_id);
+            let _ = write!(out, ", \"obj_id\": {}", inst.obj_id);
+            if !inst.joint_states.is_empty() {
+                out.push_str(", \"joint_states\": {");
+                for (k, (name, q)) in inst.joint_states.iter().enumerate() {
+                    check_finite_f32(&[*q], &format!("{im_id}[{i}].joint_states.{name}"), path)?;
+                    let sep = if k > 0 { ", " } else { "" };
+                    let _ = write!(out, "{sep}{}: {q}", Value::String(name.clone()));
+                }
+                out.push('}');
+            }
+            out.push('}');
         }
         out.push(']');
         out.push_str(if n + 1 < gt.len() { ",\n" } else { "\n" });
@@ -709,6 +719,8 @@ fn scene_camera_entry(
 pub struct GtRecord {
     pub obj_id: u32,
     pub camera_from_object: Result<Pose, DatasetError>,
+    /// The optional `joint_states` key of an articulated object (radians or metres by joint).
+    pub joint_states: Result<BTreeMap<String, f32>, DatasetError>,
 }
 
 /// Reads `scene_gt.json` strictly: the first bad entry or instance is the error. Does not
@@ -722,6 +734,7 @@ pub fn read_scene_gt(path: &Path) -> Result<BTreeMap<u32, Vec<GtInstance>>, Data
                 Ok(GtInstance {
                     obj_id: r.obj_id,
                     camera_from_object: r.camera_from_object?,
+                    joint_states: r.joint_states?,
                 })
             })
             .collect::<Result<Vec<_>, DatasetError>>()?;
@@ -745,6 +758,33 @@ pub fn read_scene_gt_entries(path: &Path) -> Result<Entries<Vec<GtRecord>>, Data
     Ok(out)
 }
 
+/// An instance's optional `joint_states`: an object of joint name → finite number.
+fn read_joint_states(
+    obj: &serde_json::Map<String, Value>,
+    prefix: &str,
+    path: &Path,
+) -> Result<BTreeMap<String, f32>, DatasetError> {
+    let mut out = BTreeMap::new();
+    let Some(v) = obj.get("joint_states") else {
+        return Ok(out);
+    };
+    let field = format!("{prefix}.joint_states");
+    let map = v.as_object().ok_or_else(|| {
+        DatasetError::field(&field, "expected an object of joint name to state", path)
+    })?;
+    for (name, q) in map {
+        let q = q.as_f64().filter(|q| q.is_finite()).ok_or_else(|| {
+            DatasetError::field(
+                format!("{field}.{name}"),
+                "expected a finite number (radians or metres)",
+                path,
+            )
+        })?;
+        out.insert(name.clone(), q as f32);
+    }
+    Ok(out)
+}
+
 fn scene_gt_entry(key: &str, entry: &Value, path: &Path) -> Result<Vec<GtRecord>, DatasetError> {
     let list = entry
         .as_array()
@@ -758,6 +798,7 @@ fn scene_gt_entry(key: &str, entry: &Value, path: &Path) -> Result<Vec<GtRecord>
         records.push(GtRecord {
             obj_id,
             camera_from_object: read_pose(obj, "cam_R_m2c", "cam_t_m2c", &prefix, path),
+            joint_states: read_joint_states(obj, &prefix, path),
         });
     }
     Ok(records)

@@ -127,6 +127,10 @@ pub struct SceneCamera {
 pub struct GtInstance {
     pub obj_id: u32,
     pub camera_from_object: Pose,
+    /// An articulated object's joint states by joint name (radians or metres), from the
+    /// instance's `joint_states` key; empty for a rigid object.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub joint_states: std::collections::BTreeMap<String, f32>,
 }
 
 /// One image of a dataset.

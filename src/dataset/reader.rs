@@ -278,6 +278,15 @@ impl Dataset {
         })
     }
 
+    /// `models/obj_XXXXXX.urdf` when the object is articulated (the file exists).
+    pub fn urdf_path(&self, obj_id: u32) -> Option<PathBuf> {
+        let path = self
+            .root
+            .join("models")
+            .join(format!("obj_{obj_id:06}.urdf"));
+        path.is_file().then_some(path)
+    }
+
     /// `models/obj_XXXXXX.{ply,obj,glb,gltf}`, the first that exists.
     pub fn model_path(&self, obj_id: u32) -> Result<PathBuf, DatasetError> {
         let stem = self.root.join("models").join(format!("obj_{obj_id:06}"));
@@ -494,6 +503,7 @@ impl Dataset {
                 instances.push(GtInstance {
                     obj_id: r.obj_id,
                     camera_from_object: r.camera_from_object?,
+                    joint_states: r.joint_states?,
                 });
             }
             out.insert(im_id, instances);

@@ -453,6 +453,7 @@ mod tests {
         let g = GtInstance {
             obj_id: 3,
             camera_from_object: Pose::IDENTITY,
+            joint_states: Default::default(),
         };
         let e = |score: f32| Estimate {
             scene_id: 1,

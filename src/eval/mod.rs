@@ -12,6 +12,7 @@
 //! - Several estimates for one (image, object): the highest score is evaluated.
 //! - Rotation error = angle of R_estᵀ R_gt; translation error = |t_est − t_gt| (docs/dataset.md).
 
+pub mod articulated;
 pub mod iou;
 pub mod metrics;
 pub mod overlays;

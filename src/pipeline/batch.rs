@@ -254,6 +254,40 @@ pub struct Line {
     /// decimated (`EstimatorConfig::rescore_triangles_per_px`).
     #[serde(default)]
     pub rescoring_decimated: Option<pose::Decimation>,
+    /// An articulated object's estimated joint states by joint name (radians or metres).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub joint_states: Option<crate::articulated::JointStates>,
+    /// An articulated object's parts, joint errors and search (docs/dataset.md).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub articulated: Option<ArticulatedLine>,
+}
+
+/// The articulated part of a results line.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ArticulatedLine {
+    /// The link the free part's pose came from.
+    pub anchor: String,
+    pub parts: Vec<PartLine>,
+    /// Ground-truth joint states, when the scene has them.
+    pub joint_states_gt: Option<crate::articulated::JointStates>,
+    /// |estimate − truth| per joint, in degrees (revolute) or millimetres (prismatic).
+    pub joint_errors: BTreeMap<String, f64>,
+    pub score_before: f32,
+    pub score: f32,
+    pub evaluations: usize,
+    pub time_ms: f64,
+}
+
+/// One part (link) of an articulated estimate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PartLine {
+    pub link: String,
+    /// The part's id in the parts CSV: 100 · obj_id + link index + 1 (links in URDF order).
+    pub part_id: u32,
+    pub camera_from_part: Pose,
+    /// Errors against the ground truth (rotation in degrees, the part box centre's
+    /// translation in millimetres, the part boxes' 3D IoU) and the rigid success rule.
+    pub error: Option<crate::eval::articulated::PartError>,
 }
 
 impl Line {
@@ -335,6 +369,8 @@ fn run_pair(worker: &mut Worker, sh: &Shared<'_>, pair: &PlannedPair) -> (Line, 
         breakdown_at_truth: None,
         gt_problem: pair.truth.problem().map(str::to_string),
         rescoring_decimated: None,
+        joint_states: None,
+        articulated: None,
     };
     let result = match (&pair.fails, choice) {
         (Some(why), _) => Err(anyhow::anyhow!("{why}")),
@@ -360,13 +396,26 @@ fn run_pair(worker: &mut Worker, sh: &Shared<'_>, pair: &PlannedPair) -> (Line, 
                 hypotheses.truncate(crate::record::RECORDED_HYPOTHESES);
             }
             let e = &out.estimate;
+            let camera_from_object = out
+                .joints
+                .as_ref()
+                .map_or(e.camera_from_object, |(_, j)| j.camera_from_object);
             let errs = pair
                 .truth
                 .pose()
-                .map(|g| pose_errors(&e.camera_from_object, &g));
+                .map(|g| pose_errors(&camera_from_object, &g));
+            if let Some((anchor, joints)) = &out.joints {
+                match articulated_line(worker, sh.ds, pair, *anchor, joints) {
+                    Ok((states, a)) => {
+                        line.joint_states = Some(states);
+                        line.articulated = Some(a);
+                    }
+                    Err(err) => line.gt_problem = Some(format!("{err:#}")),
+                }
+            }
             line.status = "ok".into();
             line.score = Some(e.score);
-            line.camera_from_object = Some(e.camera_from_object);
+            line.camera_from_object = Some(camera_from_object);
             line.hypotheses = e.hypotheses;
             line.refined = e.refined;
             line.perception_ms = out.perception_ms;
@@ -383,6 +432,86 @@ fn run_pair(worker: &mut Worker, sh: &Shared<'_>, pair: &PlannedPair) -> (Line, 
         Err(err) => line.reason = Some(format!("{err:#}")),
     }
     (line, hypotheses)
+}
+
+/// An articulated estimate's joint states and its line: every part's pose, and with the
+/// scene's ground truth (pose and joint states) every part's and joint's error.
+fn articulated_line(
+    worker: &mut Worker,
+    ds: &Dataset,
+    pair: &PlannedPair,
+    anchor: usize,
+    est: &crate::articulated::joints::JointEstimate,
+) -> anyhow::Result<(crate::articulated::JointStates, ArticulatedLine)> {
+    let object = worker
+        .articulated(ds, pair.obj_id)?
+        .context("the object's URDF is gone")?;
+    let model = &object.model;
+    let gt_states = match pair.truth.index() {
+        Some(i) => ds
+            .scene_gt(pair.id.split, pair.id.scene_id)?
+            .and_then(|gt| gt.get(&pair.id.im_id).and_then(|l| l.get(i).cloned()))
+            .map(|g| g.joint_states),
+        None => None,
+    };
+    let gt = match (pair.truth.pose(), &gt_states) {
+        (Some(pose), Some(states)) if !states.is_empty() => {
+            let q = model.state_vector(states)?;
+            let links: Vec<Pose> = model
+                .object_from_links(&q)
+                .iter()
+                .map(|p| pose.compose(p))
+                .collect();
+            Some((q, links))
+        }
+        _ => None,
+    };
+    let parts = model
+        .links
+        .iter()
+        .enumerate()
+        .map(|(l, link)| {
+            let b = link.mesh.bounds();
+            PartLine {
+                link: link.name.clone(),
+                part_id: 100 * pair.obj_id + l as u32 + 1,
+                camera_from_part: est.camera_from_links[l],
+                error: gt.as_ref().map(|(_, g)| {
+                    crate::eval::articulated::part_error(
+                        &est.camera_from_links[l],
+                        &g[l],
+                        b.center(),
+                        b.size * 0.5,
+                    )
+                }),
+            }
+        })
+        .collect();
+    let joint_errors = match &gt {
+        Some((q, _)) => model
+            .movable_joints()
+            .into_iter()
+            .map(|j| {
+                let joint = &model.joints[j];
+                let err = crate::eval::articulated::joint_error(joint.kind, est.q[j], q[j]);
+                (joint.name.clone(), err)
+            })
+            .collect(),
+        None => BTreeMap::new(),
+    };
+    Ok((
+        model.named_states(&est.q),
+        ArticulatedLine {
+            anchor: model.links[anchor].name.clone(),
+            parts,
+            joint_states_gt: gt_states.filter(|s| !s.is_empty()),
+            joint_errors,
+            score_before: est.score_before,
+            score: est.score,
+            evaluations: est.evaluations,
+            time_ms: est.time_ms,
+        },
+    ))
 }
 
 /// The files beside a results CSV: `<stem>.config.json`, written now with the resolved
@@ -683,6 +812,46 @@ fn write_csv(path: &Path, images: &[std::ops::Range<usize>], done: &Done) -> any
         .with_context(|| format!("cannot write {}", path.display()))
 }
 
+/// `<stem>_parts.csv` beside the results CSV when any pair is of an articulated object: one
+/// BOP row per part, its `obj_id` the part id (100 · obj_id + link index + 1), written afresh
+/// from the journal's lines (so a resumed run writes it whole).
+pub fn parts_csv_path(out: &Path) -> PathBuf {
+    let stem = out
+        .file_stem()
+        .map_or("results".into(), |s| s.to_string_lossy());
+    out.with_file_name(format!("{stem}_parts.csv"))
+}
+
+fn write_parts_csv(out: &Path, done: &Done) -> anyhow::Result<()> {
+    let path = parts_csv_path(out);
+    let mut estimates = Vec::new();
+    for line in done.values() {
+        let (Some(a), Some(score)) = (&line.articulated, line.score) else {
+            continue;
+        };
+        for part in &a.parts {
+            estimates.push(Estimate {
+                scene_id: line.scene_id,
+                im_id: line.im_id,
+                obj_id: part.part_id,
+                score,
+                camera_from_object: part.camera_from_part,
+                time_s: line.time_s as f32,
+            });
+        }
+    }
+    if estimates.is_empty() {
+        return Ok(());
+    }
+    let text = format!(
+        "{}\n{}",
+        dataset::RESULTS_HEADER,
+        dataset::results_csv_rows(&path, &estimates)?
+    );
+    crate::files::write_atomic(&path, text.as_bytes())
+        .with_context(|| format!("cannot write {}", path.display()))
+}
+
 /// The CSV rows of one image's pairs (its estimated ones), each with the image's time: BOP's
 /// time column is per image, the sum of its pairs' times (failed pairs cost time too).
 fn image_rows(lines: &[Line], path: &Path) -> anyhow::Result<String> {
@@ -891,6 +1060,7 @@ pub fn estimate_batch(
     }
     // Rows were appended as images completed; a resumed run's may be out of pair order.
     write_csv(&opts.out, &journal.images, &done)?;
+    write_parts_csv(&opts.out, &done)?;
     let mut summary = BatchSummary {
         threads,
         jsonl: journal.jsonl_path.clone(),

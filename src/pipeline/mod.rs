@@ -9,6 +9,8 @@
 pub mod batch;
 pub mod track;
 
+use crate::articulated::joints::{anchor_link, estimate_joints, JointEstimate, LinkMeshes};
+use crate::articulated::Articulated;
 use crate::dataset::{Dataset, DepthImage, GtInstance, ImageId, MaskKind, Split};
 use crate::features::FeatureExtractor;
 use crate::geometry::{rotation_error_rad, Intrinsics, Pose};
@@ -125,6 +127,43 @@ pub struct Outcome {
     pub truth_score: Option<pose::ScoreBreakdown>,
     /// `Some` when the rescoring mesh was decimated to its budget.
     pub rescoring_decimated: Option<pose::Decimation>,
+    /// An articulated object's joint search (its `camera_from_object` supersedes the pose
+    /// stage's), with the anchor link's index.
+    pub joints: Option<(usize, JointEstimate)>,
+}
+
+/// An articulated object on one renderer: its model, reference state and uploaded links (per
+/// anchor link).
+pub struct ArticulatedObject {
+    pub model: Articulated,
+    /// The state `models/obj_XXXXXX.ply` shows: every joint at 0, clamped into its limits.
+    pub q_ref: Vec<f32>,
+    links: BTreeMap<usize, LinkMeshes>,
+}
+
+impl ArticulatedObject {
+    pub fn load(path: &Path) -> anyhow::Result<ArticulatedObject> {
+        let model = crate::articulated::urdf::load(path)?;
+        let mut q_ref = vec![0.0; model.joints.len()];
+        model.clamp(&mut q_ref);
+        Ok(ArticulatedObject {
+            model,
+            q_ref,
+            links: BTreeMap::new(),
+        })
+    }
+
+    /// The anchor link for a ROI centred at `roi_centre` (object frame), alone, in the object
+    /// frame at the reference state.
+    pub fn anchor_mesh(
+        &self,
+        roi_centre: glam::Vec3,
+        cfg: &crate::articulated::joints::JointSearchConfig,
+    ) -> anyhow::Result<crate::mesh::Mesh> {
+        let anchor = anchor_link(&self.model, &self.q_ref, roi_centre, cfg)?;
+        let pose = self.model.object_from_links(&self.q_ref)[anchor];
+        Ok(self.model.links[anchor].mesh.transformed(&pose))
+    }
 }
 
 /// How a full estimate finds its anchor.
@@ -197,6 +236,8 @@ pub struct Worker {
     /// Meshes that could not be loaded, by object: the same reason for every later pair,
     /// without loading the file again.
     unloadable: BTreeMap<u32, String>,
+    /// Articulated objects by id (`None`: the object has no URDF).
+    articulated: BTreeMap<u32, Option<ArticulatedObject>>,
 }
 
 fn model_key(obj_id: u32, roi: &RoiParams) -> (u32, [u32; 4]) {
@@ -210,6 +251,7 @@ impl Worker {
             perceiver: Perceiver::new(stages)?,
             models: BTreeMap::new(),
             unloadable: BTreeMap::new(),
+            articulated: BTreeMap::new(),
         })
     }
 
@@ -236,13 +278,30 @@ impl Worker {
             let mesh = ds.load_mesh(obj_id).inspect_err(|e| {
                 self.unloadable.insert(obj_id, e.to_string());
             })?;
-            slot.insert(ObjectModel::for_roi(
-                &mut self.renderer,
-                obj_id,
-                &mesh,
-                Some(roi),
-                cfg,
-            )?);
+            let part = match ds.urdf_path(obj_id).filter(|_| cfg.joints.pose_anchor_only) {
+                Some(path) => Some(
+                    ArticulatedObject::load(&path)
+                        .inspect_err(|e| {
+                            self.unloadable.insert(obj_id, format!("{e:#}"));
+                        })?
+                        .anchor_mesh(roi.centre(&mesh.bounds()), &cfg.joints)?,
+                ),
+                None => None,
+            };
+            let model = match &part {
+                // An articulated object's free part is posed alone: the other parts are
+                // elsewhere than the reference model has them.
+                Some(part) => ObjectModel::for_part(
+                    &mut self.renderer,
+                    obj_id,
+                    part,
+                    mesh.bounds(),
+                    Some(roi),
+                    cfg,
+                )?,
+                None => ObjectModel::for_roi(&mut self.renderer, obj_id, &mesh, Some(roi), cfg)?,
+            };
+            slot.insert(model);
         }
         Ok(())
     }
@@ -309,6 +368,16 @@ impl Worker {
         };
         let (renderer, model) = self.model(obj_id, &choice.roi)?;
         let estimate = pose::estimate(renderer, model, obs, &anchor, &choice.roi, cfg)?;
+        let roi_centre = choice.roi.centre(&model.bounds);
+        let joints = self.estimate_joints(
+            ds,
+            obj_id,
+            obs,
+            &estimate.camera_from_object,
+            roi_centre,
+            cfg,
+        )?;
+        let (renderer, model) = self.model(obj_id, &choice.roi)?;
         let truth_score = match opts.truth {
             Some(t) => pose::score_poses(renderer, model, obs, &anchor, &choice.roi, cfg, &[t])?
                 .first()
@@ -326,7 +395,65 @@ impl Worker {
             mask_px: mask.iter().filter(|m| **m).count(),
             truth_score,
             rescoring_decimated: model.rescoring_decimated,
+            joints,
         })
+    }
+
+    /// The articulated object `obj_id` (loaded once per worker), `None` when it has no URDF.
+    pub fn articulated(
+        &mut self,
+        ds: &Dataset,
+        obj_id: u32,
+    ) -> anyhow::Result<Option<&mut ArticulatedObject>> {
+        if let Entry::Vacant(slot) = self.articulated.entry(obj_id) {
+            let loaded = match ds.urdf_path(obj_id) {
+                Some(path) => Some(ArticulatedObject::load(&path)?),
+                None => None,
+            };
+            slot.insert(loaded);
+        }
+        Ok(self.articulated.get_mut(&obj_id).and_then(Option::as_mut))
+    }
+
+    /// For an articulated object, the joint search after the pose stage (`camera_from_object`,
+    /// made with the reference model): the anchor is the link the ROI's centre falls in.
+    fn estimate_joints(
+        &mut self,
+        ds: &Dataset,
+        obj_id: u32,
+        obs: Observation<'_>,
+        camera_from_object: &Pose,
+        roi_centre: glam::Vec3,
+        cfg: &EstimatorConfig,
+    ) -> anyhow::Result<Option<(usize, JointEstimate)>> {
+        if self.articulated(ds, obj_id)?.is_none() {
+            return Ok(None);
+        }
+        let Some(Some(object)) = self.articulated.get_mut(&obj_id) else {
+            return Ok(None);
+        };
+        let anchor = anchor_link(&object.model, &object.q_ref, roi_centre, &cfg.joints)?;
+        if let Entry::Vacant(slot) = object.links.entry(anchor) {
+            slot.insert(LinkMeshes::upload(
+                &mut self.renderer,
+                &object.model,
+                anchor,
+                &object.q_ref,
+                &cfg.joints,
+            )?);
+        }
+        let links = &object.links[&anchor];
+        let est = estimate_joints(
+            &mut self.renderer,
+            &object.model,
+            links,
+            obs,
+            camera_from_object,
+            &object.q_ref,
+            &cfg.fine_score,
+            &cfg.joints,
+        )?;
+        Ok(Some((anchor, est)))
     }
 }
 

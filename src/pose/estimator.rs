@@ -78,6 +78,8 @@ pub struct EstimatorConfig {
     #[serde(default = "InnerLoop::recorded_before_points")]
     pub inner_loop: InnerLoop,
     pub view_model: ViewModelConfig,
+    /// An articulated object's joint-state search after the free part's pose.
+    pub joints: crate::articulated::joints::JointSearchConfig,
 }
 
 /// The inner loop's drawing: GPU renders of the decimated meshes, or the sparse viewpoint
@@ -142,6 +144,7 @@ impl Default for EstimatorConfig {
             coarse_shift_stride: 2,
             inner_loop: InnerLoop::Auto,
             view_model: ViewModelConfig::default(),
+            joints: Default::default(),
         }
     }
 }
@@ -219,6 +222,27 @@ impl ObjectModel {
             renderer,
             obj_id,
             std::sync::Arc::new(mesh.clone()),
+            None,
+            roi,
+            cfg,
+        )
+    }
+
+    /// As [`ObjectModel::for_roi`] for one part of an object (an articulated object's anchor
+    /// link, in the object frame): the ROI stays normalised to the whole object's `bounds`.
+    pub fn for_part(
+        renderer: &mut Renderer,
+        obj_id: u32,
+        part: &Mesh,
+        bounds: Bounds,
+        roi: Option<&RoiParams>,
+        cfg: &EstimatorConfig,
+    ) -> Result<ObjectModel, PoseError> {
+        Self::build(
+            renderer,
+            obj_id,
+            std::sync::Arc::new(part.clone()),
+            Some(bounds),
             roi,
             cfg,
         )
@@ -228,11 +252,12 @@ impl ObjectModel {
         renderer: &mut Renderer,
         obj_id: u32,
         source: std::sync::Arc<Mesh>,
+        bounds: Option<Bounds>,
         roi: Option<&RoiParams>,
         cfg: &EstimatorConfig,
     ) -> Result<ObjectModel, PoseError> {
         let mesh = source.as_ref();
-        let bounds = mesh.bounds();
+        let bounds = bounds.unwrap_or_else(|| mesh.bounds());
         let cropped = roi.filter(|_| cfg.mesh_crop_diameters > 0.0).and_then(|r| {
             let part = mesh.within_sphere(
                 r.centre(&bounds),
@@ -332,7 +357,14 @@ impl ObjectModel {
         roi: &RoiParams,
         cfg: &EstimatorConfig,
     ) -> Result<ObjectModel, PoseError> {
-        Self::build(renderer, self.obj_id, self.source.clone(), Some(roi), cfg)
+        Self::build(
+            renderer,
+            self.obj_id,
+            self.source.clone(),
+            Some(self.bounds),
+            Some(roi),
+            cfg,
+        )
     }
 }
 

@@ -76,16 +76,21 @@ fn jitter_light(light: &Light, cfg: &LightingConfig, rng: &mut ChaCha8Rng) -> Li
     }
 }
 
+/// A split's number in the random streams.
+fn split_code(split: Split) -> u64 {
+    match split {
+        Split::Train => 0,
+        Split::Test => 1,
+    }
+}
+
 pub(super) fn make_pattern(
     cfg: &SynthConfig,
     obj_id: u32,
     split: Split,
     pattern: u32,
 ) -> Result<Pattern, SynthError> {
-    let split_code = match split {
-        Split::Train => 0,
-        Split::Test => 1,
-    };
+    let split_code = split_code(split);
     let mut rng = ChaCha8Rng::seed_from_u64(stream_seed(
         cfg.seed,
         &[PURPOSE_PATTERN, obj_id as u64, split_code, pattern as u64],
@@ -94,6 +99,40 @@ pub(super) fn make_pattern(
         .ok_or(SynthError::UnknownObject { obj_id })?;
     let object =
         objects::build(obj_id, &deformation).ok_or(SynthError::UnknownObject { obj_id })?;
+    Ok(place(cfg, &object, split, pattern, &mut rng))
+}
+
+/// A pattern of an object already in its capture shape (an articulated object at a drawn
+/// joint state): placement, scene and views from the pattern's own stream.
+pub(super) fn make_pattern_of(
+    cfg: &SynthConfig,
+    object: &objects::DemoObject,
+    split: Split,
+    pattern: u32,
+) -> Result<Pattern, SynthError> {
+    let split_code = split_code(split);
+    let mut rng = ChaCha8Rng::seed_from_u64(stream_seed(
+        cfg.seed,
+        &[
+            PURPOSE_PATTERN,
+            object.obj_id as u64,
+            split_code,
+            pattern as u64,
+        ],
+    ));
+    Ok(place(cfg, object, split, pattern, &mut rng))
+}
+
+/// Places `object` on the table, builds the scene around it and draws the split's views.
+fn place(
+    cfg: &SynthConfig,
+    object: &objects::DemoObject,
+    split: Split,
+    pattern: u32,
+    rng: &mut ChaCha8Rng,
+) -> Pattern {
+    let obj_id = object.obj_id;
+    let split_code = split_code(split);
     let yaw = rng.random_range(0.0..std::f32::consts::TAU);
     let r = cfg.scene.placement_radius_m * rng.random::<f32>().sqrt();
     let a = rng.random_range(0.0..std::f32::consts::TAU);
@@ -101,13 +140,7 @@ pub(super) fn make_pattern(
         Mat3::from_rotation_z(yaw),
         Vec3::new(r * a.cos(), r * a.sin(), object.rest_height_m),
     );
-    let scene = Scene::build(
-        &object,
-        &world_from_object,
-        &mut rng,
-        &cfg.scene,
-        &cfg.lighting,
-    );
+    let scene = Scene::build(object, &world_from_object, rng, &cfg.scene, &cfg.lighting);
     let target0 = world_from_object.transform_point(object.rigid_center);
     let v = &cfg.views;
     let mut views = Vec::new();
@@ -145,7 +178,7 @@ pub(super) fn make_pattern(
                 for k in 0..v.test_azimuths {
                     let az = az0 + k as f32 / v.test_azimuths as f32 * std::f32::consts::TAU;
                     let d = rng.random_range(v.test_distance_m[0]..=v.test_distance_m[1]);
-                    view_cam(&mut rng, im_id, e.to_radians(), az, d);
+                    view_cam(rng, im_id, e.to_radians(), az, d);
                     im_id += 1;
                 }
             }
@@ -155,15 +188,15 @@ pub(super) fn make_pattern(
                 let e = rng.random_range(v.train_elevation_deg[0]..=v.train_elevation_deg[1]);
                 let az = rng.random_range(0.0..std::f32::consts::TAU);
                 let d = rng.random_range(v.train_distance_m[0]..=v.train_distance_m[1]);
-                view_cam(&mut rng, im_id, e.to_radians(), az, d);
+                view_cam(rng, im_id, e.to_radians(), az, d);
             }
         }
     }
-    Ok(Pattern {
+    Pattern {
         world_from_object,
         scene,
         views,
-    })
+    }
 }
 
 /// The rendered, noisy images of one view.

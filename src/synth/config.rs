@@ -250,6 +250,9 @@ pub struct SynthConfig {
     /// A variant set (`synth --variants K`) instead of the demo objects.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub variants: Option<variants::VariantConfig>,
+    /// The articulated objects (`synth --articulated`, ids 7 to 9) instead of the demo objects.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub articulated: bool,
 }
 
 impl Default for SynthConfig {
@@ -265,6 +268,7 @@ impl Default for SynthConfig {
             depth_noise: DepthNoiseConfig::default(),
             rgb_noise: RgbNoiseConfig::default(),
             variants: None,
+            articulated: false,
         }
     }
 }
@@ -278,7 +282,12 @@ impl SynthConfig {
             })
         };
         for &id in &self.objects {
-            if objects::category(id).is_none() {
+            let known = if self.articulated {
+                super::articulated::ARTICULATED_OBJECT_IDS.contains(&id)
+            } else {
+                objects::category(id).is_some()
+            };
+            if !known {
                 return Err(SynthError::UnknownObject { obj_id: id });
             }
         }

@@ -12,6 +12,7 @@
 //! or hash-map order. This module holds what they share: the error, scene ids, progress and
 //! the stream seeds.
 
+pub mod articulated;
 pub mod builder;
 pub mod capture;
 pub mod config;
@@ -33,7 +34,7 @@ use std::path::{Path, PathBuf};
 
 #[derive(Debug, thiserror::Error)]
 pub enum SynthError {
-    #[error("object {obj_id} is not a demo object (ids are 1 to 6)")]
+    #[error("object {obj_id} is not a demo object (ids are 1 to 6; 7 to 9 with --articulated)")]
     UnknownObject { obj_id: u32 },
     #[error("synth config field `{field}`: {reason}")]
     Config { field: String, reason: String },

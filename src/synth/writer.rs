@@ -24,6 +24,19 @@ pub(super) fn ensure_dir(dir: &Path) -> Result<(), SynthError> {
     std::fs::create_dir_all(dir).map_err(|e| io_err("create", &e, dir))
 }
 
+/// A scene folder's image and mask folders.
+pub(super) fn ensure_scene_dirs(dir: &Path) -> Result<(), SynthError> {
+    for sub in [
+        "rgb",
+        "depth",
+        MaskKind::Visib.dir_name(),
+        MaskKind::Rigid.dir_name(),
+    ] {
+        ensure_dir(&dir.join(sub))?;
+    }
+    Ok(())
+}
+
 /// PNG with fast compression: noisy 8-bit images barely compress, and the default level
 /// would cost more time than the rendering.
 fn write_png(
@@ -104,6 +117,9 @@ pub fn synthesize(
     if let Some(vc) = &cfg.variants {
         return variants::synthesize_variants(out, cfg, vc, progress);
     }
+    if cfg.articulated {
+        return super::articulated::synthesize_articulated(out, cfg, progress);
+    }
     let mut ids = cfg.objects.clone();
     ids.sort_unstable();
     ids.dedup();
@@ -132,14 +148,7 @@ pub fn synthesize(
             for pattern in 0..patterns {
                 let pat = make_pattern(cfg, id, split, pattern)?;
                 let dir = bop::scene_dir(out, split, scene_id(id, patterns, pattern));
-                for sub in [
-                    "rgb",
-                    "depth",
-                    MaskKind::Visib.dir_name(),
-                    MaskKind::Rigid.dir_name(),
-                ] {
-                    ensure_dir(&dir.join(sub))?;
-                }
+                ensure_scene_dirs(&dir)?;
                 for_each_view(&pat.views, &done, total, progress, |view| {
                     let img = render_view(cfg, &pat.scene, view, &encoder);
                     write_view(&dir, view.im_id, &img, cfg.camera.depth_scale)
@@ -168,13 +177,18 @@ pub(super) struct ModelRecords {
 impl ModelRecords {
     /// Records `obj` in its scanned shape (the mesh written to `models/`).
     pub(super) fn add(&mut self, obj: &objects::DemoObject) {
+        self.add_as(obj, obj.category.name());
+    }
+
+    /// As [`ModelRecords::add`], recorded under category `category`.
+    pub(super) fn add_as(&mut self, obj: &objects::DemoObject, category: &'static str) {
         let id = obj.obj_id;
         self.infos.push(ModelInfo {
             obj_id: id,
             diameter_m: diameter_of(&obj.mesh.positions),
             bounds: obj.mesh.bounds(),
         });
-        self.categories.insert(id.to_string(), obj.category.name());
+        self.categories.insert(id.to_string(), category);
         self.rigid_parts.insert(
             id.to_string(),
             RigidBox::from_metres(obj.rigid_center, obj.rigid_half_size),
@@ -225,6 +239,25 @@ pub(super) fn write_scene_files(
     obj_id: u32,
     world_from_object: &Pose,
 ) -> Result<(), SynthError> {
+    write_scene_files_with(
+        dir,
+        views,
+        camera,
+        obj_id,
+        world_from_object,
+        &Default::default(),
+    )
+}
+
+/// As [`write_scene_files`], with the object's joint states in every instance.
+pub(super) fn write_scene_files_with(
+    dir: &Path,
+    views: &[ViewSpec],
+    camera: &CameraConfig,
+    obj_id: u32,
+    world_from_object: &Pose,
+    joint_states: &crate::articulated::JointStates,
+) -> Result<(), SynthError> {
     let mut cams = BTreeMap::new();
     let mut gts = BTreeMap::new();
     for view in views {
@@ -241,6 +274,7 @@ pub(super) fn write_scene_files(
             vec![GtInstance {
                 obj_id,
                 camera_from_object: view.world_from_camera.inverse().compose(world_from_object),
+                joint_states: joint_states.clone(),
             }],
         );
     }

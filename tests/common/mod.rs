@@ -4,6 +4,8 @@
 // Each test file uses a part of this module.
 #![allow(dead_code)]
 
+pub mod boxes;
+
 use partpose::synth::{synthesize, SynthConfig};
 
 /// Synthesises `objects` with one train view, `test_patterns` test patterns and, per pattern,

@@ -322,6 +322,7 @@ pub fn write(root: &Path, views: u32, azimuth_step_deg: f32) {
                 vec![GtInstance {
                     obj_id,
                     camera_from_object: world_from_camera.inverse().compose(&world_from_object),
+                    joint_states: Default::default(),
                 }],
             );
         }

@@ -1,0 +1,279 @@
+//! Articulated objects: the joint search on hand-made captures (a hinged box and a drawer ray
+//! cast onto a table, with sensor noise), and the synthetic articulated dataset's ground truth.
+
+use glam::{Mat3, Vec3};
+use partpose::articulated::joints::{estimate_joints, JointSearchConfig, LinkMeshes};
+use partpose::articulated::{Articulated, Joint, JointKind, Link};
+use partpose::dataset::DepthImage;
+use partpose::geometry::{rotation_error_rad, Intrinsics, Pose};
+use partpose::mesh::Mesh;
+use partpose::perception::Observation;
+use partpose::pose::EstimatorConfig;
+use partpose::render::raycast::RayCaster;
+use partpose::render::{RenderConfig, Renderer};
+use std::path::Path;
+
+mod common;
+use common::boxes::{add_box, empty, Noise};
+
+fn boxed(min: Vec3, max: Vec3, colour: Vec3) -> Mesh {
+    let mut m = empty();
+    add_box(&mut m, min, max, colour);
+    m
+}
+
+/// A 100 × 60 × 30 mm grey base with a blue end, and a red 8 mm lid hinged along the base's
+/// back top edge (about −x: a positive state lifts the front), 0 to 110°.
+fn hinged_box() -> Articulated {
+    let mut base = boxed(
+        Vec3::new(-0.05, -0.03, -0.015),
+        Vec3::new(0.03, 0.03, 0.015),
+        Vec3::splat(0.6),
+    );
+    add_box(
+        &mut base,
+        Vec3::new(0.03, -0.03, -0.015),
+        Vec3::new(0.05, 0.03, 0.015),
+        Vec3::new(0.1, 0.2, 0.8),
+    );
+    let lid = boxed(
+        Vec3::new(-0.05, -0.06, 0.0),
+        Vec3::new(0.05, 0.0, 0.008),
+        Vec3::new(0.8, 0.15, 0.1),
+    );
+    let hinge = Joint {
+        name: "hinge".into(),
+        kind: JointKind::Revolute,
+        parent: 0,
+        child: 1,
+        origin: Pose::new(Mat3::IDENTITY, Vec3::new(0.0, 0.03, 0.015)),
+        axis: Vec3::NEG_X,
+        lower: 0.0,
+        upper: 110f32.to_radians(),
+    };
+    let links = vec![
+        Link {
+            name: "base".into(),
+            mesh: base,
+        },
+        Link {
+            name: "lid".into(),
+            mesh: lid,
+        },
+    ];
+    Articulated::new("hinged".into(), links, vec![hinge], Path::new("hinged")).unwrap()
+}
+
+/// A 100 × 80 × 60 mm beige cabinet and an orange-fronted drawer sliding out of its front
+/// (−y) by up to 60 mm.
+fn drawer() -> Articulated {
+    let cabinet = boxed(
+        Vec3::new(-0.05, -0.04, -0.03),
+        Vec3::new(0.05, 0.04, 0.03),
+        Vec3::new(0.85, 0.78, 0.6),
+    );
+    let mut drawer = boxed(
+        Vec3::new(-0.045, 0.0, -0.025),
+        Vec3::new(0.045, 0.075, 0.02),
+        Vec3::splat(0.9),
+    );
+    add_box(
+        &mut drawer,
+        Vec3::new(-0.05, -0.006, -0.028),
+        Vec3::new(0.05, 0.0, 0.028),
+        Vec3::new(0.95, 0.5, 0.1),
+    );
+    let slide = Joint {
+        name: "slide".into(),
+        kind: JointKind::Prismatic,
+        parent: 0,
+        child: 1,
+        origin: Pose::new(Mat3::IDENTITY, Vec3::new(0.0, -0.04, 0.0)),
+        axis: Vec3::NEG_Y,
+        lower: 0.0,
+        upper: 0.06,
+    };
+    let links = vec![
+        Link {
+            name: "cabinet".into(),
+            mesh: cabinet,
+        },
+        Link {
+            name: "drawer".into(),
+            mesh: drawer,
+        },
+    ];
+    Articulated::new("drawer".into(), links, vec![slide], Path::new("drawer")).unwrap()
+}
+
+struct Capture {
+    k: Intrinsics,
+    rgb: image::RgbImage,
+    depth: DepthImage,
+    truth: Pose,
+}
+
+/// `model` at state `q` resting on a wooden table (its lowest point on it), 0.45 m from a
+/// camera looking down 40° off the table normal from the object's front, ray cast at
+/// 320 × 240 with 1 mm depth noise and 1 % colour noise.
+fn capture(model: &Articulated, q: &[f32], seed: u64) -> Capture {
+    let k = Intrinsics::new(300.0, 300.0, 159.5, 119.5, 320, 240);
+    let (mut scene, _) = model.mesh_at(q);
+    let lowest = scene
+        .positions
+        .iter()
+        .map(|p| p.z)
+        .fold(f32::INFINITY, f32::min);
+    let object_triangles = scene.triangles.len();
+    let table = boxed(
+        Vec3::new(-0.4, -0.4, lowest - 0.01),
+        Vec3::new(0.4, 0.4, lowest),
+        Vec3::new(0.55, 0.4, 0.25),
+    );
+    let offset = scene.positions.len() as u32;
+    scene.positions.extend(table.positions);
+    scene.normals.extend(table.normals);
+    scene.colors.extend(table.colors);
+    scene
+        .triangles
+        .extend(table.triangles.iter().map(|t| t.map(|i| i + offset)));
+    let labels = (0..scene.triangles.len())
+        .map(|t| if t < object_triangles { 1 } else { 2 })
+        .collect();
+    // Camera in front of the object (−y side), above it, looking at the origin.
+    let tilt = Mat3::from_rotation_x(-40f32.to_radians());
+    let camera_from_object = Pose::new(
+        tilt * Mat3::from_rotation_x(std::f32::consts::PI) * Mat3::from_rotation_z(0.3),
+        Vec3::new(0.0, 0.0, 0.45),
+    );
+    let caster = RayCaster::with_labels(&scene, labels).unwrap();
+    let img = caster.cast(&k, &camera_from_object);
+    let mut noise = Noise(seed);
+    let depth_m = img
+        .depth_m
+        .iter()
+        .map(|&z| {
+            if z > 0.0 {
+                ((z + 0.001 * noise.normal()) / 1e-4).round() * 1e-4
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let mut rgb = image::RgbImage::new(k.width, k.height);
+    for (i, px) in rgb.pixels_mut().enumerate() {
+        let c = img.color[i];
+        let shade = 0.3 + 0.7 * img.normal_camera[i].z.abs();
+        px.0 = [c.x, c.y, c.z]
+            .map(|v| ((v * shade + 0.01 * noise.normal()).clamp(0.0, 1.0) * 255.0).round() as u8);
+    }
+    Capture {
+        k,
+        rgb,
+        depth: DepthImage {
+            width: k.width,
+            height: k.height,
+            depth_m,
+        },
+        truth: camera_from_object,
+    }
+}
+
+fn renderer() -> Renderer {
+    Renderer::new(RenderConfig::default()).expect("a wgpu adapter (lavapipe on CPU machines)")
+}
+
+/// Runs the joint search on `model` captured at `q_true`, starting from `start` (the pose
+/// stage's estimate made with the model at the reference state 0).
+fn search(
+    model: &Articulated,
+    q_true: f32,
+    start: &Pose,
+    seed: u64,
+) -> (Capture, Vec<f32>, Vec<Pose>) {
+    let c = capture(model, &[q_true], seed);
+    let mut r = renderer();
+    let cfg = JointSearchConfig::default();
+    let links = LinkMeshes::upload(&mut r, model, 0, &[0.0], &cfg).unwrap();
+    let obs = Observation {
+        rgb: &c.rgb,
+        depth: &c.depth,
+        intrinsics: &c.k,
+    };
+    let start = c.truth.compose(start);
+    let est = estimate_joints(
+        &mut r,
+        model,
+        &links,
+        obs,
+        &start,
+        &[0.0],
+        &EstimatorConfig::default().fine_score,
+        &cfg,
+    )
+    .unwrap();
+    (c, est.q, est.camera_from_links)
+}
+
+fn true_links(model: &Articulated, c: &Capture, q: f32) -> Vec<Pose> {
+    model
+        .object_from_links(&[q])
+        .iter()
+        .map(|p| c.truth.compose(p))
+        .collect()
+}
+
+fn assert_parts_within(est: &[Pose], truth: &[Pose], mm: f32, deg: f32) {
+    for (l, (e, t)) in est.iter().zip(truth).enumerate() {
+        let dt = (e.translation - t.translation).length() * 1000.0;
+        let dr = rotation_error_rad(&e.rotation, &t.rotation).to_degrees();
+        assert!(dt < mm && dr < deg, "link {l}: {dt:.2} mm, {dr:.2}°");
+    }
+}
+
+#[test]
+fn the_sweep_finds_a_lid_opened_to_50_degrees_from_the_bases_pose() {
+    let model = hinged_box();
+    let q = 50f32.to_radians();
+    for seed in [1, 2] {
+        // The pose stage got the base right (with the lid closed in its model).
+        let (c, est, links) = search(&model, q, &Pose::IDENTITY, seed);
+        let err = (est[0] - q).abs().to_degrees();
+        assert!(err < 3.0, "seed {seed}: lid at {:.2}°", est[0].to_degrees());
+        assert_parts_within(&links, &true_links(&model, &c, q), 5.0, 3.0);
+    }
+}
+
+#[test]
+fn the_search_recovers_the_base_when_the_pose_stage_matched_the_lid() {
+    // Seen from above a nearly closed lid covers the base, and the pose stage's closed model
+    // lines up with the lid instead: holding the lid and sweeping the hinge finds the base.
+    let model = hinged_box();
+    let q = 35f32.to_radians();
+    let object_from_lid = |s: f32| model.object_from_links(&[s])[1];
+    // The reference model placed so that its (closed) lid sits on the true lid.
+    let start = object_from_lid(q).compose(&object_from_lid(0.0).inverse());
+    let (c, est, links) = search(&model, q, &start, 3);
+    assert!(
+        (est[0] - q).abs().to_degrees() < 3.0,
+        "lid at {:.2}°",
+        est[0].to_degrees()
+    );
+    assert_parts_within(&links, &true_links(&model, &c, q), 5.0, 3.0);
+}
+
+#[test]
+fn the_sweep_finds_a_drawer_pulled_out_by_37_mm() {
+    let model = drawer();
+    let (c, est, links) = search(&model, 0.037, &Pose::IDENTITY, 4);
+    let err_mm = (est[0] - 0.037).abs() * 1000.0;
+    assert!(err_mm < 3.0, "drawer at {:.2} mm", est[0] * 1000.0);
+    assert_parts_within(&links, &true_links(&model, &c, 0.037), 5.0, 3.0);
+}
+
+#[test]
+fn a_closed_drawer_stays_closed() {
+    let model = drawer();
+    let (_, est, _) = search(&model, 0.0, &Pose::IDENTITY, 5);
+    assert!(est[0] * 1000.0 < 3.0, "drawer at {:.2} mm", est[0] * 1000.0);
+}
