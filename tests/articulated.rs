@@ -277,3 +277,126 @@ fn a_closed_drawer_stays_closed() {
     let (_, est, _) = search(&model, 0.0, &Pose::IDENTITY, 5);
     assert!(est[0] * 1000.0 < 3.0, "drawer at {:.2} mm", est[0] * 1000.0);
 }
+
+/// A tiny articulated set: object `obj_id` in one train view and one test pattern of two
+/// views, without noise.
+fn tiny_articulated_set(obj_id: u32) -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = partpose::synth::SynthConfig {
+        articulated: true,
+        objects: vec![obj_id],
+        noise: false,
+        ..Default::default()
+    };
+    cfg.views.train_patterns = 1;
+    cfg.views.train_views = 1;
+    cfg.views.test_patterns = 1;
+    cfg.views.test_elevations_deg = vec![55.0];
+    cfg.views.test_azimuths = 2;
+    partpose::synth::synthesize(dir.path(), &cfg, &|_, _| {}).unwrap();
+    dir
+}
+
+fn mask_iou(a: &[bool], b: &[bool]) -> f64 {
+    let inter = a.iter().zip(b).filter(|(x, y)| **x && **y).count();
+    let union = a.iter().zip(b).filter(|(x, y)| **x || **y).count();
+    inter as f64 / union.max(1) as f64
+}
+
+#[test]
+fn the_articulated_sets_urdf_and_joint_states_reproduce_its_masks() {
+    use partpose::dataset::{bop::MaskKind, Dataset, Split};
+    for obj_id in [7, 9] {
+        let dir = tiny_articulated_set(obj_id);
+        let ds = Dataset::open(dir.path()).unwrap();
+        let urdf = ds.urdf_path(obj_id).expect("models/obj_XXXXXX.urdf");
+        let model = partpose::articulated::urdf::load(&urdf).unwrap();
+        // One test pattern per object: scene id (obj − 1) · 1 + 0 + 1.
+        let scene = obj_id;
+        let gt = ds.scene_gt(Split::Test, scene).unwrap().unwrap();
+        for (im_id, instances) in &gt {
+            let g = &instances[0];
+            assert_eq!(g.joint_states.len(), 1, "one movable joint");
+            let q = model.state_vector(&g.joint_states).unwrap();
+            let joint = &model.joints[0];
+            assert!(q[0] >= joint.lower && q[0] <= joint.upper, "{q:?}");
+            let id = partpose::dataset::ImageId {
+                split: Split::Test,
+                scene_id: scene,
+                im_id: *im_id,
+            };
+            let k = ds.intrinsics(id).unwrap();
+            let (mesh, links) = model.mesh_at(&q);
+            let caster = RayCaster::with_labels(&mesh, links).unwrap();
+            let img = caster.cast(&k, &g.camera_from_object);
+            let visib: Vec<bool> = ds
+                .load_mask(id, MaskKind::Visib, 0)
+                .unwrap()
+                .pixels()
+                .map(|p| p.0[0] > 127)
+                .collect();
+            let rigid: Vec<bool> = ds
+                .load_mask(id, MaskKind::Rigid, 0)
+                .unwrap()
+                .pixels()
+                .map(|p| p.0[0] > 127)
+                .collect();
+            let whole: Vec<bool> = img.depth_m.iter().map(|&z| z > 0.0).collect();
+            // The ray cast has no table or distractors in front, so its masks may only exceed
+            // the visible ones where something occludes the object.
+            let root: Vec<bool> = img
+                .label
+                .iter()
+                .zip(&whole)
+                .map(|(&l, &w)| w && l as usize == model.root)
+                .collect();
+            let (iw, ir) = (mask_iou(&whole, &visib), mask_iou(&root, &rigid));
+            assert!(
+                iw > 0.9,
+                "object {obj_id} image {im_id}: whole-object IoU {iw:.3}"
+            );
+            assert!(
+                ir > 0.85,
+                "object {obj_id} image {im_id}: root-link IoU {ir:.3}"
+            );
+        }
+    }
+}
+
+#[test]
+fn estimate_writes_joint_states_part_poses_and_the_parts_csv() {
+    let dir = tiny_articulated_set(8);
+    let out = dir.path().join("res/run.csv");
+    common::partpose()
+        .args(["estimate", "--roi", "rigid-box", "--quiet", "--jobs", "1"])
+        .arg("--dataset")
+        .arg(dir.path())
+        .arg("--out")
+        .arg(&out)
+        .assert()
+        .success();
+    let jsonl = std::fs::read_to_string(out.with_extension("jsonl")).unwrap();
+    let mut lines = 0;
+    for line in jsonl.lines() {
+        let v: serde_json::Value = serde_json::from_str(line).unwrap();
+        assert_eq!(v["status"], "ok", "{line}");
+        let q = v["joint_states"]["drawer_slide"].as_f64().unwrap();
+        assert!((0.0..=0.07).contains(&q), "drawer at {q} m");
+        let a = &v["articulated"];
+        let parts = a["parts"].as_array().unwrap();
+        let names: Vec<&str> = parts.iter().map(|p| p["link"].as_str().unwrap()).collect();
+        assert_eq!(names, ["cabinet", "drawer"]);
+        assert_eq!(parts[1]["part_id"], 802);
+        assert!(parts[0]["error"]["rot_err_deg"].as_f64().is_some());
+        assert!(a["joint_errors"]["drawer_slide"].as_f64().is_some());
+        lines += 1;
+    }
+    assert_eq!(lines, 2);
+    let parts_csv = std::fs::read_to_string(dir.path().join("res/run_parts.csv")).unwrap();
+    let ids: Vec<&str> = parts_csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(2).unwrap())
+        .collect();
+    assert_eq!(ids, ["801", "802", "801", "802"]);
+}

@@ -23,6 +23,9 @@ use std::time::Instant;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct JointSearchConfig {
+    /// Run the joint search after the pose stage (false: an articulated object is estimated
+    /// as a rigid one from its reference model, and its results carry no joint states).
+    pub enabled: bool,
     /// States tried, evenly over the limits, in a joint's coarse sweep.
     pub sweep_states: usize,
 
@@ -51,6 +54,7 @@ pub struct JointSearchConfig {
 impl Default for JointSearchConfig {
     fn default() -> Self {
         JointSearchConfig {
+            enabled: true,
             sweep_states: 24,
             refine_rounds: 4,
             polish_rounds: 3,

@@ -426,7 +426,7 @@ impl Worker {
         roi_centre: glam::Vec3,
         cfg: &EstimatorConfig,
     ) -> anyhow::Result<Option<(usize, JointEstimate)>> {
-        if self.articulated(ds, obj_id)?.is_none() {
+        if !cfg.joints.enabled || self.articulated(ds, obj_id)?.is_none() {
             return Ok(None);
         }
         let Some(Some(object)) = self.articulated.get_mut(&obj_id) else {

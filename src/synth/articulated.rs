@@ -182,46 +182,51 @@ fn drawer_unit() -> (Vec<Link>, Vec<Joint>) {
 }
 
 /// One half of the pliers in its pivot frame: a steel jaw along +x and a handle bent towards
-/// `side` (±1) along −x, coloured `grip`.
+/// `side` (±1) along −x, coloured `grip`. A 190 mm pair of slip-joint pliers: 10 mm jaws,
+/// 14 mm insulated grips.
 fn pliers_half(b: &mut MeshBuilder, side: f32, grip: Vec3) {
     let steel = Vec3::new(0.6, 0.62, 0.65);
     box_part(
         b,
         Vec3::new(0.04, 0.0, 0.0),
-        Vec3::new(0.04, 0.008, 0.003),
+        Vec3::new(0.04, 0.008, 0.005),
         0.002,
         |_, _| steel,
     );
     let bend = Mat3::from_rotation_z(side * 0.2);
     b.rounded_box(
         Frame::new(bend, bend * Vec3::new(-0.055, 0.0, 0.0)),
-        Vec3::new(0.055, 0.011, 0.005),
-        0.004,
+        Vec3::new(0.055, 0.011, 0.007),
+        0.005,
         CELL_M,
         |p, _| if p.x < -0.035 { steel } else { grip },
     );
 }
 
-/// Pliers: two halves of the same shape (jaw and handle) crossing at a pivot, the lower one
-/// with a red grip and the upper one with a blue grip, opening up to 35°.
+/// Height of the upper half's pivot frame above the lower's: the halves' jaws stack.
+const PLIERS_LAYER_M: f32 = 0.0105;
+
+/// Pliers: two halves of the same shape (jaw and handle) crossing at a pivot, the upper one
+/// with a blue grip and the lower one with a red grip, opening up to 35°. The upper half is
+/// the root (the free part): seen from above it covers most of the lower one, whose own
+/// colour then barely shows.
 fn pliers() -> (Vec<Link>, Vec<Joint>) {
-    let mut lower = mesh_of(|b| pliers_half(b, 1.0, Vec3::new(0.8, 0.12, 0.1)));
-    // Root frame at the lower half's box centre.
-    let b = lower.bounds();
-    let centre = b.center();
-    for p in &mut lower.positions {
+    let mut upper = mesh_of(|b| pliers_half(b, -1.0, Vec3::new(0.1, 0.25, 0.75)));
+    // Root frame at the upper half's box centre.
+    let centre = upper.bounds().center();
+    for p in &mut upper.positions {
         *p -= centre;
     }
-    let upper = mesh_of(|b| pliers_half(b, -1.0, Vec3::new(0.1, 0.25, 0.75)));
+    let lower = mesh_of(|b| pliers_half(b, 1.0, Vec3::new(0.8, 0.12, 0.1)));
     let pivot = joint(
         "pivot",
         JointKind::Revolute,
-        Vec3::new(-centre.x, -centre.y, 0.0065 - centre.z),
-        Vec3::Z,
+        Vec3::new(-centre.x, -centre.y, -PLIERS_LAYER_M - centre.z),
+        Vec3::NEG_Z,
         (0.0, 35f32.to_radians()),
     );
     (
-        vec![link("lower", lower), link("upper", upper)],
+        vec![link("upper", upper), link("lower", lower)],
         vec![pivot],
     )
 }

@@ -80,6 +80,8 @@ struct PairTimes {
     load_ms: f64,
     perception_ms: f64,
     pose: pose::PoseTimes,
+    /// An articulated object's joint search (0 for a rigid one).
+    joints_ms: f64,
     total_ms: f64,
     track: TrackTimes,
 }
@@ -181,15 +183,23 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
                 &track,
                 &out.estimate.camera_from_object,
             )?;
+            let joints_ms = out.joints.as_ref().map_or(0.0, |(_, j)| j.time_ms);
+            let camera_from_object = out
+                .joints
+                .as_ref()
+                .map_or(out.estimate.camera_from_object, |(_, j)| {
+                    j.camera_from_object
+                });
             let success = truth.map(|gt| {
-                let (t, r) = crate::pipeline::pose_errors(&out.estimate.camera_from_object, &gt);
+                let (t, r) = crate::pipeline::pose_errors(&camera_from_object, &gt);
                 t <= crate::eval::SUCCESS_T_M && r <= crate::eval::SUCCESS_R_RAD
             });
             let times = PairTimes {
                 load_ms,
                 perception_ms: out.perception_ms,
                 pose: out.estimate.times,
-                total_ms: out.perception_ms + out.estimate.times.total_ms,
+                joints_ms,
+                total_ms: out.perception_ms + out.estimate.times.total_ms + joints_ms,
                 track: TrackTimes {
                     crop_ms: step.crop_ms,
                     refine_ms: step.refine_ms,
@@ -221,7 +231,7 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
         tools.push(run_peer(&args, &ds, &timed)?);
     }
     type Get = fn(&PairTimes) -> f64;
-    let table: [(&'static str, Get); 13] = [
+    let table: [(&'static str, Get); 15] = [
         ("load", |t| t.load_ms),
         ("perception", |t| t.perception_ms),
         ("crop", |t| t.pose.crop_ms),
@@ -231,6 +241,8 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
         ("  search", |t| t.pose.search_ms),
         ("rescore", |t| t.pose.rescore_ms),
         ("pose total", |t| t.pose.total_ms),
+        ("joints", |t| t.joints_ms),
+        ("free part", |t| t.total_ms - t.joints_ms),
         ("total/image", |t| t.total_ms),
         ("track step", |t| t.track.total_ms),
         ("  refine", |t| t.track.refine_ms),
@@ -268,6 +280,15 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
     println!("{:<12} {:>9} {:>11}", "stage", "mean ms", "median ms");
     for r in &report.rows {
         println!("{:<12} {:>9.1} {:>11.1}", r.stage, r.mean_ms, r.median_ms);
+    }
+    let mean_of = |get: Get| stats(times.iter().map(get).collect()).0;
+    let joints_ms = mean_of(|t| t.joints_ms);
+    if joints_ms > 0.0 {
+        println!(
+            "articulated: the joint search makes a pair {:.2}× the free part's time alone \
+             (perception and pose stage, what a rigid object of this size costs)",
+            mean_of(|t| t.total_ms) / mean_of(|t| t.total_ms - t.joints_ms)
+        );
     }
     println!();
     println!(
