@@ -2,12 +2,12 @@
 //! cast onto a table, with sensor noise), and the synthetic articulated dataset's ground truth.
 
 use glam::{Mat3, Vec3};
-use partpose::articulated::joints::{estimate_joints, JointSearchConfig, LinkMeshes};
 use partpose::articulated::{Articulated, Joint, JointKind, Link};
 use partpose::dataset::DepthImage;
 use partpose::geometry::{rotation_error_rad, Intrinsics, Pose};
 use partpose::mesh::Mesh;
 use partpose::perception::Observation;
+use partpose::pose::joints::{estimate_joints, JointSearchConfig, LinkMeshes};
 use partpose::pose::EstimatorConfig;
 use partpose::render::raycast::RayCaster;
 use partpose::render::{RenderConfig, Renderer};

@@ -1,15 +1,14 @@
 //! Articulated objects: rigid parts (URDF links) connected by revolute, prismatic or fixed
 //! joints. Owns the model ([`Articulated`]), its forward kinematics (each part's pose in the
-//! object frame at a joint state), the URDF reader and writer ([`urdf`]), and the joint-state
-//! search that follows the free part's pose ([`joints`]). The free part itself is posed by the
-//! ordinary pipeline; the per-part metrics belong to [`crate::eval`].
+//! object frame at a joint state), the anchor link's choice, and the URDF reader and writer
+//! ([`urdf`]). The free part is posed by the ordinary pose stage and the joints by
+//! [`crate::pose::joints`]; the per-part metrics belong to [`crate::eval`].
 //!
 //! Frames: the object frame is the root link's frame, the frame `scene_gt.json`'s pose and
 //! `models/obj_XXXXXX.ply` use. A joint's `origin` is `parent_from_joint` at state 0; its
 //! motion (rotation about `axis`, or translation along it, in the joint frame) maps the child
 //! link's frame into the joint frame: `parent_from_child(q) = origin · motion(q)`.
 
-pub mod joints;
 pub mod urdf;
 
 use crate::geometry::Pose;
@@ -318,6 +317,48 @@ impl Articulated {
         (merged.unwrap_or_default(), labels)
     }
 
+    /// The anchor (free) link: the one named `named`, else the one an ROI centre (object
+    /// frame, at state `q_ref`) falls in: the link whose bounding box, placed at `q_ref`, is
+    /// nearest (0 inside), ties going to the nearer box centre. The ROI's offset thus chooses
+    /// the anchor part.
+    pub fn anchor_link(
+        &self,
+        q_ref: &[f32],
+        roi_centre_object: Vec3,
+        named: Option<&str>,
+    ) -> Result<usize, ArticulatedError> {
+        if let Some(name) = named {
+            return self
+                .link_index(name)
+                .ok_or_else(|| ArticulatedError::State {
+                    joint: format!("joints.anchor = {name}"),
+                    reason: format!(
+                        "model '{}' has no link of that name (links: {})",
+                        self.name,
+                        self.links
+                            .iter()
+                            .map(|l| l.name.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ),
+                });
+        }
+        let poses = self.object_from_links(q_ref);
+        let mut best = ((f32::INFINITY, f32::INFINITY), self.root);
+        for (l, link) in self.links.iter().enumerate() {
+            let b = link.mesh.bounds();
+            let p = poses[l].inverse().transform_point(roi_centre_object);
+            let key = (
+                (p - p.clamp(b.min, b.max())).length(),
+                p.distance(b.center()),
+            );
+            if key < best.0 {
+                best = (key, l);
+            }
+        }
+        Ok(best.1)
+    }
+
     /// Clamps each movable joint's state into its limits.
     pub fn clamp(&self, q: &mut [f32]) {
         for (j, v) in self.joints.iter().zip(q.iter_mut()) {
@@ -334,11 +375,24 @@ mod tests {
     use super::*;
     use std::path::Path;
 
+    /// A tetrahedron of 10 mm edges near the origin, one colour.
     fn unit_box(colour: Vec3) -> Mesh {
-        let mut m = crate::synth::builder::MeshBuilder::new();
-        let frame = crate::synth::builder::Frame::at(Vec3::ZERO);
-        m.rounded_box(frame, Vec3::splat(0.01), 0.0, 0.02, |_, _| colour);
-        m.finish().0
+        let positions = vec![
+            Vec3::ZERO,
+            Vec3::new(0.01, 0.0, 0.0),
+            Vec3::new(0.0, 0.01, 0.0),
+            Vec3::new(0.0, 0.0, 0.01),
+        ];
+        let mut m = Mesh {
+            normals: vec![Vec3::Z; 4],
+            colors: vec![colour; 4],
+            uvs: vec![],
+            texture: None,
+            triangles: vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
+            positions,
+        };
+        m.compute_normals();
+        m
     }
 
     fn two_links(kind: JointKind) -> Articulated {

@@ -308,49 +308,89 @@ fn num(v: Option<f64>, digits: usize) -> String {
         .unwrap_or_else(|| "—".into())
 }
 
+/// The per-part table's header ([`part_cells`] fills its rows).
+pub const PART_HEADER: [&str; 9] = [
+    "Object",
+    "Part",
+    "n",
+    "Success",
+    "Rot. err. ° (mean / median)",
+    "Trans. err. mm (mean / median)",
+    "3D IoU (mean)",
+    "IoU25",
+    "IoU50",
+];
+
+/// The per-joint table's header ([`joint_cells`] fills its rows).
+pub const JOINT_HEADER: [&str; 6] = ["Object", "Joint", "n", "Median err.", "Mean err.", "Unit"];
+
+/// One per-part row as unescaped cells under [`PART_HEADER`]: the one formatting that both
+/// [`markdown_tables`] and the eval report's tables use, so the two cannot disagree.
+pub fn part_cells(r: &PartRow) -> Vec<String> {
+    vec![
+        r.obj_id.to_string(),
+        r.part.clone(),
+        r.n.to_string(),
+        pct(r.success_rate),
+        format!(
+            "{} / {}",
+            num(r.rot_err_deg_mean, 2),
+            num(r.rot_err_deg_median, 2)
+        ),
+        format!(
+            "{} / {}",
+            num(r.trans_err_mm_mean, 1),
+            num(r.trans_err_mm_median, 1)
+        ),
+        num(r.iou_3d_mean, 3),
+        pct(r.iou25_rate),
+        pct(r.iou50_rate),
+    ]
+}
+
+/// One per-joint row as unescaped cells under [`JOINT_HEADER`].
+pub fn joint_cells(r: &JointRow) -> Vec<String> {
+    vec![
+        r.obj_id.to_string(),
+        r.joint.clone(),
+        r.n.to_string(),
+        format!("{:.2}", r.err_median),
+        format!("{:.2}", r.err_mean),
+        r.unit.clone(),
+    ]
+}
+
+/// One Markdown table: header, alignment row (numbers right-aligned from column 2 on), rows.
+fn markdown_table(s: &mut String, header: &[&str], align: &str, rows: &[Vec<String>]) {
+    // Writing to a String cannot fail.
+    let _ = writeln!(s, "| {} |", header.join(" | "));
+    let _ = writeln!(s, "{align}");
+    for r in rows {
+        let cells: Vec<String> = r.iter().map(|c| cell(c)).collect();
+        let _ = writeln!(s, "| {} |", cells.join(" | "));
+    }
+}
+
 /// The two tables of EfficientCAPER's layout: one row per (object, part) with success, rotation
 /// and translation error (mean / median), mean 3D IoU and the IoU25 / IoU50 rates; one row per
 /// (object, joint) with the median and mean state error in the joint's unit.
 pub fn markdown_tables(parts: &[PartRow], joints: &[JointRow]) -> String {
     let mut s = String::new();
-    s.push_str(
-        "| Object | Part | n | Success | Rot. err. ° (mean / median) | \
-         Trans. err. mm (mean / median) | 3D IoU (mean) | IoU25 | IoU50 |\n",
+    let part_rows: Vec<Vec<String>> = parts.iter().map(part_cells).collect();
+    markdown_table(
+        &mut s,
+        &PART_HEADER,
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+        &part_rows,
     );
-    s.push_str("|---|---|---:|---:|---:|---:|---:|---:|---:|\n");
-    for r in parts {
-        // Writing to a String cannot fail.
-        let _ = writeln!(
-            s,
-            "| {} | {} | {} | {} | {} / {} | {} / {} | {} | {} | {} |",
-            r.obj_id,
-            cell(&r.part),
-            r.n,
-            pct(r.success_rate),
-            num(r.rot_err_deg_mean, 2),
-            num(r.rot_err_deg_median, 2),
-            num(r.trans_err_mm_mean, 1),
-            num(r.trans_err_mm_median, 1),
-            num(r.iou_3d_mean, 3),
-            pct(r.iou25_rate),
-            pct(r.iou50_rate),
-        );
-    }
     s.push('\n');
-    s.push_str("| Object | Joint | n | Median err. | Mean err. | Unit |\n");
-    s.push_str("|---|---|---:|---:|---:|---|\n");
-    for r in joints {
-        let _ = writeln!(
-            s,
-            "| {} | {} | {} | {:.2} | {:.2} | {} |",
-            r.obj_id,
-            cell(&r.joint),
-            r.n,
-            r.err_median,
-            r.err_mean,
-            cell(&r.unit),
-        );
-    }
+    let joint_rows: Vec<Vec<String>> = joints.iter().map(joint_cells).collect();
+    markdown_table(
+        &mut s,
+        &JOINT_HEADER,
+        "|---|---|---:|---:|---:|---|",
+        &joint_rows,
+    );
     s
 }
 

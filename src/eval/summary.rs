@@ -6,7 +6,12 @@
 //! A method is scored on the objects it was run on (those in its CSV or its results.jsonl),
 //! over every ground-truth instance of those objects in the selected scenes; an object whose
 //! every attempt failed still counts, since results.jsonl records the attempts.
+//!
+//! Articulated objects (those with `models/obj_XXXXXX.urdf`) also get per-part and per-joint
+//! tables ([`ArticulatedTables`]) from the part and joint errors `estimate` wrote into
+//! results.jsonl ([`articulated_tables`]).
 
+use super::articulated::{ArticulatedSummary, JointRow, PartError, PartRow};
 use super::metrics::{evaluate_instance, match_image, subsample, symmetries_from_json};
 use super::{EvalConfig, EvalError, InstanceEval, Metrics, ObjectGeometry};
 use crate::dataset::{read_results_csv, Dataset, Estimate, GtInstance, Split};
@@ -72,8 +77,45 @@ pub struct MethodSummary {
     pub unmatched_estimates: usize,
     /// `partpose estimate`'s resolved configuration, when found beside the CSV.
     pub estimate_config: Option<serde_json::Value>,
+    /// Per-part and per-joint tables of the articulated objects in scope; `None` when none is
+    /// articulated. Absent from older summary.json files, hence the default.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub articulated: Option<ArticulatedTables>,
     #[serde(skip)]
     pub instances: Vec<InstanceEval>,
+}
+
+/// A method's articulated results, rows sorted by object then part or joint name
+/// ([`super::articulated::ArticulatedSummary`]). Part rows: n counts the ground-truth parts of
+/// the pairs results.jsonl records (a failed pair's parts are failures); joint rows are over
+/// the estimated pairs only, since a failed pair has no joint state to compare.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ArticulatedTables {
+    pub parts: Vec<PartRow>,
+    pub joints: Vec<JointRow>,
+}
+
+/// What the articulated tables need of an object's URDF, read once per object.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ArticulatedParts {
+    /// Link (part) names in URDF order: the parts a failed pair misses.
+    pub links: Vec<String>,
+    /// Each movable joint's report unit ("deg" or "mm", [`crate::articulated::Joint::unit`]).
+    pub joint_units: BTreeMap<String, String>,
+}
+
+impl ArticulatedParts {
+    pub fn of(model: &crate::articulated::Articulated) -> ArticulatedParts {
+        ArticulatedParts {
+            links: model.links.iter().map(|l| l.name.clone()).collect(),
+            joint_units: model
+                .joints
+                .iter()
+                .filter(|j| j.is_movable())
+                .map(|j| (j.name.clone(), j.unit().to_string()))
+                .collect(),
+        }
+    }
 }
 
 /// An object's rigid part and grasp as used by the evaluation.
@@ -164,37 +206,41 @@ fn load_geometry(
     ))
 }
 
-/// The objects a results CSV was run on: its rows' objects plus every object results.jsonl
-/// beside it names (attempts that failed leave no CSV row).
-fn attempted_objects(csv: &Path, estimates: &[Estimate]) -> BTreeSet<u32> {
+/// The results.jsonl lines beside a results CSV (none when it has no journal); a line that
+/// does not parse (a torn last line) is skipped.
+fn read_journal(csv: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(csv.with_extension("jsonl"))
+        .map(|text| {
+            text.lines()
+                .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+fn line_obj_id(v: &serde_json::Value) -> Option<u32> {
+    v.get("obj_id")
+        .and_then(|x| x.as_u64())
+        .and_then(|id| u32::try_from(id).ok())
+}
+
+/// The objects a results CSV was run on: its rows' objects plus every object its journal
+/// names (attempts that failed leave no CSV row).
+fn attempted_objects(journal: &[serde_json::Value], estimates: &[Estimate]) -> BTreeSet<u32> {
     let mut out: BTreeSet<u32> = estimates.iter().map(|e| e.obj_id).collect();
-    if let Ok(text) = std::fs::read_to_string(csv.with_extension("jsonl")) {
-        for line in text.lines() {
-            if let Ok(v) = serde_json::from_str::<serde_json::Value>(line) {
-                if let Some(id) = v.get("obj_id").and_then(|x| x.as_u64()) {
-                    out.insert(id as u32);
-                }
-            }
-        }
-    }
+    out.extend(journal.iter().filter_map(line_obj_id));
     out
 }
 
-fn timing(csvs: &[PathBuf], estimates: &[Estimate], objects: &BTreeSet<u32>) -> Option<Timing> {
-    let mut lines: Vec<serde_json::Value> = Vec::new();
-    for csv in csvs {
-        if let Ok(text) = std::fs::read_to_string(csv.with_extension("jsonl")) {
-            lines.extend(
-                text.lines()
-                    .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-                    .filter(|v| {
-                        v.get("obj_id")
-                            .and_then(|x| x.as_u64())
-                            .is_some_and(|id| objects.contains(&(id as u32)))
-                    }),
-            );
-        }
-    }
+fn timing(
+    journal: &[serde_json::Value],
+    estimates: &[Estimate],
+    objects: &BTreeSet<u32>,
+) -> Option<Timing> {
+    let lines: Vec<&serde_json::Value> = journal
+        .iter()
+        .filter(|v| line_obj_id(v).is_some_and(|id| objects.contains(&id)))
+        .collect();
     let stat = |values: Vec<f64>| super::metrics::mean_std(&values);
     if lines.is_empty() {
         // BOP's time column: one value per image, repeated on its rows.
@@ -226,6 +272,7 @@ fn timing(csvs: &[PathBuf], estimates: &[Estimate], objects: &BTreeSet<u32>) -> 
     };
     let ok: Vec<&serde_json::Value> = lines
         .iter()
+        .copied()
         .filter(|v| v.get("status").and_then(|s| s.as_str()) == Some("ok"))
         .collect();
     let collect = |path: &[&str]| -> Vec<f64> { ok.iter().filter_map(|v| num(v, path)).collect() };
@@ -261,8 +308,159 @@ fn timing(csvs: &[PathBuf], estimates: &[Estimate], objects: &BTreeSet<u32>) -> 
     })
 }
 
+/// The part of a results.jsonl line's `articulated` field the tables read: only these
+/// fields, so lines of an older or newer `estimate` that differ elsewhere still parse.
+#[derive(Deserialize)]
+struct JournalArticulated {
+    #[serde(default)]
+    parts: Vec<JournalPart>,
+    #[serde(default)]
+    joint_errors: BTreeMap<String, f64>,
+}
+
+#[derive(Deserialize)]
+struct JournalPart {
+    link: String,
+    /// `None` when the pair had no usable ground truth.
+    #[serde(default)]
+    error: Option<PartError>,
+}
+
+/// A part's success under the evaluation's thresholds. At the project's thresholds it is the
+/// line's own flag, which `estimate` judged in metres and radians before the errors were
+/// converted to mm and degrees (so a part exactly at a threshold is judged as a rigid object
+/// is); other thresholds are applied to the converted errors.
+fn part_success(e: &PartError, cfg: &EvalConfig) -> bool {
+    if cfg.success_t_m == super::SUCCESS_T_M && cfg.success_r_rad == super::SUCCESS_R_RAD {
+        e.success
+    } else {
+        ((e.trans_err_mm / 1000.0) as f32) <= cfg.success_t_m
+            && (e.rot_err_deg.to_radians() as f32) <= cfg.success_r_rad
+    }
+}
+
+fn line_key(v: &serde_json::Value) -> Option<(u32, u32, u32)> {
+    let id = |k: &str| {
+        v.get(k)
+            .and_then(|x| x.as_u64())
+            .and_then(|x| u32::try_from(x).ok())
+    };
+    Some((id("scene_id")?, id("im_id")?, id("obj_id")?))
+}
+
+fn line_ok(v: &serde_json::Value) -> bool {
+    v.get("status").and_then(|s| s.as_str()) == Some("ok")
+}
+
+/// The articulated tables of one method from its results.jsonl lines (`journal`), over the
+/// objects in `scope` that `models` knows (the articulated ones whose URDF loaded), and the
+/// (scene_id, im_id, obj_id) pairs of `gt_pairs` (the selected images whose ground truth has
+/// joint states: a part can only be scored against them). `None` when no object in scope is
+/// articulated.
+///
+/// Per pair: an `ok` line with an `articulated` field adds every part that has an error and
+/// every joint error (in its URDF joint's unit); a failed line adds every link of the model as
+/// a missing part and no joint error, so joint statistics are over the estimated pairs. An ok
+/// line without `articulated` (its joint search could not use the ground truth, see its
+/// `gt_problem`) adds nothing, like a part without an error. When several CSVs of a method
+/// record one pair, the ok line with the highest score counts, as for rigid estimates. Joints
+/// the URDF does not have and unreadable `articulated` fields become `warnings`.
+pub fn articulated_tables(
+    journal: &[serde_json::Value],
+    models: &BTreeMap<u32, ArticulatedParts>,
+    scope: &BTreeSet<u32>,
+    gt_pairs: &BTreeSet<(u32, u32, u32)>,
+    cfg: &EvalConfig,
+    warnings: &mut Vec<String>,
+) -> Option<ArticulatedTables> {
+    if !scope.iter().any(|o| models.contains_key(o)) {
+        return None;
+    }
+    let score = |v: &serde_json::Value| {
+        v.get("score")
+            .and_then(|x| x.as_f64())
+            .unwrap_or(f64::NEG_INFINITY)
+    };
+    let mut chosen: BTreeMap<(u32, u32, u32), &serde_json::Value> = BTreeMap::new();
+    for v in journal {
+        let Some(key) = line_key(v) else { continue };
+        if !scope.contains(&key.2) || !models.contains_key(&key.2) || !gt_pairs.contains(&key) {
+            continue;
+        }
+        let better = match chosen.get(&key) {
+            None => true,
+            Some(old) => match (line_ok(old), line_ok(v)) {
+                (false, true) => true,
+                (true, true) => score(v) > score(old),
+                _ => false,
+            },
+        };
+        if better {
+            chosen.insert(key, v);
+        }
+    }
+    let mut acc = ArticulatedSummary::new();
+    let mut unreadable: BTreeMap<u32, usize> = BTreeMap::new();
+    let mut unknown_joints: BTreeSet<(u32, String)> = BTreeSet::new();
+    for (&(_, _, obj_id), v) in &chosen {
+        // Filtered above: every chosen line's object has a model.
+        let Some(model) = models.get(&obj_id) else {
+            continue;
+        };
+        if !line_ok(v) {
+            for link in &model.links {
+                acc.add_missing(obj_id, link);
+            }
+            continue;
+        }
+        let Some(raw) = v.get("articulated").filter(|a| !a.is_null()) else {
+            continue;
+        };
+        let Ok(line) = serde_json::from_value::<JournalArticulated>(raw.clone()) else {
+            *unreadable.entry(obj_id).or_default() += 1;
+            continue;
+        };
+        for part in &line.parts {
+            if let Some(e) = &part.error {
+                let judged = PartError {
+                    success: part_success(e, cfg),
+                    ..*e
+                };
+                acc.add(obj_id, &part.link, &judged);
+            }
+        }
+        for (joint, err) in &line.joint_errors {
+            match model.joint_units.get(joint) {
+                Some(unit) => acc.add_joint(obj_id, joint, unit, *err),
+                None => {
+                    unknown_joints.insert((obj_id, joint.clone()));
+                }
+            }
+        }
+    }
+    for (obj_id, count) in unreadable {
+        warnings.push(format!(
+            "object {obj_id}: {count} results.jsonl line(s) with an unreadable `articulated` \
+             field; left out of the articulated tables"
+        ));
+    }
+    for (obj_id, joint) in unknown_joints {
+        warnings.push(format!(
+            "object {obj_id}: results.jsonl has errors of joint '{joint}', which is not a \
+             movable joint of the object's URDF (results of another model?); left out of the \
+             joint table"
+        ));
+    }
+    let (parts, joints) = acc.finish();
+    Some(ArticulatedTables { parts, joints })
+}
+
 struct Context<'a> {
     gt: &'a [GtEntry],
+    /// The articulated objects whose URDF loaded.
+    articulated: &'a BTreeMap<u32, ArticulatedParts>,
+    /// The (scene_id, im_id, obj_id) of the selected ground truth with joint states.
+    joint_gt: BTreeSet<(u32, u32, u32)>,
     geometry: &'a BTreeMap<u32, ObjectGeometry>,
     objects: &'a BTreeMap<u32, ObjectInfo>,
     diameters: BTreeMap<u32, f32>,
@@ -271,17 +469,23 @@ struct Context<'a> {
     cfg: &'a EvalConfig,
 }
 
+/// One method's summary; its non-fatal problems (prefixed with its name) go to `warnings`.
 fn evaluate_method(
     ctx: &Context,
     input: &MethodInput,
     restrict: Option<&BTreeSet<u32>>,
+    warnings: &mut Vec<String>,
 ) -> Result<MethodSummary, EvalError> {
     let mut estimates: Vec<Estimate> = Vec::new();
     let mut scope: BTreeSet<u32> = BTreeSet::new();
+    // Read once: the scope, the timings and the articulated tables all come from it.
+    let mut journal: Vec<serde_json::Value> = Vec::new();
     for csv in &input.csvs {
         let rows = read_results_csv(csv)?;
-        scope.extend(attempted_objects(csv, &rows));
+        let lines = read_journal(csv);
+        scope.extend(attempted_objects(&lines, &rows));
         estimates.extend(rows);
+        journal.extend(lines);
     }
     scope.retain(|o| ctx.geometry.contains_key(o));
     if let Some(f) = &ctx.filter {
@@ -378,14 +582,29 @@ fn evaluate_method(
             .ok()
             .and_then(|t| serde_json::from_str(&t).ok())
     });
+    let mut articulated_warnings = Vec::new();
+    let articulated = articulated_tables(
+        &journal,
+        ctx.articulated,
+        &scope,
+        &ctx.joint_gt,
+        ctx.cfg,
+        &mut articulated_warnings,
+    );
+    warnings.extend(
+        articulated_warnings
+            .into_iter()
+            .map(|w| format!("{}: {w}", input.name)),
+    );
     Ok(MethodSummary {
         csvs: input.csvs.iter().map(|p| p.display().to_string()).collect(),
         all: metrics(&|_| true),
         objects,
         categories,
-        timing: timing(&input.csvs, &estimates, &scope),
+        timing: timing(&journal, &estimates, &scope),
         unmatched_estimates: in_scope - matched_count,
         estimate_config,
+        articulated,
         instances,
     })
 }
@@ -484,8 +703,29 @@ pub fn evaluate(
         );
         geometry.insert(obj, geo);
     }
+    // Each articulated object's URDF once, for its part names and joint units.
+    let mut articulated = BTreeMap::new();
+    for &obj in &gt_objects {
+        let Some(path) = ds.urdf_path(obj) else {
+            continue;
+        };
+        match crate::articulated::urdf::load(&path) {
+            Ok(model) => {
+                articulated.insert(obj, ArticulatedParts::of(&model));
+            }
+            Err(e) => warnings.push(format!(
+                "object {obj}: its URDF does not load ({e}); left out of the articulated tables"
+            )),
+        }
+    }
     let ctx = Context {
         gt: &gt,
+        articulated: &articulated,
+        joint_gt: gt
+            .iter()
+            .filter(|g| !g.gt.joint_states.is_empty())
+            .map(|g| (g.scene_id, g.im_id, g.gt.obj_id))
+            .collect(),
         geometry: &geometry,
         objects: &objects,
         diameters: geometry.iter().map(|(k, g)| (*k, g.diameter_m)).collect(),
@@ -503,7 +743,7 @@ pub fn evaluate(
         let mut order = Vec::new();
         let mut out = BTreeMap::new();
         for m in list {
-            let s = evaluate_method(&ctx, m, restrict)?;
+            let s = evaluate_method(&ctx, m, restrict, &mut warnings)?;
             if s.all.n == 0 {
                 warnings.push(format!(
                     "{}: no ground-truth instance of its objects in the selected scenes",
@@ -524,7 +764,13 @@ pub fn evaluate(
                 .values()
                 .flat_map(|s| s.objects.keys().copied())
                 .collect();
-            Some(evaluate_method(&ctx, first, Some(&targets))?)
+            // Its warnings repeat the first method's.
+            Some(evaluate_method(
+                &ctx,
+                first,
+                Some(&targets),
+                &mut Vec::new(),
+            )?)
         }
         _ => None,
     };
@@ -543,4 +789,307 @@ pub fn evaluate(
         scenes: used_scenes,
         warnings,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pipeline::batch::{ArticulatedLine, Line, PartLine};
+
+    fn close(a: f64, b: f64) -> bool {
+        (a - b).abs() <= 1e-9
+    }
+
+    fn err(rot_err_deg: f64, trans_err_mm: f64, iou_3d: f64, success: bool) -> PartError {
+        PartError {
+            rot_err_deg,
+            trans_err_mm,
+            iou_3d,
+            success,
+        }
+    }
+
+    /// A line's parts: link name and error.
+    type Parts<'a> = Vec<(&'a str, Option<PartError>)>;
+
+    /// A results.jsonl line as `estimate` writes it (its own struct, serialised), so the
+    /// reader is checked against the writer's format.
+    fn line(
+        (scene_id, im_id, obj_id): (u32, u32, u32),
+        score: Option<f32>,
+        articulated: Option<(Parts, Vec<(&str, f64)>)>,
+    ) -> serde_json::Value {
+        let articulated = articulated.map(|(parts, joints)| ArticulatedLine {
+            anchor: "base".into(),
+            parts: parts
+                .into_iter()
+                .enumerate()
+                .map(|(i, (link, error))| PartLine {
+                    link: link.into(),
+                    part_id: 100 * obj_id + i as u32 + 1,
+                    camera_from_part: crate::geometry::Pose::IDENTITY,
+                    error,
+                })
+                .collect(),
+            joint_states_gt: None,
+            joint_errors: joints
+                .into_iter()
+                .map(|(n, e)| (n.to_string(), e))
+                .collect(),
+            score_before: 0.5,
+            score: 0.6,
+            evaluations: 10,
+            time_ms: 1.0,
+        });
+        let l = Line {
+            pair: 0,
+            scene_id,
+            im_id,
+            obj_id,
+            status: if score.is_some() { "ok" } else { "failed" }.into(),
+            reason: score.is_none().then(|| "pose: no hypothesis".to_string()),
+            method: "partpose".into(),
+            roi: None,
+            roi_source: None,
+            score,
+            camera_from_object: None,
+            hypotheses: 0,
+            refined: 0,
+            perception_ms: 0.0,
+            p_camera_mm: None,
+            mask_px: None,
+            pose_times: None,
+            time_s: 0.1,
+            t_err_mm: None,
+            r_err_rad: None,
+            score_at_truth: None,
+            breakdown: None,
+            breakdown_at_truth: None,
+            gt_problem: None,
+            rescoring_decimated: None,
+            joint_states: None,
+            articulated,
+        };
+        serde_json::to_value(&l).expect("a line serialises")
+    }
+
+    /// Object 7: links base and lid, a revolute hinge and a prismatic slide.
+    fn models() -> BTreeMap<u32, ArticulatedParts> {
+        BTreeMap::from([(
+            7,
+            ArticulatedParts {
+                links: vec!["base".into(), "lid".into()],
+                joint_units: BTreeMap::from([
+                    ("hinge".into(), "deg".into()),
+                    ("slide".into(), "mm".into()),
+                ]),
+            },
+        )])
+    }
+
+    #[test]
+    fn articulated_tables_count_failed_pairs_as_missing_parts_and_skip_what_is_out_of_scope() {
+        let journal = vec![
+            // Scene 1, image 1: both parts estimated.
+            line(
+                (1, 1, 7),
+                Some(0.9),
+                Some((
+                    vec![
+                        ("base", Some(err(2.0, 10.0, 0.8, true))),
+                        ("lid", Some(err(10.0, 40.0, 0.3, false))),
+                    ],
+                    vec![("hinge", 4.0), ("slide", 5.0)],
+                )),
+            ),
+            // Image 2, twice (two CSVs): the higher score counts, the 0.2 line does not.
+            line(
+                (1, 2, 7),
+                Some(0.2),
+                Some((
+                    vec![("base", Some(err(90.0, 500.0, 0.0, false)))],
+                    vec![("hinge", 90.0)],
+                )),
+            ),
+            line(
+                (1, 2, 7),
+                Some(0.8),
+                Some((
+                    vec![
+                        ("base", Some(err(4.0, 20.0, 0.6, true))),
+                        ("lid", Some(err(6.0, 20.0, 0.55, true))),
+                    ],
+                    vec![("hinge", 2.0), ("slide", 7.0), ("ghost", 1.0)],
+                )),
+            ),
+            // Image 3 failed: both parts missing, no joint error.
+            line((1, 3, 7), None, None),
+            // Image 4 has no ground-truth joint states (not in gt_pairs): ignored.
+            line(
+                (1, 4, 7),
+                Some(0.9),
+                Some((vec![("base", Some(err(80.0, 80.0, 0.0, false)))], vec![])),
+            ),
+            line((1, 5, 7), None, None),
+            // Image 6: ok, but the joint search could not use the truth (no `articulated`).
+            line((1, 6, 7), Some(0.7), None),
+            // Object 5 is rigid (no model), object 9 out of scope.
+            line((1, 1, 5), Some(0.9), None),
+            line((1, 1, 9), None, None),
+        ];
+        let gt_pairs: BTreeSet<(u32, u32, u32)> = [
+            (1, 1, 7),
+            (1, 2, 7),
+            (1, 3, 7),
+            (1, 6, 7),
+            (1, 1, 5),
+            (1, 1, 9),
+        ]
+        .into();
+        let mut models = models();
+        models.insert(9, models[&7].clone());
+        let scope: BTreeSet<u32> = [5, 7].into();
+        let mut warnings = Vec::new();
+        let t = articulated_tables(
+            &journal,
+            &models,
+            &scope,
+            &gt_pairs,
+            &EvalConfig::default(),
+            &mut warnings,
+        )
+        .expect("object 7 is articulated");
+
+        let keys: Vec<(u32, &str)> = t
+            .parts
+            .iter()
+            .map(|r| (r.obj_id, r.part.as_str()))
+            .collect();
+        assert_eq!(keys, [(7, "base"), (7, "lid")]);
+        // base: images 1 and 2 estimated, 3 missing: n = 3. Success 2/3; rot 2, 4: mean 3,
+        // median (upper middle) 4; trans 10, 20: mean 15, median 20; IoU 0.8, 0.6: mean 0.7,
+        // both ≥ 0.25 and ≥ 0.5: 2/3.
+        let base = &t.parts[0];
+        assert_eq!((base.n, base.estimated), (3, 2));
+        assert!(close(base.success_rate, 2.0 / 3.0));
+        assert_eq!(base.rot_err_deg_mean, Some(3.0));
+        assert_eq!(base.rot_err_deg_median, Some(4.0));
+        assert_eq!(base.trans_err_mm_mean, Some(15.0));
+        assert_eq!(base.trans_err_mm_median, Some(20.0));
+        assert!(close(base.iou_3d_mean.unwrap_or(f64::NAN), 0.7));
+        assert!(close(base.iou25_rate, 2.0 / 3.0));
+        assert!(close(base.iou50_rate, 2.0 / 3.0));
+        // lid: success 1/3; rot 10, 6: mean 8, median 10; trans 40, 20: mean 30, median 40;
+        // IoU 0.3, 0.55: mean 0.425, ≥ 0.25 2/3, ≥ 0.5 1/3.
+        let lid = &t.parts[1];
+        assert_eq!((lid.n, lid.estimated), (3, 2));
+        assert!(close(lid.success_rate, 1.0 / 3.0));
+        assert_eq!(lid.rot_err_deg_median, Some(10.0));
+        assert_eq!(lid.trans_err_mm_mean, Some(30.0));
+        assert_eq!(lid.trans_err_mm_median, Some(40.0));
+        assert!(close(lid.iou_3d_mean.unwrap_or(f64::NAN), 0.425));
+        assert!(close(lid.iou25_rate, 2.0 / 3.0));
+        assert!(close(lid.iou50_rate, 1.0 / 3.0));
+
+        // Joints over the two estimated pairs only: hinge 4, 2 → mean 3, median 4 (deg);
+        // slide 5, 7 → mean 6, median 7 (mm). "ghost" is not in the URDF: a warning.
+        let joints: Vec<(&str, &str, usize, f64, f64)> = t
+            .joints
+            .iter()
+            .map(|r| {
+                (
+                    r.joint.as_str(),
+                    r.unit.as_str(),
+                    r.n,
+                    r.err_mean,
+                    r.err_median,
+                )
+            })
+            .collect();
+        assert_eq!(
+            joints,
+            [("hinge", "deg", 2, 3.0, 4.0), ("slide", "mm", 2, 6.0, 7.0)]
+        );
+        assert_eq!(warnings.len(), 1, "{warnings:?}");
+        assert!(warnings[0].contains("'ghost'"), "{warnings:?}");
+    }
+
+    #[test]
+    fn articulated_tables_are_none_without_an_articulated_object_in_scope() {
+        let journal = vec![line((1, 1, 5), Some(0.9), None)];
+        let gt: BTreeSet<(u32, u32, u32)> = [(1, 1, 5), (1, 1, 7)].into();
+        let scope: BTreeSet<u32> = [5].into();
+        let cfg = EvalConfig::default();
+        let mut warnings = Vec::new();
+        let t = articulated_tables(&journal, &models(), &scope, &gt, &cfg, &mut warnings);
+        assert_eq!(t, None);
+        // In scope but without any line: tables, empty.
+        let scope: BTreeSet<u32> = [5, 7].into();
+        let t = articulated_tables(&journal, &models(), &scope, &gt, &cfg, &mut warnings);
+        assert_eq!(
+            t,
+            Some(ArticulatedTables {
+                parts: vec![],
+                joints: vec![]
+            })
+        );
+        assert!(warnings.is_empty());
+    }
+
+    #[test]
+    fn articulated_success_follows_the_evaluation_thresholds() {
+        // 25 mm and 10°: a success at the defaults (30 mm, 0.3 rad), a failure at 20 mm; and
+        // the line's own flag is kept at the defaults even where the converted errors would
+        // say otherwise (it was judged before rounding).
+        let journal = vec![
+            line(
+                (1, 1, 7),
+                Some(0.9),
+                Some((vec![("base", Some(err(10.0, 25.0, 0.5, true)))], vec![])),
+            ),
+            line(
+                (1, 2, 7),
+                Some(0.9),
+                Some((vec![("base", Some(err(10.0, 30.0, 0.5, false)))], vec![])),
+            ),
+        ];
+        let gt: BTreeSet<(u32, u32, u32)> = [(1, 1, 7), (1, 2, 7)].into();
+        let scope: BTreeSet<u32> = [7].into();
+        let rate = |cfg: &EvalConfig| {
+            articulated_tables(&journal, &models(), &scope, &gt, cfg, &mut Vec::new())
+                .map(|t| t.parts[0].success_rate)
+        };
+        assert_eq!(rate(&EvalConfig::default()), Some(0.5));
+        let strict = EvalConfig {
+            success_t_m: 0.020,
+            ..EvalConfig::default()
+        };
+        assert_eq!(rate(&strict), Some(0.0));
+        let loose = EvalConfig {
+            success_t_m: 0.040,
+            ..EvalConfig::default()
+        };
+        assert_eq!(rate(&loose), Some(1.0));
+    }
+
+    #[test]
+    fn method_summaries_without_articulated_omit_the_field_and_older_json_reads_back() {
+        let cfg = EvalConfig::default();
+        let all = Metrics::from_instances(&[], &BTreeMap::new(), &BTreeSet::new(), &cfg);
+        let m = MethodSummary {
+            csvs: vec![],
+            all,
+            objects: BTreeMap::new(),
+            categories: BTreeMap::new(),
+            timing: None,
+            unmatched_estimates: 0,
+            estimate_config: None,
+            articulated: None,
+            instances: vec![],
+        };
+        let json = serde_json::to_value(&m).expect("serialises");
+        assert!(json.get("articulated").is_none());
+        let back: MethodSummary = serde_json::from_value(json).expect("reads back");
+        assert_eq!(back, m);
+    }
 }

@@ -441,7 +441,7 @@ fn articulated_line(
     ds: &Dataset,
     pair: &PlannedPair,
     anchor: usize,
-    est: &crate::articulated::joints::JointEstimate,
+    est: &crate::pose::joints::JointEstimate,
 ) -> anyhow::Result<(crate::articulated::JointStates, ArticulatedLine)> {
     let object = worker
         .articulated(ds, pair.obj_id)?

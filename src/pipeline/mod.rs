@@ -9,12 +9,12 @@
 pub mod batch;
 pub mod track;
 
-use crate::articulated::joints::{anchor_link, estimate_joints, JointEstimate, LinkMeshes};
 use crate::articulated::Articulated;
 use crate::dataset::{Dataset, DepthImage, GtInstance, ImageId, MaskKind, Split};
 use crate::features::FeatureExtractor;
 use crate::geometry::{rotation_error_rad, Intrinsics, Pose};
 use crate::perception::{self, Observation, PerceptionConfig, Reference};
+use crate::pose::joints::{anchor_link, estimate_joints, JointEstimate, LinkMeshes};
 use crate::pose::{self, Anchor, EstimatorConfig, ObjectModel};
 use crate::render::{RenderConfig, Renderer};
 use crate::roi::{RoiChoice, RoiFile, RoiParams, RoiSpec};
@@ -158,7 +158,7 @@ impl ArticulatedObject {
     pub fn anchor_mesh(
         &self,
         roi_centre: glam::Vec3,
-        cfg: &crate::articulated::joints::JointSearchConfig,
+        cfg: &crate::pose::joints::JointSearchConfig,
     ) -> anyhow::Result<crate::mesh::Mesh> {
         let anchor = anchor_link(&self.model, &self.q_ref, roi_centre, cfg)?;
         let pose = self.model.object_from_links(&self.q_ref)[anchor];

@@ -79,7 +79,7 @@ pub struct EstimatorConfig {
     pub inner_loop: InnerLoop,
     pub view_model: ViewModelConfig,
     /// An articulated object's joint-state search after the free part's pose.
-    pub joints: crate::articulated::joints::JointSearchConfig,
+    pub joints: crate::pose::joints::JointSearchConfig,
 }
 
 /// The inner loop's drawing: GPU renders of the decimated meshes, or the sparse viewpoint

@@ -9,6 +9,7 @@
 pub mod crop;
 pub mod estimator;
 pub mod hypotheses;
+pub mod joints;
 pub mod likelihood;
 pub mod refine;
 pub mod score;

@@ -6,6 +6,10 @@
 //! the three masks, p) and how a trial turns parameters into a value. Owns no sampler and no
 //! journal (see [`crate::optimize`]) and no estimator internals (see [`crate::pose`]).
 //!
+//! An articulated object's trials also run the joint search after each view's pose, anchored
+//! on the link the trial's ROI centre falls in (so the ROI's offset chooses the anchor part),
+//! and its pairs also cost their joint states' disagreement (see [`evaluate`]).
+//!
 //! Not cached: the observation's crop (points, normals, colour). [`pose::estimate`] builds it
 //! from a window whose size follows the ROI diameter `md`, so it depends on m; it costs well
 //! under a millisecond per view, against tens for rendering.
@@ -22,8 +26,9 @@ use cache::{compute_entry, error_chain, view_perception};
 pub use cache::{CacheEvent, PerceptionCache};
 pub use keypoint::{keypoint_on_model, KeypointOnModel};
 pub use objective::{
-    consistency, evaluate, make_pairs, pair_cost, param_names, Consistency, PairCost,
-    TrialEvaluation, TrialParams, ViewResult,
+    articulated_pair_cost, consistency, consistency_with_joints, evaluate, make_pairs, pair_cost,
+    param_names, ArticulatedModel, Consistency, PairCost, TrialEvaluation, TrialParams, ViewJoints,
+    ViewResult,
 };
 pub use study::*;
 pub use trainset::{choose_mask, train_images, TrainSet, TrainView, ViewPerception};
@@ -44,6 +49,12 @@ pub const ATTR_FAILED_VIEWS: &str = "failed_views";
 pub const ATTR_UNREADABLE_VIEWS: &str = "unreadable_views";
 /// User attribute with a trial's [`TrialEvaluation::anchor_in_box`] (`[mx, my, mz]`).
 pub const ATTR_ANCHOR_IN_BOX: &str = "anchor_in_box";
+/// Trial user attributes of an articulated object: [`Consistency::mean_joint_rad`] and
+/// [`Consistency::mean_joint_m`] (absent when it has no joint of that kind), and the anchor
+/// link's name ([`TrialEvaluation::anchor_link`]).
+pub const ATTR_MEAN_JOINT_RAD: &str = "mean_joint_rad";
+pub const ATTR_MEAN_JOINT_M: &str = "mean_joint_m";
+pub const ATTR_ANCHOR_LINK: &str = "anchor_link";
 
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
@@ -108,6 +119,8 @@ pub enum TrainError {
     NoTrial { dir: PathBuf },
     #[error("cannot write {}: {reason}", path.display())]
     Write { reason: String, path: PathBuf },
+    #[error("articulated object {obj_id}: {reason}")]
+    Articulated { obj_id: u32, reason: String },
 }
 
 /// Everything a training run is configured by (written into roi.json as resolved).

@@ -1,13 +1,22 @@
 //! The two-view consistency objective (PartPose III-D): which views are paired, what a pair
 //! costs, and how one trial turns ROI parameters into a value.
+//!
+//! An articulated object (one with `models/obj_XXXXXX.urdf`) runs the joint search after each
+//! view's pose, as the estimate job does: its anchor part is the link the trial's ROI centre
+//! falls in ([`anchor_link`]), so the ROI's offset (mx, my, mz) in the search space also
+//! chooses which part is the anchor. A pair then also costs its joint states' disagreement.
 
 use super::{
     choose_mask, error_chain, ObjectiveConfig, TrainConfig, TrainError, TrainSet, TrainView,
-    ViewPerception, ATTR_ANCHOR_IN_BOX, ATTR_FAILED_VIEWS, ATTR_UNREADABLE_VIEWS,
+    ViewPerception, ATTR_ANCHOR_IN_BOX, ATTR_ANCHOR_LINK, ATTR_FAILED_VIEWS, ATTR_MEAN_JOINT_M,
+    ATTR_MEAN_JOINT_RAD, ATTR_UNREADABLE_VIEWS,
 };
+use crate::articulated::JointKind;
 use crate::dataset::{ImageId, Split};
 use crate::geometry::Pose;
 use crate::perception::Observation;
+use crate::pipeline::ArticulatedObject;
+use crate::pose::joints::{anchor_link, estimate_joints, JointSearchConfig, LinkMeshes};
 use crate::pose::{self, Anchor, ObjectModel};
 use crate::render::Renderer;
 use crate::roi::{MaskWeights, RoiParams, MASK_PARAMS, ROI_PARAMS};
@@ -18,6 +27,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
+use std::sync::Arc;
 use std::time::Instant;
 
 /// The searched parameter names: m, and the mask weights with `--train-mask`.
@@ -85,12 +95,18 @@ pub fn make_pairs(views: &[ImageId], seed: u64) -> Vec<(usize, usize)> {
     pairs
 }
 
-/// Disagreement of two world-from-object poses.
+/// Disagreement of two world-from-object poses (and, for an articulated object, joint states).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PairCost {
     pub t_m: f64,
     pub r_rad: f64,
-    /// `t_m + w_r · r_rad`.
+    /// Sum over the revolute joints of |q_a − q_b| (radians, the shorter way round) and over
+    /// the prismatic joints (metres); 0 for a rigid object.
+    #[serde(default)]
+    pub joint_rad: f64,
+    #[serde(default)]
+    pub joint_m: f64,
+    /// `t_m + w_r · r_rad`, plus `w_r · joint_rad + joint_m` for an articulated object.
     pub cost: f64,
 }
 
@@ -103,8 +119,39 @@ pub fn pair_cost(a: &Pose, b: &Pose, w_r: f64) -> PairCost {
     PairCost {
         t_m,
         r_rad,
+        joint_rad: 0.0,
+        joint_m: 0.0,
         cost: t_m + w_r * r_rad,
     }
+}
+
+/// [`pair_cost`] plus the joint states' disagreement (`qa`, `qb`: one entry per joint, as
+/// `kinds`): per movable joint |q_a − q_b|, a revolute one's in radians weighted by w_r like
+/// the rotation term, a prismatic one's in metres like the translation term, so the cost
+/// keeps its units.
+pub fn articulated_pair_cost(
+    a: &Pose,
+    b: &Pose,
+    qa: &[f32],
+    qb: &[f32],
+    kinds: &[JointKind],
+    w_r: f64,
+) -> PairCost {
+    let mut c = pair_cost(a, b, w_r);
+    for ((kind, &x), &y) in kinds.iter().zip(qa).zip(qb) {
+        let d = (x as f64 - y as f64).abs();
+        match kind {
+            // A continuous joint's states ±π apart are one rotation.
+            JointKind::Revolute => {
+                let d = d.rem_euclid(std::f64::consts::TAU);
+                c.joint_rad += d.min(std::f64::consts::TAU - d);
+            }
+            JointKind::Prismatic => c.joint_m += d,
+            JointKind::Fixed => {}
+        }
+    }
+    c.cost += w_r * c.joint_rad + c.joint_m;
+    c
 }
 
 /// The objective over all pairs.
@@ -117,7 +164,22 @@ pub struct Consistency {
     /// Means over the pairs where both views had an estimate (NaN when none had).
     pub mean_t_m: f64,
     pub mean_r_rad: f64,
+    /// An articulated object's mean |q_a − q_b| over those pairs and over its revolute joints
+    /// (radians) and its prismatic joints (metres); `None` for a rigid object or a model
+    /// without joints of that kind.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mean_joint_rad: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mean_joint_m: Option<f64>,
     pub pair_costs: Vec<f64>,
+}
+
+/// An articulated object's joint states per view (one entry per joint; `None`: no estimate)
+/// and its joints' kinds.
+#[derive(Debug, Clone, Copy)]
+pub struct ViewJoints<'a> {
+    pub kinds: &'a [JointKind],
+    pub states: &'a [Option<Vec<f32>>],
 }
 
 /// The trial value from each view's world_from_object (`None`: no estimate).
@@ -126,18 +188,43 @@ pub fn consistency(
     pairs: &[(usize, usize)],
     cfg: &ObjectiveConfig,
 ) -> Consistency {
+    consistency_with_joints(world_from_object, None, pairs, cfg)
+}
+
+/// [`consistency`], with an articulated object's joint states: each pair costs
+/// [`articulated_pair_cost`], and a view without states counts as one without an estimate.
+pub fn consistency_with_joints(
+    world_from_object: &[Option<Pose>],
+    joints: Option<ViewJoints<'_>>,
+    pairs: &[(usize, usize)],
+    cfg: &ObjectiveConfig,
+) -> Consistency {
     let mut failed_views = 0;
     let (mut sum_t, mut sum_r, mut both) = (0.0, 0.0, 0usize);
+    let (mut sum_jr, mut sum_jm) = (0.0, 0.0);
+    let view = |i: usize| -> Option<(Pose, Option<&[f32]>)> {
+        let pose = world_from_object.get(i).copied().flatten()?;
+        match joints {
+            None => Some((pose, None)),
+            Some(j) => Some((pose, Some(j.states.get(i)?.as_deref()?))),
+        }
+    };
     let pair_costs: Vec<f64> = pairs
         .iter()
         .map(|&(a, b)| {
-            let pa = world_from_object.get(a).copied().flatten();
-            let pb = world_from_object.get(b).copied().flatten();
+            let (pa, pb) = (view(a), view(b));
             match (pa, pb) {
-                (Some(pa), Some(pb)) => {
-                    let c = pair_cost(&pa, &pb, cfg.w_r);
+                (Some((pa, qa)), Some((pb, qb))) => {
+                    let c = match (joints, qa, qb) {
+                        (Some(j), Some(qa), Some(qb)) => {
+                            articulated_pair_cost(&pa, &pb, qa, qb, j.kinds, cfg.w_r)
+                        }
+                        _ => pair_cost(&pa, &pb, cfg.w_r),
+                    };
                     sum_t += c.t_m;
                     sum_r += c.r_rad;
+                    sum_jr += c.joint_rad;
+                    sum_jm += c.joint_m;
                     both += 1;
                     c.cost
                 }
@@ -150,11 +237,17 @@ pub fn consistency(
         })
         .collect();
     let mean = |s: f64| if both > 0 { s / both as f64 } else { f64::NAN };
+    let per_joint = |kind: JointKind, sum: f64| {
+        let n = joints?.kinds.iter().filter(|&&k| k == kind).count();
+        (n > 0).then(|| mean(sum) / n as f64)
+    };
     Consistency {
         value: pair_costs.iter().sum::<f64>() / pair_costs.len().max(1) as f64,
         failed_views,
         mean_t_m: mean(sum_t),
         mean_r_rad: mean(sum_r),
+        mean_joint_rad: per_joint(JointKind::Revolute, sum_jr),
+        mean_joint_m: per_joint(JointKind::Prismatic, sum_jm),
         pair_costs,
     }
 }
@@ -164,8 +257,12 @@ pub fn consistency(
 pub struct ViewResult {
     pub image: ImageId,
     pub world_from_object: Option<Pose>,
-    /// Where this view's estimate puts the anchor p on the model (model frame, metres).
+    /// Where this view's estimate puts the anchor p on the model (model frame, metres; for an
+    /// articulated object, on the anchor part placed at the reference state).
     pub p_model: Option<Vec3>,
+    /// An articulated object's joint states (one entry per joint).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub joint_states: Option<Vec<f32>>,
     pub failure: Option<String>,
     pub ms: f64,
 }
@@ -183,11 +280,16 @@ pub struct TrialEvaluation {
     /// The median over views of [`ViewResult::p_model`] as ROI parameters (`mx`, `my`, `mz`):
     /// where this trial's estimates say the keypoint's region lies in the model's box.
     pub anchor_in_box: Option<[f64; 3]>,
+    /// An articulated object's anchor link, the one the trial's ROI centre falls in (by name).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub anchor_link: Option<String>,
 }
 
 impl TrialEvaluation {
     /// The user attributes a trial records: failed view count (and how many of those could not
-    /// be read), mean translation and rotation disagreement, and its duration.
+    /// be read), mean translation and rotation disagreement, and its duration; for an
+    /// articulated object also the mean joint disagreement ([`ATTR_MEAN_JOINT_RAD`],
+    /// [`ATTR_MEAN_JOINT_M`], for the kinds of joint it has) and the anchor link's name.
     pub fn user_attrs(&self) -> BTreeMap<String, serde_json::Value> {
         let c = &self.consistency;
         let num = |v: f64| {
@@ -212,8 +314,73 @@ impl TrialEvaluation {
             ),
         ]
         .into_iter()
+        .chain(c.mean_joint_rad.map(|v| (ATTR_MEAN_JOINT_RAD, num(v))))
+        .chain(c.mean_joint_m.map(|v| (ATTR_MEAN_JOINT_M, num(v))))
+        .chain(
+            self.anchor_link
+                .as_ref()
+                .map(|l| (ATTR_ANCHOR_LINK, serde_json::Value::from(l.as_str()))),
+        )
         .map(|(k, v)| (k.to_string(), v))
         .collect()
+    }
+}
+
+/// An articulated object on one worker's renderer: the model from its URDF (loaded once per
+/// study, shared by the workers) and its links uploaded for the joint search, per anchor link.
+pub struct ArticulatedModel {
+    pub object: Arc<ArticulatedObject>,
+    links: BTreeMap<usize, LinkMeshes>,
+}
+
+/// What the joint search of one trial uses: the object, its anchor link and the links' meshes.
+#[derive(Clone, Copy)]
+struct Anchored<'a> {
+    object: &'a ArticulatedObject,
+    links: &'a LinkMeshes,
+    anchor: usize,
+    /// The anchor link's pose in the object frame at the reference state.
+    object_from_anchor: Pose,
+}
+
+impl ArticulatedModel {
+    pub fn new(object: Arc<ArticulatedObject>) -> Self {
+        ArticulatedModel {
+            object,
+            links: BTreeMap::new(),
+        }
+    }
+
+    /// The anchor link of a ROI centred at `roi_centre` (object frame, reference state), its
+    /// links uploaded on first use.
+    fn anchored(
+        &mut self,
+        renderer: &mut Renderer,
+        roi_centre: Vec3,
+        cfg: &JointSearchConfig,
+    ) -> Result<Anchored<'_>, String> {
+        let (model, q_ref) = (&self.object.model, &self.object.q_ref);
+        let anchor = anchor_link(model, q_ref, roi_centre, cfg).map_err(|e| error_chain(&e))?;
+        if let std::collections::btree_map::Entry::Vacant(slot) = self.links.entry(anchor) {
+            let links = LinkMeshes::upload(renderer, model, anchor, q_ref, cfg)
+                .map_err(|e| format!("cannot upload the links: {}", error_chain(&e)))?;
+            slot.insert(links);
+        }
+        let links = self
+            .links
+            .get(&anchor)
+            .ok_or("the anchor link's meshes were not uploaded")?;
+        let object_from_anchor = model
+            .object_from_links(q_ref)
+            .get(anchor)
+            .copied()
+            .ok_or("the anchor link is not in the model")?;
+        Ok(Anchored {
+            object: &self.object,
+            links,
+            anchor,
+            object_from_anchor,
+        })
     }
 }
 
@@ -248,10 +415,14 @@ fn anchor_of(
     .map_err(|e| error_chain(&e))
 }
 
-/// Estimates every paired view's pose with `params` and scores the pairs' consistency.
+/// Estimates every paired view's pose with `params` and scores the pairs' consistency. With
+/// `articulated` (the object has a URDF) each view's pose is followed by the joint search,
+/// anchored on the link the ROI's centre falls in; its object pose is the view's, and the
+/// pairs also score their joint states ([`consistency_with_joints`]).
 pub fn evaluate(
     renderer: &mut Renderer,
     model: &ObjectModel,
+    articulated: Option<&mut ArticulatedModel>,
     set: &TrainSet,
     params: &TrialParams,
     cfg: &TrainConfig,
@@ -278,11 +449,17 @@ pub fn evaluate(
         Some(Err(e)) => Err(format!("cannot crop the model to the trial's ROI: {e}")),
         None => Ok(model),
     };
+    // The anchor part is the link the trial's ROI centre falls in: the ROI's offset chooses it.
+    let joints = articulated.map(|a| {
+        let centre = params.roi.centre(&model.clone()?.bounds);
+        a.anchored(renderer, centre, &cfg.estimator.joints)
+    });
     let mut world = vec![None; set.views.len()];
+    let mut states = vec![None; set.views.len()];
     let mut views = Vec::new();
     for (i, view) in set.views.iter().enumerate().filter(|(i, _)| used[*i]) {
         let t0 = Instant::now();
-        let result = (|| -> Result<(Pose, Vec3), String> {
+        let result = (|| -> Result<(Pose, Vec3, Option<Vec<f32>>), String> {
             let model = model.clone()?;
             let per = view.perception.as_ref().map_err(|e| e.clone())?;
             let (p, mask) = anchor_of(view, per, params, cfg, &model.bounds)?;
@@ -298,16 +475,44 @@ pub fn evaluate(
             };
             let e = pose::estimate(renderer, model, obs, &anchor, &params.roi, &cfg.estimator)
                 .map_err(|e| error_chain(&e))?;
+            let Some(joints) = &joints else {
+                return Ok((
+                    view.world_from_camera.compose(&e.camera_from_object),
+                    e.camera_from_object.inverse().transform_point(p),
+                    None,
+                ));
+            };
+            let a = joints.clone()?;
+            let j = estimate_joints(
+                renderer,
+                &a.object.model,
+                a.links,
+                obs,
+                &e.camera_from_object,
+                &a.object.q_ref,
+                &cfg.estimator.fine_score,
+                &cfg.estimator.joints,
+            )
+            .map_err(|e| format!("joint search: {}", error_chain(&e)))?;
+            // p on the anchor part, placed where the reference model has it (where the ROI's
+            // parameters are measured).
+            let camera_from_anchor = j.camera_from_links.get(a.anchor).ok_or("no anchor pose")?;
+            let p_model = a
+                .object_from_anchor
+                .transform_point(camera_from_anchor.inverse().transform_point(p));
             Ok((
-                view.world_from_camera.compose(&e.camera_from_object),
-                e.camera_from_object.inverse().transform_point(p),
+                view.world_from_camera.compose(&j.camera_from_object),
+                p_model,
+                Some(j.q),
             ))
         })();
         world[i] = result.as_ref().ok().map(|r| r.0);
+        states[i] = result.as_ref().ok().and_then(|r| r.2.clone());
         views.push(ViewResult {
             image: view.id,
             world_from_object: world[i],
             p_model: result.as_ref().ok().map(|r| r.1),
+            joint_states: states[i].clone(),
             failure: result.err(),
             ms: t0.elapsed().as_secs_f64() * 1000.0,
         });
@@ -318,9 +523,18 @@ pub fn evaluate(
         let r = RoiParams::from_centre_diameter(&m.bounds, centre, 0.0);
         Some([r.mx as f64, r.my as f64, r.mz as f64])
     });
+    let articulated = joints.is_some();
+    let anchored = joints.and_then(Result::ok);
+    let kinds: Vec<JointKind> = anchored
+        .map(|a| a.object.model.joints.iter().map(|j| j.kind).collect())
+        .unwrap_or_default();
+    let view_joints = articulated.then_some(ViewJoints {
+        kinds: &kinds,
+        states: &states,
+    });
     TrialEvaluation {
         params: *params,
-        consistency: consistency(&world, &set.pairs, &cfg.objective),
+        consistency: consistency_with_joints(&world, view_joints, &set.pairs, &cfg.objective),
         views,
         ms: started.elapsed().as_secs_f64() * 1000.0,
         unreadable_views: set
@@ -330,6 +544,9 @@ pub fn evaluate(
             .filter(|(v, used)| **used && v.unreadable)
             .count(),
         anchor_in_box,
+        anchor_link: anchored
+            .and_then(|a| a.object.model.links.get(a.anchor))
+            .map(|l| l.name.clone()),
     }
 }
 
@@ -404,6 +621,61 @@ mod tests {
             a.translation,
         );
         assert!(pair_cost(&a, &flip, 0.1).r_rad < 0.01);
+    }
+
+    #[test]
+    fn an_articulated_pair_adds_its_joints_in_the_pose_terms_units() {
+        // 3 mm and 0.1 rad apart; a revolute joint at 0.5 and 0.6 rad, a prismatic one at 20
+        // and 25 mm, a fixed one (ignored whatever its entries).
+        let a = Pose::new(Mat3::IDENTITY, Vec3::new(0.1, 0.0, 0.3));
+        let b = Pose::new(
+            crate::geometry::rotation_from_axis_angle(Vec3::X, 0.1),
+            Vec3::new(0.1, 0.003, 0.3),
+        );
+        let kinds = [JointKind::Revolute, JointKind::Prismatic, JointKind::Fixed];
+        let c = articulated_pair_cost(&a, &b, &[0.5, 0.02, 0.0], &[0.6, 0.025, 0.3], &kinds, 0.1);
+        assert!((c.joint_rad - 0.1).abs() < 1e-6, "{c:?}");
+        assert!((c.joint_m - 0.005).abs() < 1e-8, "{c:?}");
+        // 0.003 m + 0.1 · 0.1 rad + 0.1 · 0.1 rad + 0.005 m.
+        assert!((c.cost - 0.028).abs() < 1e-6, "{c:?}");
+        // The rigid terms are the rigid pair's, bit for bit, and a rigid pair has no joint terms.
+        let rigid = pair_cost(&a, &b, 0.1);
+        assert_eq!((c.t_m, c.r_rad), (rigid.t_m, rigid.r_rad));
+        assert_eq!(rigid.cost, rigid.t_m + 0.1 * rigid.r_rad);
+        assert_eq!((rigid.joint_rad, rigid.joint_m), (0.0, 0.0));
+        // A continuous joint's states either side of ±π are 2π − 6.2 rad apart.
+        let wrap = articulated_pair_cost(&a, &a, &[3.1], &[-3.1], &[JointKind::Revolute], 0.1);
+        assert!((wrap.joint_rad - (std::f64::consts::TAU - 6.2)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn joint_consistency_averages_per_joint_and_needs_every_views_states() {
+        let p = Pose::IDENTITY;
+        let cfg = ObjectiveConfig::default();
+        let world = [Some(p), Some(p), Some(p), Some(p)];
+        let pairs = [(0, 1), (2, 3)];
+        let kinds = [JointKind::Revolute, JointKind::Revolute];
+        let states = [
+            Some(vec![0.0, 0.0]),
+            Some(vec![0.2, 0.4]),
+            Some(vec![1.0, 1.0]),
+            None,
+        ];
+        let joints = ViewJoints {
+            kinds: &kinds,
+            states: &states,
+        };
+        let c = consistency_with_joints(&world, Some(joints), &pairs, &cfg);
+        // Pair 0: 0.1 · (0.2 + 0.4); pair 1: view 3 has no states, one missing view.
+        assert_eq!(c.failed_views, 1);
+        assert!((c.pair_costs[0] - 0.06).abs() < 1e-7, "{c:?}");
+        assert_eq!(c.pair_costs[1], cfg.missing_view_penalty);
+        assert!((c.mean_joint_rad.unwrap() - 0.3).abs() < 1e-7, "{c:?}");
+        assert_eq!(c.mean_joint_m, None);
+        // A rigid object's consistency is the one without joints, and records none.
+        let rigid = consistency(&world, &pairs, &cfg);
+        assert_eq!(rigid, consistency_with_joints(&world, None, &pairs, &cfg));
+        assert_eq!((rigid.value, rigid.mean_joint_rad), (0.0, None));
     }
 
     #[test]

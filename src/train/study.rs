@@ -6,9 +6,9 @@
 //! pieces ([`load_train_set`], [`workers`]).
 
 use super::{
-    evaluate, keypoint_on_model, AnchorProposals, CacheEvent, KeypointOnModel, ObjectiveConfig,
-    TrainConfig, TrainError, TrainSet, TrialParams, ATTR_FAILED_VIEWS, ATTR_UNREADABLE_VIEWS,
-    CACHE_DIR,
+    evaluate, keypoint_on_model, AnchorProposals, ArticulatedModel, CacheEvent, KeypointOnModel,
+    ObjectiveConfig, TrainConfig, TrainError, TrainSet, TrialParams, ATTR_FAILED_VIEWS,
+    ATTR_UNREADABLE_VIEWS, CACHE_DIR,
 };
 use crate::dataset::Dataset;
 use crate::optimize::{
@@ -21,7 +21,7 @@ use crate::roi::{mesh_hash, study_dir, study_name, Provenance, RoiFile, ROI_FILE
 use crate::stages::Stages;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 /// Study user attribute holding the [`StudySettings`] a study was created with.
@@ -48,6 +48,11 @@ pub struct StudySettings {
     /// recorded, which then match any mesh.
     #[serde(default)]
     pub mesh_sha256: Option<String>,
+    /// An articulated object's URDF ([`mesh_hash`] of `models/obj_XXXXXX.urdf`): its trials
+    /// also run the joint search and score joint states. Absent for a rigid object, so a
+    /// rigid study's record is unchanged.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub urdf_sha256: Option<String>,
     #[serde(default = "builtin")]
     pub features: String,
     #[serde(default = "builtin")]
@@ -77,6 +82,7 @@ impl StudySettings {
         obj_id: u32,
         train_mask: bool,
         mesh: &str,
+        urdf: Option<&str>,
         stages: &Stages,
         cfg: &TrainConfig,
     ) -> Self {
@@ -85,6 +91,7 @@ impl StudySettings {
             obj_id,
             train_mask,
             mesh_sha256: Some(mesh.to_string()),
+            urdf_sha256: urdf.map(str::to_string),
             features: stages.features.to_string(),
             segment: stages.segment.to_string(),
             objective: cfg.objective.clone(),
@@ -113,6 +120,7 @@ impl StudySettings {
                     obj_id: old.obj_id,
                     train_mask: old.train_mask,
                     mesh_sha256: None,
+                    urdf_sha256: None,
                     features: builtin(),
                     segment: builtin(),
                     objective: old.config.objective,
@@ -188,9 +196,12 @@ pub struct StudyOutcome {
 pub struct Worker {
     pub renderer: Renderer,
     pub model: ObjectModel,
+    /// `Some` when the object has a URDF and the joint search is on.
+    pub articulated: Option<ArticulatedModel>,
 }
 
-/// Renderers for `jobs` workers, each with the object uploaded.
+/// Renderers for `jobs` workers, each with the object uploaded; an articulated object's URDF
+/// is loaded once and shared (each worker uploads its links on first use).
 pub fn workers(
     ds: &Dataset,
     obj_id: u32,
@@ -198,14 +209,36 @@ pub fn workers(
     jobs: usize,
 ) -> Result<Vec<Worker>, TrainError> {
     let mesh = ds.load_mesh(obj_id)?;
+    let object = match joint_urdf(ds, obj_id, cfg) {
+        Some(path) => Some(Arc::new(
+            crate::pipeline::ArticulatedObject::load(&path).map_err(|e| {
+                TrainError::Articulated {
+                    obj_id,
+                    reason: format!("{e:#}"),
+                }
+            })?,
+        )),
+        None => None,
+    };
     (0..jobs.max(1))
         .map(|_| {
             let mut renderer =
                 Renderer::new(RenderConfig::default()).map_err(crate::pose::PoseError::from)?;
             let model = ObjectModel::new(&mut renderer, obj_id, &mesh, &cfg.estimator)?;
-            Ok(Worker { renderer, model })
+            Ok(Worker {
+                renderer,
+                model,
+                articulated: object.clone().map(ArticulatedModel::new),
+            })
         })
         .collect()
+}
+
+/// The URDF of an object whose trials run the joint search: it has one and the search is on
+/// (as in the estimate job).
+fn joint_urdf(ds: &Dataset, obj_id: u32, cfg: &TrainConfig) -> Option<PathBuf> {
+    ds.urdf_path(obj_id)
+        .filter(|_| cfg.estimator.joints.enabled)
 }
 
 /// Loads the train set, reporting the cache's progress and the entries it had to recompute.
@@ -280,7 +313,14 @@ pub fn objective<'a>(
             .map_err(|_| "worker pool poisoned".to_string())?
             .pop()
             .ok_or("no free worker (more jobs than renderers)")?;
-        let eval = evaluate(&mut worker.renderer, &worker.model, set, &params, cfg);
+        let eval = evaluate(
+            &mut worker.renderer,
+            &worker.model,
+            worker.articulated.as_mut(),
+            set,
+            &params,
+            cfg,
+        );
         if let Ok(mut p) = pool.lock() {
             p.push(worker);
         }
@@ -375,6 +415,9 @@ pub fn run_study(
     let cfg = &opts.config;
     let mesh_path = ds.model_path(obj_id)?;
     let mesh = mesh_hash(&mesh_path)?;
+    let urdf = joint_urdf(ds, obj_id, cfg)
+        .map(|p| mesh_hash(&p))
+        .transpose()?;
     let dir = opts
         .study
         .clone()
@@ -388,7 +431,14 @@ pub fn run_study(
     // Other `train` processes (and Optuna workers) may have the study open too: the journal
     // is shared trial by trial, the cache's files are written atomically.
     let mut study = Study::open(&dir, &name, &space, opts.sampler, opts.seed)?;
-    let now = StudySettings::new(obj_id, opts.train_mask, &mesh, &opts.stages, cfg);
+    let now = StudySettings::new(
+        obj_id,
+        opts.train_mask,
+        &mesh,
+        urdf.as_deref(),
+        &opts.stages,
+        cfg,
+    );
     // Kept as a JSON string: strings survive the journal exactly.
     let now_text = serde_json::to_string(&now).map_err(|e| TrainError::Settings(e.to_string()))?;
     let recorded = StudySettings::of(&study)
@@ -571,6 +621,7 @@ mod tests {
             3,
             false,
             "sha256:aa",
+            None,
             &Stages::default(),
             &TrainConfig::default(),
         )
@@ -600,5 +651,24 @@ mod tests {
         let mut version = now.clone();
         version.version += 1;
         assert!(!version.admits(&now));
+    }
+
+    #[test]
+    fn a_rigid_record_has_no_urdf_and_an_articulated_study_needs_its_own() {
+        let rigid = settings();
+        assert!(serde_json::to_value(&rigid)
+            .unwrap()
+            .get("urdf_sha256")
+            .is_none());
+        let articulated = StudySettings {
+            urdf_sha256: Some("sha256:cc".into()),
+            ..rigid.clone()
+        };
+        // A study recorded without the joint objective does not go on with it, nor the reverse.
+        assert!(!rigid.admits(&articulated));
+        assert!(!articulated.admits(&rigid));
+        let text = serde_json::to_string(&articulated).unwrap();
+        let back: StudySettings = serde_json::from_str(&text).unwrap();
+        assert!(back.admits(&articulated));
     }
 }

@@ -180,13 +180,27 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
     // Warm-up: the first render calls allocate the atlas and staging buffers.
     let warm = random_params(&mut rng, args.train_mask);
-    train::evaluate(&mut worker.renderer, &worker.model, &set, &warm, &cfg);
+    train::evaluate(
+        &mut worker.renderer,
+        &worker.model,
+        worker.articulated.as_mut(),
+        &set,
+        &warm,
+        &cfg,
+    );
     let mut ms: Vec<f64> = Vec::new();
     let mut views = 0usize;
     let cpu0 = cpu_seconds();
     for _ in 0..args.measure.max(1) {
         let p = random_params(&mut rng, args.train_mask);
-        let e = train::evaluate(&mut worker.renderer, &worker.model, &set, &p, &cfg);
+        let e = train::evaluate(
+            &mut worker.renderer,
+            &worker.model,
+            worker.articulated.as_mut(),
+            &set,
+            &p,
+            &cfg,
+        );
         views += e.views.len();
         ms.push(e.ms);
     }
@@ -259,13 +273,27 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             if args.train_mask {
                 p.mask_weights = Some(crate::roi::MaskWeights { w1: 0.0, w2: 0.0 });
             }
-            let tv = train::evaluate(&mut worker.renderer, &worker.model, &set, &p, &cfg);
+            let tv = train::evaluate(
+                &mut worker.renderer,
+                &worker.model,
+                worker.articulated.as_mut(),
+                &set,
+                &p,
+                &cfg,
+            );
             let fv = if args.no_full {
                 f64::NAN
             } else {
-                train::evaluate(&mut worker.renderer, &full_model, &set, &p, &full_cfg)
-                    .consistency
-                    .value
+                train::evaluate(
+                    &mut worker.renderer,
+                    &full_model,
+                    worker.articulated.as_mut(),
+                    &set,
+                    &p,
+                    &full_cfg,
+                )
+                .consistency
+                .value
             };
             if !args.json {
                 println!(

@@ -1,7 +1,9 @@
 //! The report's content as [`Block`]s: Table II and its companions from the summary.
 
 use super::{Block, ReportInputs};
-use crate::eval::{MethodSummary, Metrics, Summary};
+use crate::eval::articulated::{joint_cells, part_cells, JOINT_HEADER, PART_HEADER};
+use crate::eval::summary::ArticulatedTables;
+use crate::eval::{EvalConfig, MethodSummary, Metrics, Summary};
 use std::path::{Path, PathBuf};
 
 fn pct(v: f64) -> String {
@@ -153,6 +155,58 @@ pub(super) fn method_rows<'a>(
         .iter()
         .filter_map(|n| map.get(n).map(|m| (n.clone(), m)))
         .collect()
+}
+
+/// The "Articulated objects" section: per method, the per-part and the per-joint table
+/// (EfficientCAPER's layout, [`crate::eval::articulated`]).
+fn articulated_blocks(methods: &[(String, &ArticulatedTables)], cfg: &EvalConfig) -> Vec<Block> {
+    let header = |h: &[&str]| h.iter().map(|c| c.to_string()).collect::<Vec<_>>();
+    let mut b = vec![
+        Block::Heading(2, "Articulated objects".into()),
+        Block::Paragraph(format!(
+            "Per part (URDF link) of each articulated object, from the part errors `estimate` \
+             wrote into results.jsonl: rotation error (°), error of the part's box centre (mm), \
+             3D IoU of the part's box at the estimated and at the true pose, and success \
+             (translation ≤ {:.0} mm and rotation ≤ {} rad). n counts the ground-truth parts of \
+             the pairs with ground-truth joint states that results.jsonl records; a failed pair's \
+             parts fail every rate, and error statistics are over the estimated parts. Joint \
+             errors (° for revolute, mm for prismatic joints) are over the estimated pairs only: \
+             a failed pair has no joint state to compare. Medians are the upper middle value of \
+             an even count.",
+            cfg.success_t_m * 1000.0,
+            cfg.success_r_rad,
+        )),
+    ];
+    for (name, t) in methods {
+        b.push(Block::Heading(3, name.clone()));
+        if t.parts.is_empty() {
+            b.push(Block::Paragraph(
+                "No part results: results.jsonl is missing, or none of its pairs has \
+                 ground-truth joint states."
+                    .into(),
+            ));
+        } else {
+            b.push(Block::Table(
+                header(&PART_HEADER),
+                t.parts.iter().map(part_cells).collect(),
+            ));
+        }
+        if t.joints.is_empty() {
+            if !t.parts.is_empty() {
+                b.push(Block::Paragraph(
+                    "No joint errors: no pair was estimated, or the objects have no movable \
+                     joint."
+                        .into(),
+                ));
+            }
+        } else {
+            b.push(Block::Table(
+                header(&JOINT_HEADER),
+                t.joints.iter().map(joint_cells).collect(),
+            ));
+        }
+    }
+    b
 }
 
 fn axis_name(i: usize) -> &'static str {
@@ -348,6 +402,14 @@ pub fn build_blocks(
                 format!("objects {}", symmetric.join(", "))
             }
         )));
+    }
+
+    let articulated: Vec<(String, &ArticulatedTables)> = rows
+        .iter()
+        .filter_map(|(n, m)| m.articulated.as_ref().map(|a| (n.clone(), a)))
+        .collect();
+    if !articulated.is_empty() {
+        b.extend(articulated_blocks(&articulated, cfg));
     }
 
     if let Some(base) = &summary.transfer_baseline {
@@ -597,4 +659,141 @@ pub fn build_blocks(
             .into(),
     ));
     b
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::eval::articulated::{ArticulatedSummary, PartError};
+    use crate::eval::report::{console_table, render_html, render_markdown};
+    use std::collections::{BTreeMap, BTreeSet};
+
+    fn method(articulated: Option<ArticulatedTables>) -> MethodSummary {
+        let cfg = EvalConfig::default();
+        MethodSummary {
+            csvs: vec!["results.csv".into()],
+            all: Metrics::from_instances(&[], &BTreeMap::new(), &BTreeSet::new(), &cfg),
+            objects: BTreeMap::new(),
+            categories: BTreeMap::new(),
+            timing: None,
+            unmatched_estimates: 0,
+            estimate_config: None,
+            articulated,
+            instances: vec![],
+        }
+    }
+
+    fn summary(methods: Vec<(&str, MethodSummary)>) -> Summary {
+        Summary {
+            dataset: "ds".into(),
+            split: crate::dataset::Split::Test,
+            config: EvalConfig::default(),
+            method_order: methods.iter().map(|(n, _)| n.to_string()).collect(),
+            methods: methods
+                .into_iter()
+                .map(|(n, m)| (n.to_string(), m))
+                .collect(),
+            transfer_order: vec![],
+            transfer: BTreeMap::new(),
+            transfer_baseline: None,
+            w_r_order: vec![],
+            w_r: BTreeMap::new(),
+            objects: BTreeMap::new(),
+            scenes: vec![1],
+            warnings: vec![],
+        }
+    }
+
+    fn markdown(s: &Summary) -> String {
+        let inputs = ReportInputs {
+            studies: &[],
+            command: "partpose eval".into(),
+            overlays: false,
+        };
+        render_markdown(&build_blocks(s, &inputs, &[], &[], Path::new(".")))
+    }
+
+    /// Object 7: lid estimated twice (2° / 10 mm / IoU 0.6 success, 6° / 40 mm / IoU 0.3
+    /// failure) and missing once; hinge errors 1° and 3°.
+    fn tables() -> ArticulatedTables {
+        let mut acc = ArticulatedSummary::new();
+        let e = |rot_err_deg, trans_err_mm, iou_3d, success| PartError {
+            rot_err_deg,
+            trans_err_mm,
+            iou_3d,
+            success,
+        };
+        acc.add(7, "lid", &e(2.0, 10.0, 0.6, true));
+        acc.add(7, "lid", &e(6.0, 40.0, 0.3, false));
+        acc.add_missing(7, "lid");
+        acc.add_joint(7, "hinge", "deg", 1.0);
+        acc.add_joint(7, "hinge", "deg", 3.0);
+        let (parts, joints) = acc.finish();
+        ArticulatedTables { parts, joints }
+    }
+
+    #[test]
+    fn the_report_has_an_articulated_section_with_each_methods_tables() {
+        let s = summary(vec![
+            ("rigid", method(None)),
+            ("partpose", method(Some(tables()))),
+        ]);
+        let md = markdown(&s);
+        assert!(md.contains("## Articulated objects"), "{md}");
+        assert!(md.contains("### partpose"), "{md}");
+        // n = 3: success 1/3 = 33.3%; rot mean 4, median (upper) 6; trans mean 25, median 40;
+        // IoU mean 0.45, ≥ 0.25 2/3 = 66.7%, ≥ 0.5 1/3 = 33.3%.
+        assert!(
+            md.contains(
+                "| 7 | lid | 3 | 33.3% | 4.00 / 6.00 | 25.0 / 40.0 | 0.450 | 66.7% | 33.3% |"
+            ),
+            "{md}"
+        );
+        // hinge: median (upper middle of 1, 3) 3, mean 2.
+        assert!(md.contains("| 7 | hinge | 2 | 3.00 | 2.00 | deg |"), "{md}");
+        assert!(
+            md.contains("| Object | Part | n | Success | Rot. err. ° (mean / median) |"),
+            "{md}"
+        );
+        // The method without articulated objects gets no subsection.
+        assert!(!md.contains("### rigid"), "{md}");
+        // The section sits between the category-level metrics and the timings.
+        let at = |t: &str| md.find(t).unwrap_or(usize::MAX);
+        assert!(at("## Category-level") < at("## Articulated objects"));
+        assert!(at("## Articulated objects") < at("## Timings"));
+
+        let inputs = ReportInputs {
+            studies: &[],
+            command: "partpose eval".into(),
+            overlays: false,
+        };
+        let blocks = build_blocks(&s, &inputs, &[], &[], Path::new("."));
+        let html = render_html(&blocks, Path::new("."), "report").expect("no images to inline");
+        assert!(html.contains("Articulated objects"), "{html}");
+        assert!(html.contains("hinge"), "{html}");
+
+        let console = console_table(&s);
+        assert!(
+            console.contains("partpose obj 7: lid 33.3%; hinge 3.00 deg"),
+            "{console}"
+        );
+    }
+
+    #[test]
+    fn the_report_has_no_articulated_section_without_articulated_objects() {
+        let md = markdown(&summary(vec![("rigid", method(None))]));
+        assert!(!md.contains("Articulated objects"), "{md}");
+        assert!(!console_table(&summary(vec![("rigid", method(None))])).contains("Articulated"));
+    }
+
+    #[test]
+    fn a_method_with_articulated_objects_but_no_results_says_so() {
+        let empty = ArticulatedTables {
+            parts: vec![],
+            joints: vec![],
+        };
+        let md = markdown(&summary(vec![("partpose", method(Some(empty)))]));
+        assert!(md.contains("## Articulated objects"), "{md}");
+        assert!(md.contains("No part results"), "{md}");
+    }
 }

@@ -2,8 +2,9 @@
 //! report — `report.md` and a self-contained `report.html` (images inlined) with the same
 //! content, laid out like Section IV of the PartPose paper: Table II (rows = methods, columns =
 //! objects, categories and all; translation, rotation, both, picking proxy), errors as
-//! mean ± std, the NOCS-family and symmetry-aware metrics, Table III (knowledge transfer) and
-//! Table IV (w_r) when their runs are given, timings, and the settings used.
+//! mean ± std, the NOCS-family and symmetry-aware metrics, the articulated objects' per-part and
+//! per-joint tables when there are any, Table III (knowledge transfer) and Table IV (w_r) when
+//! their runs are given, timings, and the settings used.
 //!
 //! Both formats render one list of [`Block`]s, so they cannot drift apart.
 //!
@@ -22,6 +23,7 @@ use super::plots::{self, StudyHistory};
 use super::{EvalError, Metrics, Summary};
 use crate::dataset::Dataset;
 use blocks::{method_rows, opt_pct, Columns};
+use std::collections::BTreeSet;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -205,6 +207,53 @@ pub fn console_table(summary: &Summary) -> String {
             for v in cols.values(m, &|x| Some(f(x))) {
                 let _ = write!(s, " {:>12}", opt_pct(v));
             }
+            s.push('\n');
+        }
+        s.push('\n');
+    }
+    // Articulated objects: one line per (method, object), the per-part success rates and the
+    // median joint errors (the report has the full tables).
+    let mut articulated = Vec::new();
+    for (n, m) in &rows {
+        let Some(a) = &m.articulated else { continue };
+        let objects: BTreeSet<u32> = a
+            .parts
+            .iter()
+            .map(|r| r.obj_id)
+            .chain(a.joints.iter().map(|r| r.obj_id))
+            .collect();
+        for o in objects {
+            let parts: Vec<String> = a
+                .parts
+                .iter()
+                .filter(|r| r.obj_id == o)
+                .map(|r| format!("{} {}", r.part, opt_pct(Some(r.success_rate))))
+                .collect();
+            let joints: Vec<String> = a
+                .joints
+                .iter()
+                .filter(|r| r.obj_id == o)
+                .map(|r| format!("{} {:.2} {}", r.joint, r.err_median, r.unit))
+                .collect();
+            articulated.push(format!(
+                "{n:<width$} obj {o}: {}; {}",
+                if parts.is_empty() {
+                    "—".to_string()
+                } else {
+                    parts.join(", ")
+                },
+                if joints.is_empty() {
+                    "—".to_string()
+                } else {
+                    joints.join(", ")
+                },
+            ));
+        }
+    }
+    if !articulated.is_empty() {
+        s.push_str("Articulated (success per part; median joint error)\n");
+        for line in articulated {
+            s.push_str(&line);
             s.push('\n');
         }
         s.push('\n');

@@ -9,11 +9,11 @@
 //! sphere, in a crop around the whole object. The object frame's pose follows from the
 //! anchor's: `camera_from_object(q) = camera_from_anchor · anchor_from_object(q)`.
 
-use super::Articulated;
+use super::score::{score_view, Sphere};
+use super::{CropConfig, CropWindow, ObservedCrop, PoseError, ScoreWeights};
+use crate::articulated::{Articulated, ArticulatedError};
 use crate::geometry::Pose;
 use crate::perception::Observation;
-use crate::pose::score::{score_view, Sphere};
-use crate::pose::{CropConfig, CropWindow, ObservedCrop, PoseError, ScoreWeights};
 use crate::render::{GpuMesh, RenderOptions, Renderer, Renders, View};
 use glam::{Mat3, Vec3};
 use serde::{Deserialize, Serialize};
@@ -440,45 +440,13 @@ fn refine_joints(
     Ok((best, steps))
 }
 
-/// The anchor link: the one named by `cfg.anchor`, else the one an ROI centre (object frame,
-/// at state `q_ref`) falls in: the link whose bounding box, placed at `q_ref`, is nearest
-/// (0 inside), ties going to the nearer box centre. The ROI learning's offset thus chooses
-/// the anchor part.
+/// The anchor link: the one `cfg.anchor` names, else the one the ROI's centre falls in
+/// ([`Articulated::anchor_link`]).
 pub fn anchor_link(
     model: &Articulated,
     q_ref: &[f32],
     roi_centre_object: Vec3,
     cfg: &JointSearchConfig,
-) -> Result<usize, super::ArticulatedError> {
-    if let Some(name) = &cfg.anchor {
-        return model
-            .link_index(name)
-            .ok_or_else(|| super::ArticulatedError::State {
-                joint: format!("joints.anchor = {name}"),
-                reason: format!(
-                    "model '{}' has no link of that name (links: {})",
-                    model.name,
-                    model
-                        .links
-                        .iter()
-                        .map(|l| l.name.as_str())
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                ),
-            });
-    }
-    let poses = model.object_from_links(q_ref);
-    let mut best = ((f32::INFINITY, f32::INFINITY), model.root);
-    for (l, link) in model.links.iter().enumerate() {
-        let b = link.mesh.bounds();
-        let p = poses[l].inverse().transform_point(roi_centre_object);
-        let key = (
-            (p - p.clamp(b.min, b.max())).length(),
-            p.distance(b.center()),
-        );
-        if key < best.0 {
-            best = (key, l);
-        }
-    }
-    Ok(best.1)
+) -> Result<usize, ArticulatedError> {
+    model.anchor_link(q_ref, roi_centre_object, cfg.anchor.as_deref())
 }
