@@ -400,3 +400,25 @@ fn estimate_writes_joint_states_part_poses_and_the_parts_csv() {
         .collect();
     assert_eq!(ids, ["801", "802", "801", "802"]);
 }
+
+#[test]
+fn info_names_a_broken_urdf_as_a_problem() {
+    let dir = tiny_articulated_set(8);
+    let urdf = dir.path().join("models/obj_000008.urdf");
+    let text = std::fs::read_to_string(&urdf).unwrap();
+    std::fs::write(
+        &urdf,
+        text.replace("type=\"prismatic\"", "type=\"helical\""),
+    )
+    .unwrap();
+    let out = common::partpose()
+        .args(["info", "--quick", "--dataset"])
+        .arg(dir.path())
+        .assert()
+        .failure();
+    let stdout = String::from_utf8_lossy(&out.get_output().stdout).into_owned();
+    assert!(
+        stdout.contains("[urdf]") && stdout.contains("drawer_slide") && stdout.contains("helical"),
+        "{stdout}"
+    );
+}

@@ -682,6 +682,11 @@ impl Dataset {
             if let Err(e) = self.reference(obj_id) {
                 problems.push(Problem::of(&e));
             }
+            if let Some(path) = self.urdf_path(obj_id) {
+                if let Err(e) = crate::articulated::urdf::load(&path) {
+                    problems.push(Problem::new("urdf", e.to_string()));
+                }
+            }
         }
         for split in SPLITS {
             let dir = self.root.join(split.dir_name());
