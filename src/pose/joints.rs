@@ -28,6 +28,10 @@ pub struct JointSearchConfig {
     pub enabled: bool,
     /// States tried, evenly over the limits, in a joint's coarse sweep.
     pub sweep_states: usize,
+    /// Also start from each held link turned half a turn about each axis of its box (a box
+    /// turned end to end, a flat part flipped: what the pose stage's own turns judged on the
+    /// reference model may get wrong).
+    pub half_turns: bool,
 
     /// Halvings of the sweep's step around the best state.
     pub refine_rounds: usize,
@@ -56,6 +60,7 @@ impl Default for JointSearchConfig {
         JointSearchConfig {
             enabled: true,
             sweep_states: 24,
+            half_turns: true,
             refine_rounds: 4,
             polish_rounds: 3,
             polish_translation_m: 0.002,
@@ -303,15 +308,26 @@ pub fn estimate_joints(
         meshes: &links.meshes,
     };
     let reference = model.object_from_links(q_ref);
-    let holds: Vec<Candidate> = reference
-        .iter()
-        .enumerate()
-        .map(|(held, object_from_held)| Candidate {
+    let mut holds = Vec::new();
+    for (held, object_from_held) in reference.iter().enumerate() {
+        let pose = camera_from_object_ref.compose(object_from_held);
+        holds.push(Candidate {
             held,
-            camera_from_held: camera_from_object_ref.compose(object_from_held),
+            camera_from_held: pose,
             q: q_ref.to_vec(),
-        })
-        .collect();
+        });
+        if cfg.half_turns {
+            let c = pose.transform_point(model.links[held].mesh.bounds().center());
+            for axis in [Vec3::X, Vec3::Y, Vec3::Z] {
+                let d = Mat3::from_axis_angle(pose.rotation * axis, std::f32::consts::PI);
+                holds.push(Candidate {
+                    held,
+                    camera_from_held: Pose::new(d * pose.rotation, d * (pose.translation - c) + c),
+                    q: q_ref.to_vec(),
+                });
+            }
+        }
+    }
     let score_before = search.score(renderer, &holds[..1])?[0];
     // Every start swept coarsely; the best refined.
     let mut best: Option<(Candidate, f32)> = None;
