@@ -194,7 +194,7 @@ fn search(
     let c = capture(model, &[q_true], seed);
     let mut r = renderer();
     let cfg = JointSearchConfig::default();
-    let links = LinkMeshes::upload(&mut r, model, 0, &[0.0], &cfg).unwrap();
+    let links = LinkMeshes::upload(&mut r, model, &[0.0], &cfg).unwrap();
     let obs = Observation {
         rgb: &c.rgb,
         depth: &c.depth,

@@ -158,9 +158,12 @@ pub struct SceneGtEntries {
 /// What one image's ground truth says about one object.
 #[derive(Debug, Clone)]
 pub enum GtLookup {
-    /// The image's entry names the object: its instance index, and its pose or why the pose
-    /// is unusable.
-    Found(usize, Result<crate::geometry::Pose, DatasetError>),
+    /// The image's entry names the object: its instance index, and its pose with its joint
+    /// states (empty for a rigid object), or why they are unusable.
+    Found(
+        usize,
+        Result<(crate::geometry::Pose, BTreeMap<String, f32>), DatasetError>,
+    ),
     /// The image's entry is readable and does not name the object.
     Absent,
     /// The image's entry is unusable (or missing), so whether the object is there is unknown.
@@ -191,7 +194,14 @@ impl SceneGtEntries {
         match self.entry(im_id) {
             Err(e) => GtLookup::Unknown(e),
             Ok(records) => match records.iter().position(|r| r.obj_id == obj_id) {
-                Some(i) => GtLookup::Found(i, records[i].camera_from_object.clone()),
+                Some(i) => {
+                    let r = &records[i];
+                    let truth = r
+                        .camera_from_object
+                        .clone()
+                        .and_then(|pose| r.joint_states.clone().map(|states| (pose, states)));
+                    GtLookup::Found(i, truth)
+                }
                 None => GtLookup::Absent,
             },
         }

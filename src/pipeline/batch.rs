@@ -447,15 +447,9 @@ fn articulated_line(
         .articulated(ds, pair.obj_id)?
         .context("the object's URDF is gone")?;
     let model = &object.model;
-    let gt_states = match pair.truth.index() {
-        Some(i) => ds
-            .scene_gt(pair.id.split, pair.id.scene_id)?
-            .and_then(|gt| gt.get(&pair.id.im_id).and_then(|l| l.get(i).cloned()))
-            .map(|g| g.joint_states),
-        None => None,
-    };
-    let gt = match (pair.truth.pose(), &gt_states) {
-        (Some(pose), Some(states)) if !states.is_empty() => {
+    let gt_states = pair.truth.joint_states();
+    let gt = match (pair.truth.pose(), gt_states) {
+        (Some(pose), Some(states)) => {
             let q = model.state_vector(states)?;
             let links: Vec<Pose> = model
                 .object_from_links(&q)
@@ -504,7 +498,7 @@ fn articulated_line(
         ArticulatedLine {
             anchor: model.links[anchor].name.clone(),
             parts,
-            joint_states_gt: gt_states.filter(|s| !s.is_empty()),
+            joint_states_gt: gt_states.cloned(),
             joint_errors,
             score_before: est.score_before,
             score: est.score,

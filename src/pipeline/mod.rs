@@ -132,13 +132,13 @@ pub struct Outcome {
     pub joints: Option<(usize, JointEstimate)>,
 }
 
-/// An articulated object on one renderer: its model, reference state and uploaded links (per
-/// anchor link).
+/// An articulated object on one renderer: its model, reference state and, once the joint
+/// search needed them, its uploaded links.
 pub struct ArticulatedObject {
     pub model: Articulated,
     /// The state `models/obj_XXXXXX.ply` shows: every joint at 0, clamped into its limits.
     pub q_ref: Vec<f32>,
-    links: BTreeMap<usize, LinkMeshes>,
+    links: Option<LinkMeshes>,
 }
 
 impl ArticulatedObject {
@@ -149,7 +149,7 @@ impl ArticulatedObject {
         Ok(ArticulatedObject {
             model,
             q_ref,
-            links: BTreeMap::new(),
+            links: None,
         })
     }
 
@@ -274,19 +274,24 @@ impl Worker {
         if let Some(reason) = self.unloadable.get(&obj_id) {
             anyhow::bail!("{reason}");
         }
-        if let Entry::Vacant(slot) = self.models.entry(model_key(obj_id, roi)) {
+        let key = model_key(obj_id, roi);
+        if !self.models.contains_key(&key) {
             let mesh = ds.load_mesh(obj_id).inspect_err(|e| {
                 self.unloadable.insert(obj_id, e.to_string());
             })?;
-            let part = match ds.urdf_path(obj_id).filter(|_| cfg.joints.pose_anchor_only) {
-                Some(path) => Some(
-                    ArticulatedObject::load(&path)
-                        .inspect_err(|e| {
-                            self.unloadable.insert(obj_id, format!("{e:#}"));
-                        })?
-                        .anchor_mesh(roi.centre(&mesh.bounds()), &cfg.joints)?,
-                ),
-                None => None,
+            let part = if cfg.joints.pose_anchor_only {
+                match self.articulated(ds, obj_id) {
+                    Ok(Some(object)) => {
+                        Some(object.anchor_mesh(roi.centre(&mesh.bounds()), &cfg.joints)?)
+                    }
+                    Ok(None) => None,
+                    Err(e) => {
+                        self.unloadable.insert(obj_id, format!("{e:#}"));
+                        return Err(e);
+                    }
+                }
+            } else {
+                None
             };
             let model = match &part {
                 // An articulated object's free part is posed alone: the other parts are
@@ -301,7 +306,7 @@ impl Worker {
                 )?,
                 None => ObjectModel::for_roi(&mut self.renderer, obj_id, &mesh, Some(roi), cfg)?,
             };
-            slot.insert(model);
+            self.models.insert(key, model);
         }
         Ok(())
     }
@@ -433,16 +438,17 @@ impl Worker {
             return Ok(None);
         };
         let anchor = anchor_link(&object.model, &object.q_ref, roi_centre, &cfg.joints)?;
-        if let Entry::Vacant(slot) = object.links.entry(anchor) {
-            slot.insert(LinkMeshes::upload(
+        if object.links.is_none() {
+            object.links = Some(LinkMeshes::upload(
                 &mut self.renderer,
                 &object.model,
-                anchor,
                 &object.q_ref,
                 &cfg.joints,
             )?);
         }
-        let links = &object.links[&anchor];
+        let Some(links) = &object.links else {
+            return Ok(None);
+        };
         let est = estimate_joints(
             &mut self.renderer,
             &object.model,
@@ -481,24 +487,33 @@ pub fn gt_of(gt: Option<&SceneGt>, im_id: u32, obj_id: u32) -> Option<(usize, Po
 pub enum Truth {
     /// No ground truth: the scene has no scene_gt.json.
     None,
-    /// The object's instance index and pose.
-    Pose(usize, Pose),
+    /// The object's instance index, pose and joint states (empty for a rigid object).
+    Pose(usize, Pose, crate::articulated::JointStates),
     /// The ground truth exists but is unusable for this pair (the reason); the instance index
     /// when the object could still be found.
     Unusable(Option<usize>, String),
 }
 
 impl Truth {
+    /// The joint states of an articulated object's truth (`None` without usable truth or
+    /// when the instance has none).
+    pub fn joint_states(&self) -> Option<&crate::articulated::JointStates> {
+        match self {
+            Truth::Pose(_, _, states) if !states.is_empty() => Some(states),
+            _ => None,
+        }
+    }
+
     pub fn pose(&self) -> Option<Pose> {
         match self {
-            Truth::Pose(_, p) => Some(*p),
+            Truth::Pose(_, p, _) => Some(*p),
             _ => None,
         }
     }
 
     pub fn index(&self) -> Option<usize> {
         match self {
-            Truth::Pose(i, _) | Truth::Unusable(Some(i), _) => Some(*i),
+            Truth::Pose(i, _, _) | Truth::Unusable(Some(i), _) => Some(*i),
             _ => None,
         }
     }
@@ -587,7 +602,7 @@ pub fn plan_pairs(
             });
         };
         let lookup = |entries: &SceneGtEntries, obj: u32| match entries.lookup(id.im_id, obj) {
-            GtLookup::Found(i, Ok(pose)) => Some(Truth::Pose(i, pose)),
+            GtLookup::Found(i, Ok((pose, states))) => Some(Truth::Pose(i, pose, states)),
             GtLookup::Found(i, Err(e)) => Some(Truth::Unusable(Some(i), e.to_string())),
             GtLookup::Absent => None,
             GtLookup::Unknown(e) => Some(Truth::Unusable(None, e.to_string())),

@@ -7,7 +7,7 @@
 //! links' tiles are composited by depth (so one part occludes another as in the capture) and
 //! the composite is scored with the pose stage's fine score over the object's bounding
 //! sphere, in a crop around the whole object. The object frame's pose follows from the
-//! anchor's: `camera_from_object(q) = camera_from_anchor · anchor_from_object(q)`.
+//! held link's: `camera_from_object(q) = camera_from_held · held_from_object(q)`.
 
 use super::score::{score_view, Sphere};
 use super::{CropConfig, CropWindow, ObservedCrop, PoseError, ScoreWeights};
@@ -81,16 +81,14 @@ pub struct LinkMeshes {
     /// every state with any one link held where the reference model has it.
     pub reach_centre: Vec3,
     pub reach_radius_m: f32,
-    pub anchor: usize,
 }
 
 impl LinkMeshes {
     /// Uploads each link (decimated to `cfg.link_triangles`) and measures the object's reach
-    /// about the anchor over states sampled across the limits.
+    /// over states sampled across the limits, with each link in turn held.
     pub fn upload(
         renderer: &mut Renderer,
         model: &Articulated,
-        anchor: usize,
         q_ref: &[f32],
         cfg: &JointSearchConfig,
     ) -> Result<LinkMeshes, PoseError> {
@@ -148,7 +146,6 @@ impl LinkMeshes {
             meshes,
             reach_centre: centre,
             reach_radius_m: radius,
-            anchor,
         })
     }
 }

@@ -327,10 +327,10 @@ impl TrialEvaluation {
 }
 
 /// An articulated object on one worker's renderer: the model from its URDF (loaded once per
-/// study, shared by the workers) and its links uploaded for the joint search, per anchor link.
+/// study, shared by the workers) and its links, uploaded for the joint search on first use.
 pub struct ArticulatedModel {
     pub object: Arc<ArticulatedObject>,
-    links: BTreeMap<usize, LinkMeshes>,
+    links: Option<LinkMeshes>,
 }
 
 /// What the joint search of one trial uses: the object, its anchor link and the links' meshes.
@@ -347,7 +347,7 @@ impl ArticulatedModel {
     pub fn new(object: Arc<ArticulatedObject>) -> Self {
         ArticulatedModel {
             object,
-            links: BTreeMap::new(),
+            links: None,
         }
     }
 
@@ -361,15 +361,15 @@ impl ArticulatedModel {
     ) -> Result<Anchored<'_>, String> {
         let (model, q_ref) = (&self.object.model, &self.object.q_ref);
         let anchor = anchor_link(model, q_ref, roi_centre, cfg).map_err(|e| error_chain(&e))?;
-        if let std::collections::btree_map::Entry::Vacant(slot) = self.links.entry(anchor) {
-            let links = LinkMeshes::upload(renderer, model, anchor, q_ref, cfg)
+        if self.links.is_none() {
+            let links = LinkMeshes::upload(renderer, model, q_ref, cfg)
                 .map_err(|e| format!("cannot upload the links: {}", error_chain(&e)))?;
-            slot.insert(links);
+            self.links = Some(links);
         }
         let links = self
             .links
-            .get(&anchor)
-            .ok_or("the anchor link's meshes were not uploaded")?;
+            .as_ref()
+            .ok_or("the links' meshes were not uploaded")?;
         let object_from_anchor = model
             .object_from_links(q_ref)
             .get(anchor)
