@@ -107,6 +107,21 @@ impl Pose {
 }
 
 /// Largest deviation of `R^T R` from identity and of det R from 1; 0 for an exact rotation.
+/// The nearest pixel centre's index for a coordinate (OpenCV: centres at integers), i.e.
+/// ⌊x + ½⌋, without the libm call `f32::floor` is on baseline x86-64: a truncation, corrected
+/// below zero. Exact for |x| < 2²³; NaN gives 0 and huge values saturate (both land outside
+/// any image a caller checks against).
+#[inline]
+pub fn nearest_pixel(x: f32) -> i64 {
+    let y = x + 0.5;
+    let t = y as i64;
+    if (t as f32) > y {
+        t - 1
+    } else {
+        t
+    }
+}
+
 pub fn rotation_defect(r: &Mat3) -> f32 {
     let rtr = r.transpose() * *r;
     let mut worst = (r.determinant() - 1.0).abs();
@@ -363,6 +378,11 @@ mod tests {
     }
 
     proptest! {
+        #[test]
+        fn nearest_pixel_is_floor_of_x_plus_a_half(x in -5000.0f32..5000.0) {
+            prop_assert_eq!(nearest_pixel(x), (x + 0.5).floor() as i64);
+        }
+
         #[test]
         fn pose_inverse_round_trips(pose in arb_pose(), x in -1.0f32..1.0, y in -1.0f32..1.0, z in -1.0f32..1.0) {
             let p = Vec3::new(x, y, z);

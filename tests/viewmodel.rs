@@ -365,3 +365,117 @@ fn points_visible_from_a_viewpoint_lie_on_its_rendered_depth() {
         }
     }
 }
+
+/// The visibility cache: a second model of the same mesh reads what the first wrote and sees
+/// exactly the same points from every viewpoint; a changed mesh (one vertex moved by a
+/// millimetre) gets another file instead of the stale one; a file cut short is rebuilt.
+#[test]
+fn the_visibility_cache_round_trips_and_invalidates_when_the_mesh_changes() {
+    use partpose::pose::viewmodel::CacheUse;
+    let renderer_cfg = RenderConfig::default();
+    let demo = partpose::synth::objects::scanned(1).unwrap();
+    let centre = demo.rigid_center;
+    let d = 2.0 * demo.rigid_half_size.length();
+    let part = demo.mesh.within_sphere(centre, 0.75 * d);
+    let cfg = ViewModelConfig {
+        viewpoints: 120,
+        ..ViewModelConfig::default()
+    };
+    let spacing = ViewModel::spacing_for(d, 1.2, 96, &cfg);
+    let build = |mesh: &partpose::mesh::Mesh| {
+        ViewModel::build(mesh, centre, spacing, true, &renderer_cfg, &cfg)
+    };
+    let dir = tempfile::tempdir().unwrap();
+
+    let first = build(&part);
+    let CacheUse::Built(path) = first.use_cache(dir.path()).unwrap() else {
+        panic!("an empty cache folder must be built into");
+    };
+    assert!(path.exists(), "{} was not written", path.display());
+    let second = build(&part);
+    assert_eq!(
+        second.use_cache(dir.path()).unwrap(),
+        CacheUse::Loaded(path.clone())
+    );
+    let fresh = build(&part);
+    for v in 0..cfg.viewpoints {
+        assert_eq!(
+            second.visible_from(v),
+            fresh.visible_from(v),
+            "viewpoint {v}"
+        );
+    }
+    let seeing = (0..cfg.viewpoints)
+        .filter(|&v| fresh.visible_from(v).len() > 100)
+        .count();
+    assert_eq!(seeing, cfg.viewpoints, "every viewpoint sees the part");
+
+    // The same mesh with one vertex moved: another key, so the old file is not used.
+    let mut moved = part.clone();
+    moved.positions[0] += Vec3::new(0.001, 0.0, 0.0);
+    let changed = build(&moved);
+    assert_ne!(changed.visibility_key(), first.visibility_key());
+    match changed.use_cache(dir.path()).unwrap() {
+        CacheUse::Built(p) => assert_ne!(p, path),
+        other => panic!("a changed mesh must not read the old cache: {other:?}"),
+    }
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 2);
+
+    // Settings are in the key too: fewer viewpoints, another file.
+    let fewer = ViewModel::build(
+        &part,
+        centre,
+        spacing,
+        true,
+        &renderer_cfg,
+        &ViewModelConfig {
+            viewpoints: 60,
+            ..cfg.clone()
+        },
+    );
+    assert_ne!(fewer.visibility_key(), first.visibility_key());
+
+    // A file cut short is replaced, and what it then holds is right.
+    let bytes = std::fs::read(&path).unwrap();
+    std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+    let third = build(&part);
+    assert_eq!(
+        third.use_cache(dir.path()).unwrap(),
+        CacheUse::Replaced(path.clone())
+    );
+    assert_eq!(std::fs::read(&path).unwrap(), bytes);
+}
+
+/// The nearest viewpoint found by the lattice's y-ordered scan is the one a full scan finds.
+#[test]
+fn nearest_viewpoint_is_the_brute_force_nearest() {
+    let demo = partpose::synth::objects::scanned(2).unwrap();
+    let centre = demo.rigid_center;
+    let d = 2.0 * demo.rigid_half_size.length();
+    let part = demo.mesh.within_sphere(centre, 0.75 * d);
+    for viewpoints in [1usize, 7, 1000] {
+        let cfg = ViewModelConfig {
+            viewpoints,
+            ..ViewModelConfig::default()
+        };
+        let spacing = ViewModel::spacing_for(d, 1.2, 96, &cfg);
+        let vm = ViewModel::build(&part, centre, spacing, true, &RenderConfig::default(), &cfg);
+        let mut state = 12345u32;
+        let mut next = || {
+            state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (state >> 8) as f32 / (1u32 << 24) as f32 * 2.0 - 1.0
+        };
+        for _ in 0..3000 {
+            let dir = Vec3::new(next(), next(), next());
+            let d = dir.normalize_or_zero();
+            let brute = (0..vm.viewpoints.len())
+                .max_by(|&a, &b| vm.viewpoints[a].dot(d).total_cmp(&vm.viewpoints[b].dot(d)))
+                .unwrap();
+            let found = vm.nearest_viewpoint(dir);
+            assert!(
+                vm.viewpoints[found].dot(d) >= vm.viewpoints[brute].dot(d),
+                "{viewpoints} viewpoints, direction {dir}: found {found}, nearest {brute}"
+            );
+        }
+    }
+}

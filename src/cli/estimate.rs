@@ -43,6 +43,8 @@ pub struct Args {
     trials: PathBuf,
     #[command(flatten)]
     stages: StageArgs,
+    #[command(flatten)]
+    view_cache: super::ViewCacheArgs,
     /// Use another object's reference image and keypoint (cross-instance transfer).
     #[arg(long)]
     reference_from: Option<u32>,
@@ -100,6 +102,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         roi: args.roi.clone(),
         force_roi: args.force_roi,
         trials: args.trials.clone(),
+        view_cache: args.view_cache.dir(&args.trials),
         method: Method {
             training_free: args.training_free,
             whole_object: args.whole_object,

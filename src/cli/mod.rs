@@ -161,6 +161,28 @@ impl StageArgs {
     }
 }
 
+/// Where the sparse viewpoint models' visibility is cached between runs.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct ViewCacheArgs {
+    /// Cache folder for the viewpoint models' visibility (`viewmodel-<key>.bin`, keyed by the
+    /// mesh crop's sampled points and the settings); default `<trials>/cache`.
+    #[arg(long, value_name = "DIR")]
+    pub view_cache: Option<PathBuf>,
+    /// Work visibility out as viewpoints are met, without reading or writing a cache.
+    #[arg(long, conflicts_with = "view_cache")]
+    pub no_view_cache: bool,
+}
+
+impl ViewCacheArgs {
+    pub fn dir(&self, trials: &Path) -> Option<PathBuf> {
+        (!self.no_view_cache).then(|| {
+            self.view_cache
+                .clone()
+                .unwrap_or_else(|| trials.join("cache"))
+        })
+    }
+}
+
 pub use progress::progress_bar;
 
 /// Runs one of this binary's subcommands as a child process (the steps of `demo` and

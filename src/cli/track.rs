@@ -41,6 +41,8 @@ pub struct Args {
     trials: PathBuf,
     #[command(flatten)]
     stages: StageArgs,
+    #[command(flatten)]
+    view_cache: crate::cli::ViewCacheArgs,
     /// Diagnostics: full estimates take the ROI position from the ground-truth rigid mask.
     #[arg(long)]
     gt_rigid_mask: bool,
@@ -79,6 +81,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         force_roi: args.force_roi,
         training_free: args.training_free,
         trials: args.trials.clone(),
+        view_cache: args.view_cache.dir(&args.trials),
         stages: args.stages.stages(),
         gt_rigid_mask: args.gt_rigid_mask,
         estimator: read_config(args.config.as_deref(), "estimator")?,

@@ -164,6 +164,8 @@ pub struct EstimateOptions {
     /// `--force-roi`: use a roi.json learned for another object or mesh anyway.
     pub force_roi: bool,
     pub trials: PathBuf,
+    /// Where viewpoint visibility is cached ([`Worker::view_cache`]).
+    pub view_cache: Option<PathBuf>,
     pub method: Method,
     pub stages: Stages,
     /// Use another object's reference image and keypoint (cross-instance transfer).
@@ -1021,7 +1023,10 @@ pub fn estimate_batch(
     ordered_map(
         &todo,
         threads,
-        || Worker::new(&opts.stages, render_cfg.clone()),
+        || {
+            Worker::new(&opts.stages, render_cfg.clone())
+                .map(|w| w.with_view_cache(opts.view_cache.clone()))
+        },
         |worker, &k| run_pair(worker, &shared, &jobs[k]),
         |i, (line, hypotheses): (Line, Vec<(Pose, f32)>)| {
             if line.ok() {

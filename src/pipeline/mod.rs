@@ -238,6 +238,9 @@ pub struct Worker {
     unloadable: BTreeMap<u32, String>,
     /// Articulated objects by id (`None`: the object has no URDF).
     articulated: BTreeMap<u32, Option<ArticulatedObject>>,
+    /// Where the viewpoint models' visibility is cached between runs (`None`: worked out
+    /// as each viewpoint is first met, and forgotten).
+    pub view_cache: Option<std::path::PathBuf>,
 }
 
 fn model_key(obj_id: u32, roi: &RoiParams) -> (u32, [u32; 4]) {
@@ -252,7 +255,14 @@ impl Worker {
             models: BTreeMap::new(),
             unloadable: BTreeMap::new(),
             articulated: BTreeMap::new(),
+            view_cache: None,
         })
+    }
+
+    /// The same worker caching viewpoint visibility in `dir` (see [`Worker::view_cache`]).
+    pub fn with_view_cache(mut self, dir: Option<std::path::PathBuf>) -> Worker {
+        self.view_cache = dir;
+        self
     }
 
     pub fn feature_name(&self) -> String {
@@ -306,6 +316,12 @@ impl Worker {
                 )?,
                 None => ObjectModel::for_roi(&mut self.renderer, obj_id, &mesh, Some(roi), cfg)?,
             };
+            if let (Some(dir), Some(points)) = (&self.view_cache, &model.points) {
+                // A cache is only a cache: without it the model works out what it needs.
+                if let Err(e) = points.use_cache(dir) {
+                    eprintln!("warning: {e}");
+                }
+            }
             self.models.insert(key, model);
         }
         Ok(())

@@ -261,6 +261,8 @@ pub struct TrackOptions {
     pub force_roi: bool,
     pub training_free: bool,
     pub trials: PathBuf,
+    /// Where viewpoint visibility is cached ([`Worker::view_cache`]).
+    pub view_cache: Option<PathBuf>,
     pub stages: Stages,
     pub gt_rigid_mask: bool,
     pub estimator: EstimatorConfig,
@@ -410,7 +412,7 @@ pub fn track_scenes(
     } = create_outputs(&opts.out, &resolved)?;
     let mut tracker = Tracker {
         ds,
-        worker: Worker::new(&opts.stages, render)?,
+        worker: Worker::new(&opts.stages, render)?.with_view_cache(opts.view_cache.clone()),
         obj_id: opts.obj_id,
         choice: choice.clone(),
         est,

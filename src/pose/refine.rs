@@ -489,7 +489,10 @@ fn icp_one(
             let q = pose.transform_point(*x);
             let nq = pose.transform_vector(*nx);
             let Some(uv) = k.project(q) else { continue };
-            let (u, v) = (uv.x.round() as i64, uv.y.round() as i64);
+            let (u, v) = (
+                crate::geometry::nearest_pixel(uv.x),
+                crate::geometry::nearest_pixel(uv.y),
+            );
             if u < 0 || v < 0 || u >= n || v >= n {
                 continue;
             }
@@ -517,13 +520,21 @@ fn icp_one(
                 ns.y as f64,
                 ns.z as f64,
             ];
-            for (p, row) in h.iter_mut().enumerate() {
-                for (q2, cell) in row.iter_mut().enumerate() {
-                    *cell += w * jrow[p] * jrow[q2];
+            // The upper triangle only (the matrix is symmetric; mirrored below).
+            for p in 0..6 {
+                let wp = w * jrow[p];
+                for q2 in p..6 {
+                    h[p][q2] += wp * jrow[q2];
                 }
-                b[p] -= w * jrow[p] * r;
+                b[p] -= wp * r;
             }
             count += 1;
+        }
+        #[allow(clippy::needless_range_loop)]
+        for p in 0..6 {
+            for q2 in 0..p {
+                h[p][q2] = h[q2][p];
+            }
         }
         if count < cfg.min_correspondences {
             break;

@@ -416,6 +416,7 @@ fn render_linear(
 
 /// Where a model point of the viewpoint model lands in the crop: camera point, camera normal,
 /// pixel index, and the pixels its surface patch covers there.
+#[derive(Clone, Copy)]
 struct Landed {
     i: usize,
     q: Vec3,
@@ -448,8 +449,8 @@ fn landed<'a>(
             return None;
         }
         // Nearest pixel centre (OpenCV: centres at integer coordinates).
-        let u = (k.fx * q.x / q.z + k.cx + 0.5).floor() as i64;
-        let v = (k.fy * q.y / q.z + k.cy + 0.5).floor() as i64;
+        let u = crate::geometry::nearest_pixel(k.fx * q.x / q.z + k.cx);
+        let v = crate::geometry::nearest_pixel(k.fy * q.y / q.z + k.cy);
         if u < 0 || v < 0 || u >= n || v >= n {
             return None;
         }
@@ -483,18 +484,49 @@ pub fn score_points(
     let k = obs.window.intrinsics;
     let n = k.width as usize;
     let f = k.fx.max(k.fy);
-    let mut acc = Accum::default();
-    let points: Vec<Landed> = landed(obs, vm, pose, 1.0, budget).collect();
-    // Only the nearest surface in each pixel counts: a viewpoint's list keeps, on a mesh that
-    // is not consistently wound, inner and back faces close behind the front one (a pouch's
-    // two sheets), which would otherwise add their area twice.
-    let mut nearest = vec![f32::INFINITY; n * n];
-    for p in &points {
-        nearest[p.j] = nearest[p.j].min(p.q.z);
+    let mut acc = Accum::with_capacity(budget.min(4096));
+    // Per-thread buffers: a score is called hundreds of times per image, each with a fresh
+    // point list and per-pixel nearest depth (only the touched pixels are reset after).
+    thread_local! {
+        static SCRATCH: std::cell::RefCell<(Vec<Landed>, Vec<f32>)> =
+            const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
     }
+    SCRATCH.with_borrow_mut(|(points, nearest)| {
+        points.clear();
+        points.extend(landed(obs, vm, pose, 1.0, budget));
+        if nearest.len() < n * n {
+            nearest.resize(n * n, f32::INFINITY);
+        }
+        // Only the nearest surface in each pixel counts: a viewpoint's list keeps, on a mesh
+        // that is not consistently wound, inner and back faces close behind the front one (a
+        // pouch's two sheets), which would otherwise add their area twice.
+        for p in points.iter() {
+            nearest[p.j] = nearest[p.j].min(p.q.z);
+        }
+        let anchored_covered = accumulate_points(obs, vm, points, nearest, f, sphere, w, &mut acc);
+        for p in points.iter() {
+            nearest[p.j] = f32::INFINITY;
+        }
+        acc.out.missed = (obs.anchored_count as f32 - anchored_covered).max(0.0);
+    });
+    acc.finish(obs, sphere, w, (n * n) as f32)
+}
+
+/// The per-point sums of [`score_points`]; returns the anchored area the points cover.
+#[allow(clippy::too_many_arguments)]
+fn accumulate_points(
+    obs: &ObservedCrop,
+    vm: &ViewModel,
+    points: &[Landed],
+    nearest: &[f32],
+    f: f32,
+    sphere: &Sphere,
+    w: &ScoreWeights,
+    acc: &mut Accum,
+) -> f32 {
     let mut anchored_covered = 0.0f32;
     let region = compared_region(obs, sphere, w);
-    for p in points {
+    for &p in points {
         // Points of one surface in one pixel differ in depth by its slope across the pixel.
         let cos = (p.n.dot(p.q).abs() / p.q.length().max(1e-6)).max(0.25);
         let slope = (1.0 - cos * cos).sqrt() / cos;
@@ -542,8 +574,7 @@ pub fn score_points(
             acc.out.free_space += p.area_px;
         }
     }
-    acc.out.missed = (obs.anchored_count as f32 - anchored_covered).max(0.0);
-    acc.finish(obs, sphere, w, (n * n) as f32)
+    anchored_covered
 }
 
 /// As [`depth_offset`] for `pose` drawn from the viewpoint model.
@@ -600,6 +631,15 @@ pub(crate) struct Accum {
 }
 
 impl Accum {
+    /// An empty accumulator with room for `n` inliers.
+    pub fn with_capacity(n: usize) -> Accum {
+        Accum {
+            pairs: Vec::with_capacity(n),
+            ratios: std::array::from_fn(|_| Vec::with_capacity(n)),
+            ..Accum::default()
+        }
+    }
+
     /// One depth inlier of `weight` with its observed and rendered colours (sRGB in [0, 1],
     /// and linear light).
     pub fn inlier(

@@ -31,6 +31,30 @@ use crate::render::{RenderConfig, Renders, View};
 use glam::{Vec2, Vec3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The visibility cache's file format: magic, version (u32), point and viewpoint counts (u64),
+/// then per viewpoint a bitset over the points (u64 words, little-endian).
+const CACHE_MAGIC: &[u8; 8] = b"PPVMVIS\0";
+const CACHE_VERSION: u32 = 1;
+
+/// What [`ViewModel::use_cache`] did.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum CacheUse {
+    Loaded(PathBuf),
+    Built(PathBuf),
+    /// The file was there but not readable as this model's (cut short, another version).
+    Replaced(PathBuf),
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ViewCacheError {
+    #[error("viewpoint cache {}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+}
 
 /// How dense and how many: see the module's derivations.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -79,9 +103,10 @@ pub struct ViewModel {
     pub albedo: Vec<[f32; 3]>,
     /// Unit directions from `centre` towards each viewpoint's camera (model frame).
     pub viewpoints: Vec<Vec3>,
-    /// Per viewpoint, the indices of the points it sees, worked out on first use: a run meets
-    /// a few hundred of the viewpoints, and building all of them up front would cost more
-    /// than the run (about 1 ms each for 30k points).
+    /// Per viewpoint, the indices of the points it sees, worked out on first use (a training
+    /// trial's crop meets a few hundred of the viewpoints, and building all of them up front
+    /// would cost more than the trial: about 1 ms each for 30k points), or all at once and
+    /// read back from disk by [`ViewModel::use_cache`].
     visible: Vec<std::sync::OnceLock<Vec<u32>>>,
     /// The renderer's shading: colour = albedo · (ambient + diffuse · |n · l|).
     pub(crate) ambient: f32,
@@ -140,7 +165,8 @@ pub(crate) fn linear_to_srgb_u8(v: f32) -> u8 {
             })
             .collect()
     });
-    lut[(v.clamp(0.0, 1.0) * 4095.0).round() as usize]
+    // Rounding by truncation: the argument is in [0, 4095.5].
+    lut[(v.clamp(0.0, 1.0) * 4095.0 + 0.5) as usize]
 }
 
 impl ViewModel {
@@ -238,15 +264,169 @@ impl ViewModel {
         }
     }
 
-    /// Index of the viewpoint nearest to the direction `dir` (model frame).
+    /// Index of the viewpoint nearest to the direction `dir` (model frame; on equal distance
+    /// the higher index). The Fibonacci lattice is ordered by y, and for unit vectors
+    /// |Δy| ≤ the chord between them, so the scan starts at the viewpoint of nearest y and
+    /// stops on each side once |Δy| exceeds the best chord so far: exact, and about 2 √n
+    /// dot products instead of n.
     pub fn nearest_viewpoint(&self, dir: Vec3) -> usize {
         let d = dir.normalize_or_zero();
-        self.viewpoints
+        let n = self.viewpoints.len();
+        if n == 0 {
+            return 0;
+        }
+        let start = (((1.0 - d.y) * n as f32 * 0.5 - 0.5).round().max(0.0) as usize).min(n - 1);
+        let mut best = (self.viewpoints[start].dot(d), start);
+        let better =
+            |dot: f32, i: usize, best: (f32, usize)| dot > best.0 || (dot == best.0 && i > best.1);
+        let chord = |dot: f32| (2.0 - 2.0 * dot).max(0.0).sqrt();
+        for i in start + 1..n {
+            let v = self.viewpoints[i];
+            if (v.y - d.y).abs() > chord(best.0) + 1e-6 {
+                break;
+            }
+            if better(v.dot(d), i, best) {
+                best = (v.dot(d), i);
+            }
+        }
+        for i in (0..start).rev() {
+            let v = self.viewpoints[i];
+            if (v.y - d.y).abs() > chord(best.0) + 1e-6 {
+                break;
+            }
+            if better(v.dot(d), i, best) {
+                best = (v.dot(d), i);
+            }
+        }
+        best.1
+    }
+
+    /// The key of this model's visibility: a SHA-256 over everything it depends on (the
+    /// format version, the points, their normals, spacing, sidedness and viewpoints), so a
+    /// changed mesh, crop, density or viewpoint count gives another key. Hex, 32 digits.
+    pub fn visibility_key(&self) -> String {
+        use sha2::{Digest, Sha256};
+        let mut h = Sha256::new();
+        h.update(CACHE_MAGIC);
+        h.update(CACHE_VERSION.to_le_bytes());
+        h.update(self.spacing_m.to_le_bytes());
+        h.update([self.two_sided as u8]);
+        for v in self
+            .points
             .iter()
-            .enumerate()
-            .max_by(|a, b| a.1.dot(d).total_cmp(&b.1.dot(d)))
-            .map(|(i, _)| i)
-            .unwrap_or(0)
+            .chain(&self.normals)
+            .chain(&self.viewpoints)
+        {
+            for c in v.to_array() {
+                h.update(c.to_le_bytes());
+            }
+        }
+        h.finalize()[..16]
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect()
+    }
+
+    /// The visibility of every viewpoint from `dir/viewmodel-<key>.bin` when it is there and
+    /// whole; else worked out (all viewpoints, in parallel) and written there atomically. A
+    /// cache that cannot be read is rebuilt; one that cannot be written is an error for the
+    /// caller to report, and the model is complete either way.
+    pub fn use_cache(&self, dir: &Path) -> Result<CacheUse, ViewCacheError> {
+        let path = dir.join(format!("viewmodel-{}.bin", self.visibility_key()));
+        match std::fs::read(&path) {
+            Ok(bytes) => match self.decode(&bytes) {
+                Some(lists) => {
+                    for (slot, list) in self.visible.iter().zip(lists) {
+                        let _ = slot.set(list);
+                    }
+                    return Ok(CacheUse::Loaded(path));
+                }
+                None => {
+                    self.compute_all();
+                    self.write_cache(&path)?;
+                    return Ok(CacheUse::Replaced(path));
+                }
+            },
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(ViewCacheError::Io { path, source: e }),
+        }
+        self.compute_all();
+        self.write_cache(&path)?;
+        Ok(CacheUse::Built(path))
+    }
+
+    /// Works out every viewpoint's visibility not yet known (in parallel).
+    pub fn compute_all(&self) {
+        (0..self.viewpoints.len()).into_par_iter().for_each(|v| {
+            self.visible_from(v);
+        });
+    }
+
+    fn write_cache(&self, path: &Path) -> Result<(), ViewCacheError> {
+        let io = |source| ViewCacheError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
+        let dir = path.parent().unwrap_or(Path::new("."));
+        std::fs::create_dir_all(dir).map_err(io)?;
+        let mut bytes = Vec::new();
+        bytes.extend_from_slice(CACHE_MAGIC);
+        bytes.extend_from_slice(&CACHE_VERSION.to_le_bytes());
+        bytes.extend_from_slice(&(self.points.len() as u64).to_le_bytes());
+        bytes.extend_from_slice(&(self.viewpoints.len() as u64).to_le_bytes());
+        let words = self.points.len().div_ceil(64);
+        for v in 0..self.viewpoints.len() {
+            let mut bits = vec![0u64; words];
+            for &i in self.visible_from(v) {
+                bits[i as usize / 64] |= 1 << (i % 64);
+            }
+            for w in bits {
+                bytes.extend_from_slice(&w.to_le_bytes());
+            }
+        }
+        let mut tmp = tempfile::NamedTempFile::new_in(dir).map_err(io)?;
+        std::io::Write::write_all(&mut tmp, &bytes).map_err(io)?;
+        tmp.persist(path).map_err(|e| io(e.error))?;
+        Ok(())
+    }
+
+    /// The visibility lists in a cache file's bytes; `None` when they are not this model's
+    /// (another version or size) or cut short.
+    fn decode(&self, bytes: &[u8]) -> Option<Vec<Vec<u32>>> {
+        let header = CACHE_MAGIC.len() + 4 + 16;
+        let words = self.points.len().div_ceil(64);
+        let want = header + self.viewpoints.len() * words * 8;
+        if bytes.len() != want || &bytes[..CACHE_MAGIC.len()] != CACHE_MAGIC {
+            return None;
+        }
+        let u = |at: usize, n: usize| -> u64 {
+            let mut b = [0u8; 8];
+            b[..n].copy_from_slice(&bytes[at..at + n]);
+            u64::from_le_bytes(b)
+        };
+        let m = CACHE_MAGIC.len();
+        if u(m, 4) != CACHE_VERSION as u64
+            || u(m + 4, 8) != self.points.len() as u64
+            || u(m + 12, 8) != self.viewpoints.len() as u64
+        {
+            return None;
+        }
+        Some(
+            bytes[header..]
+                .chunks_exact(words * 8)
+                .map(|chunk| {
+                    let mut list = Vec::new();
+                    for (wi, w) in chunk.chunks_exact(8).enumerate() {
+                        let mut w = u64::from_le_bytes(w.try_into().expect("8 bytes"));
+                        while w != 0 {
+                            list.push((wi * 64) as u32 + w.trailing_zeros());
+                            w &= w - 1;
+                        }
+                    }
+                    list
+                })
+                .collect(),
+        )
     }
 
     /// Indices of the points visible from viewpoint `v`.

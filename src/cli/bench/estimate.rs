@@ -37,6 +37,8 @@ pub struct EstimateArgs {
     trials: PathBuf,
     #[command(flatten)]
     stages: StageArgs,
+    #[command(flatten)]
+    view_cache: crate::cli::ViewCacheArgs,
     /// Take the ROI position from the ground-truth rigid mask (times the back end alone).
     #[arg(long)]
     gt_rigid_mask: bool,
@@ -136,7 +138,8 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
         .into_iter()
         .step_by(args.every.max(1))
         .collect();
-    let mut worker = Worker::new(&args.stages.stages(), RenderConfig::default())?;
+    let mut worker = Worker::new(&args.stages.stages(), RenderConfig::default())?
+        .with_view_cache(args.view_cache.dir(&args.trials));
     let mut rois: BTreeMap<u32, RoiChoice> = BTreeMap::new();
     let mut gts = BTreeMap::new();
     let mut times: Vec<PairTimes> = Vec::new();
