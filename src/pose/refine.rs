@@ -83,6 +83,12 @@ pub struct RefineConfig {
     pub flip_icp_iterations: usize,
     /// The search stops once every step is below this (radians).
     pub search_min_step_rad: f32,
+    /// Model points one ICP step of the viewpoint model takes (a random subset of the visible
+    /// points, at most one per crop pixel). 1000 normal equations' rows fix six parameters
+    /// many times over; on the development seeds (every 3rd test pair of variant seeds 11 and
+    /// 12, 192 pairs, 500 points per score) 1000 scored 154, 500 149, all (up to ~9000) 150
+    /// at 1000 points per score.
+    pub icp_points: usize,
     /// Lateral alignment after ICP: 3×3 grids of render shifts (pixels of the fine crop), each
     /// around the previous best. Point-to-plane ICP cannot slide a flat face (a tag, a box
     /// side) across itself; the score's silhouette and colour terms see that slide, and a
@@ -119,6 +125,7 @@ impl Default for RefineConfig {
             polish_solver: PolishSolver::default(),
             flip_icp_iterations: 5,
             search_min_step_rad: 0.02,
+            icp_points: 1000,
             align_shift_px: vec![16, 8, 4, 2, 1],
             align_stride: 2,
         }
@@ -419,7 +426,8 @@ pub fn icp(
         let gate = cfg.assoc_start_m + (cfg.assoc_end_m - cfg.assoc_start_m) * frac;
         match ctx.surface {
             Surface::Points(vm) => hyps.par_iter_mut().for_each(|h| {
-                let surface = visible_points(ctx.obs, vm, &h.pose, &ctx.sphere(&h.pose));
+                let sphere = ctx.sphere(&h.pose);
+                let surface = visible_points(ctx.obs, vm, &h.pose, &sphere, cfg.icp_points);
                 h.pose = icp_one(ctx, &surface, h.pose, gate, cfg);
             }),
             Surface::Mesh(_) => {

@@ -598,16 +598,18 @@ pub fn depth_offset_points(
     *m
 }
 
-/// The model points and normals (model frame) `pose` sees inside `sphere`, one per crop pixel:
-/// ICP's source, as the rendered depth's visible surface is for renders.
+/// The model points and normals (model frame) `pose` sees inside `sphere`, at most one per crop
+/// pixel and about `budget` in all: ICP's source, as the rendered depth's visible surface is
+/// for renders.
 pub fn visible_points(
     obs: &ObservedCrop,
     vm: &ViewModel,
     pose: &Pose,
     sphere: &Sphere,
+    budget: usize,
 ) -> Vec<(Vec3, Vec3)> {
     let inv = pose.inverse();
-    landed(obs, vm, pose, 1.0, usize::MAX)
+    landed(obs, vm, pose, 1.0, budget)
         .filter(|p| sphere.contains(p.q))
         .map(|p| (inv.transform_point(p.q), inv.transform_vector(p.n)))
         .collect()

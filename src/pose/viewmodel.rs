@@ -22,8 +22,11 @@
 //!   1.8 %); a point is visible when it is within 2 spacings, plus what its own slope across a
 //!   cell allows, of the nearest point in its cell, and (on a mesh that is not consistently
 //!   wound outwards) turned the same way as that nearest point.
-//! - `points_per_score` 1000: the sums' sampling error is ~1/√1000 ≈ 3 %; 3000 gave the same
-//!   success on the development seeds (79 of 96 pairs) for 1.8× the time.
+//! - `points_per_score` 500: the sums' sampling error is ~1/√500 ≈ 4.5 %, and neighbouring
+//!   poses share the subset, so their differences are steadier still. On the development seeds
+//!   (variant seeds 11 and 12, every 3rd test pair, 192) 1000 scored 150 (147 with ICP's points
+//!   capped too), 500 scored 154 at 58 % of the pose time, 300 scored 144; earlier, 3000 gave
+//!   the same success as 1000 for 1.8× the time.
 
 use crate::geometry::{Intrinsics, Pose};
 use crate::mesh::Mesh;
@@ -69,7 +72,7 @@ pub struct ViewModelConfig {
     /// A model larger than this many points is sampled more sparsely (memory bound).
     pub max_points: usize,
     /// Points one full score sums over (a random subset of what the pose sees): the sums'
-    /// relative sampling error is about 1/√n, 3 % at 1000. Sampled scores (every `stride`-th
+    /// relative sampling error is about 1/√n, 4.5 % at 500. Sampled scores (every `stride`-th
     /// pixel in x and y for renders) use n / stride².
     pub points_per_score: usize,
 }
@@ -81,7 +84,7 @@ impl Default for ViewModelConfig {
             points_per_pixel: 2.0,
             splat_radius_spacings: 1.5,
             max_points: 150_000,
-            points_per_score: 1000,
+            points_per_score: 500,
         }
     }
 }
