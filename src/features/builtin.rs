@@ -12,6 +12,7 @@
 
 use super::{FeatureExtractor, FeatureInput, FeatureMap, FeaturesError};
 use glam::Vec2;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// Settings of the built-in descriptor.
@@ -459,54 +460,58 @@ impl FeatureExtractor for BuiltinFeatures {
         let height_scale = c.height_weight / (0.5 * c.max_height_m).max(1e-6);
         let occupancy_scale = c.occupancy_weight / 0.5;
         let mut data = vec![0.0f32; (gw * gh) as usize * dim];
-        for gy in 0..gh {
-            for gx in 0..gw {
-                let x = (gx * step).min(w - 1);
-                let y = (gy * step).min(h - 1);
-                let z = input
-                    .depth
-                    .and_then(|d| depth_near(d, x, y, 3 * step))
-                    .unwrap_or(c.fallback_depth_m);
-                let cell = &mut data[((gy * gw + gx) as usize) * dim..][..dim];
-                let mut k = 0;
-                for &radius_m in &c.radii_m {
-                    let r = (focal * radius_m / z).clamp(c.min_radius_px, c.max_radius_px);
-                    let (xi, yi) = (x as i64, y as i64);
-                    let ri = r.round().max(1.0) as i64;
-                    let inner = integrals.box_stats(xi - ri, yi - ri, xi + ri + 1, yi + ri + 1);
-                    let outer = integrals.box_stats(
-                        xi - 2 * ri,
-                        yi - 2 * ri,
-                        xi + 2 * ri + 1,
-                        yi + 2 * ri + 1,
-                    );
-                    let ring = outer.ring(&inner);
-                    for b in [&inner, &ring] {
-                        for ch in 0..CHANNELS {
-                            cell[k + ch] = ((b.colour[ch] as f32) - centre[ch]) * scale[ch];
+        // Rows in parallel: each cell reads the integral images only.
+        data.par_chunks_mut(gw as usize * dim)
+            .enumerate()
+            .for_each(|(gy, row)| {
+                let gy = gy as u32;
+                for gx in 0..gw {
+                    let x = (gx * step).min(w - 1);
+                    let y = (gy * step).min(h - 1);
+                    let z = input
+                        .depth
+                        .and_then(|d| depth_near(d, x, y, 3 * step))
+                        .unwrap_or(c.fallback_depth_m);
+                    let cell = &mut row[(gx as usize) * dim..][..dim];
+                    let mut k = 0;
+                    for &radius_m in &c.radii_m {
+                        let r = (focal * radius_m / z).clamp(c.min_radius_px, c.max_radius_px);
+                        let (xi, yi) = (x as i64, y as i64);
+                        let ri = r.round().max(1.0) as i64;
+                        let inner = integrals.box_stats(xi - ri, yi - ri, xi + ri + 1, yi + ri + 1);
+                        let outer = integrals.box_stats(
+                            xi - 2 * ri,
+                            yi - 2 * ri,
+                            xi + 2 * ri + 1,
+                            yi + 2 * ri + 1,
+                        );
+                        let ring = outer.ring(&inner);
+                        for b in [&inner, &ring] {
+                            for ch in 0..CHANNELS {
+                                cell[k + ch] = ((b.colour[ch] as f32) - centre[ch]) * scale[ch];
+                            }
+                            cell[k + CHANNELS] = b
+                                .height_m
+                                .filter(|_| heights.is_some())
+                                .map(|hm| {
+                                    ((hm as f32).clamp(0.0, c.max_height_m) - height_centre)
+                                        * height_scale
+                                })
+                                .unwrap_or(0.0);
+                            cell[k + CHANNELS + 1] = if foreground.is_some() {
+                                ((b.occupancy as f32) - 0.5) * occupancy_scale
+                            } else {
+                                0.0
+                            };
+                            k += per_box;
                         }
-                        cell[k + CHANNELS] = b
-                            .height_m
-                            .filter(|_| heights.is_some())
-                            .map(|hm| {
-                                ((hm as f32).clamp(0.0, c.max_height_m) - height_centre)
-                                    * height_scale
-                            })
-                            .unwrap_or(0.0);
-                        cell[k + CHANNELS + 1] = if foreground.is_some() {
-                            ((b.occupancy as f32) - 0.5) * occupancy_scale
-                        } else {
-                            0.0
-                        };
-                        k += per_box;
+                    }
+                    let norm = cell.iter().map(|v| v * v).sum::<f32>().sqrt();
+                    if norm > 0.0 {
+                        cell.iter_mut().for_each(|v| *v /= norm);
                     }
                 }
-                let norm = cell.iter().map(|v| v * v).sum::<f32>().sqrt();
-                if norm > 0.0 {
-                    cell.iter_mut().for_each(|v| *v /= norm);
-                }
-            }
-        }
+            });
         Ok(FeatureMap {
             grid_width: gw,
             grid_height: gh,

@@ -71,6 +71,9 @@ pub struct EstimatorConfig {
     pub coarse_shift_px: Vec<i32>,
     /// The coarse shift search scores every this-many-th pixel in x and y.
     pub coarse_shift_stride: usize,
+    /// Only the best this-many hypotheses (by their unshifted score) get the coarse shift
+    /// search; 0 = all.
+    pub coarse_shift_keep: usize,
     /// What the coarse scoring and the refinement draw hypotheses from; the final rescoring
     /// always renders the mesh (at full detail up to its budget). A recorded configuration
     /// without the field (a study's settings from before it existed) drew from renders, and
@@ -142,6 +145,10 @@ impl Default for EstimatorConfig {
             offset_gate_diameters: 0.5,
             coarse_shift_px: vec![6, 3],
             coarse_shift_stride: 2,
+            // A quarter of the 252. On the development seeds (variant seeds 11 and 12, every
+            // 3rd test pair, 192) 64 chose exactly what all 252 did (154 of 192, every
+            // category the same) at 83 % of the pose time; 24 scored 153.
+            coarse_shift_keep: 64,
             inner_loop: InnerLoop::Auto,
             view_model: ViewModelConfig::default(),
             joints: Default::default(),
@@ -599,39 +606,67 @@ pub fn estimate_with(
     };
     let gate = cfg.offset_gate_diameters * d;
     let ray = p / p.z;
+    // Each hypothesis's depth offset along p's ray and its score there, unshifted.
+    let offsets: Vec<f32> = (0..initial.len())
+        .into_par_iter()
+        .map(|i| match &drawn {
+            Drawn::Tiles(r) => depth_offset(&obs_coarse, r, i, &sphere, gate),
+            Drawn::Points(vm) => depth_offset_points(&obs_coarse, vm, &initial[i], &sphere, gate),
+        })
+        .collect();
+    // View i with its depth moved by `offset` along p's ray and shifted by `s` crop pixels,
+    // scored on every `stride`-th pixel.
+    let score_at = |i: usize, s: [i32; 2], sph: &Sphere, stride: usize| match &drawn {
+        Drawn::Tiles(r) => score_view_sampled(
+            &obs_coarse,
+            r,
+            i,
+            sph,
+            offsets[i],
+            s,
+            stride,
+            &cfg.coarse_score,
+        ),
+        Drawn::Points(vm) => {
+            let mut pose = initial[i];
+            pose.translation += ray * offsets[i] + (sph.centre - sphere.centre);
+            score_points(
+                &obs_coarse,
+                vm,
+                &pose,
+                sph,
+                vm.budget(stride),
+                &cfg.coarse_score,
+            )
+        }
+    };
     let mut scored: Vec<Hypothesis> = (0..initial.len())
         .into_par_iter()
         .map(|i| {
-            let offset = match &drawn {
-                Drawn::Tiles(r) => depth_offset(&obs_coarse, r, i, &sphere, gate),
-                Drawn::Points(vm) => {
-                    depth_offset_points(&obs_coarse, vm, &initial[i], &sphere, gate)
-                }
-            };
-            // View i with its depth moved by `offset` along p's ray and shifted by `s`
-            // crop pixels, scored on every `stride`-th pixel.
-            let score_at = |s: [i32; 2], sph: &Sphere, stride: usize| match &drawn {
-                Drawn::Tiles(r) => {
-                    score_view_sampled(&obs_coarse, r, i, sph, offset, s, stride, &cfg.coarse_score)
-                }
-                Drawn::Points(vm) => {
-                    let mut pose = initial[i];
-                    pose.translation += ray * offset + (sph.centre - sphere.centre);
-                    score_points(
-                        &obs_coarse,
-                        vm,
-                        &pose,
-                        sph,
-                        vm.budget(stride),
-                        &cfg.coarse_score,
-                    )
-                }
-            };
-            // Lateral alignment by shifting the render (no new render): perception's p is off
-            // the part's centre by several millimetres, which would otherwise decide the
-            // ranking. Two 3×3 grids, the second around the first's best.
-            let kc = &coarse_window.intrinsics;
-            let z = p.z + offset;
+            let mut pose = initial[i];
+            // Moving along p's ray by `offset` in depth keeps the projection of the ROI centre.
+            pose.translation += ray * offsets[i];
+            Hypothesis {
+                pose,
+                score: score_at(i, [0, 0], &sphere, 1),
+                step_rad: cfg.refine.search_step_rad,
+            }
+        })
+        .collect();
+    // Lateral alignment by shifting the render (no new render): perception's p is off the
+    // part's centre by several millimetres, which would otherwise decide the ranking. Two 3×3
+    // grids, the second around the first's best; for the best `coarse_shift_keep` unshifted
+    // hypotheses (0: all).
+    let mut order: Vec<usize> = (0..initial.len()).collect();
+    order.sort_by(|&a, &b| scored[b].score.score.total_cmp(&scored[a].score.score));
+    if cfg.coarse_shift_keep > 0 {
+        order.truncate(cfg.coarse_shift_keep);
+    }
+    let kc = coarse_window.intrinsics;
+    let shifted: Vec<Hypothesis> = order
+        .into_par_iter()
+        .filter_map(|i| {
+            let z = p.z + offsets[i];
             let moved = |s: [i32; 2]| {
                 let delta = Vec3::new(s[0] as f32 * z / kc.fx, s[1] as f32 * z / kc.fy, 0.0);
                 (
@@ -642,54 +677,31 @@ pub fn estimate_with(
                     },
                 )
             };
-            let mut best = (
-                [0i32, 0i32],
-                ScoreBreakdown {
-                    score: f32::MIN,
-                    ..Default::default()
-                },
-            );
+            let mut best: Option<([i32; 2], ScoreBreakdown)> = None;
             for step in cfg.coarse_shift_px.iter().copied().filter(|s| *s > 0) {
-                let centre = best.0;
+                let centre = best.map_or([0, 0], |b| b.0);
                 for dy in -1..=1 {
                     for dx in -1..=1 {
                         let s = [centre[0] + dx * step, centre[1] + dy * step];
-                        if s != centre || best.1.score == f32::MIN {
-                            let sc = score_at(s, &moved(s).1, cfg.coarse_shift_stride);
-                            if sc.score > best.1.score {
-                                best = (s, sc);
+                        if s != centre || best.is_none() {
+                            let sc = score_at(i, s, &moved(s).1, cfg.coarse_shift_stride);
+                            if best.is_none_or(|b| sc.score > b.1.score) {
+                                best = Some((s, sc));
                             }
                         }
                     }
                 }
             }
-            if best.1.score == f32::MIN {
-                best.1 = score_at([0, 0], &sphere, 1);
-            }
-            let (shift, score) = best;
-            let mut pose = initial[i];
-            // Moving along p's ray by `offset` in depth keeps the projection of the ROI centre.
-            pose.translation += ray * offset;
-            let unshifted = Hypothesis {
-                pose,
-                score: score_at([0, 0], &sphere, 1),
-                step_rad: cfg.refine.search_step_rad,
-            };
             // Both compete: the shift rescues an off-centre anchor, but lets wrong rotations
             // buy agreement too (a thin tag's mirror image), so the unshifted one stays.
-            let mut out = vec![unshifted];
-            if shift != [0, 0] {
-                pose.translation += moved(shift).0;
-                out.push(Hypothesis {
-                    pose,
-                    score,
-                    step_rad: cfg.refine.search_step_rad,
-                });
-            }
-            out
+            let (shift, score) = best.filter(|b| b.0 != [0, 0])?;
+            let mut h = scored[i];
+            h.pose.translation += moved(shift).0;
+            h.score = score;
+            Some(h)
         })
-        .flatten()
         .collect();
+    scored.extend(shifted);
     scored.sort_by(|a, b| b.score.score.total_cmp(&a.score.score));
     let mut scored = select_diverse(scored, cfg.keep.max(1), cfg.keep_min_separation_rad);
     let coarse: Vec<(Pose, f32)> = scored.iter().map(|h| (h.pose, h.score.score)).collect();
