@@ -8,9 +8,29 @@ pub fn median(values: &mut [f32]) -> Option<f32> {
     values.get(values.len() / 2).copied()
 }
 
+/// The same value as [`median`] without sorting: `values` are only partitioned around it
+/// (linear time), for callers that need the value alone.
+pub fn median_value(values: &mut [f32]) -> Option<f32> {
+    if values.is_empty() {
+        return None;
+    }
+    let mid = values.len() / 2;
+    Some(*values.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn median_value_is_the_sorted_median() {
+        let base = [3.0f32, -1.0, 7.5, 2.0, 2.0, f32::NAN, 9.0, -4.0];
+        for n in 0..=base.len() {
+            let (mut a, mut b) = (base[..n].to_vec(), base[..n].to_vec());
+            let (x, y) = (median(&mut a), median_value(&mut b));
+            assert_eq!(x.map(f32::to_bits), y.map(f32::to_bits), "first {n} values");
+        }
+    }
 
     #[test]
     fn median_is_the_upper_middle_and_sorts_in_place() {

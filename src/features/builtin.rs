@@ -380,8 +380,9 @@ fn depth_near(depth: &crate::dataset::DepthImage, x: u32, y: u32, radius: u32) -
     if found.is_empty() {
         return None;
     }
-    found.sort_by(|a, b| a.total_cmp(b));
-    Some(found[found.len() / 2])
+    // The element a sort would put at len / 2, without the sort.
+    let mid = found.len() / 2;
+    Some(*found.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1)
 }
 
 impl FeatureExtractor for BuiltinFeatures {

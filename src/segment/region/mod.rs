@@ -20,7 +20,7 @@ mod support;
 pub use support::{foreground, foreground_of, support, support_near, Support};
 
 use super::{Masks, SegmentError, SegmentInput, Segmenter};
-use crate::stats::median;
+use crate::stats::median_value as median;
 use cloud::{fill_holes_for_growing, Cloud};
 use grow::{color_of, ColourRule, Grower, State};
 use morph::close_and_fill_within;

@@ -6,7 +6,7 @@ use super::morph::fill_depth_holes;
 use super::RegionConfig;
 use crate::dataset::DepthImage;
 use crate::geometry::Intrinsics;
-use crate::stats::median;
+use crate::stats::median_value as median;
 use glam::{Vec2, Vec3};
 use rand::{Rng, SeedableRng};
 
