@@ -72,7 +72,9 @@ pub struct EstimatorConfig {
     /// The coarse shift search scores every this-many-th pixel in x and y.
     pub coarse_shift_stride: usize,
     /// Only the best this-many hypotheses (by their unshifted score) get the coarse shift
-    /// search; 0 = all.
+    /// search; 0 = all. A recorded configuration without the field (a study's settings from
+    /// before it existed) shifted all, and reads so.
+    #[serde(default)]
     pub coarse_shift_keep: usize,
     /// What the coarse scoring and the refinement draw hypotheses from; the final rescoring
     /// always renders the mesh (at full detail up to its budget). A recorded configuration

@@ -213,6 +213,8 @@ pub fn train_estimator_config() -> EstimatorConfig {
         inner_loop: crate::pose::InnerLoop::Render,
         keep: 6,
         coarse_shift_px: vec![4],
+        // Every hypothesis shifted, as when the studies in trials/ were learned.
+        coarse_shift_keep: 0,
         refine: RefineConfig {
             icp_iterations: 3,
             search_rounds: 2,
