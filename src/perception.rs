@@ -229,6 +229,7 @@ pub fn perceive(
         intrinsics: Some(k),
         prompt: keypoint_uv,
         object_diameter_m: object.map(|o| o.diameter_m),
+        support: Some((&cfg.foreground, support)),
     })?;
     if let Some(o) = object {
         check_masks(&mut masks, keypoint_uv, depth, k, o, &mut notes);

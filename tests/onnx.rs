@@ -172,6 +172,7 @@ fn segment(sam: &mut SamOnnx, rgb: &RgbImage, prompt: Vec2) -> Masks {
         intrinsics: None,
         prompt,
         object_diameter_m: None,
+        support: None,
     })
     .unwrap()
 }
@@ -369,6 +370,7 @@ fn prompts_outside_the_image_are_rejected() {
             intrinsics: None,
             object_diameter_m: None,
             prompt: Vec2::new(70.0, 10.0),
+            support: None,
         })
         .unwrap_err()
         .to_string();

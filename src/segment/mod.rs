@@ -27,6 +27,10 @@ pub struct SegmentInput<'a> {
     /// The object's diameter (metres, from its mesh) where it is known: no two of its points
     /// are farther apart, which bounds how far a mask may reach and where its support is.
     pub object_diameter_m: Option<f32>,
+    /// The image's dominant support surface as the caller already found it with these
+    /// settings (`None` inside: it found none), so a segmenter with the same settings need not
+    /// fit it again. `None`: not given.
+    pub support: Option<(&'a RegionConfig, Option<region::Support>)>,
 }
 
 /// Three masks from one point prompt.

@@ -198,7 +198,10 @@ impl Segmenter for RegionGrowing {
         let raw = Cloud::new(depth, k);
         let filled = fill_holes_for_growing(&raw, cfg.grow_fill_radius_px as usize);
         let mut cloud = Cloud::new(filled.as_ref().unwrap_or(depth), k);
-        let global = support(depth, k, cfg);
+        let global = match input.support {
+            Some((given, found)) if given == cfg => found,
+            _ => support(depth, k, cfg),
+        };
         // With the object's size known, the support is the surface around it (a cushion, one
         // level of a desk), provided the prompt stands above it; else the image's dominant one.
         let mut readings = depth.readings_near((px as i64, py as i64), cfg.seed_search_px as i64);
@@ -427,6 +430,7 @@ mod tests {
                     intrinsics: Some(&k),
                     prompt: Vec2::new(160.0, 120.0),
                     object_diameter_m: None,
+                    support: None,
                 })
                 .unwrap()
         };
@@ -482,6 +486,7 @@ mod tests {
                     intrinsics: Some(&k),
                     object_diameter_m: None,
                     prompt: Vec2::new(70.0, 60.0),
+                    support: None,
                 })
                 .unwrap();
             masks.masks[0].iter().filter(|&&m| m > 0.5).count()
@@ -516,6 +521,7 @@ mod tests {
             intrinsics: Some(&k),
             object_diameter_m: None,
             prompt: Vec2::new(80.0, 60.0),
+            support: None,
         };
         let masks = RegionGrowing::default().segment(input).unwrap();
         let area = masks.masks[0].iter().filter(|&&m| m > 0.5).count();
@@ -539,6 +545,7 @@ mod tests {
                 intrinsics: Some(&k),
                 object_diameter_m: None,
                 prompt: Vec2::new(80.0, 60.0),
+                support: None,
             })
             .unwrap();
         let area = masks.masks[0].iter().filter(|&&m| m > 0.5).count();
