@@ -392,6 +392,12 @@ fn the_visibility_cache_round_trips_and_invalidates_when_the_mesh_changes() {
         panic!("an empty cache folder must be built into");
     };
     assert!(path.exists(), "{} was not written", path.display());
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::metadata(&path).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o644, "a shared cache must be readable by others");
+    }
     let second = build(&part);
     assert_eq!(
         second.use_cache(dir.path()).unwrap(),

@@ -389,6 +389,15 @@ impl ViewModel {
         }
         let mut tmp = tempfile::NamedTempFile::new_in(dir).map_err(io)?;
         std::io::Write::write_all(&mut tmp, &bytes).map_err(io)?;
+        // Readable by everyone, as a plain file would be (a temporary file is the owner's
+        // only): a cache folder may be shared by a cluster's users.
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            tmp.as_file()
+                .set_permissions(std::fs::Permissions::from_mode(0o644))
+                .map_err(io)?;
+        }
         tmp.persist(path).map_err(|e| io(e.error))?;
         Ok(())
     }
