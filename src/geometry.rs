@@ -106,7 +106,6 @@ impl Pose {
     }
 }
 
-/// Largest deviation of `R^T R` from identity and of det R from 1; 0 for an exact rotation.
 /// The nearest pixel centre's index for a coordinate (OpenCV: centres at integers), i.e.
 /// ⌊x + ½⌋, without the libm call `f32::floor` is on baseline x86-64: a truncation, corrected
 /// below zero. Exact for |x| < 2²³; NaN gives 0 and huge values saturate (both land outside
@@ -122,6 +121,7 @@ pub fn nearest_pixel(x: f32) -> i64 {
     }
 }
 
+/// Largest deviation of `R^T R` from identity and of det R from 1; 0 for an exact rotation.
 pub fn rotation_defect(r: &Mat3) -> f32 {
     let rtr = r.transpose() * *r;
     let mut worst = (r.determinant() - 1.0).abs();

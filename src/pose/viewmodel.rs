@@ -280,27 +280,21 @@ impl ViewModel {
         }
         let start = (((1.0 - d.y) * n as f32 * 0.5 - 0.5).round().max(0.0) as usize).min(n - 1);
         let mut best = (self.viewpoints[start].dot(d), start);
-        let better =
-            |dot: f32, i: usize, best: (f32, usize)| dot > best.0 || (dot == best.0 && i > best.1);
-        let chord = |dot: f32| (2.0 - 2.0 * dot).max(0.0).sqrt();
-        for i in start + 1..n {
-            let v = self.viewpoints[i];
-            if (v.y - d.y).abs() > chord(best.0) + 1e-6 {
-                break;
+        // Outwards from `start` on one side, until |Δy| exceeds the best chord so far.
+        let mut scan = |side: &mut dyn Iterator<Item = usize>| {
+            for i in side {
+                let v = self.viewpoints[i];
+                if (v.y - d.y).abs() > (2.0 - 2.0 * best.0).max(0.0).sqrt() + 1e-6 {
+                    break;
+                }
+                let dot = v.dot(d);
+                if dot > best.0 || (dot == best.0 && i > best.1) {
+                    best = (dot, i);
+                }
             }
-            if better(v.dot(d), i, best) {
-                best = (v.dot(d), i);
-            }
-        }
-        for i in (0..start).rev() {
-            let v = self.viewpoints[i];
-            if (v.y - d.y).abs() > chord(best.0) + 1e-6 {
-                break;
-            }
-            if better(v.dot(d), i, best) {
-                best = (v.dot(d), i);
-            }
-        }
+        };
+        scan(&mut (start + 1..n));
+        scan(&mut (0..start).rev());
         best.1
     }
 
@@ -336,26 +330,23 @@ impl ViewModel {
     /// caller to report, and the model is complete either way.
     pub fn use_cache(&self, dir: &Path) -> Result<CacheUse, ViewCacheError> {
         let path = dir.join(format!("viewmodel-{}.bin", self.visibility_key()));
-        match std::fs::read(&path) {
-            Ok(bytes) => match self.decode(&bytes) {
-                Some(lists) => {
-                    for (slot, list) in self.visible.iter().zip(lists) {
-                        let _ = slot.set(list);
-                    }
-                    return Ok(CacheUse::Loaded(path));
-                }
-                None => {
-                    self.compute_all();
-                    self.write_cache(&path)?;
-                    return Ok(CacheUse::Replaced(path));
-                }
-            },
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+        let found = match std::fs::read(&path) {
+            Ok(bytes) => Some(self.decode(&bytes)),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
             Err(e) => return Err(ViewCacheError::Io { path, source: e }),
+        };
+        if let Some(Some(lists)) = found {
+            for (slot, list) in self.visible.iter().zip(lists) {
+                let _ = slot.set(list);
+            }
+            return Ok(CacheUse::Loaded(path));
         }
         self.compute_all();
         self.write_cache(&path)?;
-        Ok(CacheUse::Built(path))
+        Ok(match found {
+            Some(_) => CacheUse::Replaced(path),
+            None => CacheUse::Built(path),
+        })
     }
 
     /// Works out every viewpoint's visibility not yet known (in parallel).

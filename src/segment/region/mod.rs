@@ -20,7 +20,7 @@ mod support;
 pub use support::{foreground, foreground_of, support, support_near, Support};
 
 use super::{Masks, SegmentError, SegmentInput, Segmenter};
-use crate::stats::median_value as median;
+use crate::stats::median_value;
 use cloud::{fill_holes_for_growing, Cloud};
 use grow::{color_of, ColourRule, Grower, State};
 use morph::close_and_fill_within;
@@ -205,7 +205,7 @@ impl Segmenter for RegionGrowing {
         // With the object's size known, the support is the surface around it (a cushion, one
         // level of a desk), provided the prompt stands above it; else the image's dominant one.
         let mut readings = depth.readings_near((px as i64, py as i64), cfg.seed_search_px as i64);
-        let prompt_z = median(&mut readings);
+        let prompt_z = median_value(&mut readings);
         let diameter = input.object_diameter_m.filter(|d| *d > 0.0);
         let margin_cap = diameter.map_or(f32::INFINITY, |d| cfg.max_margin_diameters * d);
         let support = match (diameter, prompt_z) {

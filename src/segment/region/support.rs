@@ -6,7 +6,7 @@ use super::morph::fill_depth_holes;
 use super::RegionConfig;
 use crate::dataset::DepthImage;
 use crate::geometry::Intrinsics;
-use crate::stats::median_value as median;
+use crate::stats::median_value;
 use glam::{Vec2, Vec3};
 use rand::{Rng, SeedableRng};
 
@@ -127,13 +127,13 @@ fn residual_noise(points: &[Vec3], plane: Plane, cfg: &RegionConfig) -> Option<f
         if e.len() < 30 {
             return sigma;
         }
-        let Some(med) = median(&mut e) else {
+        let Some(med) = median_value(&mut e) else {
             return sigma;
         };
         let mut dev: Vec<f32> = e.iter().map(|v| (v - med).abs()).collect();
         // A band of 3σ holds 99.7 % of a normal distribution: the MAD of the truncated
         // residuals is 0.6745σ within 1 %.
-        sigma = median(&mut dev).map(|mad| 1.4826 * mad);
+        sigma = median_value(&mut dev).map(|mad| 1.4826 * mad);
     }
     sigma
 }
