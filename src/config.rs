@@ -14,15 +14,28 @@ pub fn read_config<T: serde::de::DeserializeOwned + serde::Serialize + Default>(
     let Some(path) = path else {
         return Ok(T::default());
     };
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let patch: serde_json::Value = serde_json::from_str(&text)
-        .with_context(|| format!("invalid {what} config {}", path.display()))?;
+    let patch = read_json(path, what)?;
     let mut merged = serde_json::to_value(T::default())?;
     merge_json(&mut merged, patch, "")
         .map_err(|field| anyhow::anyhow!("{what} config {}: no field `{field}`", path.display()))?;
     serde_json::from_value(merged)
         .with_context(|| format!("invalid {what} config {}", path.display()))
+}
+
+/// Whether the JSON configuration at `path` sets the top-level field `field` (`false` without a
+/// file). Errors as [`read_config`]'s.
+pub fn config_names(path: Option<&Path>, field: &str, what: &str) -> anyhow::Result<bool> {
+    match path {
+        Some(path) => Ok(read_json(path, what)?.get(field).is_some()),
+        None => Ok(false),
+    }
+}
+
+/// The JSON configuration file at `path`, parsed.
+fn read_json(path: &Path, what: &str) -> anyhow::Result<serde_json::Value> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("invalid {what} config {}", path.display()))
 }
 
 /// Merges `patch` into `base`: objects field by field, anything else replaced. A patch field

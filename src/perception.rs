@@ -5,7 +5,7 @@
 //! live in [`crate::features`], [`crate::segment`] and [`crate::roi`].
 
 use crate::dataset::DepthImage;
-use crate::features::{transfer, FeatureExtractor, FeatureInput, FeatureMap, FeaturesError};
+use crate::features::{transfer, FeatureExtractor, FeatureInput, FeatureMap, FeaturesError, Match};
 use crate::geometry::Intrinsics;
 use crate::roi::{position, PositionConfig, RoiError, RoiPosition};
 use crate::segment::{MaskChoice, Masks, SegmentError, SegmentInput, Segmenter};
@@ -80,6 +80,9 @@ pub struct Perception {
     pub times: StageTimes,
     /// What the checks against the scene and the object's size did, one sentence each.
     pub notes: Vec<String>,
+    /// The plausible keypoint matches after the one taken, best first: where
+    /// [`perceive_at`] segments when the pose stage is to judge between matches.
+    pub alternatives: Vec<Match>,
 }
 
 fn ms(since: Instant) -> f64 {
@@ -186,7 +189,8 @@ pub fn perceive(
         foreground.as_deref(),
     )?;
     let step = test_map.step.x.max(test_map.step.y);
-    let chosen_match = t.matches.iter().enumerate().find_map(|(rank, m)| {
+    let mut plausible = Vec::new();
+    for (rank, m) in t.matches.iter().enumerate() {
         match implausible(
             m.uv,
             depth,
@@ -196,24 +200,58 @@ pub fn perceive(
             step,
             &cfg.foreground,
         ) {
-            None => Some(*m),
-            Some(why) => {
-                notes.push(format!(
-                    "keypoint match {rank} at ({:.0}, {:.0}) passed over: {why}",
-                    m.uv.x, m.uv.y
-                ));
-                None
-            }
+            None => plausible.push(*m),
+            Some(why) => notes.push(format!(
+                "keypoint match {rank} at ({:.0}, {:.0}) passed over: {why}",
+                m.uv.x, m.uv.y
+            )),
         }
-    });
-    let (keypoint_uv, similarity) = match chosen_match {
-        Some(m) => (m.uv, m.similarity),
-        None => {
-            notes.push("no keypoint match is plausible: the best one is used".into());
-            (t.uv, t.similarity)
-        }
-    };
+    }
+    if plausible.is_empty() {
+        notes.push("no keypoint match is plausible: the best one is used".into());
+        plausible.push(Match {
+            uv: t.uv,
+            similarity: t.similarity,
+        });
+    }
     times.transfer_ms = ms(started);
+    let keypoint = plausible.remove(0);
+    let mut per = segment_at(segmenter, obs, cfg, object, support, keypoint, notes)?;
+    per.times.features_ms = times.features_ms;
+    per.times.transfer_ms = times.transfer_ms;
+    per.alternatives = plausible;
+    Ok(per)
+}
+
+/// Segmentation, mask checks and the ROI's position for a keypoint already placed: one of a
+/// [`Perception::alternatives`], which the pose stage may weigh against the first match.
+pub fn perceive_at(
+    segmenter: &mut dyn Segmenter,
+    obs: Observation<'_>,
+    cfg: &PerceptionConfig,
+    object: Option<ObjectSize>,
+    keypoint: Match,
+) -> Result<Perception, PerceptionError> {
+    let support = crate::segment::region::support(obs.depth, obs.intrinsics, &cfg.foreground);
+    segment_at(segmenter, obs, cfg, object, support, keypoint, Vec::new())
+}
+
+fn segment_at(
+    segmenter: &mut dyn Segmenter,
+    obs: Observation<'_>,
+    cfg: &PerceptionConfig,
+    object: Option<ObjectSize>,
+    support: Option<crate::segment::region::Support>,
+    keypoint: Match,
+    mut notes: Vec<String>,
+) -> Result<Perception, PerceptionError> {
+    let Observation {
+        rgb,
+        depth,
+        intrinsics: k,
+    } = obs;
+    let mut times = StageTimes::default();
+    let keypoint_uv = keypoint.uv;
     if !k.contains(keypoint_uv) {
         return Err(PerceptionError::KeypointOutside {
             u: keypoint_uv.x,
@@ -241,12 +279,13 @@ pub fn perceive(
     times.position_ms = ms(started);
     Ok(Perception {
         keypoint_uv,
-        similarity,
+        similarity: keypoint.similarity,
         masks,
         chosen,
         position,
         times,
         notes,
+        alternatives: Vec::new(),
     })
 }
 

@@ -184,17 +184,31 @@ fn renderer() -> Renderer {
 }
 
 /// Runs the joint search on `model` captured at `q_true`, starting from `start` (the pose
-/// stage's estimate made with the model at the reference state 0).
+/// stage's estimate made with the model at the reference state 0), on renders.
 fn search(
     model: &Articulated,
     q_true: f32,
     start: &Pose,
     seed: u64,
 ) -> (Capture, Vec<f32>, Vec<Pose>) {
+    search_on(model, q_true, start, seed, false)
+}
+
+/// As [`search`], drawing the candidates from renders or from the links' viewpoint models.
+fn search_on(
+    model: &Articulated,
+    q_true: f32,
+    start: &Pose,
+    seed: u64,
+    points: bool,
+) -> (Capture, Vec<f32>, Vec<Pose>) {
     let c = capture(model, &[q_true], seed);
     let mut r = renderer();
     let cfg = JointSearchConfig::default();
-    let links = LinkMeshes::upload(&mut r, model, &[0.0], &cfg).unwrap();
+    let view_model = EstimatorConfig::default().view_model;
+    let links =
+        LinkMeshes::upload(&mut r, model, &[0.0], &cfg, points.then_some(&view_model)).unwrap();
+    assert_eq!(links.points.is_some(), points);
     let obs = Observation {
         rgb: &c.rgb,
         depth: &c.depth,
@@ -235,11 +249,35 @@ fn assert_parts_within(est: &[Pose], truth: &[Pose], mm: f32, deg: f32) {
 fn the_sweep_finds_a_lid_opened_to_50_degrees_from_the_bases_pose() {
     let model = hinged_box();
     let q = 50f32.to_radians();
-    for seed in [1, 2] {
+    // On renders, and on the links' viewpoint models.
+    for (seed, points) in [(1, false), (2, false), (1, true)] {
         // The pose stage got the base right (with the lid closed in its model).
-        let (c, est, links) = search(&model, q, &Pose::IDENTITY, seed);
+        let (c, est, links) = search_on(&model, q, &Pose::IDENTITY, seed, points);
         let err = (est[0] - q).abs().to_degrees();
         assert!(err < 3.0, "seed {seed}: lid at {:.2}°", est[0].to_degrees());
+        assert_parts_within(&links, &true_links(&model, &c, q), 5.0, 3.0);
+    }
+}
+
+#[test]
+fn the_joint_refinement_undoes_a_roll_of_the_held_part() {
+    // The pose stage, comparing the closed reference model with an opened object, left the
+    // base tilted by 0.12 rad about its short axis (across the hinge) and 4 mm off: the
+    // refinement's pattern search about the base's own axes takes it back, on renders and on
+    // points.
+    let model = hinged_box();
+    let q = 40f32.to_radians();
+    let centre = model.links[0].mesh.bounds().center();
+    let roll = Mat3::from_rotation_y(0.12);
+    let start = Pose::new(roll, centre - roll * centre + Vec3::new(0.004, 0.0, 0.0));
+    for points in [false, true] {
+        let (c, est, links) = search_on(&model, q, &start, 6, points);
+        let err = (est[0] - q).abs().to_degrees();
+        assert!(
+            err < 3.0,
+            "points {points}: lid at {:.2}°",
+            est[0].to_degrees()
+        );
         assert_parts_within(&links, &true_links(&model, &c, q), 5.0, 3.0);
     }
 }
@@ -265,10 +303,13 @@ fn the_search_recovers_the_base_when_the_pose_stage_matched_the_lid() {
 #[test]
 fn the_sweep_finds_a_drawer_pulled_out_by_37_mm() {
     let model = drawer();
-    let (c, est, links) = search(&model, 0.037, &Pose::IDENTITY, 4);
-    let err_mm = (est[0] - 0.037).abs() * 1000.0;
-    assert!(err_mm < 3.0, "drawer at {:.2} mm", est[0] * 1000.0);
-    assert_parts_within(&links, &true_links(&model, &c, 0.037), 5.0, 3.0);
+    // On renders, and on the links' viewpoint models.
+    for points in [false, true] {
+        let (c, est, links) = search_on(&model, 0.037, &Pose::IDENTITY, 4, points);
+        let err_mm = (est[0] - 0.037).abs() * 1000.0;
+        assert!(err_mm < 3.0, "drawer at {:.2} mm", est[0] * 1000.0);
+        assert_parts_within(&links, &true_links(&model, &c, 0.037), 5.0, 3.0);
+    }
 }
 
 #[test]

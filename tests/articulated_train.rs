@@ -39,6 +39,7 @@ fn an_articulated_study_records_joint_disagreement_per_trial() {
             anchor_every: 0,
             ..TrainConfig::default()
         },
+        estimator_given: false,
         stages: Stages::default(),
     };
     let out = train::run_study(&ds, &opts, &mut train::Silent).unwrap();

@@ -199,6 +199,7 @@ fn study_options(study: PathBuf, trials: usize) -> StudyOptions {
             anchor_every: 0,
             ..TrainConfig::default()
         },
+        estimator_given: false,
         stages: Default::default(),
     }
 }

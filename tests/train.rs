@@ -348,4 +348,27 @@ fn train_reports_json_events_per_trial() {
     assert!(events
         .iter()
         .any(|e| e["job"] == "train-views" && e["event"] == "end"));
+    // The new study recorded the inner loop `auto` resolved to on this adapter, so that it
+    // resumes on the same one anywhere.
+    let settings = recorded_settings(&study);
+    let cpu = partpose::render::Renderer::new(partpose::render::RenderConfig::default())
+        .unwrap()
+        .is_cpu();
+    let expected = if cpu { "points" } else { "render" };
+    assert_eq!(settings["estimator"]["inner_loop"], expected, "{settings}");
+}
+
+/// The `partpose_settings` a study's journal records.
+fn recorded_settings(study: &Path) -> serde_json::Value {
+    let journal = std::fs::read_to_string(study.join("journal.jsonl")).unwrap();
+    let text = journal
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .find_map(|v| {
+            v["user_attr"]["partpose_settings"]
+                .as_str()
+                .map(str::to_string)
+        })
+        .expect("a partpose_settings record");
+    serde_json::from_str(&text).unwrap()
 }

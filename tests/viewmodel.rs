@@ -485,3 +485,114 @@ fn nearest_viewpoint_is_the_brute_force_nearest() {
         }
     }
 }
+
+/// A visibility cache that cannot be written is a warning, not a failure: with
+/// `--log-format json` it arrives as a JSON `warning` event (every stderr line stays JSON),
+/// the pair's results line records it, and the estimate is made.
+#[test]
+fn an_unwritable_view_cache_is_a_json_warning_and_the_estimate_is_made() {
+    let data = common::small_dataset(&[3], 1, 1, false);
+    let dir = tempfile::tempdir().unwrap();
+    // A cache folder inside a regular file cannot be created, even by root.
+    let blocker = dir.path().join("not-a-folder");
+    std::fs::write(&blocker, b"x").unwrap();
+    let out = common::partpose()
+        .args(["estimate", "--quiet", "--obj-id", "3", "--roi", "rigid-box"])
+        .args(["--log-format", "json", "--dataset"])
+        .arg(data.path())
+        .arg("--view-cache")
+        .arg(blocker.join("cache"))
+        .arg("--out")
+        .arg(dir.path().join("r.csv"))
+        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let events: Vec<serde_json::Value> = stderr
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("not JSON ({e}): {l}")))
+        .collect();
+    let warning = events
+        .iter()
+        .find(|e| e["event"] == "warning")
+        .unwrap_or_else(|| panic!("no warning event: {stderr}"));
+    let text = warning["text"].as_str().unwrap();
+    assert!(text.contains("not-a-folder"), "{text}");
+    let jsonl = std::fs::read_to_string(dir.path().join("r.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = jsonl
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert!(lines.iter().all(|l| l["status"] == "ok"), "{jsonl}");
+    assert!(
+        lines
+            .iter()
+            .any(|l| l["warnings"][0].as_str() == Some(text)),
+        "{jsonl}"
+    );
+}
+
+/// `bench estimate` with two inner loops runs the same pairs with each, reports one stage
+/// table and one tools' row per inner loop, and names the one this adapter runs faster at
+/// the most successes.
+#[test]
+fn the_bench_compares_the_inner_loops_on_this_adapter() {
+    let data = common::small_dataset(&[3], 1, 2, false);
+    let out = common::partpose()
+        .args([
+            "bench",
+            "estimate",
+            "--roi",
+            "rigid-box",
+            "--json",
+            "--no-view-cache",
+        ])
+        .args([
+            "--inner-loop",
+            "points",
+            "--inner-loop",
+            "render",
+            "--dataset",
+        ])
+        .arg(data.path())
+        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let runs = report["runs"].as_array().unwrap();
+    let names: Vec<&str> = runs
+        .iter()
+        .map(|r| r["inner_loop"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["points", "render"]);
+    let tools: Vec<&str> = report["tools"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["tool"].as_str().unwrap())
+        .collect();
+    assert_eq!(tools, ["partpose/points", "partpose/render"]);
+    let pose_ms = |run: &serde_json::Value| {
+        run["rows"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["stage"] == "pose total")
+            .unwrap()["mean_ms"]
+            .as_f64()
+            .unwrap()
+    };
+    assert!(pose_ms(&runs[0]) > 0.0 && pose_ms(&runs[1]) > 0.0);
+    let choice = report["choice"].as_str().unwrap();
+    assert!(
+        choice.contains("`points`") || choice.contains("`render`"),
+        "{choice}"
+    );
+}

@@ -138,6 +138,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
         },
         |done, total, line| {
+            for w in line.map_or(&[][..], |l| &l.warnings[..]) {
+                progress.message("warning", w, quiet);
+            }
             let item = line.map(|l| {
                 serde_json::json!({
                     "scene_id": l.scene_id, "im_id": l.im_id, "obj_id": l.obj_id,

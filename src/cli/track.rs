@@ -105,7 +105,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 );
             }
         },
-        |done, total| {
+        |done, total, warnings| {
+            for w in warnings {
+                progress.message("warning", w, quiet);
+            }
             let item = (done > 0).then(|| serde_json::json!({}));
             progress.item(done, total, item);
         },

@@ -91,6 +91,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         train_mask: args.train_mask,
         jobs: args.jobs,
         config,
+        estimator_given: crate::config::config_names(args.config.as_deref(), "estimator", "train")?,
         stages: args.stages.stages(),
     };
     let mut bars = Bars {

@@ -869,6 +869,8 @@ mod tests {
             rescoring_decimated: None,
             joint_states: None,
             articulated,
+            warnings: Vec::new(),
+            keypoint_matches: Vec::new(),
         };
         serde_json::to_value(&l).expect("a line serialises")
     }

@@ -377,12 +377,7 @@ fn depth_near(depth: &crate::dataset::DepthImage, x: u32, y: u32, radius: u32) -
             }
         }
     }
-    if found.is_empty() {
-        return None;
-    }
-    // The element a sort would put at len / 2, without the sort.
-    let mid = found.len() / 2;
-    Some(*found.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1)
+    crate::stats::median_value(&mut found)
 }
 
 impl FeatureExtractor for BuiltinFeatures {

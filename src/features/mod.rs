@@ -72,4 +72,4 @@ pub mod dinov2;
 pub mod transfer;
 
 pub use builtin::{BuiltinConfig, BuiltinFeatures};
-pub use transfer::{transfer, Transfer};
+pub use transfer::{transfer, Match, Transfer};

@@ -262,6 +262,14 @@ pub struct Line {
     /// An articulated object's parts, joint errors and search (docs/dataset.md).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub articulated: Option<ArticulatedLine>,
+    /// What went wrong beside the pair's result (a visibility cache that could not be
+    /// written); the estimate itself is unaffected.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub warnings: Vec<String>,
+    /// The keypoint matches the pose stage was run from, with the final score each gave
+    /// (`EstimatorConfig::keypoint_matches`); absent with the ground-truth mask.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub keypoint_matches: Vec<super::KeypointTry>,
 }
 
 /// The articulated part of a results line.
@@ -373,6 +381,8 @@ fn run_pair(worker: &mut Worker, sh: &Shared<'_>, pair: &PlannedPair) -> (Line, 
         rescoring_decimated: None,
         joint_states: None,
         articulated: None,
+        warnings: Vec::new(),
+        keypoint_matches: Vec::new(),
     };
     let result = match (&pair.fails, choice) {
         (Some(why), _) => Err(anyhow::anyhow!("{why}")),
@@ -389,6 +399,7 @@ fn run_pair(worker: &mut Worker, sh: &Shared<'_>, pair: &PlannedPair) -> (Line, 
         }
     };
     line.time_s = started.elapsed().as_secs_f64();
+    line.warnings = worker.take_warnings();
     let mut hypotheses = Vec::new();
     match result {
         Ok(out) => {
@@ -423,6 +434,7 @@ fn run_pair(worker: &mut Worker, sh: &Shared<'_>, pair: &PlannedPair) -> (Line, 
             line.perception_ms = out.perception_ms;
             line.p_camera_mm = Some((out.p_camera * 1000.0).to_array());
             line.mask_px = Some(out.mask_px);
+            line.keypoint_matches = out.keypoints.clone();
             line.pose_times = Some(e.times);
             line.t_err_mm = errs.map(|(t, _)| t * 1000.0);
             line.r_err_rad = errs.map(|(_, r)| r);

@@ -15,6 +15,7 @@ use crate::features::FeatureExtractor;
 use crate::geometry::{rotation_error_rad, Intrinsics, Pose};
 use crate::perception::{self, Observation, PerceptionConfig, Reference};
 use crate::pose::joints::{anchor_link, estimate_joints, JointEstimate, LinkMeshes};
+use crate::pose::viewmodel::ViewModel;
 use crate::pose::{self, Anchor, EstimatorConfig, ObjectModel};
 use crate::render::{RenderConfig, Renderer};
 use crate::roi::{RoiChoice, RoiFile, RoiParams, RoiSpec};
@@ -130,6 +131,21 @@ pub struct Outcome {
     /// An articulated object's joint search (its `camera_from_object` supersedes the pose
     /// stage's), with the anchor link's index.
     pub joints: Option<(usize, JointEstimate)>,
+    /// The keypoint matches posed, in the transfer's order (empty with the ground-truth
+    /// mask); the estimate is the one of highest score.
+    pub keypoints: Vec<KeypointTry>,
+}
+
+/// One keypoint match the pose stage was run from.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct KeypointTry {
+    /// The match in the image (pixels) and its descriptor similarity.
+    pub uv: [f32; 2],
+    pub similarity: f32,
+    /// The ROI position built from its mask (camera frame, mm).
+    pub p_camera_mm: [f32; 3],
+    /// The pose stage's final score from it.
+    pub score: f32,
 }
 
 /// An articulated object on one renderer: its model, reference state and, once the joint
@@ -224,6 +240,24 @@ impl Perceiver {
             perception::object_size(ds, obj_id),
         )?)
     }
+
+    /// Segmentation at another of a perception's keypoint matches.
+    pub fn perceive_at(
+        &mut self,
+        ds: &Dataset,
+        obs: Observation<'_>,
+        obj_id: u32,
+        cfg: &PerceptionConfig,
+        keypoint: crate::features::Match,
+    ) -> anyhow::Result<perception::Perception> {
+        Ok(perception::perceive_at(
+            self.segmenter.as_mut(),
+            obs,
+            cfg,
+            perception::object_size(ds, obj_id),
+            keypoint,
+        )?)
+    }
 }
 
 /// What one thread owns: a renderer (wgpu resources are per renderer), the front end, and the
@@ -241,6 +275,20 @@ pub struct Worker {
     /// Where the viewpoint models' visibility is cached between runs (`None`: worked out
     /// as each viewpoint is first met, and forgotten).
     pub view_cache: Option<std::path::PathBuf>,
+    /// Warnings since the last [`Worker::take_warnings`] (a visibility cache that could not
+    /// be written): the caller reports them in its own log format.
+    warnings: Vec<String>,
+}
+
+/// Reads `vm`'s visibility from the cache folder `dir`, or works it out and writes it there.
+/// A cache is only a cache: one that fails is a warning, and the model works out what it
+/// needs without it.
+fn use_view_cache(dir: Option<&std::path::Path>, vm: &ViewModel, warnings: &mut Vec<String>) {
+    if let Some(dir) = dir {
+        if let Err(e) = vm.use_cache(dir) {
+            warnings.push(e.to_string());
+        }
+    }
 }
 
 fn model_key(obj_id: u32, roi: &RoiParams) -> (u32, [u32; 4]) {
@@ -256,7 +304,13 @@ impl Worker {
             unloadable: BTreeMap::new(),
             articulated: BTreeMap::new(),
             view_cache: None,
+            warnings: Vec::new(),
         })
+    }
+
+    /// The warnings gathered since the last call.
+    pub fn take_warnings(&mut self) -> Vec<String> {
+        std::mem::take(&mut self.warnings)
     }
 
     /// The same worker caching viewpoint visibility in `dir` (see [`Worker::view_cache`]).
@@ -316,11 +370,8 @@ impl Worker {
                 )?,
                 None => ObjectModel::for_roi(&mut self.renderer, obj_id, &mesh, Some(roi), cfg)?,
             };
-            if let (Some(dir), Some(points)) = (&self.view_cache, &model.points) {
-                // A cache is only a cache: without it the model works out what it needs.
-                if let Err(e) = points.use_cache(dir) {
-                    eprintln!("warning: {e}");
-                }
+            if let Some(points) = &model.points {
+                use_view_cache(self.view_cache.as_deref(), points, &mut self.warnings);
             }
             self.models.insert(key, model);
         }
@@ -354,41 +405,97 @@ impl Worker {
         let id = img.id;
         let obs = img.obs();
         let t0 = Instant::now();
-        let (p, mask): (glam::Vec3, Vec<bool>) = if let Some(index) = opts.gt_rigid_mask {
+        // (p, anchor mask) per keypoint match the pose stage judges between.
+        let mut anchors: Vec<(glam::Vec3, Vec<bool>)> = Vec::new();
+        let mut matches: Vec<crate::features::Match> = Vec::new();
+        if let Some(index) = opts.gt_rigid_mask {
             let index = index.context("--gt-rigid-mask: no ground truth for this object")?;
             let m = ds.load_mask(id, MaskKind::Rigid, index)?;
             let mask: Vec<bool> = m.pixels().map(|p| p.0[0] > 127).collect();
             let pos = crate::roi::position(&mask, &img.depth, &img.k, &Default::default())?;
-            (pos.p_camera, mask)
+            anchors.push((pos.p_camera, mask));
         } else {
             let pcfg = PerceptionConfig {
                 mask_choice: choice.mask,
                 ..Default::default()
             };
-            let per = self
+            let first = self
                 .perceiver
                 .perceive(ds, obs, obj_id, opts.reference_from, &pcfg)?;
-            if opts.method.whole_object {
-                pose::anchor_whole_object(&per.masks, &img.depth, &img.k)?
-            } else {
-                let (_, model) = self.model(obj_id, &choice.roi)?;
-                pose::anchor_from_mask(
-                    &per.chosen,
-                    per.keypoint_uv,
-                    &img.depth,
-                    &img.k,
-                    cfg.anchor_reach_m(&choice.roi, &model.bounds),
-                    &pcfg.position,
-                )?
+            let keypoints = &cfg.keypoints;
+            let alternatives: Vec<_> = first
+                .alternatives
+                .iter()
+                .filter(|m| m.similarity >= first.similarity - keypoints.similarity_window)
+                .take(keypoints.matches.saturating_sub(1))
+                .copied()
+                .collect();
+            let mut perceptions = vec![first];
+            for m in alternatives {
+                if let Ok(per) = self.perceiver.perceive_at(ds, obs, obj_id, &pcfg, m) {
+                    perceptions.push(per);
+                }
+            }
+            for (i, per) in perceptions.iter().enumerate() {
+                let anchor = if opts.method.whole_object {
+                    pose::anchor_whole_object(&per.masks, &img.depth, &img.k)
+                        .map_err(anyhow::Error::from)
+                } else {
+                    let (_, model) = self.model(obj_id, &choice.roi)?;
+                    pose::anchor_from_mask(
+                        &per.chosen,
+                        per.keypoint_uv,
+                        &img.depth,
+                        &img.k,
+                        cfg.anchor_reach_m(&choice.roi, &model.bounds),
+                        &pcfg.position,
+                    )
+                    .map_err(anyhow::Error::from)
+                };
+                // The first match's failure is the pair's; a later one's is no candidate.
+                match anchor {
+                    Ok(a) => {
+                        anchors.push(a);
+                        matches.push(crate::features::Match {
+                            uv: per.keypoint_uv,
+                            similarity: per.similarity,
+                        });
+                    }
+                    Err(e) if i == 0 => return Err(e),
+                    Err(_) => {}
+                }
             }
         };
         let perception_ms = t0.elapsed().as_secs_f64() * 1000.0;
+        let mut best: Option<(f32, pose::PoseEstimate, glam::Vec3, Vec<bool>)> = None;
+        let mut keypoints = Vec::new();
+        for (i, (p, mask)) in anchors.into_iter().enumerate() {
+            let anchor = Anchor {
+                p_camera: p,
+                mask: Some(&mask),
+            };
+            let (renderer, model) = self.model(obj_id, &choice.roi)?;
+            let estimate = pose::estimate(renderer, model, obs, &anchor, &choice.roi, cfg)?;
+            let mut merit = estimate.score;
+            if let Some(m) = matches.get(i) {
+                merit = cfg.keypoints.merit(estimate.score, m.similarity);
+                keypoints.push(KeypointTry {
+                    uv: m.uv.to_array(),
+                    similarity: m.similarity,
+                    p_camera_mm: (p * 1000.0).to_array(),
+                    score: estimate.score,
+                });
+            }
+            if best.as_ref().is_none_or(|b| merit > b.0) {
+                best = Some((merit, estimate, p, mask));
+            }
+        }
+        let (_, estimate, p, mask) = best.context("no keypoint match gave an anchor")?;
         let anchor = Anchor {
             p_camera: p,
             mask: Some(&mask),
         };
-        let (renderer, model) = self.model(obj_id, &choice.roi)?;
-        let estimate = pose::estimate(renderer, model, obs, &anchor, &choice.roi, cfg)?;
+        let (_, model) = self.model(obj_id, &choice.roi)?;
         let roi_centre = choice.roi.centre(&model.bounds);
         let joints = self.estimate_joints(
             ds,
@@ -417,6 +524,7 @@ impl Worker {
             truth_score,
             rescoring_decimated: model.rescoring_decimated,
             joints,
+            keypoints,
         })
     }
 
@@ -455,12 +563,21 @@ impl Worker {
         };
         let anchor = anchor_link(&object.model, &object.q_ref, roi_centre, &cfg.joints)?;
         if object.links.is_none() {
-            object.links = Some(LinkMeshes::upload(
+            let points = cfg
+                .inner_loop
+                .uses_points(self.renderer.is_cpu())
+                .then_some(&cfg.view_model);
+            let links = LinkMeshes::upload(
                 &mut self.renderer,
                 &object.model,
                 &object.q_ref,
                 &cfg.joints,
-            )?);
+                points,
+            )?;
+            for vm in links.points.iter().flatten() {
+                use_view_cache(self.view_cache.as_deref(), vm, &mut self.warnings);
+            }
+            object.links = Some(links);
         }
         let Some(links) = &object.links else {
             return Ok(None);

@@ -326,12 +326,12 @@ fn batch_scenes(ds: &Dataset, opts: &TrackOptions) -> anyhow::Result<Vec<u32>> {
 /// Tracks one object through each scene's images in order (each scene on its own: the first
 /// image of a scene gets a full estimate) and writes the results CSV, results.jsonl and the
 /// resolved configuration. `on_roi` hears the ROI choice, `on_image` each image done (done,
-/// total).
+/// total, and the worker's warnings since the image before).
 pub fn track_scenes(
     ds: &Dataset,
     opts: &TrackOptions,
     on_roi: impl FnOnce(&RoiChoice),
-    mut on_image: impl FnMut(usize, usize),
+    mut on_image: impl FnMut(usize, usize, &[String]),
 ) -> anyhow::Result<TrackSummary> {
     let (est, track) = (opts.estimator.clone(), opts.track.clone());
     let all_scenes = batch_scenes(ds, opts)?;
@@ -543,7 +543,11 @@ pub fn track_scenes(
             };
             rec.log_pair(ds, id, &record)?;
         }
-        on_image(estimates.len() + failed, total);
+        on_image(
+            estimates.len() + failed,
+            total,
+            &tracker.worker.take_warnings(),
+        );
     }
     if let Some(rec) = recorder {
         rec.finish()?;

@@ -85,6 +85,53 @@ pub struct EstimatorConfig {
     pub view_model: ViewModelConfig,
     /// An articulated object's joint-state search after the free part's pose.
     pub joints: crate::pose::joints::JointSearchConfig,
+    /// Which of the keypoint transfer's matches the pose stage is run from.
+    #[serde(default = "KeypointChoice::recorded_before")]
+    pub keypoints: KeypointChoice,
+}
+
+/// The pose stage judges between the keypoint transfer's best matches: each plausible match
+/// whose descriptor similarity is within `similarity_window` of the first's (at most
+/// `matches` of them) is segmented and posed, and the one of the highest
+/// `score + similarity_weight · similarity` wins. The descriptor alone puts the keypoint on a
+/// look-alike (a same-category distractor, a print repeated on the table) when its cosine is
+/// a little higher there; the posed model's fit tells the two apart, and the similarity keeps
+/// a far worse match from winning on a lucky fit.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct KeypointChoice {
+    /// At most this many matches are posed (1 = the first only, as the paper does).
+    pub matches: usize,
+    /// Only matches within this cosine of the first's are posed.
+    pub similarity_window: f32,
+    /// Score points (percent of the crop) one unit of cosine similarity is worth.
+    pub similarity_weight: f32,
+}
+
+impl Default for KeypointChoice {
+    /// Chosen on the development seeds (docs/design.md, "Keypoint matches judged by the pose").
+    fn default() -> Self {
+        KeypointChoice {
+            matches: 5,
+            similarity_window: 0.1,
+            similarity_weight: 100.0,
+        }
+    }
+}
+
+impl KeypointChoice {
+    /// What a recorded configuration without the field ran: the first match only.
+    fn recorded_before() -> Self {
+        KeypointChoice {
+            matches: 1,
+            ..Default::default()
+        }
+    }
+
+    /// The rank by which a posed match is chosen.
+    pub fn merit(&self, score: f32, similarity: f32) -> f32 {
+        score + self.similarity_weight * similarity
+    }
 }
 
 /// The inner loop's drawing: GPU renders of the decimated meshes, or the sparse viewpoint
@@ -104,11 +151,26 @@ impl InnerLoop {
         InnerLoop::Render
     }
 
-    pub fn uses_points(self, cpu_adapter: bool) -> bool {
+    /// What this choice draws from on an adapter that is (or is not) a CPU rasteriser:
+    /// `Points` or `Render`, never `Auto`.
+    pub fn resolved(self, cpu_adapter: bool) -> InnerLoop {
         match self {
-            InnerLoop::Auto => cpu_adapter,
-            InnerLoop::Points => true,
-            InnerLoop::Render => false,
+            InnerLoop::Auto if cpu_adapter => InnerLoop::Points,
+            InnerLoop::Auto => InnerLoop::Render,
+            other => other,
+        }
+    }
+
+    pub fn uses_points(self, cpu_adapter: bool) -> bool {
+        self.resolved(cpu_adapter) == InnerLoop::Points
+    }
+
+    /// The name the command line and the configuration files use.
+    pub fn name(self) -> &'static str {
+        match self {
+            InnerLoop::Auto => "auto",
+            InnerLoop::Points => "points",
+            InnerLoop::Render => "render",
         }
     }
 }
@@ -152,6 +214,7 @@ impl Default for EstimatorConfig {
             // category the same) at 83 % of the pose time; 24 scored 153.
             coarse_shift_keep: 64,
             inner_loop: InnerLoop::Auto,
+            keypoints: KeypointChoice::default(),
             view_model: ViewModelConfig::default(),
             joints: Default::default(),
         }

@@ -10,6 +10,7 @@
 //! held link's: `camera_from_object(q) = camera_from_held · held_from_object(q)`.
 
 use super::score::{score_view, Sphere};
+use super::viewmodel::{ViewModel, ViewModelConfig};
 use super::{CropConfig, CropWindow, ObservedCrop, PoseError, ScoreWeights};
 use crate::articulated::{Articulated, ArticulatedError};
 use crate::geometry::Pose;
@@ -35,13 +36,17 @@ pub struct JointSearchConfig {
 
     /// Halvings of the sweep's step around the best state.
     pub refine_rounds: usize,
-    /// Rounds of the joint refinement (the anchor's six pose parameters and every state, each
-    /// tried one step either way, the steps halved every round; 0 = off).
+    /// Most rounds of the joint refinement, a pattern search: the anchor's six pose
+    /// parameters (about and along its box axes, through its centre) and every state, each
+    /// tried one step either way; the best move is kept while it improves the score, and the
+    /// steps are halved when none does (0 = off).
     pub polish_rounds: usize,
     /// The joint refinement's first steps: translation (metres) and rotation (radians); a
     /// state's first step is the sweep's last one.
     pub polish_translation_m: f32,
     pub polish_rotation_rad: f32,
+    /// The refinement stops once its rotation step is below this (radians).
+    pub polish_min_rotation_rad: f32,
     /// Crop side in pixels (square), around the whole object's bounding sphere.
     pub crop_px: u32,
     /// The crop's side over the bounding sphere's diameter.
@@ -62,9 +67,15 @@ impl Default for JointSearchConfig {
             sweep_states: 24,
             half_turns: true,
             refine_rounds: 4,
-            polish_rounds: 3,
-            polish_translation_m: 0.002,
-            polish_rotation_rad: 0.02,
+            // On the train split of `synth --articulated` (every 2nd image, 20 per object,
+            // development data): 3 rounds from 2 mm / 0.02 rad halved every round gave 11, 19
+            // and 12 of 20 (hinged box, drawer, pliers); this pattern search 11, 19 and 18 (30
+            // rounds stopping at 0.002 rad: 12, 19, 18 at 1.2× the joint search's time; 24 from
+            // 0.2 rad / 10 mm: 11, 19, 17).
+            polish_rounds: 16,
+            polish_translation_m: 0.005,
+            polish_rotation_rad: 0.1,
+            polish_min_rotation_rad: 0.005,
             crop_px: 96,
             crop_scale: 1.1,
             link_triangles: 3000,
@@ -77,6 +88,9 @@ impl Default for JointSearchConfig {
 /// One object's links on one renderer, and the bounding sphere of the object over its range.
 pub struct LinkMeshes {
     pub meshes: Vec<GpuMesh>,
+    /// Each link's sparse viewpoint model, when the search draws candidates from points (a
+    /// CPU rasteriser) instead of renders.
+    pub points: Option<Vec<ViewModel>>,
     /// Centre (object frame, reference state) and radius of a sphere holding every link at
     /// every state with any one link held where the reference model has it.
     pub reach_centre: Vec3,
@@ -85,12 +99,16 @@ pub struct LinkMeshes {
 
 impl LinkMeshes {
     /// Uploads each link (decimated to `cfg.link_triangles`) and measures the object's reach
-    /// over states sampled across the limits, with each link in turn held.
+    /// over states sampled across the limits, with each link in turn held. With `view_model`,
+    /// each link also gets a viewpoint model at the density of the search's crop (two points
+    /// per crop pixel at the reach's scale, as the pose stage's), which the search then splats
+    /// instead of rendering.
     pub fn upload(
         renderer: &mut Renderer,
         model: &Articulated,
         q_ref: &[f32],
         cfg: &JointSearchConfig,
+        view_model: Option<&ViewModelConfig>,
     ) -> Result<LinkMeshes, PoseError> {
         let mut meshes = Vec::with_capacity(model.links.len());
         for link in &model.links {
@@ -142,8 +160,26 @@ impl LinkMeshes {
             .iter()
             .map(|p| p.distance(centre))
             .fold(0.0f32, f32::max);
+        let points = view_model.map(|vm| {
+            let spacing = ViewModel::spacing_for(2.0 * radius, cfg.crop_scale, cfg.crop_px, vm);
+            model
+                .links
+                .iter()
+                .map(|link| {
+                    ViewModel::build(
+                        &link.mesh,
+                        link.mesh.bounds().center(),
+                        spacing,
+                        !crate::mesh::wound_outward(&link.mesh),
+                        renderer.config(),
+                        vm,
+                    )
+                })
+                .collect()
+        });
         Ok(LinkMeshes {
             meshes,
+            points,
             reach_centre: centre,
             reach_radius_m: radius,
         })
@@ -179,6 +215,7 @@ struct Candidate {
 struct Search<'a> {
     model: &'a Articulated,
     meshes: &'a [GpuMesh],
+    points: Option<&'a [ViewModel]>,
     crop: ObservedCrop,
     sphere: Sphere,
     weights: &'a ScoreWeights,
@@ -218,7 +255,10 @@ impl Search<'_> {
                     intrinsics: k,
                 })
                 .collect();
-            let r = renderer.render(mesh, &views, RenderOptions::default())?;
+            let r = match self.points {
+                Some(vms) => vms[l].render(&views, true),
+                None => renderer.render(mesh, &views, RenderOptions::default())?,
+            };
             for i in 0..cands.len() {
                 let (rd, rc) = (r.depth_m(i), r.color(i));
                 for px in 0..n {
@@ -303,6 +343,7 @@ pub fn estimate_joints(
         weights,
         evaluations: 0,
         meshes: &links.meshes,
+        points: links.points.as_deref(),
     };
     let reference = model.object_from_links(q_ref);
     let mut holds = Vec::new();
@@ -339,19 +380,25 @@ pub fn estimate_joints(
     };
     let (mut best, mut steps) = refine_joints(&mut search, renderer, best, cfg)?;
     let (mut ht, mut hr) = (cfg.polish_translation_m, cfg.polish_rotation_rad);
+    // The held link stays the same through the refinement.
+    let held_centre = model.links[best.0.held].mesh.bounds().center();
     for _ in 0..cfg.polish_rounds {
+        if hr < cfg.polish_min_rotation_rad {
+            break;
+        }
         let mut cands = Vec::new();
         let base = best.0.clone();
         let c_held = base.camera_from_held;
+        // About and along the held part's own box axes, through its centre: a flat part's
+        // roll about its long axis is one move, and a turn does not swing it across the image.
+        let pivot = c_held.transform_point(held_centre);
         for axis in [Vec3::X, Vec3::Y, Vec3::Z] {
+            let axis = c_held.rotation * axis;
             for sign in [-1.0f32, 1.0] {
                 let mut c = base.clone();
                 c.camera_from_held.translation += axis * (sign * ht);
                 cands.push(c);
-                // Rotation about the held part's own origin (camera axes), so it does not
-                // swing the part across the image.
                 let mut c = base.clone();
-                let pivot = c_held.translation;
                 let r = Mat3::from_axis_angle(axis, sign * hr);
                 c.camera_from_held = Pose::new(
                     r * c_held.rotation,
@@ -368,11 +415,15 @@ pub fn estimate_joints(
                 cands.push(c);
             }
         }
+        let before = best.1;
         best = search.keep_best(renderer, best, cands)?;
-        ht *= 0.5;
-        hr *= 0.5;
-        for s in &mut steps {
-            *s *= 0.5;
+        // A pattern search: the steps shrink only when no move improves the score.
+        if best.1 <= before {
+            ht *= 0.5;
+            hr *= 0.5;
+            for s in &mut steps {
+                *s *= 0.5;
+            }
         }
     }
     let (c, score) = best;

@@ -186,12 +186,7 @@ pub fn depth_offset(
             diffs.push(d);
         }
     }
-    if diffs.is_empty() {
-        return 0.0;
-    }
-    let mid = diffs.len() / 2;
-    let (_, m, _) = diffs.select_nth_unstable_by(mid, |a, b| a.total_cmp(b));
-    *m
+    crate::stats::median_value(&mut diffs).unwrap_or(0.0)
 }
 
 /// sRGB-encoded 8-bit value → linear light.
@@ -243,7 +238,7 @@ fn chroma_agreement(o: [f32; 3], r: [f32; 3], floor: f32, tolerance: f32) -> f32
     };
     let d = [co[0] - a * cr[0], co[1] - a * cr[1], co[2] - a * cr[2]];
     let scale = dot3(co, co).sqrt().max(a * rr.sqrt()).max(floor);
-    (1.0 - dot3(d, d).sqrt() / scale / tolerance).max(0.0)
+    (1.0 - dot3(d, d).sqrt() / (scale * tolerance)).max(0.0)
 }
 
 /// Scores view `i` of `renders` (tiles the size of the crop, rendered with the crop's
@@ -423,6 +418,8 @@ struct Landed {
     n: Vec3,
     j: usize,
     area_px: f32,
+    /// |cos| of the angle between the normal and the line of sight.
+    cos: f32,
 }
 
 /// The points of `vm` that `pose` sees and that face the camera, thinned to one per
@@ -449,19 +446,21 @@ fn landed<'a>(
             return None;
         }
         // Nearest pixel centre (OpenCV: centres at integer coordinates).
-        let u = crate::geometry::nearest_pixel(k.fx * q.x / q.z + k.cx);
-        let v = crate::geometry::nearest_pixel(k.fy * q.y / q.z + k.cy);
+        let inv_z = q.z.recip();
+        let u = crate::geometry::nearest_pixel(k.fx * q.x * inv_z + k.cx);
+        let v = crate::geometry::nearest_pixel(k.fy * q.y * inv_z + k.cy);
         if u < 0 || v < 0 || u >= n || v >= n {
             return None;
         }
         let cos = (facing.abs() / q.length().max(1e-6)).min(1.0);
-        let scale = f / q.z;
+        let scale = f * inv_z;
         Some(Landed {
             i: i as usize,
             q,
             n: nq,
             j: (v * n + u) as usize,
             area_px: patch_m2 * scale * scale * cos,
+            cos,
         })
     })
 }
@@ -526,13 +525,18 @@ fn accumulate_points(
 ) -> f32 {
     let mut anchored_covered = 0.0f32;
     let region = compared_region(obs, sphere, w);
+    let inv_f = f.recip();
     for &p in points {
-        // Points of one surface in one pixel differ in depth by its slope across the pixel.
-        let cos = (p.n.dot(p.q).abs() / p.q.length().max(1e-6)).max(0.25);
-        let slope = (1.0 - cos * cos).sqrt() / cos;
-        let tolerance = 0.5 * vm.spacing_m + slope * p.q.z / f;
-        if p.q.z > nearest[p.j] + tolerance {
-            continue;
+        // Points of one surface in one pixel differ in depth by its slope across the pixel
+        // (the tolerance is only needed behind the pixel's nearest point).
+        let near = nearest[p.j];
+        if p.q.z > near {
+            let cos = p.cos.max(0.25);
+            let slope = (1.0 - cos * cos).sqrt() / cos;
+            let tolerance = 0.5 * vm.spacing_m + slope * p.q.z * inv_f;
+            if p.q.z > near + tolerance {
+                continue;
+            }
         }
         if obs.anchored[p.j] {
             anchored_covered += p.area_px;
@@ -545,8 +549,8 @@ fn accumulate_points(
         let e = zo - p.q.z;
         // The renderer's shading: albedo · (ambient + diffuse · |n · l|), l to the camera.
         let model_colour = || {
-            let lambert = p.n.dot(-p.q.normalize_or_zero()).abs();
-            let shade = vm.ambient + vm.diffuse * lambert;
+            // Lambert's |n · l| with l the unit vector to the camera: the point's cos.
+            let shade = vm.ambient + vm.diffuse * p.cos;
             vm.albedo[p.i].map(|a| (a * shade).min(1.0))
         };
         if w.model == ScoreModel::Likelihood {
@@ -590,12 +594,7 @@ pub fn depth_offset_points(
         .map(|p| obs.depth_m[p.j] - p.q.z)
         .filter(|d| d.abs() < gate_m)
         .collect();
-    if diffs.is_empty() {
-        return 0.0;
-    }
-    let mid = diffs.len() / 2;
-    let (_, m, _) = diffs.select_nth_unstable_by(mid, |a, b| a.total_cmp(b));
-    *m
+    crate::stats::median_value(&mut diffs).unwrap_or(0.0)
 }
 
 /// The model points and normals (model frame) `pose` sees inside `sphere`, at most one per crop
@@ -677,10 +676,8 @@ impl Accum {
         // agreement with an extreme tint.
         let mut log_gain = [0.0f32; 3];
         for ch in 0..3 {
-            let v = &mut ratios[ch];
-            if !v.is_empty() {
-                let mid = v.len() / 2;
-                log_gain[ch] = v.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1.ln();
+            if let Some(m) = crate::stats::median_value(&mut ratios[ch]) {
+                log_gain[ch] = m.ln();
             }
         }
         let mean = (log_gain[0] + log_gain[1] + log_gain[2]) / 3.0;
@@ -707,8 +704,9 @@ impl Accum {
                 );
                 let brightness = if w.luminance_tolerance > 0.0 {
                     let sr = sr * lum_gain;
-                    let rel = (so - sr).abs() / so.max(sr).max(w.dark_sum);
-                    (1.0 - rel / w.luminance_tolerance).max(0.0)
+                    let rel =
+                        (so - sr).abs() / (so.max(sr).max(w.dark_sum) * w.luminance_tolerance);
+                    (1.0 - rel).max(0.0)
                 } else {
                     1.0
                 };

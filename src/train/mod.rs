@@ -174,6 +174,16 @@ impl Default for ObjectiveConfig {
     }
 }
 
+/// The train estimator the studies in trials/ were learned with, and that a study recorded
+/// without its estimator ran: renders in the inner loop, every coarse hypothesis shifted.
+pub fn train_estimator_config_with_renders() -> EstimatorConfig {
+    EstimatorConfig {
+        inner_loop: crate::pose::InnerLoop::Render,
+        coarse_shift_keep: 0,
+        ..train_estimator_config()
+    }
+}
+
 /// The "train estimator": what one trial runs on each of its ~40 views. The full estimator
 /// takes about two seconds per view on a 2-core CPU; 200 trials × 40 views must fit in
 /// minutes, so this one uses small crops, lighter meshes, two search rounds and no flips,
@@ -207,14 +217,15 @@ pub fn train_estimator_config() -> EstimatorConfig {
         },
         coarse_triangles: 1000,
         refine_triangles: 3000,
-        // Renders, as when the studies in trials/ were learned: a study's trials must all come
-        // from one estimator. `{"estimator": {"inner_loop": "auto"}}` in a train config draws
-        // from the viewpoint model on a CPU rasteriser, for new studies.
-        inner_loop: crate::pose::InnerLoop::Render,
+        // The viewpoint model on a CPU rasteriser, renders on a GPU, as the full estimator.
+        // A study's trials must all come from one estimator: a study goes on with the one it
+        // recorded (the studies in trials/ were learned with renders and every coarse
+        // hypothesis shifted, `train_estimator_config_with_renders`).
+        inner_loop: crate::pose::InnerLoop::Auto,
         keep: 6,
         coarse_shift_px: vec![4],
-        // Every hypothesis shifted, as when the studies in trials/ were learned.
-        coarse_shift_keep: 0,
+        // The full estimator's: the shift grid for the best 64 unshifted hypotheses.
+        coarse_shift_keep: full.coarse_shift_keep,
         refine: RefineConfig {
             icp_iterations: 3,
             search_rounds: 2,

@@ -16,8 +16,8 @@ use crate::dataset::{ImageId, Split};
 use crate::geometry::Pose;
 use crate::perception::Observation;
 use crate::pipeline::ArticulatedObject;
-use crate::pose::joints::{anchor_link, estimate_joints, JointSearchConfig, LinkMeshes};
-use crate::pose::{self, Anchor, ObjectModel};
+use crate::pose::joints::{anchor_link, estimate_joints, LinkMeshes};
+use crate::pose::{self, Anchor, EstimatorConfig, ObjectModel};
 use crate::render::Renderer;
 use crate::roi::{MaskWeights, RoiParams, MASK_PARAMS, ROI_PARAMS};
 use crate::segment::MaskChoice;
@@ -357,12 +357,17 @@ impl ArticulatedModel {
         &mut self,
         renderer: &mut Renderer,
         roi_centre: Vec3,
-        cfg: &JointSearchConfig,
+        estimator: &EstimatorConfig,
     ) -> Result<Anchored<'_>, String> {
+        let cfg = &estimator.joints;
         let (model, q_ref) = (&self.object.model, &self.object.q_ref);
         let anchor = anchor_link(model, q_ref, roi_centre, cfg).map_err(|e| error_chain(&e))?;
         if self.links.is_none() {
-            let links = LinkMeshes::upload(renderer, model, q_ref, cfg)
+            let points = estimator
+                .inner_loop
+                .uses_points(renderer.is_cpu())
+                .then_some(&estimator.view_model);
+            let links = LinkMeshes::upload(renderer, model, q_ref, cfg, points)
                 .map_err(|e| format!("cannot upload the links: {}", error_chain(&e)))?;
             self.links = Some(links);
         }
@@ -452,7 +457,7 @@ pub fn evaluate(
     // The anchor part is the link the trial's ROI centre falls in: the ROI's offset chooses it.
     let joints = articulated.map(|a| {
         let centre = params.roi.centre(&model.clone()?.bounds);
-        a.anchored(renderer, centre, &cfg.estimator.joints)
+        a.anchored(renderer, centre, &cfg.estimator)
     });
     let mut world = vec![None; set.views.len()];
     let mut states = vec![None; set.views.len()];

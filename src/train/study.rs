@@ -59,7 +59,8 @@ pub struct StudySettings {
     pub segment: String,
     #[serde(default)]
     pub objective: ObjectiveConfig,
-    #[serde(default = "super::train_estimator_config")]
+    /// Absent in studies recorded before the estimator was: those ran with renders.
+    #[serde(default = "super::train_estimator_config_with_renders")]
     pub estimator: EstimatorConfig,
     #[serde(default)]
     pub perception: PerceptionConfig,
@@ -133,6 +134,19 @@ impl StudySettings {
         Ok(None)
     }
 
+    /// `now` with this study's estimator, when only the estimator keeps the study from
+    /// continuing under `now` and the user did not choose one (`estimator_given`).
+    pub fn adopted_by(&self, now: &StudySettings, estimator_given: bool) -> Option<StudySettings> {
+        if estimator_given || self.estimator == now.estimator || self.admits(now) {
+            return None;
+        }
+        let adopted = StudySettings {
+            estimator: self.estimator.clone(),
+            ..now.clone()
+        };
+        self.admits(&adopted).then_some(adopted)
+    }
+
     /// Whether a study created with `self` may continue under `now`.
     pub fn admits(&self, now: &StudySettings) -> bool {
         let mesh_ok = self.mesh_sha256.is_none() || self.mesh_sha256 == now.mesh_sha256;
@@ -160,6 +174,9 @@ pub struct StudyOptions {
     pub train_mask: bool,
     pub jobs: usize,
     pub config: TrainConfig,
+    /// Whether `config`'s estimator was chosen by the user (a train configuration naming
+    /// `estimator`); if not, a resumed study keeps the estimator it recorded.
+    pub estimator_given: bool,
     pub stages: Stages,
 }
 
@@ -412,10 +429,17 @@ pub fn run_study(
         return Err(TrainError::NoJobs);
     }
     ds.model(obj_id)?;
-    let cfg = &opts.config;
+    let mut cfg = opts.config.clone();
+    // `auto` is resolved for this machine before it is recorded, so that a study resumed on
+    // another kind of adapter keeps drawing its trials from the same inner loop.
+    if cfg.estimator.inner_loop == crate::pose::InnerLoop::Auto {
+        let renderer =
+            Renderer::new(RenderConfig::default()).map_err(crate::pose::PoseError::from)?;
+        cfg.estimator.inner_loop = cfg.estimator.inner_loop.resolved(renderer.is_cpu());
+    }
     let mesh_path = ds.model_path(obj_id)?;
     let mesh = mesh_hash(&mesh_path)?;
-    let urdf = joint_urdf(ds, obj_id, cfg)
+    let urdf = joint_urdf(ds, obj_id, &cfg)
         .map(|p| mesh_hash(&p))
         .transpose()?;
     let dir = opts
@@ -431,16 +455,14 @@ pub fn run_study(
     // Other `train` processes (and Optuna workers) may have the study open too: the journal
     // is shared trial by trial, the cache's files are written atomically.
     let mut study = Study::open(&dir, &name, &space, opts.sampler, opts.seed)?;
-    let now = StudySettings::new(
+    let mut now = StudySettings::new(
         obj_id,
         opts.train_mask,
         &mesh,
         urdf.as_deref(),
         &opts.stages,
-        cfg,
+        &cfg,
     );
-    // Kept as a JSON string: strings survive the journal exactly.
-    let now_text = serde_json::to_string(&now).map_err(|e| TrainError::Settings(e.to_string()))?;
     let recorded = StudySettings::of(&study)
         .map_err(TrainError::Settings)?
         .map(|(mut old, text)| {
@@ -453,6 +475,23 @@ pub fn run_study(
             }
             (old, text)
         });
+    // The estimator is the study's: unless the configuration names one, a study goes on with
+    // the estimator its trials were run with (the studies in trials/ were learned with
+    // renders in the inner loop, new studies draw from the viewpoint model).
+    if let Some(adopted) = recorded
+        .as_ref()
+        .and_then(|(old, _)| old.adopted_by(&now, opts.estimator_given))
+    {
+        progress.info(&format!(
+            "study {} goes on with the estimator it was created with",
+            dir.display()
+        ));
+        cfg.estimator = adopted.estimator.clone();
+        now = adopted;
+    }
+    let cfg = &cfg;
+    // Kept as a JSON string: strings survive the journal exactly.
+    let now_text = serde_json::to_string(&now).map_err(|e| TrainError::Settings(e.to_string()))?;
     match recorded {
         Some((old, text)) if !old.admits(&now) => {
             return Err(TrainError::OtherSettings {
@@ -625,6 +664,40 @@ mod tests {
             &Stages::default(),
             &TrainConfig::default(),
         )
+    }
+
+    #[test]
+    fn a_study_goes_on_with_the_estimator_it_recorded_unless_one_is_given() {
+        let now = settings();
+        assert_eq!(now.estimator.inner_loop, crate::pose::InnerLoop::Auto);
+        // A study learned before the viewpoint model: no inner loop or shift cut recorded.
+        let mut stored = serde_json::to_value(&now).unwrap();
+        let est = stored["estimator"].as_object_mut().unwrap();
+        est.remove("inner_loop");
+        est.remove("coarse_shift_keep");
+        let old: StudySettings = serde_json::from_value(stored.clone()).unwrap();
+        assert_eq!(
+            old.estimator,
+            super::super::train_estimator_config_with_renders()
+        );
+        assert!(!old.admits(&now));
+        let adopted = old
+            .adopted_by(&now, false)
+            .expect("adopts its own estimator");
+        assert!(old.admits(&adopted));
+        assert_eq!(adopted.estimator.inner_loop, crate::pose::InnerLoop::Render);
+        assert_eq!(adopted.estimator.coarse_shift_keep, 0);
+        // An estimator the user chose is not replaced: the study refuses it as before.
+        assert!(old.adopted_by(&now, true).is_none());
+        // Nor does adopting the estimator hide another setting's difference.
+        stored["objective"]["w_r"] = serde_json::json!(0.2);
+        let other: StudySettings = serde_json::from_value(stored).unwrap();
+        assert!(other.adopted_by(&now, false).is_none());
+        // A record without any estimator ran the renders.
+        let mut bare = serde_json::to_value(&now).unwrap();
+        bare.as_object_mut().unwrap().remove("estimator");
+        let bare: StudySettings = serde_json::from_value(bare).unwrap();
+        assert_eq!(bare.estimator.inner_loop, crate::pose::InnerLoop::Render);
     }
 
     #[test]
