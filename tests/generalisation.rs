@@ -8,10 +8,11 @@ use assert_cmd::Command;
 use serde_json::Value;
 use std::collections::BTreeMap;
 
-/// 5 of 18 were right when the floor was set (docs/generalisation.md has the run and why the
-/// others fail); the floor sits one image below so that one unlucky image is not a failure.
-/// Raise it when the pose back end gets better on unseen objects.
-const RIGID_BOX_FLOOR: usize = 4;
+/// 6 of 18 were right when the floor was last set (5 before the pose stage judged between
+/// keypoint matches; docs/generalisation.md has the run and why the others fail); the floor
+/// sits one image below so that one unlucky image is not a failure. Raise it when the
+/// pipeline gets better on unseen objects.
+const RIGID_BOX_FLOOR: usize = 5;
 const IMAGES: usize = 18;
 
 #[test]

@@ -138,4 +138,27 @@ fn the_pose_stage_moves_the_keypoint_off_a_look_alike() {
         t_err <= 30.0 && r_err <= 0.3,
         "pose {t_err:.1} mm / {r_err:.3} rad off: {line}"
     );
+
+    // A match posed at a score of at least `accept_score` (30) ends the search; below it,
+    // the next match in the window is posed while there is one.
+    let text = std::fs::read_to_string(out.with_extension("jsonl")).unwrap();
+    for line in text
+        .lines()
+        .map(|l| serde_json::from_str::<Value>(l).unwrap())
+    {
+        let tries = line["keypoint_matches"].as_array().unwrap();
+        for (i, m) in tries.iter().enumerate() {
+            let best_so_far = tries[..=i]
+                .iter()
+                .max_by(|a, b| merit(a).total_cmp(&merit(b)))
+                .unwrap();
+            if best_so_far["score"].as_f64().unwrap() >= 30.0 {
+                assert_eq!(
+                    i + 1,
+                    tries.len(),
+                    "posed past an accepted pose {m}: {line}"
+                );
+            }
+        }
+    }
 }

@@ -144,8 +144,9 @@ pub struct KeypointTry {
     pub similarity: f32,
     /// The ROI position built from its mask (camera frame, mm).
     pub p_camera_mm: [f32; 3],
-    /// The pose stage's final score from it.
+    /// The pose stage's final score from it, and its best coarse hypothesis's score.
     pub score: f32,
+    pub coarse_score: f32,
 }
 
 /// An articulated object on one renderer: its model, reference state and, once the joint
@@ -391,6 +392,32 @@ impl Worker {
         Ok((&mut self.renderer, model))
     }
 
+    /// The anchor (p and its mask) of one perception, as the method takes it.
+    #[allow(clippy::too_many_arguments)]
+    fn anchor_of(
+        &mut self,
+        per: &perception::Perception,
+        img: &Frame,
+        obj_id: u32,
+        choice: &RoiChoice,
+        cfg: &EstimatorConfig,
+        opts: AnchorOptions,
+        pcfg: &PerceptionConfig,
+    ) -> anyhow::Result<(glam::Vec3, Vec<bool>)> {
+        if opts.method.whole_object {
+            return Ok(pose::anchor_whole_object(&per.masks, &img.depth, &img.k)?);
+        }
+        let (_, model) = self.model(obj_id, &choice.roi)?;
+        Ok(pose::anchor_from_mask(
+            &per.chosen,
+            per.keypoint_uv,
+            &img.depth,
+            &img.k,
+            cfg.anchor_reach_m(&choice.roi, &model.bounds),
+            &pcfg.position,
+        )?)
+    }
+
     /// Perception (or the ground-truth rigid mask) and the full estimate on one loaded image.
     pub fn estimate(
         &mut self,
@@ -405,20 +432,19 @@ impl Worker {
         let id = img.id;
         let obs = img.obs();
         let t0 = Instant::now();
-        // (p, anchor mask) per keypoint match the pose stage judges between.
-        let mut anchors: Vec<(glam::Vec3, Vec<bool>)> = Vec::new();
-        let mut matches: Vec<crate::features::Match> = Vec::new();
-        if let Some(index) = opts.gt_rigid_mask {
+        let pcfg = PerceptionConfig {
+            mask_choice: choice.mask,
+            ..Default::default()
+        };
+        // The first anchor: the ground-truth mask's, or the first keypoint match's; the
+        // other matches the pose stage may judge against it.
+        let (first_anchor, first_match, alternatives) = if let Some(index) = opts.gt_rigid_mask {
             let index = index.context("--gt-rigid-mask: no ground truth for this object")?;
             let m = ds.load_mask(id, MaskKind::Rigid, index)?;
             let mask: Vec<bool> = m.pixels().map(|p| p.0[0] > 127).collect();
             let pos = crate::roi::position(&mask, &img.depth, &img.k, &Default::default())?;
-            anchors.push((pos.p_camera, mask));
+            ((pos.p_camera, mask), None, Vec::new())
         } else {
-            let pcfg = PerceptionConfig {
-                mask_choice: choice.mask,
-                ..Default::default()
-            };
             let first = self
                 .perceiver
                 .perceive(ds, obs, obj_id, opts.reference_from, &pcfg)?;
@@ -430,67 +456,62 @@ impl Worker {
                 .take(keypoints.matches.saturating_sub(1))
                 .copied()
                 .collect();
-            let mut perceptions = vec![first];
-            for m in alternatives {
-                if let Ok(per) = self.perceiver.perceive_at(ds, obs, obj_id, &pcfg, m) {
-                    perceptions.push(per);
-                }
-            }
-            for (i, per) in perceptions.iter().enumerate() {
-                let anchor = if opts.method.whole_object {
-                    pose::anchor_whole_object(&per.masks, &img.depth, &img.k)
-                        .map_err(anyhow::Error::from)
-                } else {
-                    let (_, model) = self.model(obj_id, &choice.roi)?;
-                    pose::anchor_from_mask(
-                        &per.chosen,
-                        per.keypoint_uv,
-                        &img.depth,
-                        &img.k,
-                        cfg.anchor_reach_m(&choice.roi, &model.bounds),
-                        &pcfg.position,
-                    )
-                    .map_err(anyhow::Error::from)
-                };
-                // The first match's failure is the pair's; a later one's is no candidate.
-                match anchor {
-                    Ok(a) => {
-                        anchors.push(a);
-                        matches.push(crate::features::Match {
-                            uv: per.keypoint_uv,
-                            similarity: per.similarity,
-                        });
-                    }
-                    Err(e) if i == 0 => return Err(e),
-                    Err(_) => {}
-                }
-            }
+            let anchor = self.anchor_of(&first, img, obj_id, choice, cfg, opts, &pcfg)?;
+            let m = crate::features::Match {
+                uv: first.keypoint_uv,
+                similarity: first.similarity,
+            };
+            (anchor, Some(m), alternatives)
         };
-        let perception_ms = t0.elapsed().as_secs_f64() * 1000.0;
+        let mut perception_ms = t0.elapsed().as_secs_f64() * 1000.0;
         let mut best: Option<(f32, pose::PoseEstimate, glam::Vec3, Vec<bool>)> = None;
         let mut keypoints = Vec::new();
-        for (i, (p, mask)) in anchors.into_iter().enumerate() {
+        // Every match posed costs pose time: the stage times are their sums.
+        let mut times = pose::PoseTimes::default();
+        let mut next = Some((first_anchor, first_match));
+        let mut alternatives = alternatives.into_iter();
+        while let Some(((p, mask), m)) = next.take() {
             let anchor = Anchor {
                 p_camera: p,
                 mask: Some(&mask),
             };
             let (renderer, model) = self.model(obj_id, &choice.roi)?;
             let estimate = pose::estimate(renderer, model, obs, &anchor, &choice.roi, cfg)?;
+            times += estimate.times;
             let mut merit = estimate.score;
-            if let Some(m) = matches.get(i) {
+            if let Some(m) = m {
                 merit = cfg.keypoints.merit(estimate.score, m.similarity);
                 keypoints.push(KeypointTry {
                     uv: m.uv.to_array(),
                     similarity: m.similarity,
                     p_camera_mm: (p * 1000.0).to_array(),
                     score: estimate.score,
+                    coarse_score: estimate.coarse.first().map_or(f32::NAN, |c| c.1),
                 });
             }
             if best.as_ref().is_none_or(|b| merit > b.0) {
                 best = Some((merit, estimate, p, mask));
             }
+            let accepted = best
+                .as_ref()
+                .is_some_and(|b| cfg.keypoints.accepts(b.1.score));
+            // The next match: segmented and anchored when it is needed; one whose
+            // segmentation or anchor fails is no candidate.
+            let t1 = Instant::now();
+            while !accepted && next.is_none() {
+                let Some(m) = alternatives.next() else { break };
+                let anchor = self
+                    .perceiver
+                    .perceive_at(ds, obs, obj_id, &pcfg, m)
+                    .and_then(|per| self.anchor_of(&per, img, obj_id, choice, cfg, opts, &pcfg));
+                if let Ok(a) = anchor {
+                    next = Some((a, Some(m)));
+                }
+            }
+            perception_ms += t1.elapsed().as_secs_f64() * 1000.0;
         }
-        let (_, estimate, p, mask) = best.context("no keypoint match gave an anchor")?;
+        let (_, mut estimate, p, mask) = best.context("no keypoint match gave an anchor")?;
+        estimate.times = times;
         let anchor = Anchor {
             p_camera: p,
             mask: Some(&mask),

@@ -106,6 +106,9 @@ pub struct KeypointChoice {
     pub similarity_window: f32,
     /// Score points (percent of the crop) one unit of cosine similarity is worth.
     pub similarity_weight: f32,
+    /// A pose scoring at least this is taken without posing the next matches (`null`: every
+    /// match in the window is posed).
+    pub accept_score: Option<f32>,
 }
 
 impl Default for KeypointChoice {
@@ -115,6 +118,7 @@ impl Default for KeypointChoice {
             matches: 5,
             similarity_window: 0.1,
             similarity_weight: 100.0,
+            accept_score: Some(30.0),
         }
     }
 }
@@ -126,6 +130,11 @@ impl KeypointChoice {
             matches: 1,
             ..Default::default()
         }
+    }
+
+    /// Whether a pose of this final score is taken without posing further matches.
+    pub fn accepts(&self, score: f32) -> bool {
+        self.accept_score.is_some_and(|a| score >= a)
     }
 
     /// The rank by which a posed match is chosen.
@@ -498,6 +507,19 @@ pub struct PoseTimes {
     pub search_ms: f64,
     pub rescore_ms: f64,
     pub total_ms: f64,
+}
+
+impl std::ops::AddAssign for PoseTimes {
+    /// The time of two runs of the pose stage (one per keypoint match posed).
+    fn add_assign(&mut self, o: PoseTimes) {
+        self.crop_ms += o.crop_ms;
+        self.coarse_ms += o.coarse_ms;
+        self.refine_ms += o.refine_ms;
+        self.icp_ms += o.icp_ms;
+        self.search_ms += o.search_ms;
+        self.rescore_ms += o.rescore_ms;
+        self.total_ms += o.total_ms;
+    }
 }
 
 /// The estimate for one (image, object).

@@ -88,6 +88,8 @@ struct PairTimes {
     joints_ms: f64,
     total_ms: f64,
     track: TrackTimes,
+    /// Keypoint matches the pose stage ran from (its times are their sums).
+    matches_posed: f64,
 }
 
 #[derive(Debug, Clone, Copy, Default, Serialize)]
@@ -267,6 +269,10 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
             println!("{:<12} {:>9.1} {:>11.1}", r.stage, r.mean_ms, r.median_ms);
         }
         let mean_of = |get: Get| stats(measured.times.iter().map(get).collect()).0;
+        println!(
+            "keypoint matches posed per pair: {:.2} (the pose stage's times are their sums)",
+            mean_of(|t| t.matches_posed)
+        );
         let joints_ms = mean_of(|t| t.joints_ms);
         if joints_ms > 0.0 {
             println!(
@@ -475,6 +481,7 @@ fn measure(
                 pose: out.estimate.times,
                 joints_ms,
                 total_ms: out.perception_ms + out.estimate.times.total_ms + joints_ms,
+                matches_posed: out.keypoints.len().max(1) as f64,
                 track: TrackTimes {
                     crop_ms: step.crop_ms,
                     refine_ms: step.refine_ms,
