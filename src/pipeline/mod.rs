@@ -449,11 +449,19 @@ impl Worker {
                 .perceiver
                 .perceive(ds, obs, obj_id, opts.reference_from, &pcfg)?;
             let keypoints = &cfg.keypoints;
+            // A URDF that cannot be read fails the pair in the joint search, with its error.
+            let articulated =
+                cfg.joints.enabled && self.articulated(ds, obj_id).is_ok_and(|a| a.is_some());
+            let most = if articulated {
+                cfg.joints.keypoint_matches
+            } else {
+                keypoints.matches
+            };
             let alternatives: Vec<_> = first
                 .alternatives
                 .iter()
                 .filter(|m| m.similarity >= first.similarity - keypoints.similarity_window)
-                .take(keypoints.matches.saturating_sub(1))
+                .take(most.saturating_sub(1))
                 .copied()
                 .collect();
             let anchor = self.anchor_of(&first, img, obj_id, choice, cfg, opts, &pcfg)?;

@@ -58,6 +58,13 @@ pub struct JointSearchConfig {
     /// The pose stage renders the anchor link alone (true) or the whole reference model
     /// (false, the default), each in the ROI's sphere.
     pub pose_anchor_only: bool,
+    /// The pose stage of an articulated object poses at most this many keypoint matches
+    /// (`EstimatorConfig::keypoints` for rigid ones). Its reference model shows every part at
+    /// the reference state, so its scores fall below the acceptance score nearly always; on
+    /// the train split of `synth --articulated` (every 2nd image, 20 per object) judging up
+    /// to 5 matches gave 9, 20 and 19 of 20 root-link successes against 11, 19 and 18 with
+    /// the first match only, at 1.5× the time per pair.
+    pub keypoint_matches: usize,
 }
 
 impl Default for JointSearchConfig {
@@ -81,6 +88,7 @@ impl Default for JointSearchConfig {
             link_triangles: 3000,
             anchor: None,
             pose_anchor_only: false,
+            keypoint_matches: 1,
         }
     }
 }
