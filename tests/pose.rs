@@ -672,3 +672,79 @@ fn a_box_turned_end_to_end_loses_to_the_truth_when_colour_disagrees() {
         without.gt_score
     );
 }
+
+/// The final choice's half turns (`refine.final_half_turns`): the power strip of demo test
+/// image 16/8 with its rigid part's box as ROI, estimated from hypotheses that are all the
+/// truth turned by π about one of the box's axes, and without the refiner's own box turns,
+/// stays turned unless the winner's half turns are rescored; with them the truth wins at full
+/// detail (its print tells the two apart).
+#[test]
+fn the_final_half_turns_undo_a_part_turned_end_to_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut synth = partpose::synth::SynthConfig {
+        objects: vec![4],
+        ..Default::default()
+    };
+    synth.views.train_patterns = 1;
+    synth.views.train_views = 1;
+    synth.views.test_patterns = 1;
+    partpose::synth::synthesize(dir.path(), &synth, &|_, _| {}).unwrap();
+    let ds = Dataset::open(dir.path()).unwrap();
+    let roi = partpose::roi::RoiChoice::rigid_box(&ds, 4).unwrap().roi;
+    let mut renderer = Renderer::new(RenderConfig::default()).unwrap();
+    let mesh = Mesh::load(&ds.model_path(4).unwrap()).unwrap();
+    let id = ImageId {
+        split: Split::Test,
+        scene_id: partpose::synth::scene_id(4, 1, 0),
+        im_id: 8,
+    };
+    let gt = ds.scene_gt(id.split, id.scene_id).unwrap().unwrap();
+    let index = gt[&id.im_id].iter().position(|g| g.obj_id == 4).unwrap();
+    let truth = gt[&id.im_id][index].camera_from_object;
+    let (rgb, depth, k) = (
+        ds.load_rgb(id).unwrap(),
+        ds.load_depth(id).unwrap(),
+        ds.intrinsics(id).unwrap(),
+    );
+    let obs = Observation {
+        rgb: &rgb,
+        depth: &depth,
+        intrinsics: &k,
+    };
+    let m = ds.load_mask(id, MaskKind::Rigid, index).unwrap();
+    let mask: Vec<bool> = m.pixels().map(|p| p.0[0] > 127).collect();
+    let p = partpose::roi::position(&mask, &depth, &k, &Default::default())
+        .unwrap()
+        .p_camera;
+    let anchor = Anchor {
+        p_camera: p,
+        mask: Some(&mask),
+    };
+    let turned: Vec<glam::Mat3> = [
+        glam::Vec3::new(1.0, -1.0, -1.0),
+        glam::Vec3::new(-1.0, 1.0, -1.0),
+        glam::Vec3::new(-1.0, -1.0, 1.0),
+    ]
+    .iter()
+    .map(|d| truth.rotation * glam::Mat3::from_diagonal(*d))
+    .collect();
+    let mut errors = Vec::new();
+    for final_half_turns in [false, true] {
+        let mut cfg = EstimatorConfig::default();
+        cfg.refine.flip_hypotheses = 0;
+        cfg.refine.final_half_turns = final_half_turns;
+        let model = ObjectModel::for_roi(&mut renderer, 4, &mesh, Some(&roi), &cfg).unwrap();
+        let e =
+            pose::estimate_with(&mut renderer, &model, obs, &anchor, &roi, &cfg, &turned).unwrap();
+        let r = rotation_error_rad(&e.camera_from_object.rotation, &truth.rotation);
+        let t = (e.camera_from_object.translation - truth.translation).length() * 1000.0;
+        errors.push((t, r));
+    }
+    let (without, with) = (errors[0], errors[1]);
+    // The case shows what the stage is for: from turned hypotheses alone the pose stays turned.
+    assert!(without.1 > 2.5, "without the final half turns: {without:?}");
+    assert!(
+        with.0 <= 30.0 && with.1 <= 0.3,
+        "with the final half turns: {with:.3?} (mm, rad)"
+    );
+}

@@ -6,8 +6,8 @@
 use super::crop::{CropConfig, CropWindow, ObservedCrop};
 use super::hypotheses::{hypotheses, viewpoint_rotations};
 use super::refine::{
-    align_laterally, box_turns, icp, local_search, nelder_mead, Hypothesis, PolishSolver,
-    RefineConfig, RefineContext, Surface,
+    align_laterally, box_turns, half_turns, icp, local_search, nelder_mead, Hypothesis,
+    PolishSolver, RefineConfig, RefineContext, Surface,
 };
 use super::score::{
     depth_offset, depth_offset_points, score_points, score_view_sampled, ScoreBreakdown,
@@ -892,11 +892,30 @@ pub fn estimate_with(
         surface: Surface::Mesh(&model.full),
         ..ctx
     };
-    let poses: Vec<Pose> = scored.iter().map(|h| h.pose).collect();
-    let finals = full.score_all(renderer, &poses)?;
-    let best = (0..poses.len())
+    let mut poses: Vec<Pose> = scored.iter().map(|h| h.pose).collect();
+    let mut finals = full.score_all(renderer, &poses)?;
+    let mut best = (0..poses.len())
         .max_by(|&a, &b| finals[a].score.total_cmp(&finals[b].score))
         .ok_or(PoseError::NoHypothesis)?;
+    if cfg.refine.final_half_turns {
+        // A part's half turn in place covers about the same volume, so the turn of a pose
+        // that fits the depth nearly fits it too; aligned as the refiner's box turns are,
+        // the full-detail score (colour, silhouette) tells the two apart.
+        let mut turned: Vec<Hypothesis> = half_turns(&poses[best], o)
+            .into_iter()
+            .map(|pose| Hypothesis { pose, ..scored[0] })
+            .collect();
+        align_fit_align(renderer, &ctx, &mut turned, cfg)?;
+        let turns: Vec<Pose> = turned.iter().map(|h| h.pose).collect();
+        let scores = full.score_all(renderer, &turns)?;
+        for (pose, score) in turns.into_iter().zip(scores) {
+            poses.push(pose);
+            finals.push(score);
+            if score.score > finals[best].score {
+                best = finals.len() - 1;
+            }
+        }
+    }
     times.rescore_ms = ms(t0);
     times.total_ms = ms(started);
     Ok(PoseEstimate {

@@ -81,6 +81,12 @@ pub struct RefineConfig {
     pub polish_solver: PolishSolver,
     /// ICP iterations given to each flipped hypothesis.
     pub flip_icp_iterations: usize,
+    /// The final choice also rescores the winner's three half turns about its box axes
+    /// through the ROI centre, at full detail: a part turned end to end in place that the
+    /// inner loop's cheaper score let through. A recorded configuration without the field
+    /// did not, and reads so.
+    #[serde(default)]
+    pub final_half_turns: bool,
     /// The search stops once every step is below this (radians).
     pub search_min_step_rad: f32,
     /// Model points one ICP step of the viewpoint model takes (a random subset of the visible
@@ -124,6 +130,7 @@ impl Default for RefineConfig {
             polish_rounds: 10,
             polish_solver: PolishSolver::default(),
             flip_icp_iterations: 5,
+            final_half_turns: true,
             search_min_step_rad: 0.02,
             icp_points: 1000,
             align_shift_px: vec![16, 8, 4, 2, 1],
@@ -609,6 +616,19 @@ fn solve6(mut a: [[f64; 6]; 6], mut b: [f64; 6]) -> Option<[f64; 6]> {
         x[row] = s / a[row][row];
     }
     Some(x)
+}
+
+/// The 3 of the 23 turns of [`box_turns`] that are half turns about one box axis: the pose
+/// turned by π about its model x, y or z axis through the ROI centre.
+pub fn half_turns(pose: &Pose, roi_centre_model: Vec3) -> [Pose; 3] {
+    let c = pose.transform_point(roi_centre_model);
+    let r = pose.rotation;
+    [
+        Vec3::new(1.0, -1.0, -1.0),
+        Vec3::new(-1.0, 1.0, -1.0),
+        Vec3::new(-1.0, -1.0, 1.0),
+    ]
+    .map(|d| rotate_about(pose, c, r * Mat3::from_diagonal(d) * r.transpose()))
 }
 
 /// The pose turned by each of the 23 non-identity rotations of the cube group (signed
