@@ -24,6 +24,8 @@ const SUCCESS_T_MM: f32 = 30.0;
 const SUCCESS_R_RAD: f32 = 0.3;
 /// A failure whose ROI point lies further than this from the truth's is the front end's.
 const PERCEPTION_MISS_MM: f32 = 30.0;
+/// ... unless it lies within this of the rigid part's box at the true pose.
+const PART_MARGIN_MM: f32 = 10.0;
 
 #[derive(clap::Args)]
 pub struct SuiteArgs {
@@ -185,11 +187,23 @@ fn classify(ds: &Dataset, method: &str, rows: &[Row]) -> anyhow::Result<Vec<Item
         let success = ok
             && r.t_err_mm.is_some_and(|t| t <= SUCCESS_T_MM)
             && r.r_err_rad.is_some_and(|e| e <= SUCCESS_R_RAD);
+        // A ROI point far from the ROI's centre is still on the part when the part is large:
+        // p lies on the visible surface, up to half the part's extent from its centre. Within
+        // PART_MARGIN_MM of the rigid part's recorded box (at the true pose), the failure is
+        // the pose stage's.
+        let on_part = match (
+            truth,
+            &r.p_camera_mm,
+            crate::dataset::rigid_box(&ds.root, r.obj_id),
+        ) {
+            (Some(t), Some(p), Ok(rigid)) => on_rigid_part(&t, Vec3::from(*p) / 1000.0, rigid),
+            _ => false,
+        };
         let outcome = if success {
             Outcome::Success
         } else if !ok {
             Outcome::NoPose
-        } else if p_err_mm.is_some_and(|e| e > PERCEPTION_MISS_MM) {
+        } else if p_err_mm.is_some_and(|e| e > PERCEPTION_MISS_MM) && !on_part {
             Outcome::Perception
         } else if matches!((r.score, r.score_at_truth), (Some(s), Some(t)) if t > s) {
             Outcome::SearchMiss
@@ -216,6 +230,13 @@ fn classify(ds: &Dataset, method: &str, rows: &[Row]) -> anyhow::Result<Vec<Item
         });
     }
     Ok(out)
+}
+
+/// Whether camera point `p` (metres) lies within [`PART_MARGIN_MM`] of the rigid part's box
+/// (`(centre, half size)` in the model frame, metres) at the true pose `truth`.
+fn on_rigid_part(truth: &crate::geometry::Pose, p: Vec3, (centre, half): (Vec3, Vec3)) -> bool {
+    let q = truth.inverse().transform_point(p) - centre;
+    (q.abs() - half).max_element() <= PART_MARGIN_MM / 1000.0
 }
 
 /// What the pixel of camera point `p` shows, by the image's `mask_rigid` and `mask_visib`.
@@ -493,7 +514,7 @@ pub fn tables(
     }
     writeln!(
         md,
-        "\nperception: the ROI point is over {PERCEPTION_MISS_MM} mm from the truth's (keypoint or mask wrong); search miss: the truth scores higher than the pose found; score: the pose found scores at least as high as the truth (`score_at_truth`); right place, wrong turn: search-miss and score failures within {SUCCESS_T_MM} mm.\n"
+        "\nperception: the ROI point is over {PERCEPTION_MISS_MM} mm from the truth's and over {PART_MARGIN_MM} mm outside the rigid part's box at the true pose (keypoint or mask wrong); search miss: the truth scores higher than the pose found; score: the pose found scores at least as high as the truth (`score_at_truth`); right place, wrong turn: search-miss and score failures within {SUCCESS_T_MM} mm.\n"
     )?;
 
     // The worst instances under the first method.
@@ -686,4 +707,27 @@ pub fn run(args: SuiteArgs) -> anyhow::Result<()> {
         out.join("suite.md").display()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::Pose;
+    use glam::Mat3;
+
+    #[test]
+    fn a_point_on_a_large_part_is_not_a_perception_miss() {
+        // A 128 × 72 × 50 mm housing 0.5 m in front of the camera, turned a quarter about z.
+        let truth = Pose::new(Mat3::from_rotation_z(1.5708), Vec3::new(0.0, 0.0, 0.5));
+        let rigid = (Vec3::ZERO, Vec3::new(0.064, 0.036, 0.025));
+        let at = |x: f32, y: f32, z: f32| truth.transform_point(Vec3::new(x, y, z));
+        // The middle of a face and a corner: 25 and 73 mm from the centre, both on the part.
+        assert!(on_rigid_part(&truth, at(0.0, 0.0, 0.025), rigid));
+        assert!(on_rigid_part(&truth, at(0.064, 0.036, 0.025), rigid));
+        // 9 mm beyond the end face is within the margin, 15 mm is not.
+        assert!(on_rigid_part(&truth, at(0.073, 0.0, 0.0), rigid));
+        assert!(!on_rigid_part(&truth, at(0.079, 0.0, 0.0), rigid));
+        // 51 mm from the centre across the narrow side is off it.
+        assert!(!on_rigid_part(&truth, at(0.0, 0.051, 0.0), rigid));
+    }
 }
