@@ -718,7 +718,10 @@ mod tests {
     #[test]
     fn a_point_on_a_large_part_is_not_a_perception_miss() {
         // A 128 × 72 × 50 mm housing 0.5 m in front of the camera, turned a quarter about z.
-        let truth = Pose::new(Mat3::from_rotation_z(1.5708), Vec3::new(0.0, 0.0, 0.5));
+        let truth = Pose::new(
+            Mat3::from_rotation_z(std::f32::consts::FRAC_PI_2),
+            Vec3::new(0.0, 0.0, 0.5),
+        );
         let rigid = (Vec3::ZERO, Vec3::new(0.064, 0.036, 0.025));
         let at = |x: f32, y: f32, z: f32| truth.transform_point(Vec3::new(x, y, z));
         // The middle of a face and a corner: 25 and 73 mm from the centre, both on the part.
