@@ -187,7 +187,7 @@ pub fn train_estimator_config_with_renders() -> EstimatorConfig {
 /// The "train estimator": what one trial runs on each of its ~40 views. The full estimator
 /// takes about two seconds per view on a 2-core CPU; 200 trials × 40 views must fit in
 /// minutes, so this one uses small crops, lighter meshes, two search rounds and no flips,
-/// sweeps, polish or final turns. It only has to rank ROIs as the full one does, not to be as
+/// sweeps, polish, final turns or final half turns. It only has to rank ROIs as the full one does, not to be as
 /// accurate. Measured on demo object 3 (`partpose bench train --obj-id 3 --rank-rois 6`, 5
 /// pairs): the demo rigid-part ROI's value 0.0022 against 0.0037 with the full estimator, every
 /// other ROI ≥ 0.33 with both (Spearman 0.77 over 6 ROIs, same best), at 74 ms per view
@@ -235,6 +235,9 @@ pub fn train_estimator_config() -> EstimatorConfig {
             // The polish costs as much as the rest of a trial's estimate; the objective ranks
             // ROIs and needs no final millimetre.
             polish_keep: 0,
+            // The final half turns are the full estimator's last check of a part turned in
+            // place; the objective only ranks ROIs.
+            final_half_turns: false,
             ..full.refine.clone()
         },
         ..full
