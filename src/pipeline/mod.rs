@@ -146,7 +146,7 @@ pub struct KeypointTry {
     pub p_camera_mm: [f32; 3],
     /// The pose stage's final score from it, and its best coarse hypothesis's score.
     pub score: f32,
-    pub coarse_score: f32,
+    pub coarse_score: Option<f32>,
 }
 
 /// An articulated object on one renderer: its model, reference state and, once the joint
@@ -489,15 +489,21 @@ impl Worker {
             let mut merit = estimate.score;
             if let Some(m) = m {
                 merit = cfg.keypoints.merit(estimate.score, m.similarity);
-                keypoints.push(KeypointTry {
-                    uv: m.uv.to_array(),
-                    similarity: m.similarity,
-                    p_camera_mm: (p * 1000.0).to_array(),
-                    score: estimate.score,
-                    coarse_score: estimate.coarse.first().map_or(f32::NAN, |c| c.1),
-                });
+                // JSON has no NaN: a match whose score is not finite is left out of the line
+                // (and loses to any finite one below).
+                if estimate.score.is_finite() {
+                    keypoints.push(KeypointTry {
+                        uv: m.uv.to_array(),
+                        similarity: m.similarity,
+                        p_camera_mm: (p * 1000.0).to_array(),
+                        score: estimate.score,
+                        coarse_score: estimate.coarse.first().map(|c| c.1),
+                    });
+                }
             }
-            if best.as_ref().is_none_or(|b| merit > b.0) {
+            let better =
+                |b: &(f32, _, _, _)| merit.is_finite() && (merit > b.0 || !b.0.is_finite());
+            if best.as_ref().is_none_or(better) {
                 best = Some((merit, estimate, p, mask));
             }
             let accepted = best
