@@ -616,13 +616,10 @@ fn whole_object_baseline_fails_on_cable_and_strap_where_the_rigid_roi_succeeds()
     }
 }
 
-/// The power strip (object 4) seen in demo test image 16/8 with the ROI its shipped study
-/// learned (`trials/obj_000004/roi.json`, a sphere over the socket face): turned end to end
-/// about the table normal, the strip shows more of itself inside the sphere, so a score that
-/// credits every depth inlier preferred that turn (17.7 mm, 3.13 rad off) although its red
-/// switch lands on the cable end. The colour-disagreement penalty makes the truth win.
-#[test]
-fn a_box_turned_end_to_end_loses_to_the_truth_when_colour_disagrees() {
+/// Demo object 4 (the power strip) alone, one pattern per split: its test scene is the full
+/// demo's scene 16 (`partpose::synth::scene_id(4, 1, 0)` here). The folder lives as long as
+/// the first value.
+fn power_strip_one_pattern() -> (tempfile::TempDir, Dataset) {
     let dir = tempfile::tempdir().unwrap();
     let mut synth = partpose::synth::SynthConfig {
         objects: vec![4],
@@ -633,6 +630,17 @@ fn a_box_turned_end_to_end_loses_to_the_truth_when_colour_disagrees() {
     synth.views.test_patterns = 1;
     partpose::synth::synthesize(dir.path(), &synth, &|_, _| {}).unwrap();
     let ds = Dataset::open(dir.path()).unwrap();
+    (dir, ds)
+}
+
+/// The power strip (object 4) seen in demo test image 16/8 with the ROI its shipped study
+/// learned (`trials/obj_000004/roi.json`, a sphere over the socket face): turned end to end
+/// about the table normal, the strip shows more of itself inside the sphere, so a score that
+/// credits every depth inlier preferred that turn (17.7 mm, 3.13 rad off) although its red
+/// switch lands on the cable end. The colour-disagreement penalty makes the truth win.
+#[test]
+fn a_box_turned_end_to_end_loses_to_the_truth_when_colour_disagrees() {
+    let (_dir, ds) = power_strip_one_pattern();
     let roi_file = Path::new(env!("CARGO_MANIFEST_DIR")).join("trials/obj_000004/roi.json");
     let roi = partpose::roi::RoiFile::read(&roi_file).unwrap().roi;
     let mut renderer = Renderer::new(RenderConfig::default()).unwrap();
@@ -680,16 +688,7 @@ fn a_box_turned_end_to_end_loses_to_the_truth_when_colour_disagrees() {
 /// detail (its print tells the two apart).
 #[test]
 fn the_final_half_turns_undo_a_part_turned_end_to_end() {
-    let dir = tempfile::tempdir().unwrap();
-    let mut synth = partpose::synth::SynthConfig {
-        objects: vec![4],
-        ..Default::default()
-    };
-    synth.views.train_patterns = 1;
-    synth.views.train_views = 1;
-    synth.views.test_patterns = 1;
-    partpose::synth::synthesize(dir.path(), &synth, &|_, _| {}).unwrap();
-    let ds = Dataset::open(dir.path()).unwrap();
+    let (_dir, ds) = power_strip_one_pattern();
     let roi = partpose::roi::RoiChoice::rigid_box(&ds, 4).unwrap().roi;
     let mut renderer = Renderer::new(RenderConfig::default()).unwrap();
     let mesh = Mesh::load(&ds.model_path(4).unwrap()).unwrap();
