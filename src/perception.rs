@@ -83,6 +83,9 @@ pub struct Perception {
     /// The plausible keypoint matches after the one taken, best first: where
     /// [`perceive_at`] segments when the pose stage is to judge between matches.
     pub alternatives: Vec<Match>,
+    /// The image's support plane as found for the keypoint's candidates (`None`: none
+    /// found), which [`perceive_at`] hands the segmenter again.
+    pub support: Option<crate::segment::region::Support>,
 }
 
 fn ms(since: Instant) -> f64 {
@@ -223,17 +226,26 @@ pub fn perceive(
     Ok(per)
 }
 
-/// Segmentation, mask checks and the ROI's position for a keypoint already placed: one of a
-/// [`Perception::alternatives`], which the pose stage may weigh against the first match.
+/// Segmentation, mask checks and the ROI's position for a keypoint already placed: one of
+/// `first`'s [`Perception::alternatives`], which the pose stage may weigh against the first
+/// match. The support plane is `first`'s.
 pub fn perceive_at(
     segmenter: &mut dyn Segmenter,
     obs: Observation<'_>,
     cfg: &PerceptionConfig,
     object: Option<ObjectSize>,
+    first: &Perception,
     keypoint: Match,
 ) -> Result<Perception, PerceptionError> {
-    let support = crate::segment::region::support(obs.depth, obs.intrinsics, &cfg.foreground);
-    segment_at(segmenter, obs, cfg, object, support, keypoint, Vec::new())
+    segment_at(
+        segmenter,
+        obs,
+        cfg,
+        object,
+        first.support,
+        keypoint,
+        Vec::new(),
+    )
 }
 
 fn segment_at(
@@ -286,6 +298,7 @@ fn segment_at(
         times,
         notes,
         alternatives: Vec::new(),
+        support,
     })
 }
 

@@ -267,7 +267,7 @@ pub struct Line {
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub warnings: Vec<String>,
     /// The keypoint matches the pose stage was run from, with the final score each gave
-    /// (`EstimatorConfig::keypoint_matches`); absent with the ground-truth mask.
+    /// (`EstimatorConfig::keypoints`); absent with the ground-truth mask.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub keypoint_matches: Vec<super::KeypointTry>,
 }

@@ -132,7 +132,7 @@ pub struct Outcome {
     /// stage's), with the anchor link's index.
     pub joints: Option<(usize, JointEstimate)>,
     /// The keypoint matches posed, in the transfer's order (empty with the ground-truth
-    /// mask); the estimate is the one of highest score.
+    /// mask); the estimate is the one of the highest [`pose::KeypointChoice::merit`].
     pub keypoints: Vec<KeypointTry>,
 }
 
@@ -242,13 +242,14 @@ impl Perceiver {
         )?)
     }
 
-    /// Segmentation at another of a perception's keypoint matches.
+    /// Segmentation at another of `first`'s keypoint matches.
     pub fn perceive_at(
         &mut self,
         ds: &Dataset,
         obs: Observation<'_>,
         obj_id: u32,
         cfg: &PerceptionConfig,
+        first: &perception::Perception,
         keypoint: crate::features::Match,
     ) -> anyhow::Result<perception::Perception> {
         Ok(perception::perceive_at(
@@ -256,6 +257,7 @@ impl Perceiver {
             obs,
             cfg,
             perception::object_size(ds, obj_id),
+            first,
             keypoint,
         )?)
     }
@@ -469,14 +471,15 @@ impl Worker {
                 uv: first.keypoint_uv,
                 similarity: first.similarity,
             };
-            (anchor, Some(m), alternatives)
+            (anchor, Some((m, first)), alternatives)
         };
         let mut perception_ms = t0.elapsed().as_secs_f64() * 1000.0;
         let mut best: Option<(f32, pose::PoseEstimate, glam::Vec3, Vec<bool>)> = None;
         let mut keypoints = Vec::new();
         // Every match posed costs pose time: the stage times are their sums.
         let mut times = pose::PoseTimes::default();
-        let mut next = Some((first_anchor, first_match));
+        let first = first_match.as_ref().map(|(_, per)| per);
+        let mut next = Some((first_anchor, first_match.as_ref().map(|(m, _)| *m)));
         let mut alternatives = alternatives.into_iter();
         while let Some(((p, mask), m)) = next.take() {
             let anchor = Anchor {
@@ -511,18 +514,17 @@ impl Worker {
                 .is_some_and(|b| cfg.keypoints.accepts(b.1.score));
             // The next match: segmented and anchored when it is needed; one whose
             // segmentation or anchor fails is no candidate.
-            let t1 = Instant::now();
-            while !accepted && next.is_none() {
-                let Some(m) = alternatives.next() else { break };
-                let anchor = self
-                    .perceiver
-                    .perceive_at(ds, obs, obj_id, &pcfg, m)
-                    .and_then(|per| self.anchor_of(&per, img, obj_id, choice, cfg, opts, &pcfg));
-                if let Ok(a) = anchor {
-                    next = Some((a, Some(m)));
-                }
+            if let (false, Some(first)) = (accepted, first) {
+                let t1 = Instant::now();
+                next = alternatives.by_ref().find_map(|m| {
+                    let per = self.perceiver.perceive_at(ds, obs, obj_id, &pcfg, first, m);
+                    let anchor = per.and_then(|per| {
+                        self.anchor_of(&per, img, obj_id, choice, cfg, opts, &pcfg)
+                    });
+                    anchor.ok().map(|a| (a, Some(m)))
+                });
+                perception_ms += t1.elapsed().as_secs_f64() * 1000.0;
             }
-            perception_ms += t1.elapsed().as_secs_f64() * 1000.0;
         }
         let (_, mut estimate, p, mask) = best.context("no keypoint match gave an anchor")?;
         estimate.times = times;

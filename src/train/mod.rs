@@ -187,8 +187,8 @@ pub fn train_estimator_config_with_renders() -> EstimatorConfig {
 /// The "train estimator": what one trial runs on each of its ~40 views. The full estimator
 /// takes about two seconds per view on a 2-core CPU; 200 trials × 40 views must fit in
 /// minutes, so this one uses small crops, lighter meshes, two search rounds and no flips,
-/// sweeps, polish, final turns or final half turns. It only has to rank ROIs as the full one does, not to be as
-/// accurate. Measured on demo object 3 (`partpose bench train --obj-id 3 --rank-rois 6`, 5
+/// sweeps, polish, final turns or final half turns. It only has to rank ROIs as the full one
+/// does, not to be as accurate. Measured on demo object 3 (`partpose bench train --obj-id 3 --rank-rois 6`, 5
 /// pairs): the demo rigid-part ROI's value 0.0022 against 0.0037 with the full estimator, every
 /// other ROI ≥ 0.33 with both (Spearman 0.77 over 6 ROIs, same best), at 74 ms per view
 /// (9.9 minutes for 200 trials with one job). The final turns alone (the full estimator's

@@ -166,6 +166,8 @@ impl Tally {
 /// Classifies every row of a method's results against the dataset's ground truth.
 fn classify(ds: &Dataset, method: &str, rows: &[Row]) -> anyhow::Result<Vec<Item>> {
     let mut gts = BTreeMap::new();
+    // Each object's rigid-part box, read once (`None`: the dataset records none).
+    let mut rigid_boxes: BTreeMap<u32, Option<(Vec3, Vec3)>> = BTreeMap::new();
     let mut out = Vec::new();
     for r in rows {
         if let std::collections::btree_map::Entry::Vacant(e) = gts.entry(r.scene_id) {
@@ -191,19 +193,18 @@ fn classify(ds: &Dataset, method: &str, rows: &[Row]) -> anyhow::Result<Vec<Item
         // p lies on the visible surface, up to half the part's extent from its centre. Within
         // PART_MARGIN_MM of the rigid part's recorded box (at the true pose), the failure is
         // the pose stage's.
-        let on_part = match (
-            truth,
-            &r.p_camera_mm,
-            crate::dataset::rigid_box(&ds.root, r.obj_id),
-        ) {
-            (Some(t), Some(p), Ok(rigid)) => on_rigid_part(&t, Vec3::from(*p) / 1000.0, rigid),
+        let mut on_part = || match (truth, &r.p_camera_mm) {
+            (Some(t), Some(p)) => rigid_boxes
+                .entry(r.obj_id)
+                .or_insert_with(|| crate::dataset::rigid_box(&ds.root, r.obj_id).ok())
+                .is_some_and(|rigid| on_rigid_part(&t, Vec3::from(*p) / 1000.0, rigid)),
             _ => false,
         };
         let outcome = if success {
             Outcome::Success
         } else if !ok {
             Outcome::NoPose
-        } else if p_err_mm.is_some_and(|e| e > PERCEPTION_MISS_MM) && !on_part {
+        } else if p_err_mm.is_some_and(|e| e > PERCEPTION_MISS_MM) && !on_part() {
             Outcome::Perception
         } else if matches!((r.score, r.score_at_truth), (Some(s), Some(t)) if t > s) {
             Outcome::SearchMiss
