@@ -53,6 +53,7 @@ fn the_reporting_floor_holds_on_unseen_objects_and_captures() {
         "| string_like |",
         "rigid_box %",
         "## failures by cause",
+        "a turn the image cannot show",
         "## worst instances",
     ] {
         assert!(
@@ -70,6 +71,14 @@ fn the_reporting_floor_holds_on_unseen_objects_and_captures() {
             .or_default();
         e.1 += 1;
         e.0 += (item["outcome"] == "success") as usize;
+        // Every pose-stage failure says whether the image could show its turn.
+        let pose_stage = item["outcome"] == "search_miss" || item["outcome"] == "score";
+        assert_eq!(
+            item["looks_alike"].is_boolean(),
+            pose_stage,
+            "looks_alike on a {} item: {item}",
+            item["outcome"]
+        );
     }
     println!("{stdout}\nsuccess (of {IMAGES}): {success:?}");
     let (rigid, n) = success["rigid_box"];

@@ -14,6 +14,7 @@
 
 pub mod articulated;
 pub mod iou;
+pub mod lookalike;
 pub mod metrics;
 pub mod overlays;
 pub mod plots;

@@ -11,6 +11,7 @@
 
 use crate::cli::{run_step, run_to, s};
 use crate::dataset::{Dataset, ImageId, MaskKind, Split};
+use crate::eval::lookalike::{Comparison, LookAlikeRule, RigidPart};
 use crate::synth::variants::{SceneVariant, Variant, Visibility, FIRST_REPORTING_SEED};
 use anyhow::Context;
 use glam::Vec3;
@@ -87,6 +88,8 @@ struct Row {
     t_err_mm: Option<f32>,
     #[serde(default)]
     r_err_rad: Option<f32>,
+    #[serde(default)]
+    camera_from_object: Option<crate::geometry::Pose>,
 }
 
 /// Why an estimate failed.
@@ -131,6 +134,12 @@ pub struct Item {
     /// Perception failures: where the ROI point projects in the image ("rigid part",
     /// "flexible part", "elsewhere" for clutter or table), from the dataset's masks.
     pub p_lands_on: Option<String>,
+    /// Search-miss and score failures: whether the rigid part at the truth turned by the
+    /// estimate's rotation error looks as it does at the truth from this camera
+    /// (`eval::lookalike`); `None` where it could not be cast.
+    pub looks_alike: Option<bool>,
+    /// How the two casts differed.
+    pub turn_comparison: Option<Comparison>,
     pub reason: Option<String>,
 }
 
@@ -168,6 +177,9 @@ fn classify(ds: &Dataset, method: &str, rows: &[Row]) -> anyhow::Result<Vec<Item
     let mut gts = BTreeMap::new();
     // Each object's rigid-part box, read once (`None`: the dataset records none).
     let mut rigid_boxes: BTreeMap<u32, Option<(Vec3, Vec3)>> = BTreeMap::new();
+    // Each object's rigid part for the look-alike test, built on its first pose-stage failure.
+    let mut parts: BTreeMap<u32, Option<RigidPart>> = BTreeMap::new();
+    let rule = LookAlikeRule::default();
     let mut out = Vec::new();
     for r in rows {
         if let std::collections::btree_map::Entry::Vacant(e) = gts.entry(r.scene_id) {
@@ -216,6 +228,25 @@ fn classify(ds: &Dataset, method: &str, rows: &[Row]) -> anyhow::Result<Vec<Item
             (Some(p), Outcome::Perception) => lands_on(ds, r, Vec3::from(*p) / 1000.0)?,
             _ => None,
         };
+        let turn_comparison = match (outcome, truth, &r.camera_from_object) {
+            (Outcome::SearchMiss | Outcome::Score, Some(t), Some(est)) => {
+                let part = parts.entry(r.obj_id).or_insert_with(|| {
+                    let (centre, half) = crate::dataset::rigid_box(&ds.root, r.obj_id).ok()?;
+                    RigidPart::new(&ds.load_mesh(r.obj_id).ok()?, centre, half)
+                });
+                let id = ImageId {
+                    split: Split::Test,
+                    scene_id: r.scene_id,
+                    im_id: r.im_id,
+                };
+                match part {
+                    Some(part) => Some(part.compare(&ds.intrinsics(id)?, &t, est.rotation, &rule)),
+                    None => None,
+                }
+            }
+            _ => None,
+        };
+        let looks_alike = turn_comparison.map(|c| c.alike(&rule));
         out.push(Item {
             method: method.to_string(),
             obj_id: r.obj_id,
@@ -227,6 +258,8 @@ fn classify(ds: &Dataset, method: &str, rows: &[Row]) -> anyhow::Result<Vec<Item
             r_err_rad: r.r_err_rad,
             p_err_mm,
             p_lands_on,
+            looks_alike,
+            turn_comparison,
             reason: r.reason.clone(),
         });
     }
@@ -451,9 +484,9 @@ pub fn tables(
     writeln!(md, "## failures by cause\n")?;
     writeln!(
         md,
-        "| method | no pose | perception | search miss | score | right place, wrong turn |"
+        "| method | no pose | perception | search miss | score | right place, wrong turn | of these, a turn the image cannot show |"
     )?;
-    writeln!(md, "|---|---|---|---|---|---|")?;
+    writeln!(md, "|---|---|---|---|---|---|---|")?;
     for me in methods {
         let count = |o: Outcome| {
             items
@@ -463,21 +496,26 @@ pub fn tables(
         };
         // Failures whose translation is within the threshold: the part was found and only
         // its rotation is wrong (a near-symmetric part turned in place, most often).
-        let turned = items
+        let turned: Vec<&Item> = items
             .iter()
             .filter(|i| {
                 &i.method == me
                     && matches!(i.outcome, Outcome::SearchMiss | Outcome::Score)
                     && i.t_err_mm.is_some_and(|t| t <= SUCCESS_T_MM)
             })
+            .collect();
+        let unseen = turned
+            .iter()
+            .filter(|i| i.looks_alike == Some(true))
             .count();
         writeln!(
             md,
-            "| {me} | {} | {} | {} | {} | {turned} |",
+            "| {me} | {} | {} | {} | {} | {} | {unseen} |",
             count(Outcome::NoPose),
             count(Outcome::Perception),
             count(Outcome::SearchMiss),
-            count(Outcome::Score)
+            count(Outcome::Score),
+            turned.len(),
         )?;
     }
     writeln!(md)?;
@@ -515,7 +553,7 @@ pub fn tables(
     }
     writeln!(
         md,
-        "\nperception: the ROI point is over {PERCEPTION_MISS_MM} mm from the truth's and over {PART_MARGIN_MM} mm outside the rigid part's box at the true pose (keypoint or mask wrong); search miss: the truth scores higher than the pose found; score: the pose found scores at least as high as the truth (`score_at_truth`); right place, wrong turn: search-miss and score failures within {SUCCESS_T_MM} mm.\n"
+        "\nperception: the ROI point is over {PERCEPTION_MISS_MM} mm from the truth's and over {PART_MARGIN_MM} mm outside the rigid part's box at the true pose (keypoint or mask wrong); search miss: the truth scores higher than the pose found; score: the pose found scores at least as high as the truth (`score_at_truth`); right place, wrong turn: search-miss and score failures within {SUCCESS_T_MM} mm; a turn the image cannot show: the rigid part at the truth turned by the estimate's rotation error looks as it does at the truth from this camera (silhouette IoU ≥ 0.9, depth within 2 mm at the 95th percentile, albedo differing on ≤ 2 % of the overlap), so no score comparing the part with this image can prefer the truth.\n"
     )?;
 
     // The worst instances under the first method.
