@@ -869,18 +869,13 @@ pub fn estimate_with(
             cfg.refine.flip_icp_iterations,
             &cfg.refine,
         )?;
-        rescore_sorted(renderer, &ctx, &mut polished)?;
-        for h in &mut polished {
-            h.step_rad = 0.5 * cfg.refine.search_step_rad;
-        }
-        let search = RefineConfig {
-            search_rounds: cfg.refine.polish_rounds,
-            ..cfg.refine.clone()
-        };
-        match cfg.refine.polish_solver {
-            PolishSolver::Search => local_search(renderer, &ctx, &mut polished, &search)?,
-            PolishSolver::NelderMead => nelder_mead(renderer, &ctx, &mut polished, &search)?,
-        }
+        polish(
+            renderer,
+            &ctx,
+            &mut polished,
+            cfg.refine.polish_rounds,
+            &cfg.refine,
+        )?;
         scored.extend(polished);
     }
     times.refine_ms = ms(t0);
@@ -906,6 +901,10 @@ pub fn estimate_with(
             .map(|pose| Hypothesis { pose, ..scored[0] })
             .collect();
         align_fit_align(renderer, &ctx, &mut turned, cfg)?;
+        if cfg.refine.final_half_turn_rounds > 0 {
+            let rounds = cfg.refine.final_half_turn_rounds;
+            polish(renderer, &ctx, &mut turned, rounds, &cfg.refine)?;
+        }
         let turns: Vec<Pose> = turned.iter().map(|h| h.pose).collect();
         let scores = full.score_all(renderer, &turns)?;
         for (pose, score) in turns.into_iter().zip(scores) {
@@ -932,6 +931,29 @@ pub fn estimate_with(
             .zip(finals.iter().map(|s| s.score))
             .collect(),
     })
+}
+
+/// The polish: `rounds` of the configured solver from half the search's first step, the
+/// hypotheses scored and sorted first.
+fn polish(
+    renderer: &mut Renderer,
+    ctx: &RefineContext<'_>,
+    hyps: &mut [Hypothesis],
+    rounds: usize,
+    refine: &RefineConfig,
+) -> Result<(), PoseError> {
+    rescore_sorted(renderer, ctx, hyps)?;
+    for h in hyps.iter_mut() {
+        h.step_rad = 0.5 * refine.search_step_rad;
+    }
+    let search = RefineConfig {
+        search_rounds: rounds,
+        ..refine.clone()
+    };
+    match refine.polish_solver {
+        PolishSolver::Search => local_search(renderer, ctx, hyps, &search),
+        PolishSolver::NelderMead => nelder_mead(renderer, ctx, hyps, &search),
+    }
 }
 
 /// Scores the hypotheses on the context and sorts them best first.

@@ -87,6 +87,13 @@ pub struct RefineConfig {
     /// did not, and reads so.
     #[serde(default)]
     pub final_half_turns: bool,
+    /// Rounds of the polish's search given to each aligned half turn before it is rescored
+    /// (its step starts at half of `search_step_rad`). A half turn about an axis a little off
+    /// the one the truth is turned about lands ~2× that tilt away, which the alignment's 5 ICP
+    /// iterations do not always close. 0 = alignment only, what a recorded configuration
+    /// without the field ran.
+    #[serde(default)]
+    pub final_half_turn_rounds: usize,
     /// The search stops once every step is below this (radians).
     pub search_min_step_rad: f32,
     /// Model points one ICP step of the viewpoint model takes (a random subset of the visible
@@ -131,6 +138,7 @@ impl Default for RefineConfig {
             polish_solver: PolishSolver::default(),
             flip_icp_iterations: 5,
             final_half_turns: true,
+            final_half_turn_rounds: 10,
             search_min_step_rad: 0.02,
             icp_points: 1000,
             align_shift_px: vec![16, 8, 4, 2, 1],
