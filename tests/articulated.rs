@@ -7,7 +7,7 @@ use partpose::dataset::DepthImage;
 use partpose::geometry::{rotation_error_rad, Intrinsics, Pose};
 use partpose::mesh::Mesh;
 use partpose::perception::Observation;
-use partpose::pose::joints::{estimate_joints, JointSearchConfig, LinkMeshes};
+use partpose::pose::joints::{estimate_joints, score_at, JointSearchConfig, LinkMeshes};
 use partpose::pose::EstimatorConfig;
 use partpose::render::raycast::RayCaster;
 use partpose::render::{RenderConfig, Renderer};
@@ -260,6 +260,73 @@ fn the_sweep_finds_a_lid_opened_to_50_degrees_from_the_bases_pose() {
 }
 
 #[test]
+fn the_truth_is_scored_as_the_joint_search_scores() {
+    // A lid opened to 50°: in the search's crop the true state outscores the closed lid and a
+    // lid opened 20° too far, and the search's own score is the same function at its estimate.
+    let model = hinged_box();
+    let q = 50f32.to_radians();
+    let c = capture(&model, &[q], 1);
+    let mut r = renderer();
+    let cfg = JointSearchConfig::default();
+    let links = LinkMeshes::upload(&mut r, &model, &[0.0], &cfg, None).unwrap();
+    let obs = Observation {
+        rgb: &c.rgb,
+        depth: &c.depth,
+        intrinsics: &c.k,
+    };
+    let weights = EstimatorConfig::default().fine_score;
+    let mut at = |pose: &Pose, state: f32| {
+        score_at(
+            &mut r,
+            &model,
+            &links,
+            obs,
+            &c.truth,
+            pose,
+            &[state],
+            &weights,
+            &cfg,
+        )
+        .unwrap()
+    };
+    let truth = at(&c.truth, q);
+    let closed = at(&c.truth, 0.0);
+    let wider = at(&c.truth, q + 20f32.to_radians());
+    assert!(
+        truth > closed + 5.0 && truth > wider + 2.0,
+        "truth {truth:.1}, closed {closed:.1}, 20° wider {wider:.1}"
+    );
+    let est = estimate_joints(
+        &mut r,
+        &model,
+        &links,
+        obs,
+        &c.truth,
+        &[0.0],
+        &weights,
+        &cfg,
+    )
+    .unwrap();
+    let again = score_at(
+        &mut r,
+        &model,
+        &links,
+        obs,
+        &c.truth,
+        &est.camera_from_object,
+        &est.q,
+        &weights,
+        &cfg,
+    )
+    .unwrap();
+    assert!(
+        (again - est.score).abs() < 1e-3,
+        "search {:.4}, scored again {again:.4}",
+        est.score
+    );
+}
+
+#[test]
 fn the_joint_refinement_undoes_a_roll_of_the_held_part() {
     // The pose stage, comparing the closed reference model with an opened object, left the
     // base tilted by 0.12 rad about its short axis (across the hinge) and 4 mm off: the
@@ -430,6 +497,8 @@ fn estimate_writes_joint_states_part_poses_and_the_parts_csv() {
         assert_eq!(parts[1]["part_id"], 802);
         assert!(parts[0]["error"]["rot_err_deg"].as_f64().is_some());
         assert!(a["joint_errors"]["drawer_slide"].as_f64().is_some());
+        // The truth scored as the joint search scores, beside its own score.
+        assert!(a["score_at_truth"].as_f64().is_some(), "{line}");
         lines += 1;
     }
     assert_eq!(lines, 2);

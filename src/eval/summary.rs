@@ -838,6 +838,7 @@ mod tests {
                 .collect(),
             score_before: 0.5,
             score: 0.6,
+            score_at_truth: None,
             evaluations: 10,
             time_ms: 1.0,
         });

@@ -284,6 +284,11 @@ pub struct ArticulatedLine {
     pub joint_errors: BTreeMap<String, f64>,
     pub score_before: f32,
     pub score: f32,
+    /// The same composite score at the true pose and joint states, when the scene has them:
+    /// above `score` on a failure, the joint search missed; below it, the score preferred the
+    /// estimate. (The line's own `score_at_truth` is the pose stage's, on the reference model.)
+    #[serde(default)]
+    pub score_at_truth: Option<f32>,
     pub evaluations: usize,
     pub time_ms: f64,
 }
@@ -394,15 +399,29 @@ fn run_pair(worker: &mut Worker, sh: &Shared<'_>, pair: &PlannedPair) -> (Line, 
                 reference_from: sh.opts.reference_from,
                 truth: pair.truth.pose(),
             };
-            Frame::read(sh.ds, id)
-                .and_then(|img| worker.estimate(sh.ds, &img, obj_id, choice, sh.cfg, opts))
+            Frame::read(sh.ds, id).and_then(|img| {
+                let out = worker.estimate(sh.ds, &img, obj_id, choice, sh.cfg, opts)?;
+                // An articulated estimate's truth, scored as the joint search scores.
+                let truth = match (&out.joints, pair.truth.pose(), pair.truth.joint_states()) {
+                    (Some(_), Some(pose), Some(states)) => worker.joint_score_at_truth(
+                        &img,
+                        obj_id,
+                        sh.cfg,
+                        &out.estimate.camera_from_object,
+                        &pose,
+                        states,
+                    ),
+                    _ => Ok(None),
+                };
+                Ok((out, truth))
+            })
         }
     };
     line.time_s = started.elapsed().as_secs_f64();
     line.warnings = worker.take_warnings();
     let mut hypotheses = Vec::new();
     match result {
-        Ok(out) => {
+        Ok((out, joint_truth)) => {
             if sh.opts.rerun.is_some() {
                 hypotheses = out.estimate.candidates.clone();
                 hypotheses.sort_by(|a, b| b.1.total_cmp(&a.1));
@@ -419,7 +438,11 @@ fn run_pair(worker: &mut Worker, sh: &Shared<'_>, pair: &PlannedPair) -> (Line, 
                 .map(|g| pose_errors(&camera_from_object, &g));
             if let Some((anchor, joints)) = &out.joints {
                 match articulated_line(worker, sh.ds, pair, *anchor, joints) {
-                    Ok((states, a)) => {
+                    Ok((states, mut a)) => {
+                        match joint_truth {
+                            Ok(s) => a.score_at_truth = s,
+                            Err(err) => line.gt_problem = Some(format!("{err:#}")),
+                        }
                         line.joint_states = Some(states);
                         line.articulated = Some(a);
                     }
@@ -516,6 +539,7 @@ fn articulated_line(
             joint_errors,
             score_before: est.score_before,
             score: est.score,
+            score_at_truth: None,
             evaluations: est.evaluations,
             time_ms: est.time_ms,
         },

@@ -633,6 +633,40 @@ impl Worker {
     }
 }
 
+impl Worker {
+    /// The joint search's composite score of the true pose and joint states, in the crop the
+    /// search of `estimate` (the pose stage's, reference states) scored in; `None` for an
+    /// object that is not articulated or whose links are not uploaded yet.
+    pub fn joint_score_at_truth(
+        &mut self,
+        img: &Frame,
+        obj_id: u32,
+        cfg: &EstimatorConfig,
+        estimate: &Pose,
+        truth: &Pose,
+        states: &crate::articulated::JointStates,
+    ) -> anyhow::Result<Option<f32>> {
+        let Some(Some(object)) = self.articulated.get(&obj_id) else {
+            return Ok(None);
+        };
+        let Some(links) = &object.links else {
+            return Ok(None);
+        };
+        let q = object.model.state_vector(states)?;
+        Ok(Some(crate::pose::joints::score_at(
+            &mut self.renderer,
+            &object.model,
+            links,
+            img.obs(),
+            estimate,
+            truth,
+            &q,
+            &cfg.fine_score,
+            &cfg.joints,
+        )?))
+    }
+}
+
 pub fn pose_is_finite(p: &Pose) -> bool {
     p.rotation.is_finite() && p.translation.is_finite()
 }

@@ -305,6 +305,73 @@ impl Search<'_> {
     }
 }
 
+impl<'a> Search<'a> {
+    /// The search's crop and sphere: the object's reach around where the pose stage's estimate
+    /// (`camera_from_object_ref`, reference states) puts it.
+    fn around(
+        model: &'a Articulated,
+        links: &'a LinkMeshes,
+        obs: Observation<'_>,
+        camera_from_object_ref: &Pose,
+        weights: &'a ScoreWeights,
+        cfg: &JointSearchConfig,
+    ) -> Result<Search<'a>, PoseError> {
+        let centre = camera_from_object_ref.transform_point(links.reach_centre);
+        let diameter = 2.0 * links.reach_radius_m;
+        let window = CropWindow::around(
+            obs.intrinsics,
+            centre,
+            diameter,
+            cfg.crop_scale,
+            cfg.crop_px,
+        )?;
+        let crop = ObservedCrop::new(
+            &window,
+            obs.intrinsics,
+            obs.rgb,
+            obs.depth,
+            None,
+            &CropConfig::default(),
+        )?;
+        Ok(Search {
+            model,
+            crop,
+            sphere: Sphere {
+                centre,
+                radius: links.reach_radius_m,
+            },
+            weights,
+            evaluations: 0,
+            meshes: &links.meshes,
+            points: links.points.as_deref(),
+        })
+    }
+}
+
+/// The composite's score of the object at `camera_from_object` with states `q`, in the crop
+/// the joint search of the pose stage's estimate `camera_from_object_ref` scores in: the
+/// truth's score beside the search's, to tell a search miss from the score's preference.
+#[allow(clippy::too_many_arguments)]
+pub fn score_at(
+    renderer: &mut Renderer,
+    model: &Articulated,
+    links: &LinkMeshes,
+    obs: Observation<'_>,
+    camera_from_object_ref: &Pose,
+    camera_from_object: &Pose,
+    q: &[f32],
+    weights: &ScoreWeights,
+    cfg: &JointSearchConfig,
+) -> Result<f32, PoseError> {
+    let mut search = Search::around(model, links, obs, camera_from_object_ref, weights, cfg)?;
+    let root = Candidate {
+        held: model.root,
+        camera_from_held: camera_from_object.compose(&model.object_from_links(q)[model.root]),
+        q: q.to_vec(),
+    };
+    Ok(search.score(renderer, &[root])?[0])
+}
+
 /// Finds every movable joint's state and refines the free part's pose with them.
 ///
 /// `camera_from_object_ref` is the pose stage's estimate, made with the model at state `q_ref`
@@ -324,35 +391,7 @@ pub fn estimate_joints(
     cfg: &JointSearchConfig,
 ) -> Result<JointEstimate, PoseError> {
     let t0 = Instant::now();
-    let centre = camera_from_object_ref.transform_point(links.reach_centre);
-    let diameter = 2.0 * links.reach_radius_m;
-    let window = CropWindow::around(
-        obs.intrinsics,
-        centre,
-        diameter,
-        cfg.crop_scale,
-        cfg.crop_px,
-    )?;
-    let crop = ObservedCrop::new(
-        &window,
-        obs.intrinsics,
-        obs.rgb,
-        obs.depth,
-        None,
-        &CropConfig::default(),
-    )?;
-    let mut search = Search {
-        model,
-        crop,
-        sphere: Sphere {
-            centre,
-            radius: links.reach_radius_m,
-        },
-        weights,
-        evaluations: 0,
-        meshes: &links.meshes,
-        points: links.points.as_deref(),
-    };
+    let mut search = Search::around(model, links, obs, camera_from_object_ref, weights, cfg)?;
     let reference = model.object_from_links(q_ref);
     let mut holds = Vec::new();
     for (held, object_from_held) in reference.iter().enumerate() {
