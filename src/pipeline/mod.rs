@@ -581,6 +581,38 @@ impl Worker {
         Ok(self.articulated.get_mut(&obj_id).and_then(Option::as_mut))
     }
 
+    /// The joint search's composite score of the true pose and joint states, in the crop the
+    /// search of `estimate` (the pose stage's, reference states) scored in; `None` for an
+    /// object that is not articulated or whose links are not uploaded yet.
+    pub fn joint_score_at_truth(
+        &mut self,
+        img: &Frame,
+        obj_id: u32,
+        cfg: &EstimatorConfig,
+        estimate: &Pose,
+        truth: &Pose,
+        states: &crate::articulated::JointStates,
+    ) -> anyhow::Result<Option<f32>> {
+        let Some(Some(object)) = self.articulated.get(&obj_id) else {
+            return Ok(None);
+        };
+        let Some(links) = &object.links else {
+            return Ok(None);
+        };
+        let q = object.model.state_vector(states)?;
+        Ok(Some(crate::pose::joints::score_at(
+            &mut self.renderer,
+            &object.model,
+            links,
+            img.obs(),
+            estimate,
+            truth,
+            &q,
+            &cfg.fine_score,
+            &cfg.joints,
+        )?))
+    }
+
     /// For an articulated object, the joint search after the pose stage (`camera_from_object`,
     /// made with the reference model): the anchor is the link the ROI's centre falls in.
     fn estimate_joints(
@@ -630,40 +662,6 @@ impl Worker {
             &cfg.joints,
         )?;
         Ok(Some((anchor, est)))
-    }
-}
-
-impl Worker {
-    /// The joint search's composite score of the true pose and joint states, in the crop the
-    /// search of `estimate` (the pose stage's, reference states) scored in; `None` for an
-    /// object that is not articulated or whose links are not uploaded yet.
-    pub fn joint_score_at_truth(
-        &mut self,
-        img: &Frame,
-        obj_id: u32,
-        cfg: &EstimatorConfig,
-        estimate: &Pose,
-        truth: &Pose,
-        states: &crate::articulated::JointStates,
-    ) -> anyhow::Result<Option<f32>> {
-        let Some(Some(object)) = self.articulated.get(&obj_id) else {
-            return Ok(None);
-        };
-        let Some(links) = &object.links else {
-            return Ok(None);
-        };
-        let q = object.model.state_vector(states)?;
-        Ok(Some(crate::pose::joints::score_at(
-            &mut self.renderer,
-            &object.model,
-            links,
-            img.obs(),
-            estimate,
-            truth,
-            &q,
-            &cfg.fine_score,
-            &cfg.joints,
-        )?))
     }
 }
 

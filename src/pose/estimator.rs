@@ -894,8 +894,8 @@ pub fn estimate_with(
         .ok_or(PoseError::NoHypothesis)?;
     if cfg.refine.final_half_turns {
         // A part's half turn in place covers about the same volume, so the turn of a pose
-        // that fits the depth nearly fits it too; aligned as the refiner's box turns are,
-        // the full-detail score (colour, silhouette) tells the two apart.
+        // that fits the depth nearly fits it too; aligned as the refiner's box turns are and
+        // polished, the full-detail score (colour, silhouette) tells the two apart.
         let mut turned: Vec<Hypothesis> = half_turns(&poses[best], o)
             .into_iter()
             .map(|pose| Hypothesis { pose, ..scored[0] })

@@ -230,7 +230,48 @@ struct Search<'a> {
     evaluations: usize,
 }
 
-impl Search<'_> {
+impl<'a> Search<'a> {
+    /// The search's crop and sphere: the object's reach around where the pose stage's estimate
+    /// (`camera_from_object_ref`, reference states) puts it.
+    fn around(
+        model: &'a Articulated,
+        links: &'a LinkMeshes,
+        obs: Observation<'_>,
+        camera_from_object_ref: &Pose,
+        weights: &'a ScoreWeights,
+        cfg: &JointSearchConfig,
+    ) -> Result<Search<'a>, PoseError> {
+        let centre = camera_from_object_ref.transform_point(links.reach_centre);
+        let diameter = 2.0 * links.reach_radius_m;
+        let window = CropWindow::around(
+            obs.intrinsics,
+            centre,
+            diameter,
+            cfg.crop_scale,
+            cfg.crop_px,
+        )?;
+        let crop = ObservedCrop::new(
+            &window,
+            obs.intrinsics,
+            obs.rgb,
+            obs.depth,
+            None,
+            &CropConfig::default(),
+        )?;
+        Ok(Search {
+            model,
+            crop,
+            sphere: Sphere {
+                centre,
+                radius: links.reach_radius_m,
+            },
+            weights,
+            evaluations: 0,
+            meshes: &links.meshes,
+            points: links.points.as_deref(),
+        })
+    }
+
     fn link_poses(&self, c: &Candidate) -> Vec<Pose> {
         let poses = self.model.object_from_links(&c.q);
         let camera_from_object = c.camera_from_held.compose(&poses[c.held].inverse());
@@ -302,49 +343,6 @@ impl Search<'_> {
             }
         }
         Ok(best)
-    }
-}
-
-impl<'a> Search<'a> {
-    /// The search's crop and sphere: the object's reach around where the pose stage's estimate
-    /// (`camera_from_object_ref`, reference states) puts it.
-    fn around(
-        model: &'a Articulated,
-        links: &'a LinkMeshes,
-        obs: Observation<'_>,
-        camera_from_object_ref: &Pose,
-        weights: &'a ScoreWeights,
-        cfg: &JointSearchConfig,
-    ) -> Result<Search<'a>, PoseError> {
-        let centre = camera_from_object_ref.transform_point(links.reach_centre);
-        let diameter = 2.0 * links.reach_radius_m;
-        let window = CropWindow::around(
-            obs.intrinsics,
-            centre,
-            diameter,
-            cfg.crop_scale,
-            cfg.crop_px,
-        )?;
-        let crop = ObservedCrop::new(
-            &window,
-            obs.intrinsics,
-            obs.rgb,
-            obs.depth,
-            None,
-            &CropConfig::default(),
-        )?;
-        Ok(Search {
-            model,
-            crop,
-            sphere: Sphere {
-                centre,
-                radius: links.reach_radius_m,
-            },
-            weights,
-            evaluations: 0,
-            meshes: &links.meshes,
-            points: links.points.as_deref(),
-        })
     }
 }
 

@@ -230,8 +230,11 @@ fn classify(ds: &Dataset, method: &str, rows: &[Row]) -> anyhow::Result<Vec<Item
         };
         let turn_comparison = match (outcome, truth, &r.camera_from_object) {
             (Outcome::SearchMiss | Outcome::Score, Some(t), Some(est)) => {
+                let rigid = *rigid_boxes
+                    .entry(r.obj_id)
+                    .or_insert_with(|| crate::dataset::rigid_box(&ds.root, r.obj_id).ok());
                 let part = parts.entry(r.obj_id).or_insert_with(|| {
-                    let (centre, half) = crate::dataset::rigid_box(&ds.root, r.obj_id).ok()?;
+                    let (centre, half) = rigid?;
                     RigidPart::new(&ds.load_mesh(r.obj_id).ok()?, centre, half)
                 });
                 let id = ImageId {
@@ -239,10 +242,11 @@ fn classify(ds: &Dataset, method: &str, rows: &[Row]) -> anyhow::Result<Vec<Item
                     scene_id: r.scene_id,
                     im_id: r.im_id,
                 };
-                match part {
-                    Some(part) => Some(part.compare(&ds.intrinsics(id)?, &t, est.rotation, &rule)),
-                    None => None,
-                }
+                part.as_ref()
+                    .map(|part| -> anyhow::Result<Comparison> {
+                        Ok(part.compare(&ds.intrinsics(id)?, &t, est.rotation, &rule))
+                    })
+                    .transpose()?
             }
             _ => None,
         };
