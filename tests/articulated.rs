@@ -202,9 +202,27 @@ fn search_on(
     seed: u64,
     points: bool,
 ) -> (Capture, Vec<f32>, Vec<Pose>) {
+    search_with(
+        model,
+        q_true,
+        start,
+        seed,
+        points,
+        JointSearchConfig::default(),
+    )
+}
+
+/// As [`search_on`], with the joint search's settings `cfg`.
+fn search_with(
+    model: &Articulated,
+    q_true: f32,
+    start: &Pose,
+    seed: u64,
+    points: bool,
+    cfg: JointSearchConfig,
+) -> (Capture, Vec<f32>, Vec<Pose>) {
     let c = capture(model, &[q_true], seed);
     let mut r = renderer();
-    let cfg = JointSearchConfig::default();
     let view_model = EstimatorConfig::default().view_model;
     let links =
         LinkMeshes::upload(&mut r, model, &[0.0], &cfg, points.then_some(&view_model)).unwrap();
@@ -326,6 +344,21 @@ fn the_truth_is_scored_as_the_joint_search_scores() {
     );
 }
 
+/// The search from `start` finds the hinged box's lid at `q` within 3° and every part
+/// within 5 mm and 3°, on renders and on points.
+fn assert_lid_found(model: &Articulated, q: f32, start: &Pose, seed: u64) {
+    for points in [false, true] {
+        let (c, est, links) = search_on(model, q, start, seed, points);
+        let err = (est[0] - q).abs().to_degrees();
+        assert!(
+            err < 3.0,
+            "points {points}: lid at {:.2}°",
+            est[0].to_degrees()
+        );
+        assert_parts_within(&links, &true_links(model, &c, q), 5.0, 3.0);
+    }
+}
+
 #[test]
 fn the_joint_refinement_undoes_a_roll_of_the_held_part() {
     // The pose stage, comparing the closed reference model with an opened object, left the
@@ -337,16 +370,7 @@ fn the_joint_refinement_undoes_a_roll_of_the_held_part() {
     let centre = model.links[0].mesh.bounds().center();
     let roll = Mat3::from_rotation_y(0.12);
     let start = Pose::new(roll, centre - roll * centre + Vec3::new(0.004, 0.0, 0.0));
-    for points in [false, true] {
-        let (c, est, links) = search_on(&model, q, &start, 6, points);
-        let err = (est[0] - q).abs().to_degrees();
-        assert!(
-            err < 3.0,
-            "points {points}: lid at {:.2}°",
-            est[0].to_degrees()
-        );
-        assert_parts_within(&links, &true_links(&model, &c, q), 5.0, 3.0);
-    }
+    assert_lid_found(&model, q, &start, 6);
 }
 
 #[test]
@@ -531,4 +555,29 @@ fn info_names_a_broken_urdf_as_a_problem() {
         stdout.contains("[urdf]") && stdout.contains("drawer_slide") && stdout.contains("helical"),
         "{stdout}"
     );
+}
+
+#[test]
+fn the_polish_walks_the_lid_back_after_the_base_settles() {
+    // The pose stage left the base turned by 0.15 rad about the hinge's direction and 10 mm
+    // off, which turns the lid with it, so the sweep finds the lid short of its 80°. The base
+    // settles in the polish; the lid must then walk back by more than the state refinement's
+    // last steps (under 0.5° each): the search as it was left it about 8° short.
+    let model = hinged_box();
+    let q = 80f32.to_radians();
+    let centre = model.links[0].mesh.bounds().center();
+    let roll = Mat3::from_rotation_x(-0.15);
+    let start = Pose::new(roll, centre - roll * centre + Vec3::new(0.01, 0.0, 0.0));
+    assert_lid_found(&model, q, &start, 7);
+    // The search as it was: one start, the polish's state steps the refinement's last, no
+    // second sweep.
+    let before = JointSearchConfig {
+        refined_starts: 1,
+        polish_state_step: 0.0,
+        resweeps: 0,
+        ..Default::default()
+    };
+    let (_, est, _) = search_with(&model, q, &start, 7, true, before);
+    let err = (est[0] - q).abs().to_degrees();
+    assert!(err > 5.0, "lid at {:.2}° without them", est[0].to_degrees());
 }

@@ -36,6 +36,21 @@ pub struct JointSearchConfig {
 
     /// Halvings of the sweep's step around the best state.
     pub refine_rounds: usize,
+    /// The swept starts (best first) that are refined and polished; the best after the polish
+    /// is kept. The pose stage's estimate and its half turns often sweep within a point of each
+    /// other, before the polish parts them. 0 (a recorded configuration without the field) = 1.
+    #[serde(default)]
+    pub refined_starts: usize,
+    /// The polish's first state step, in the sweep's steps; 0 (a recorded configuration
+    /// without the field) = the state refinement's last step. A state swept while the held
+    /// part was still off can be many of those small steps from the truth.
+    #[serde(default)]
+    pub polish_state_step: f32,
+    /// Rounds of sweeping the joints again from the polished pose; a round's states are
+    /// refined and polished only when they already score better (0 = off, and what a recorded
+    /// configuration without the field ran).
+    #[serde(default)]
+    pub resweeps: usize,
     /// Most rounds of the joint refinement, a pattern search: the anchor's six pose
     /// parameters (about and along its box axes, through its centre) and every state, each
     /// tried one step either way; the best move is kept while it improves the score, and the
@@ -71,9 +86,19 @@ impl Default for JointSearchConfig {
     fn default() -> Self {
         JointSearchConfig {
             enabled: true,
-            sweep_states: 24,
             half_turns: true,
             refine_rounds: 4,
+            // On the train split of `synth --articulated` (all 40 images per object, every 2nd
+            // and the others counted apart; development data), against one refined start, the
+            // polish's state steps the refinement's last and no second sweep (23, 39 and 34 of
+            // 40 root-link successes; hinged box, drawer, pliers): these three with 24 sweep
+            // states gave 26, 39 and 35, with 16 states 27, 39 and 35 at 0.9× the time (12:
+            // 25, 39, 35). Alone, the larger state step gave 24, 39, 34 and lowered the joint
+            // medians; two refined starts with the second sweep 24, 39, 35.
+            sweep_states: 16,
+            refined_starts: 3,
+            polish_state_step: 1.0,
+            resweeps: 1,
             // On the train split of `synth --articulated` (every 2nd image, 20 per object,
             // development data): 3 rounds from 2 mm / 0.02 rad halved every round gave 11, 19
             // and 12 of 20 (hinged box, drawer, pliers); this pattern search 11, 19 and 18 (30
@@ -82,7 +107,9 @@ impl Default for JointSearchConfig {
             polish_rounds: 16,
             polish_translation_m: 0.005,
             polish_rotation_rad: 0.1,
-            polish_min_rotation_rad: 0.005,
+            // 0.005 rad before the three changes above; with them, on the same 120 train
+            // images, 0.01 gave 27, 39 and 36 at 0.92× the evaluations (0.02: 26, 39, 36).
+            polish_min_rotation_rad: 0.01,
             crop_px: 96,
             crop_scale: 1.1,
             link_triangles: 3000,
@@ -412,10 +439,26 @@ pub fn estimate_joints(
         }
     }
     let score_before = search.score(renderer, &holds[..1])?[0];
-    // Every start swept coarsely; the best refined.
-    let mut best: Option<(Candidate, f32)> = None;
+    // Every start swept coarsely; the best few refined and polished.
+    let mut swept = Vec::with_capacity(holds.len());
     for start in holds {
-        let found = sweep_joints(&mut search, renderer, start, cfg)?;
+        swept.push(sweep_joints(&mut search, renderer, start, cfg)?);
+    }
+    swept.sort_by(|a, b| b.1.total_cmp(&a.1));
+    swept.truncate(cfg.refined_starts.max(1));
+    let mut best: Option<(Candidate, f32)> = None;
+    for start in swept {
+        let (found, steps) = refine_joints(&mut search, renderer, start, cfg)?;
+        let mut found = polish_joints(&mut search, renderer, found, steps, cfg)?;
+        for _ in 0..cfg.resweeps {
+            // The polish runs again only where the new states already score better.
+            let again = sweep_joints(&mut search, renderer, found.0.clone(), cfg)?;
+            let (again, steps) = refine_joints(&mut search, renderer, again, cfg)?;
+            if again.1 <= found.1 {
+                break;
+            }
+            found = polish_joints(&mut search, renderer, again, steps, cfg)?;
+        }
         if best.as_ref().is_none_or(|b| found.1 > b.1) {
             best = Some(found);
         }
@@ -423,7 +466,37 @@ pub fn estimate_joints(
     let Some(best) = best else {
         return Err(PoseError::NoObservedDepth { pixels: 0 });
     };
-    let (mut best, mut steps) = refine_joints(&mut search, renderer, best, cfg)?;
+    let (c, score) = best;
+    let camera_from_links = search.link_poses(&c);
+    let camera_from_object = camera_from_links[model.root];
+    Ok(JointEstimate {
+        camera_from_object,
+        q: c.q,
+        camera_from_links,
+        score_before,
+        score,
+        evaluations: search.evaluations,
+        time_ms: t0.elapsed().as_secs_f64() * 1000.0,
+    })
+}
+
+/// The joint refinement: a pattern search over the held link's pose and every state from
+/// `best`, with the states' first steps `steps`.
+fn polish_joints(
+    search: &mut Search<'_>,
+    renderer: &mut Renderer,
+    mut best: (Candidate, f32),
+    mut steps: Vec<f32>,
+    cfg: &JointSearchConfig,
+) -> Result<(Candidate, f32), PoseError> {
+    let model = search.model;
+    if cfg.polish_state_step > 0.0 {
+        let f = cfg.polish_state_step;
+        for j in model.movable_joints() {
+            let joint = &model.joints[j];
+            steps[j] = f * (joint.upper - joint.lower) / (cfg.sweep_states.max(2) - 1) as f32;
+        }
+    }
     let (mut ht, mut hr) = (cfg.polish_translation_m, cfg.polish_rotation_rad);
     // The held link stays the same through the refinement.
     let held_centre = model.links[best.0.held].mesh.bounds().center();
@@ -471,18 +544,7 @@ pub fn estimate_joints(
             }
         }
     }
-    let (c, score) = best;
-    let camera_from_links = search.link_poses(&c);
-    let camera_from_object = camera_from_links[model.root];
-    Ok(JointEstimate {
-        camera_from_object,
-        q: c.q,
-        camera_from_links,
-        score_before,
-        score,
-        evaluations: search.evaluations,
-        time_ms: t0.elapsed().as_secs_f64() * 1000.0,
-    })
+    Ok(best)
 }
 
 /// Every movable joint swept over its limits (root outwards) around `start`'s held link:
