@@ -17,6 +17,7 @@ use crate::geometry::Pose;
 use crate::perception::Observation;
 use crate::render::{GpuMesh, RenderOptions, Renderer, Renders, View};
 use glam::{Mat3, Vec3};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
@@ -324,10 +325,23 @@ impl<'a> Search<'a> {
         let mut depth = vec![0.0f32; n * cands.len()];
         let mut colour = vec![[0u8; 4]; n * cands.len()];
         for (l, mesh) in self.meshes.iter().enumerate() {
-            let views: Vec<View> = poses
+            // Candidates that put this link in the same place share its tile: a sweep moves
+            // only the links beyond the held one's joints.
+            let mut unique: Vec<Pose> = Vec::new();
+            let tile_of: Vec<usize> = poses
+                .iter()
+                .map(|p| match unique.iter().position(|u| same_place(u, &p[l])) {
+                    Some(t) => t,
+                    None => {
+                        unique.push(p[l]);
+                        unique.len() - 1
+                    }
+                })
+                .collect();
+            let views: Vec<View> = unique
                 .iter()
                 .map(|p| View {
-                    camera_from_object: p[l],
+                    camera_from_object: *p,
                     intrinsics: k,
                 })
                 .collect();
@@ -335,22 +349,26 @@ impl<'a> Search<'a> {
                 Some(vms) => vms[l].render(&views, true),
                 None => renderer.render(mesh, &views, RenderOptions::default())?,
             };
-            for i in 0..cands.len() {
-                let (rd, rc) = (r.depth_m(i), r.color(i));
-                for px in 0..n {
-                    let z = rd[px];
-                    let d = &mut depth[i * n + px];
-                    if z > 0.0 && (*d <= 0.0 || z < *d) {
-                        *d = z;
-                        if !rc.is_empty() {
-                            colour[i * n + px] = rc[px];
+            depth
+                .par_chunks_mut(n)
+                .zip(colour.par_chunks_mut(n))
+                .zip(&tile_of)
+                .for_each(|((d, c), &t)| {
+                    let (rd, rc) = (r.depth_m(t), r.color(t));
+                    for px in 0..n {
+                        let z = rd[px];
+                        if z > 0.0 && (d[px] <= 0.0 || z < d[px]) {
+                            d[px] = z;
+                            if !rc.is_empty() {
+                                c[px] = rc[px];
+                            }
                         }
                     }
-                }
-            }
+                });
         }
         let renders = Renders::from_tiles(k.width, k.height, cands.len(), depth, colour);
         Ok((0..cands.len())
+            .into_par_iter()
             .map(|i| score_view(&self.crop, &renders, i, &self.sphere, 0.0, self.weights).score)
             .collect())
     }
@@ -371,6 +389,16 @@ impl<'a> Search<'a> {
         }
         Ok(best)
     }
+}
+
+/// Whether two poses of a link are the same up to rounding (1e-6 in the rotation's entries,
+/// 0.1 µm): the poses forward kinematics gives a held link at different states of other joints.
+fn same_place(a: &Pose, b: &Pose) -> bool {
+    (a.translation - b.translation).abs().max_element() < 1e-7
+        && (a.rotation - b.rotation)
+            .to_cols_array()
+            .iter()
+            .all(|e| e.abs() < 1e-6)
 }
 
 /// The composite's score of the object at `camera_from_object` with states `q`, in the crop
