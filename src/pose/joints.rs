@@ -58,7 +58,7 @@ pub struct JointSearchConfig {
     /// steps are halved when none does (0 = off).
     pub polish_rounds: usize,
     /// The joint refinement's first steps: translation (metres) and rotation (radians); a
-    /// state's first step is the sweep's last one.
+    /// state's first step is set by `polish_state_step`.
     pub polish_translation_m: f32,
     pub polish_rotation_rad: f32,
     /// The refinement stops once its rotation step is below this (radians).
