@@ -12,7 +12,7 @@
 use super::score::{score_view, Sphere};
 use super::viewmodel::{ViewModel, ViewModelConfig};
 use super::{CropConfig, CropWindow, ObservedCrop, PoseError, ScoreWeights};
-use crate::articulated::{Articulated, ArticulatedError};
+use crate::articulated::{Articulated, ArticulatedError, Joint};
 use crate::geometry::Pose;
 use crate::perception::Observation;
 use crate::render::{GpuMesh, RenderOptions, Renderer, Renders, View};
@@ -394,11 +394,12 @@ impl<'a> Search<'a> {
 /// Whether two poses of a link are the same up to rounding (1e-6 in the rotation's entries,
 /// 0.1 µm): the poses forward kinematics gives a held link at different states of other joints.
 fn same_place(a: &Pose, b: &Pose) -> bool {
-    (a.translation - b.translation).abs().max_element() < 1e-7
-        && (a.rotation - b.rotation)
-            .to_cols_array()
-            .iter()
-            .all(|e| e.abs() < 1e-6)
+    a.translation.abs_diff_eq(b.translation, 1e-7) && a.rotation.abs_diff_eq(b.rotation, 1e-6)
+}
+
+/// The coarse sweep's step over `joint`'s limits.
+fn sweep_step(joint: &Joint, cfg: &JointSearchConfig) -> f32 {
+    (joint.upper - joint.lower) / (cfg.sweep_states.max(2) - 1) as f32
 }
 
 /// The composite's score of the object at `camera_from_object` with states `q`, in the crop
@@ -519,10 +520,8 @@ fn polish_joints(
 ) -> Result<(Candidate, f32), PoseError> {
     let model = search.model;
     if cfg.polish_state_step > 0.0 {
-        let f = cfg.polish_state_step;
         for j in model.movable_joints() {
-            let joint = &model.joints[j];
-            steps[j] = f * (joint.upper - joint.lower) / (cfg.sweep_states.max(2) - 1) as f32;
+            steps[j] = cfg.polish_state_step * sweep_step(&model.joints[j], cfg);
         }
     }
     let (mut ht, mut hr) = (cfg.polish_translation_m, cfg.polish_rotation_rad);
@@ -588,7 +587,7 @@ fn sweep_joints(
     for j in model.movable_joints() {
         let joint = &model.joints[j];
         let n = cfg.sweep_states.max(2);
-        let step = (joint.upper - joint.lower) / (n - 1) as f32;
+        let step = sweep_step(joint, cfg);
         let sweep: Vec<Candidate> = (0..n)
             .map(|i| {
                 let mut c = best.0.clone();
@@ -621,7 +620,7 @@ fn refine_joints(
     let mut steps = vec![0.0f32; model.joints.len()];
     for j in model.movable_joints() {
         let joint = &model.joints[j];
-        let mut h = (joint.upper - joint.lower) / (cfg.sweep_states.max(2) - 1) as f32;
+        let mut h = sweep_step(joint, cfg);
         for _ in 0..cfg.refine_rounds {
             h *= 0.5;
             let cands = [-h, h]
