@@ -69,11 +69,15 @@ fn a_tag_turned_over_about_a_tilted_axis_is_searched_back() {
         String::from_utf8_lossy(&synth.stderr)
     );
 
-    // Alignment only: the tag stays turned over although the truth scores higher.
+    // Alignment only: the tag stays turned over although the truth scores higher. Without the
+    // colour edges, as the case was found: with them, alignment only already ends within
+    // 1.2 mm and 0.03 rad of the truth (measured 2026-12-23).
     let aligned_only = dir.path().join("aligned.json");
     std::fs::write(
         &aligned_only,
-        r#"{"refine": {"final_half_turn_rounds": 0}}"#,
+        r#"{"refine": {"final_half_turn_rounds": 0},
+            "fine_score": {"render_blur_px": 1, "chroma_floor": 0.1,
+                           "colour_disagreement": 0.75, "colour_edges": 0.0}}"#,
     )
     .unwrap();
     let line = estimate(

@@ -198,6 +198,58 @@ fn an_end_to_end_turn_of_a_printed_box_loses_to_the_truth() {
     }
 }
 
+/// The weighted score's colour edges (opt-in, `colour_edges`): at the truth the model's band
+/// border lands on the capture's; turned end to end it lands on plain grey, where the capture
+/// shows no contrast, and the term widens the truth's lead.
+#[test]
+fn the_band_border_lands_on_the_captures_edge_at_the_truth_only() {
+    let mesh = printed_box();
+    let d = 0.11;
+    let vm = model_of(&mesh, d);
+    let plain = ScoreWeights::default();
+    let edged = ScoreWeights {
+        colour_edges: 1.0,
+        ..plain.clone()
+    };
+    let breakdown = |crop: &ObservedCrop, pose: &Pose, w: &ScoreWeights| {
+        let sphere = Sphere {
+            centre: pose.translation,
+            radius: w.roi_radius_scale * d,
+        };
+        score_points(crop, &vm, pose, &sphere, usize::MAX, w)
+    };
+    for seed in 1..4u64 {
+        let c = capture(seed);
+        let crop = crop_of(&c, d, &edged);
+        let turned_pose = end_to_end(&c.truth);
+        let (truth, turned) = (
+            breakdown(&crop, &c.truth, &edged),
+            breakdown(&crop, &turned_pose, &edged),
+        );
+        assert!(
+            truth.edges > 3.0 * truth.edge_miss && truth.edges > 20.0,
+            "seed {seed}: at the truth {:.0} on edges, {:.0} missed",
+            truth.edges,
+            truth.edge_miss
+        );
+        // Where the turned border crosses the box's creases and outline the capture does show
+        // contrast, a few pixels of each crossing.
+        assert!(
+            turned.edge_miss > 2.0 * turned.edges,
+            "seed {seed}: turned {:.0} on edges, {:.0} missed",
+            turned.edges,
+            turned.edge_miss
+        );
+        let lead_plain =
+            breakdown(&crop, &c.truth, &plain).score - breakdown(&crop, &turned_pose, &plain).score;
+        let lead_edged = truth.score - turned.score;
+        assert!(
+            lead_edged > lead_plain + 0.3,
+            "seed {seed}: the truth's lead {lead_edged:.2} with edges, {lead_plain:.2} without"
+        );
+    }
+}
+
 #[test]
 fn free_space_costs_more_than_occlusion_and_a_shift_costs_depth() {
     let mesh = printed_box();

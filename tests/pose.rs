@@ -655,7 +655,11 @@ fn a_box_turned_end_to_end_loses_to_the_truth_when_colour_disagrees() {
     for penalty in [None, Some(0.0)] {
         let mut cfg = EstimatorConfig::default();
         if let Some(w) = penalty {
+            // The colour edges off too: with them on and no penalty the view no longer ended
+            // turned end to end above the truth's score (2026-12-23), so the case would not
+            // show what the penalty is for.
             cfg.fine_score.colour_disagreement = w;
+            cfg.fine_score.colour_edges = 0.0;
         }
         let model = ObjectModel::for_roi(&mut renderer, 4, &mesh, Some(&roi), &cfg).unwrap();
         results.push(run_case(&ds, &mut renderer, &model, id, &roi, &cfg));

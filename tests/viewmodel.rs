@@ -157,6 +157,7 @@ fn cpu_and_gpu_scoring_agree_on_the_same_hypotheses() {
         ..EstimatorConfig::default()
     };
     let mut compared = 0;
+    let mut edge_sums = Vec::new();
     for obj_id in [2u32, 3] {
         let mesh = Mesh::load(&ds.model_path(obj_id).unwrap()).unwrap();
         let demo = partpose::synth::objects::scanned(obj_id).unwrap();
@@ -209,10 +210,16 @@ fn cpu_and_gpu_scoring_agree_on_the_same_hypotheses() {
                 turn(Vec3::new(1.0, 1.0, 0.0), std::f32::consts::PI),
                 shifted,
             ];
-            // Both scores: the weighted one (the default) and the likelihood.
-            for score_model in [ScoreModel::Weighted, ScoreModel::Likelihood] {
+            // Both scores: the weighted one (the default), with the colour edges (opt-in),
+            // and the likelihood.
+            for (score_model, colour_edges) in [
+                (ScoreModel::Weighted, 0.0),
+                (ScoreModel::Weighted, 1.0),
+                (ScoreModel::Likelihood, 0.0),
+            ] {
                 let weights = &ScoreWeights {
                     model: score_model,
+                    colour_edges,
                     ..cfg.fine_score.clone()
                 };
                 let context = |surface| RefineContext {
@@ -228,6 +235,17 @@ fn cpu_and_gpu_scoring_agree_on_the_same_hypotheses() {
                 let cpu = context(Surface::Points(&points))
                     .score_all(&mut renderer, &hyps)
                     .unwrap();
+                if colour_edges > 0.0 {
+                    // The print's borders at the truth: both paths find them, in about the
+                    // same amount (one is a band of rendered pixels, the other of points).
+                    edge_sums.push((gpu[0].edges, cpu[0].edges));
+                    assert!(
+                        gpu[0].edges >= 2.0 * gpu[0].edge_miss,
+                        "object {obj_id} {id:?}: the truth's edges {:.0} against {:.0} missed",
+                        gpu[0].edges,
+                        gpu[0].edge_miss
+                    );
+                }
                 let spread = gpu.iter().map(|s| s.score).fold(f32::MIN, f32::max)
                     - gpu.iter().map(|s| s.score).fold(f32::MAX, f32::min);
                 // Not closer than ~15 %: 1000 random points carry ~3 % sampling error, the GPU draws the cropped mesh two-sided and so shows its
@@ -273,6 +291,13 @@ fn cpu_and_gpu_scoring_agree_on_the_same_hypotheses() {
         }
     }
     assert!(compared >= 6, "only {compared} images compared");
+    let (gpu, cpu): (f32, f32) = edge_sums
+        .iter()
+        .fold((0.0, 0.0), |(a, b), (g, c)| (a + g, b + c));
+    assert!(
+        gpu > 0.0 && (cpu / gpu - 1.0).abs() < 0.35,
+        "edges at the truth: GPU {gpu:.0}, points {cpu:.0}"
+    );
 }
 
 fn common_small() -> tempfile::TempDir {

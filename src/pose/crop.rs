@@ -130,6 +130,37 @@ pub struct ObservedCrop {
     /// Noise, depth range and colour statistics for the likelihood score, measured on first use
     /// ([`ObservedCrop::stats`]): the weighted score never needs them.
     stats: std::sync::OnceLock<CropStats>,
+    /// The observed colour edges ([`ObservedCrop::colour_edges`]), worked out on first use.
+    edges: std::sync::OnceLock<ColourEdges>,
+}
+
+/// How different two linear colours are, independent of a common brightness factor (a face's
+/// shading): |a − b| / (|a| + |b| + 0.02), in [0, 1). The same colour under shading s is
+/// |1 − s| / (1 + s) apart (0.11 at s = 0.8); white against red 0.52, white against black 0.9.
+/// The 0.02 keeps dark pixels' noise from reading as contrast.
+pub fn colour_contrast(a: [f32; 3], b: [f32; 3]) -> f32 {
+    let d = [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    let len = |v: [f32; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    len(d) / (len(a) + len(b) + 0.02)
+}
+
+/// A crop's colour edges: per pixel the strongest contrast within a pixel, and the contrast the
+/// crop's noise alone shows.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ColourEdges {
+    pub strength: Vec<f32>,
+    pub floor: f32,
+}
+
+impl ColourEdges {
+    /// How much of a model edge of contrast `model` the capture shows at pixel `j`, in [0, 1]:
+    /// the observed contrast above the noise floor, full at half the model's contrast (a print
+    /// border is blurred and lit differently). `None` when half the model's contrast does not
+    /// rise above the floor: the capture cannot show that edge either way.
+    pub fn seen(&self, j: usize, model: f32) -> Option<f32> {
+        let full = 0.5 * model - self.floor;
+        (full > 0.0).then(|| ((self.strength[j] - self.floor) / full).clamp(0.0, 1.0))
+    }
 }
 
 impl ObservedCrop {
@@ -206,6 +237,7 @@ impl ObservedCrop {
         Ok(ObservedCrop {
             source_step: step,
             stats: std::sync::OnceLock::new(),
+            edges: std::sync::OnceLock::new(),
             window: *window,
             depth_m,
             points,
@@ -227,6 +259,51 @@ impl ObservedCrop {
         self.stats.get_or_init(|| {
             let n = self.window.intrinsics.width as usize;
             CropStats::measure(&self.depth_m, &self.rgb_linear, n, self.source_step)
+        })
+    }
+
+    /// Per crop pixel, the strongest colour edge within one pixel of it: the largest
+    /// [`colour_contrast`] between the two neighbours either side of a pixel (left and right, or
+    /// above and below, two pixels apart), taken over the pixel's 3 × 3 neighbourhood, since a
+    /// capture's print edge is blurred over a pixel or two and a pose is off by about one.
+    /// Pixels without a colour (outside the image) have none. Worked out once per crop, with
+    /// the crop's noise floor: the median over the crop (most pixels lie on no edge, so the
+    /// median is what the sensor's colour noise alone reads as contrast).
+    pub fn colour_edges(&self) -> &ColourEdges {
+        self.edges.get_or_init(|| {
+            let n = self.window.intrinsics.width as usize;
+            let c = &self.rgb_linear;
+            let mut raw = vec![0.0f32; n * n];
+            for y in 0..n {
+                for x in 0..n {
+                    let mut e = 0.0f32;
+                    if x > 0 && x + 1 < n {
+                        e = e.max(colour_contrast(c[y * n + x - 1], c[y * n + x + 1]));
+                    }
+                    if y > 0 && y + 1 < n {
+                        e = e.max(colour_contrast(c[(y - 1) * n + x], c[(y + 1) * n + x]));
+                    }
+                    raw[y * n + x] = e;
+                }
+            }
+            let mut out = vec![0.0f32; n * n];
+            for y in 0..n {
+                for x in 0..n {
+                    let mut e = 0.0f32;
+                    for yy in y.saturating_sub(1)..(y + 2).min(n) {
+                        for xx in x.saturating_sub(1)..(x + 2).min(n) {
+                            e = e.max(raw[yy * n + xx]);
+                        }
+                    }
+                    out[y * n + x] = e;
+                }
+            }
+            let mut sorted = out.clone();
+            let floor = crate::stats::median_value(&mut sorted).unwrap_or(0.0);
+            ColourEdges {
+                strength: out,
+                floor,
+            }
         })
     }
 
@@ -351,5 +428,51 @@ mod tests {
         // A hole far outside the sphere is not anchored.
         obs.anchor_at(p + Vec3::new(0.05, 0.0, 0.0), 0.01);
         assert_eq!(obs.anchored.iter().filter(|a| **a).count(), 0);
+    }
+
+    #[test]
+    fn colour_contrast_ignores_shading_and_sees_a_print() {
+        let white = [0.8, 0.8, 0.8];
+        // The same white 20 % darker (shading): 0.2 / 1.8.
+        assert!((colour_contrast(white, [0.64, 0.64, 0.64]) - 0.111).abs() < 0.01);
+        // White against red, and against black (0.02 floor in the denominator).
+        assert!((colour_contrast([1.0, 1.0, 1.0], [1.0, 0.0, 0.0]) - 0.518).abs() < 0.01);
+        assert!(colour_contrast(white, [0.02, 0.02, 0.02]) > 0.85);
+        assert_eq!(colour_contrast(white, white), 0.0);
+    }
+
+    #[test]
+    fn observed_colour_edges_lie_along_a_print_border_and_nowhere_else() {
+        let k = Intrinsics::new(600.0, 600.0, 319.5, 239.5, 640, 480);
+        let p = Vec3::new(0.0, 0.0, 0.3);
+        // 60 px of crop over 120 source px: two source pixels per crop pixel.
+        let w = CropWindow::around(&k, p, 0.05, 1.2, 60).unwrap();
+        let depth = DepthImage {
+            width: 640,
+            height: 480,
+            depth_m: vec![0.3; 640 * 480],
+        };
+        // White left of source column 320, red from it on: crop column 30 is the first red.
+        let rgb = image::RgbImage::from_fn(640, 480, |u, _| {
+            if u < 320 {
+                image::Rgb([230, 230, 230])
+            } else {
+                image::Rgb([200, 20, 20])
+            }
+        });
+        let obs = ObservedCrop::new(&w, &k, &rgb, &depth, None, &CropConfig::default()).unwrap();
+        let first_red = (0..60).find(|&x| obs.rgb[30 * 60 + x][1] < 0.5).unwrap();
+        let edges = obs.colour_edges();
+        assert!(edges.floor < 0.01, "noise-free crop: floor {}", edges.floor);
+        for x in 0..60 {
+            let e = edges.strength[30 * 60 + x];
+            // The raw contrast is at the two columns either side of the border; the 3 × 3
+            // maximum widens that by one column each way.
+            if x + 2 >= first_red && x <= first_red + 1 {
+                assert!(e > 0.4, "column {x} (first red {first_red}): {e}");
+            } else {
+                assert!(e < 0.01, "column {x} (first red {first_red}): {e}");
+            }
+        }
     }
 }

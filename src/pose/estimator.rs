@@ -204,12 +204,16 @@ impl Default for EstimatorConfig {
             fine_score: ScoreWeights {
                 render_blur_px: 1,
                 chroma_floor: 0.1,
-                // Half the colour weight. On the demo test split (learned ROIs, 810 images)
-                // 0 let 6 power-strip views turn end to end (95.6 % on object 4) and 1.5 took
-                // two pouch-cap views to their mirror image (98.5 %, cap and pouch 1 97.8 %);
-                // 0.75 is the one value tried between them. Chosen on the demo, so untested
-                // beyond it.
+                // Half the colour weight. First chosen on the demo's test split; measured
+                // since on the development seeds (variant seeds 11 and 12, every 3rd test
+                // pair, 192, rigid-box ROI, ground-truth rigid mask): 0 149, 0.375 151,
+                // 0.75 157, 1.5 155, 3 143 (docs/design.md).
                 colour_disagreement: 0.75,
+                // The print's borders (ScoreWeights::colour_edges). Development seeds, every
+                // test pair (576), rigid-box ROI, ground-truth rigid mask: off 449, 2 465,
+                // 4 476, 8 468; with the built-in perception, every 3rd pair, off 122 and 4
+                // 128 of 192 (docs/design.md).
+                colour_edges: 4.0,
                 ..ScoreWeights::default()
             },
             refine: RefineConfig::default(),

@@ -10,7 +10,7 @@
 //! leaves linear chroma unchanged, where it drags chromaticity (rgb / sum) towards grey and
 //! makes a shiny red part disagree with its own red render.
 
-use super::crop::ObservedCrop;
+use super::crop::{colour_contrast, ObservedCrop};
 use super::likelihood::{self, LikelihoodParams, Sample};
 use super::viewmodel::{linear_to_srgb_u8, ViewModel};
 use crate::geometry::Pose;
@@ -65,6 +65,16 @@ pub struct ScoreWeights {
     /// depth credit, so a wrong pose that puts more of the mesh inside the ROI sphere (a box
     /// turned end to end, seen from a side that shows more of it) can outscore the true one.
     pub colour_disagreement: f32,
+    /// Weight of the colour edges: each depth inlier on an albedo edge of the model (a print's
+    /// border, contrast at least `edge_min_contrast`) adds this × (2a − 1) × its weight, a in
+    /// [0, 1] how much of that contrast the capture shows within a pixel of it, above the
+    /// crop's noise floor (full at half the model's). A turn that moves the print's borders onto plain surface loses what the
+    /// truth gains, however much of the part's surface both cover. 0 = off.
+    pub colour_edges: f32,
+    /// Albedo contrast ([`super::crop::colour_contrast`]) from which a model point or rendered
+    /// pixel counts as an edge: 0.2 is about red against orange, well above a face's shading
+    /// across two pixels.
+    pub edge_min_contrast: f32,
     /// Which score: the weighted sum of the terms above, or the log-likelihood ratio of
     /// [`super::likelihood`] (which uses only `roi_radius_scale`, the anchor prior and the
     /// white balance's gate `depth_inlier_m` of the fields above).
@@ -103,6 +113,8 @@ impl Default for ScoreWeights {
             anchor: 3.0,
             anchor_tolerance: 0.15,
             colour_disagreement: 0.0,
+            colour_edges: 0.0,
+            edge_min_contrast: 0.2,
             model: ScoreModel::default(),
             likelihood: LikelihoodParams::default(),
         }
@@ -122,6 +134,12 @@ pub struct ScoreBreakdown {
     /// Sum of colour disagreement (weight × (1 − agreement)) over inliers.
     #[serde(default)]
     pub colour_miss: f32,
+    /// Over the depth inliers on the model's albedo edges: the weight times how much of the
+    /// edge the capture shows, and times how much it does not.
+    #[serde(default)]
+    pub edges: f32,
+    #[serde(default)]
+    pub edge_miss: f32,
     /// Its two factors summed alone (diagnostics): chroma and brightness agreement.
     pub chroma: f32,
     pub brightness: f32,
@@ -294,6 +312,7 @@ pub fn score_view_sampled(
     };
     let mut acc = Accum::default();
     let region = compared_region(obs, sphere, w);
+    let observed_edges = (w.colour_edges > 0.0).then(|| obs.colour_edges());
     let (sx, sy) = (shift_px[0] as i64, shift_px[1] as i64);
     let side = n as i64;
     let sampled = (0..n)
@@ -355,6 +374,12 @@ pub fn score_view_sampled(
                 ];
                 let rl = render_linear(cs, rd, rx, ry, side, w.render_blur_px);
                 acc.inlier(weight, o, r, obs.rgb_linear[j], rl, w);
+                if let Some(edges) = observed_edges {
+                    let m = render_edge(cs, rd, rx, ry, side, z / k.fx);
+                    if m >= w.edge_min_contrast {
+                        acc.edge(weight, edges.seen(j, m));
+                    }
+                }
             }
         } else if e > w.free_space_margin_m {
             acc.out.free_space += 1.0;
@@ -407,6 +432,44 @@ fn render_linear(
         }
     }
     acc.map(|v| v / m.max(1.0))
+}
+
+/// Cosine of the largest angle between the surface either side of a rendered pixel for
+/// [`render_edge`] to compare their colours (27°): across a sharper crease the render's shading
+/// changes as much as a print does.
+const SAME_FACE_COS: f32 = 0.89;
+
+/// The render's albedo edge at (rx, ry): the largest [`colour_contrast`] of the rendered
+/// colours either side (left and right, above and below), where both neighbours are rendered
+/// and lie on one face with the pixel (the two slopes' directions within [`SAME_FACE_COS`], so
+/// that a crease's change of shading is not taken for a print).
+/// `pixel_m` is the pixel's footprint at its depth.
+fn render_edge(cs: &[[u8; 4]], rd: &[f32], rx: i64, ry: i64, side: i64, pixel_m: f32) -> f32 {
+    let lin = linear_lut();
+    let colour = |q: usize| {
+        let c = cs[q];
+        [lin[c[0] as usize], lin[c[1] as usize], lin[c[2] as usize]]
+    };
+    let at = |x: i64, y: i64| {
+        (x >= 0 && y >= 0 && x < side && y < side).then(|| (y * side + x) as usize)
+    };
+    let centre = (ry * side + rx) as usize;
+    let z0 = rd[centre];
+    let mut e = 0.0f32;
+    for (dx, dy) in [(1, 0), (0, 1)] {
+        let (Some(a), Some(b)) = (at(rx - dx, ry - dy), at(rx + dx, ry + dy)) else {
+            continue;
+        };
+        if rd[a] <= 0.0 || rd[b] <= 0.0 {
+            continue;
+        }
+        let (s1, s2) = ((z0 - rd[a]) / pixel_m, (rd[b] - z0) / pixel_m);
+        let cos = (1.0 + s1 * s2) / ((1.0 + s1 * s1) * (1.0 + s2 * s2)).sqrt();
+        if cos >= SAME_FACE_COS {
+            e = e.max(colour_contrast(colour(a), colour(b)));
+        }
+    }
+    e
 }
 
 /// Where a model point of the viewpoint model lands in the crop: camera point, camera normal,
@@ -525,6 +588,7 @@ fn accumulate_points(
 ) -> f32 {
     let mut anchored_covered = 0.0f32;
     let region = compared_region(obs, sphere, w);
+    let observed_edges = (w.colour_edges > 0.0).then(|| obs.colour_edges());
     let inv_f = f.recip();
     for &p in points {
         // Points of one surface in one pixel differ in depth by its slope across the pixel
@@ -574,6 +638,12 @@ fn accumulate_points(
             let rl = model_colour();
             let r = rl.map(|c| linear_to_srgb_u8(c) as f32 / 255.0);
             acc.inlier(weight, obs.rgb[p.j], r, obs.rgb_linear[p.j], rl, w);
+            if let Some(edges) = observed_edges {
+                let m = vm.edge[p.i];
+                if m >= w.edge_min_contrast {
+                    acc.edge(weight, edges.seen(p.j, m));
+                }
+            }
         } else if e > w.free_space_margin_m {
             acc.out.free_space += p.area_px;
         }
@@ -660,6 +730,16 @@ impl Accum {
         self.pairs.push((weight, o, r, ol, rl));
     }
 
+    /// One depth inlier of `weight` on a model edge that the capture shows to the degree
+    /// `seen` ([`super::crop::ColourEdges::seen`]; `None`: below the capture's noise).
+    pub fn edge(&mut self, weight: f32, seen: Option<f32>) {
+        let Some(a) = seen else {
+            return;
+        };
+        self.out.edges += weight * a;
+        self.out.edge_miss += weight * (1.0 - a);
+    }
+
     /// The colour terms, the anchor prior and the score, per `norm` compared pixels.
     pub fn finish(
         self,
@@ -727,6 +807,7 @@ impl Accum {
             ScoreModel::Weighted => {
                 w.depth * out.depth + w.colour * out.colour
                     - w.colour_disagreement * out.colour_miss
+                    + w.colour_edges * (out.edges - out.edge_miss)
                     - w.free_space * out.free_space
                     - w.silhouette * out.missed
             }

@@ -28,6 +28,7 @@
 //!   capped too), 500 scored 154 at 58 % of the pose time, 300 scored 144; earlier, 3000 gave
 //!   the same success as 1000 for 1.8× the time.
 
+use super::crop::colour_contrast;
 use crate::geometry::{Intrinsics, Pose};
 use crate::mesh::Mesh;
 use crate::render::{RenderConfig, Renders, View};
@@ -104,6 +105,10 @@ pub struct ViewModel {
     pub normals: Vec<Vec3>,
     /// Linear-light albedo (vertex colour × texture).
     pub albedo: Vec<[f32; 3]>,
+    /// Per point, its albedo edge: the largest [`colour_contrast`] of its albedo against the
+    /// points within 1.35 fine-crop pixels facing the same way: a band about two pixels wide
+    /// along every print border, as a render's neighbours two pixels apart see it.
+    pub edge: Vec<f32>,
     /// Unit directions from `centre` towards each viewpoint's camera (model frame).
     pub viewpoints: Vec<Vec3>,
     /// Per viewpoint, the indices of the points it sees, worked out on first use (a training
@@ -246,6 +251,16 @@ impl ViewModel {
                 albedo.push(col);
             }
         }
+        // Points within 1.35 fine-crop pixels: at 2 random points per pixel² the points that
+        // find one across a border make a band 2.0 pixels wide on average (1.2 within 1 pixel),
+        // as wide as a render's band of pixels whose neighbours straddle the border.
+        let pixel_m = spacing_m * cfg.points_per_pixel.max(1e-3).sqrt();
+        let edge = albedo_edges(
+            &points,
+            &normals,
+            &albedo,
+            (1.35 * pixel_m).max(1.5 * spacing_m),
+        );
         let viewpoints = fibonacci_sphere(cfg.viewpoints.max(1));
         let visible = viewpoints
             .iter()
@@ -259,6 +274,7 @@ impl ViewModel {
             points,
             normals,
             albedo,
+            edge,
             viewpoints,
             visible,
             ambient: render.ambient,
@@ -577,6 +593,47 @@ impl ViewModel {
 /// Below this many tile pixels between neighbouring points, the splat thins them.
 const MIN_SPACING_PX: f32 = 0.7;
 
+/// [`ViewModel::edge`]: each point's largest albedo contrast with the points within `radius`
+/// that face the same way (normals less than 90° apart: not the other sheet of a thin part),
+/// through a hash grid of `radius` cells. Albedo carries no shading, so a crease needs no
+/// test of its own, and a scan's face normals scatter too much between neighbouring
+/// triangles for a tighter one (it halved the edges found on the demo's scanned caps).
+fn albedo_edges(points: &[Vec3], normals: &[Vec3], albedo: &[[f32; 3]], radius: f32) -> Vec<f32> {
+    use std::collections::HashMap;
+    let cell = |p: Vec3| (p / radius).floor().as_ivec3();
+    let mut grid: HashMap<glam::IVec3, Vec<u32>> = HashMap::new();
+    for (i, &p) in points.iter().enumerate() {
+        grid.entry(cell(p)).or_default().push(i as u32);
+    }
+    let r2 = radius * radius;
+    points
+        .iter()
+        .enumerate()
+        .map(|(i, &p)| {
+            let c = cell(p);
+            let mut e = 0.0f32;
+            for dz in -1..=1 {
+                for dy in -1..=1 {
+                    for dx in -1..=1 {
+                        let Some(list) = grid.get(&(c + glam::IVec3::new(dx, dy, dz))) else {
+                            continue;
+                        };
+                        for &k in list {
+                            let k = k as usize;
+                            if points[k].distance_squared(p) <= r2
+                                && normals[k].dot(normals[i]) >= 0.0
+                            {
+                                e = e.max(colour_contrast(albedo[i], albedo[k]));
+                            }
+                        }
+                    }
+                }
+            }
+            e
+        })
+        .collect()
+}
+
 fn triangle_area(mesh: &Mesh, t: &[u32; 3]) -> f32 {
     let [a, b, c] = t.map(|i| mesh.positions[i as usize]);
     0.5 * (b - a).cross(c - a).length()
@@ -637,4 +694,72 @@ fn visibility(
         }
     }
     seen
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 40 mm square in z = 0 facing +z, white for x < 0 and red for x ≥ 0 (separate
+    /// vertices, so the colours do not blend across the border).
+    fn two_colour_square() -> Mesh {
+        let (white, red) = (Vec3::splat(0.9), Vec3::new(0.8, 0.1, 0.1));
+        let mut mesh = Mesh {
+            positions: Vec::new(),
+            normals: Vec::new(),
+            colors: Vec::new(),
+            uvs: Vec::new(),
+            texture: None,
+            triangles: Vec::new(),
+        };
+        for (x0, x1, c) in [(-0.02f32, 0.0f32, white), (0.0, 0.02, red)] {
+            let base = mesh.positions.len() as u32;
+            for (x, y) in [(x0, -0.02f32), (x1, -0.02), (x1, 0.02), (x0, 0.02)] {
+                mesh.positions.push(Vec3::new(x, y, 0.0));
+                mesh.normals.push(Vec3::Z);
+                mesh.colors.push(c);
+            }
+            mesh.triangles.push([base, base + 1, base + 2]);
+            mesh.triangles.push([base, base + 2, base + 3]);
+        }
+        mesh
+    }
+
+    #[test]
+    fn albedo_edges_form_a_two_pixel_band_along_the_print_border() {
+        let cfg = ViewModelConfig::default();
+        let spacing = 0.0005;
+        let vm = ViewModel::build(
+            &two_colour_square(),
+            Vec3::ZERO,
+            spacing,
+            false,
+            &RenderConfig::default(),
+            &cfg,
+        );
+        // One fine-crop pixel: spacing · √(points per pixel). Each point stands for spacing²
+        // of surface, so the edge points' area over the border's 40 mm is the band's width.
+        let pixel = spacing * cfg.points_per_pixel.sqrt();
+        let mut band = 0usize;
+        for (p, &e) in vm.points.iter().zip(&vm.edge) {
+            if p.x.abs() > 1.35 * pixel + 1e-6 {
+                assert!(e < 1e-4, "a point {:.2} mm from the border: {e}", p.x * 1e3);
+            }
+            band += usize::from(e > 0.4);
+        }
+        let width_px = band as f32 * vm.spacing_m * vm.spacing_m / 0.04 / pixel;
+        assert!((1.7..2.3).contains(&width_px), "band {width_px:.2} px wide");
+        // The same face turned over (normals opposite) is another face: no contrast across.
+        let mut flipped = two_colour_square();
+        flipped.triangles[2..].iter_mut().for_each(|t| t.swap(1, 2));
+        let vm = ViewModel::build(
+            &flipped,
+            Vec3::ZERO,
+            spacing,
+            true,
+            &RenderConfig::default(),
+            &cfg,
+        );
+        assert!(vm.edge.iter().all(|&e| e < 1e-4));
+    }
 }

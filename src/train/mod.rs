@@ -203,11 +203,12 @@ pub fn train_estimator_config() -> EstimatorConfig {
             fine_px: 64,
             ..full.crop.clone()
         },
-        // Off, as when the studies in trials/ were learned (their settings must stay equal
-        // to resume). Whether the objective would rank ROIs otherwise with it is unmeasured;
+        // Both colour-miss and colour edges off, as when the studies in trials/ were learned
+        // (their settings must stay equal to resume). Whether the objective would rank ROIs otherwise with it is unmeasured;
         // the full estimator's final choice is where it matters (see ScoreWeights).
         fine_score: ScoreWeights {
             colour_disagreement: 0.0,
+            colour_edges: 0.0,
             model: crate::pose::ScoreModel::Weighted,
             ..full.fine_score.clone()
         },
