@@ -535,6 +535,43 @@ fn estimate_writes_joint_states_part_poses_and_the_parts_csv() {
     assert_eq!(ids, ["801", "802", "801", "802"]);
 }
 
+/// The fine score's colour-edge term of each line's final breakdown, estimated with `config`.
+fn final_edge_terms(config: Option<&str>) -> Vec<f64> {
+    let dir = tiny_articulated_set(8);
+    let out = dir.path().join("res/run.csv");
+    let mut cmd = common::partpose();
+    cmd.args(["estimate", "--roi", "rigid-box", "--quiet", "--jobs", "1"])
+        .arg("--dataset")
+        .arg(dir.path())
+        .arg("--out")
+        .arg(&out);
+    if let Some(config) = config {
+        let path = dir.path().join("config.json");
+        std::fs::write(&path, config).unwrap();
+        cmd.arg("--config").arg(&path);
+    }
+    cmd.assert().success();
+    let jsonl = std::fs::read_to_string(out.with_extension("jsonl")).unwrap();
+    jsonl
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v["breakdown"]["edges"].as_f64().unwrap()
+        })
+        .collect()
+}
+
+#[test]
+fn an_articulated_object_is_scored_without_colour_edges_unless_its_joints_ask() {
+    // The rigid objects' fine score weighs colour edges at 4; an articulated one's pose stage
+    // compares the reference model, whose moved parts' borders lie where the capture has none.
+    let off = final_edge_terms(None);
+    assert_eq!(off.len(), 2);
+    assert!(off.iter().all(|&e| e == 0.0), "{off:?}");
+    let on = final_edge_terms(Some(r#"{"joints": {"colour_edges": 4.0}}"#));
+    assert!(on.iter().all(|&e| e > 0.0), "{on:?}");
+}
+
 #[test]
 fn info_names_a_broken_urdf_as_a_problem() {
     let dir = tiny_articulated_set(8);

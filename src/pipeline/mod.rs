@@ -431,6 +431,15 @@ impl Worker {
         opts: AnchorOptions,
     ) -> anyhow::Result<Outcome> {
         self.ensure_model(ds, obj_id, &choice.roi, cfg)?;
+        // A URDF that cannot be read fails the pair in the joint search, with its error.
+        let has_urdf = self.articulated(ds, obj_id).is_ok_and(|a| a.is_some());
+        let articulated_cfg;
+        let cfg = if has_urdf {
+            articulated_cfg = cfg.articulated();
+            &articulated_cfg
+        } else {
+            cfg
+        };
         let id = img.id;
         let obs = img.obs();
         let t0 = Instant::now();
@@ -451,10 +460,7 @@ impl Worker {
                 .perceiver
                 .perceive(ds, obs, obj_id, opts.reference_from, &pcfg)?;
             let keypoints = &cfg.keypoints;
-            // A URDF that cannot be read fails the pair in the joint search, with its error.
-            let articulated =
-                cfg.joints.enabled && self.articulated(ds, obj_id).is_ok_and(|a| a.is_some());
-            let most = if articulated {
+            let most = if has_urdf && cfg.joints.enabled {
                 cfg.joints.keypoint_matches
             } else {
                 keypoints.matches
@@ -608,7 +614,7 @@ impl Worker {
             estimate,
             truth,
             &q,
-            &cfg.fine_score,
+            &cfg.articulated().fine_score,
             &cfg.joints,
         )?))
     }
@@ -658,7 +664,7 @@ impl Worker {
             obs,
             camera_from_object,
             &object.q_ref,
-            &cfg.fine_score,
+            &cfg.articulated().fine_score,
             &cfg.joints,
         )?;
         Ok(Some((anchor, est)))

@@ -235,6 +235,14 @@ impl Default for EstimatorConfig {
 }
 
 impl EstimatorConfig {
+    /// The configuration an articulated object is estimated with, in its pose stage and its
+    /// joint search: the fine score's colour edges weighted by `joints.colour_edges`.
+    pub fn articulated(&self) -> EstimatorConfig {
+        let mut c = self.clone();
+        c.fine_score.colour_edges = self.joints.colour_edges;
+        c
+    }
+
     /// The configuration with its derived values filled in: a likelihood score's pose error
     /// left at 0 becomes its stage's. A coarse hypothesis is off by up to half the in-plane
     /// spacing of the hypotheses (π / 6), uniformly, so by that / √3 in RMS; a refined one by

@@ -81,6 +81,14 @@ pub struct JointSearchConfig {
     /// to 5 matches gave 9, 20 and 19 of 20 root-link successes against 11, 19 and 18 with
     /// the first match only, at 1.5× the time per pair.
     pub keypoint_matches: usize,
+    /// The fine score's colour-edge weight for an articulated object (its pose stage and this
+    /// search; `ScoreWeights::colour_edges` for rigid ones). The pose stage compares the
+    /// reference model, every part at the reference state, whose moved parts' print borders
+    /// lie where the capture has none. On the train split of `synth --articulated` (all 40
+    /// images per object, rigid-box ROI, built-in perception; development data) the fine
+    /// score's weight of 4 gave 26, 39 and 32 of 40 root-link successes (hinged box, drawer,
+    /// pliers), 4 in the pose stage and 0 in this search 24, 39 and 34, 0 in both 27, 39, 36.
+    pub colour_edges: f32,
 }
 
 impl Default for JointSearchConfig {
@@ -117,6 +125,7 @@ impl Default for JointSearchConfig {
             anchor: None,
             pose_anchor_only: false,
             keypoint_matches: 1,
+            colour_edges: 0.0,
         }
     }
 }
