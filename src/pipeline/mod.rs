@@ -614,7 +614,7 @@ impl Worker {
             estimate,
             truth,
             &q,
-            &cfg.articulated().fine_score,
+            &cfg.articulated_fine_score(),
             &cfg.joints,
         )?))
     }
@@ -664,7 +664,7 @@ impl Worker {
             obs,
             camera_from_object,
             &object.q_ref,
-            &cfg.articulated().fine_score,
+            &cfg.articulated_fine_score(),
             &cfg.joints,
         )?;
         Ok(Some((anchor, est)))

@@ -236,11 +236,21 @@ impl Default for EstimatorConfig {
 
 impl EstimatorConfig {
     /// The configuration an articulated object is estimated with, in its pose stage and its
-    /// joint search: the fine score's colour edges weighted by `joints.colour_edges`.
+    /// joint search: the fine score is [`Self::articulated_fine_score`].
     pub fn articulated(&self) -> EstimatorConfig {
-        let mut c = self.clone();
-        c.fine_score.colour_edges = self.joints.colour_edges;
-        c
+        EstimatorConfig {
+            fine_score: self.articulated_fine_score(),
+            ..self.clone()
+        }
+    }
+
+    /// An articulated object's fine score: the colour edges weighted by
+    /// `joints.colour_edges`.
+    pub fn articulated_fine_score(&self) -> ScoreWeights {
+        ScoreWeights {
+            colour_edges: self.joints.colour_edges,
+            ..self.fine_score.clone()
+        }
     }
 
     /// The configuration with its derived values filled in: a likelihood score's pose error

@@ -68,8 +68,9 @@ pub struct ScoreWeights {
     /// Weight of the colour edges: each depth inlier on an albedo edge of the model (a print's
     /// border, contrast at least `edge_min_contrast`) adds this × (2a − 1) × its weight, a in
     /// [0, 1] how much of that contrast the capture shows within a pixel of it, above the
-    /// crop's noise floor (full at half the model's). A turn that moves the print's borders onto plain surface loses what the
-    /// truth gains, however much of the part's surface both cover. 0 = off.
+    /// crop's noise floor (full at half the model's). A turn that moves the print's borders
+    /// onto plain surface loses what the truth gains, however much of the part's surface both
+    /// cover. 0 = off.
     pub colour_edges: f32,
     /// Albedo contrast ([`super::crop::colour_contrast`]) from which a model point or rendered
     /// pixel counts as an edge: 0.2 is about red against orange, well above a face's shading

@@ -204,8 +204,9 @@ pub fn train_estimator_config() -> EstimatorConfig {
             ..full.crop.clone()
         },
         // Both colour-miss and colour edges off, as when the studies in trials/ were learned
-        // (their settings must stay equal to resume). Whether the objective would rank ROIs otherwise with it is unmeasured;
-        // the full estimator's final choice is where it matters (see ScoreWeights).
+        // (their settings must stay equal to resume). Whether the objective would rank ROIs
+        // otherwise with them is unmeasured; the full estimator's final choice is where they
+        // matter (see ScoreWeights).
         fine_score: ScoreWeights {
             colour_disagreement: 0.0,
             colour_edges: 0.0,
