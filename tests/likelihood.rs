@@ -198,9 +198,10 @@ fn an_end_to_end_turn_of_a_printed_box_loses_to_the_truth() {
     }
 }
 
-/// The weighted score's colour edges (opt-in, `colour_edges`): at the truth the model's band
-/// border lands on the capture's; turned end to end it lands on plain grey, where the capture
-/// shows no contrast, and the term widens the truth's lead.
+/// The weighted score's colour edges (`colour_edges`: 0 in `ScoreWeights::default`, 4 in the
+/// estimator's fine score): at the truth the model's band border lands on the capture's;
+/// turned end to end it lands on plain grey, where the capture shows no contrast, and the term
+/// widens the truth's lead.
 #[test]
 fn the_band_border_lands_on_the_captures_edge_at_the_truth_only() {
     let mesh = printed_box();

@@ -210,8 +210,8 @@ fn cpu_and_gpu_scoring_agree_on_the_same_hypotheses() {
                 turn(Vec3::new(1.0, 1.0, 0.0), std::f32::consts::PI),
                 shifted,
             ];
-            // Both scores: the weighted one (the default), with the colour edges (opt-in),
-            // and the likelihood.
+            // Both scores: the weighted one (the default), without and with the colour edges
+            // (the fine score's default weighs them at 4), and the likelihood.
             for (score_model, colour_edges) in [
                 (ScoreModel::Weighted, 0.0),
                 (ScoreModel::Weighted, 1.0),
