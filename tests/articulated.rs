@@ -537,6 +537,12 @@ fn estimate_writes_joint_states_part_poses_and_the_parts_csv() {
 
 /// The fine score's colour-edge term of each line's final breakdown, estimated with `config`.
 fn final_edge_terms(config: Option<&str>) -> Vec<f64> {
+    final_terms(config, "edges")
+}
+
+/// One term of the final breakdown, per pair, of the tiny articulated set estimated with
+/// `config`.
+fn final_terms(config: Option<&str>, term: &str) -> Vec<f64> {
     let dir = tiny_articulated_set(8);
     let out = dir.path().join("res/run.csv");
     let mut cmd = common::partpose();
@@ -556,7 +562,7 @@ fn final_edge_terms(config: Option<&str>) -> Vec<f64> {
         .lines()
         .map(|l| {
             let v: serde_json::Value = serde_json::from_str(l).unwrap();
-            v["breakdown"]["edges"].as_f64().unwrap()
+            v["breakdown"][term].as_f64().unwrap()
         })
         .collect()
 }
@@ -570,6 +576,27 @@ fn an_articulated_object_is_scored_without_colour_edges_unless_its_joints_ask() 
     assert!(off.iter().all(|&e| e == 0.0), "{off:?}");
     let on = final_edge_terms(Some(r#"{"joints": {"colour_edges": 4.0}}"#));
     assert!(on.iter().all(|&e| e > 0.0), "{on:?}");
+}
+
+#[test]
+fn an_articulated_object_takes_its_chroma_floor_from_its_joints() {
+    // Rigid objects' fine score counts a pixel as grey below chroma 0.05; an articulated
+    // object's keeps 0.1 (`joints.chroma_floor`), whatever the fine score says.
+    let default = final_terms(None, "chroma");
+    assert_eq!(default.len(), 2);
+    let fine = final_terms(Some(r#"{"fine_score": {"chroma_floor": 0.3}}"#), "chroma");
+    assert_eq!(
+        fine, default,
+        "the fine score's floor reached an articulated object"
+    );
+    let joints = final_terms(Some(r#"{"joints": {"chroma_floor": 0.3}}"#), "chroma");
+    assert!(
+        joints
+            .iter()
+            .zip(&default)
+            .any(|(a, b)| (a - b).abs() > 1.0),
+        "joints.chroma_floor 0.3 left the chroma term as it was: {joints:?} against {default:?}"
+    );
 }
 
 #[test]

@@ -198,12 +198,13 @@ impl Default for EstimatorConfig {
                 free_space_margin_m: 0.015,
                 ..ScoreWeights::default()
             },
-            // A white face takes a tint from its surroundings (a wooden table's warm bounce
-            // light) that is not the print's colour and that one white balance cannot undo:
-            // at the coarse floor, a card's blank back outscored its printed front in place.
+            // The fine score keeps the default chroma floor (0.05). It was 0.1, chosen on a
+            // demo card whose blank back outscored its printed front; measured since on the
+            // development seeds (variant seeds 11 and 12, every test pair, 576, rigid-box ROI):
+            // ground-truth rigid mask 0.05 484, 0.1 476, 0.2 480; built-in perception 0.05
+            // 390, 0.1 389 (docs/design.md).
             fine_score: ScoreWeights {
                 render_blur_px: 1,
-                chroma_floor: 0.1,
                 // Half the colour weight. First chosen on the demo's test split; measured
                 // since on the development seeds (variant seeds 11 and 12, every 3rd test
                 // pair, 192, rigid-box ROI, ground-truth rigid mask): 0 149, 0.375 151,
@@ -245,10 +246,11 @@ impl EstimatorConfig {
     }
 
     /// An articulated object's fine score: the colour edges weighted by
-    /// `joints.colour_edges`.
+    /// `joints.colour_edges`, the chroma floor `joints.chroma_floor`.
     pub fn articulated_fine_score(&self) -> ScoreWeights {
         ScoreWeights {
             colour_edges: self.joints.colour_edges,
+            chroma_floor: self.joints.chroma_floor,
             ..self.fine_score.clone()
         }
     }

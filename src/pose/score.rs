@@ -35,8 +35,9 @@ pub struct ScoreWeights {
     /// larger of the two chromas (or `chroma_floor`). 1 = as different as a colour from grey.
     pub colour_tolerance: f32,
     /// Chroma magnitude (linear light, [0, 1]) below which a pixel counts as grey: residuals
-    /// are measured against at least this, so grey meets grey through sensor noise. The fine
-    /// score raises it (see `EstimatorConfig::default`).
+    /// are measured against at least this, so grey meets grey through sensor noise. The
+    /// training estimator raises it to 0.1, as its studies were learned (see
+    /// `train::train_estimator_config`).
     pub chroma_floor: f32,
     /// Pixels darker than this (r + g + b, each in [0, 1]) do not enter the white balance.
     pub dark_sum: f32,

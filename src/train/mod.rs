@@ -203,13 +203,15 @@ pub fn train_estimator_config() -> EstimatorConfig {
             fine_px: 64,
             ..full.crop.clone()
         },
-        // Both colour-miss and colour edges off, as when the studies in trials/ were learned
-        // (their settings must stay equal to resume). Whether the objective would rank ROIs
-        // otherwise with them is unmeasured; the full estimator's final choice is where they
-        // matter (see ScoreWeights).
+        // Both colour-miss and colour edges off, and the chroma floor the full estimator had
+        // until 2026-12-24 (0.1), as when the studies in trials/ were learned (their settings
+        // must stay equal to resume). Whether the objective would rank ROIs otherwise is
+        // unmeasured; the full estimator's final choice is where they matter (see
+        // ScoreWeights).
         fine_score: ScoreWeights {
             colour_disagreement: 0.0,
             colour_edges: 0.0,
+            chroma_floor: 0.1,
             model: crate::pose::ScoreModel::Weighted,
             ..full.fine_score.clone()
         },
