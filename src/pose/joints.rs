@@ -92,13 +92,8 @@ pub struct JointSearchConfig {
     /// The fine score's chroma floor for an articulated object (`ScoreWeights::chroma_floor`,
     /// 0.05 for rigid ones). On the same train split, with the colour edges at 0: 0.1 gave
     /// 27, 39 and 36 of 40 root-link successes, 0.05 24, 39 and 33. A recorded configuration
-    /// without the field ran with 0.1, and reads so.
-    #[serde(default = "articulated_chroma_floor")]
+    /// without the field ran with 0.1, and reads so (the struct's defaults fill it).
     pub chroma_floor: f32,
-}
-
-fn articulated_chroma_floor() -> f32 {
-    0.1
 }
 
 impl Default for JointSearchConfig {
@@ -136,7 +131,7 @@ impl Default for JointSearchConfig {
             pose_anchor_only: false,
             keypoint_matches: 1,
             colour_edges: 0.0,
-            chroma_floor: articulated_chroma_floor(),
+            chroma_floor: 0.1,
         }
     }
 }
