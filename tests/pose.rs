@@ -499,7 +499,21 @@ fn estimate_job_writes_csv_jsonl_and_config() {
         assert_eq!(l["obj_id"], 2);
         if l["status"] == "ok" {
             assert_eq!(l["hypotheses"], 252);
-            assert!(l["pose_times"]["coarse_ms"].as_f64().unwrap() > 0.0);
+            let t = &l["pose_times"];
+            let ms = |k: &str| {
+                t[k].as_f64()
+                    .unwrap_or_else(|| panic!("pose_times.{k}: {t}"))
+            };
+            assert!(ms("coarse_ms") > 0.0);
+            // The search's and the rescoring's parts are within their wholes.
+            let search_parts = ms("align_ms") + ms("box_turns_ms") + ms("local_search_ms");
+            assert!(
+                ms("box_turns_ms") > 0.0 && search_parts <= ms("search_ms") + 1e-6,
+                "{t}"
+            );
+            let rescore_parts = ms("final_turns_ms") + ms("final_renders_ms");
+            assert!(ms("final_renders_ms") > 0.0, "{t}");
+            assert!((rescore_parts - ms("rescore_ms")).abs() < 1e-6, "{t}");
         } else {
             assert!(l["reason"].as_str().is_some_and(|r| !r.is_empty()));
         }

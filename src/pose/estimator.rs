@@ -522,14 +522,24 @@ pub struct Anchor<'a> {
 
 /// Milliseconds per stage.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct PoseTimes {
     pub crop_ms: f64,
     pub coarse_ms: f64,
     /// Refinement, split into its ICP and rotation-search parts.
     pub refine_ms: f64,
     pub icp_ms: f64,
+    /// The search part: the lateral alignment, the box turns, the score-driven search (and
+    /// the polish after the last ICP, which `refine_ms` holds).
     pub search_ms: f64,
+    pub align_ms: f64,
+    pub box_turns_ms: f64,
+    pub local_search_ms: f64,
+    pub polish_ms: f64,
+    /// The final rescoring, split into the winner's half turns and the full-detail renders.
     pub rescore_ms: f64,
+    pub final_turns_ms: f64,
+    pub final_renders_ms: f64,
     pub total_ms: f64,
 }
 
@@ -541,7 +551,13 @@ impl std::ops::AddAssign for PoseTimes {
         self.refine_ms += o.refine_ms;
         self.icp_ms += o.icp_ms;
         self.search_ms += o.search_ms;
+        self.align_ms += o.align_ms;
+        self.box_turns_ms += o.box_turns_ms;
+        self.local_search_ms += o.local_search_ms;
+        self.polish_ms += o.polish_ms;
         self.rescore_ms += o.rescore_ms;
+        self.final_turns_ms += o.final_turns_ms;
+        self.final_renders_ms += o.final_renders_ms;
         self.total_ms += o.total_ms;
     }
 }
@@ -845,6 +861,8 @@ pub fn estimate_with(
         cfg.refine.align_stride,
     )?;
     scored.sort_by(|a, b| b.score.score.total_cmp(&a.score.score));
+    times.align_ms = ms(t1);
+    let t2 = Instant::now();
     if cfg.refine.flip_hypotheses > 0 {
         let mut flipped: Vec<Hypothesis> = scored
             .iter()
@@ -866,9 +884,12 @@ pub fn estimate_with(
     } else {
         scored.truncate(cfg.refine.search_hypotheses.max(1));
     }
+    times.box_turns_ms = ms(t2);
+    let t2 = Instant::now();
     if cfg.refine.search_rounds > 0 {
         local_search(renderer, &ctx, &mut scored, &cfg.refine)?;
     }
+    times.local_search_ms = ms(t2);
     times.search_ms = ms(t1);
     let t1 = Instant::now();
     icp(
@@ -879,6 +900,7 @@ pub fn estimate_with(
         &cfg.refine,
     )?;
     times.icp_ms += ms(t1);
+    let t1 = Instant::now();
     if cfg.refine.polish_keep > 0 && cfg.refine.polish_rounds > 0 {
         rescore_sorted(renderer, &ctx, &mut scored)?;
         let mut polished = select_diverse(
@@ -902,6 +924,7 @@ pub fn estimate_with(
         )?;
         scored.extend(polished);
     }
+    times.polish_ms = ms(t1);
     times.refine_ms = ms(t0);
 
     // Rescore at full detail.
@@ -913,6 +936,7 @@ pub fn estimate_with(
     };
     let mut poses: Vec<Pose> = scored.iter().map(|h| h.pose).collect();
     let mut finals = full.score_all(renderer, &poses)?;
+    times.final_renders_ms = ms(t0);
     let mut best = (0..poses.len())
         .max_by(|&a, &b| finals[a].score.total_cmp(&finals[b].score))
         .ok_or(PoseError::NoHypothesis)?;
@@ -930,7 +954,9 @@ pub fn estimate_with(
             polish(renderer, &ctx, &mut turned, rounds, &cfg.refine)?;
         }
         let turns: Vec<Pose> = turned.iter().map(|h| h.pose).collect();
+        let t1 = Instant::now();
         let scores = full.score_all(renderer, &turns)?;
+        times.final_renders_ms += ms(t1);
         for (pose, score) in turns.into_iter().zip(scores) {
             poses.push(pose);
             finals.push(score);
@@ -940,6 +966,7 @@ pub fn estimate_with(
         }
     }
     times.rescore_ms = ms(t0);
+    times.final_turns_ms = times.rescore_ms - times.final_renders_ms;
     times.total_ms = ms(started);
     Ok(PoseEstimate {
         camera_from_object: poses[best],

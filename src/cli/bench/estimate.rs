@@ -182,7 +182,7 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
         tools.push(run_peer(&args, &ds, &timed)?);
     }
     type Get = fn(&PairTimes) -> f64;
-    let table: [(&'static str, Get); 15] = [
+    let table: [(&'static str, Get); 21] = [
         ("load", |t| t.load_ms),
         ("perception", |t| t.perception_ms),
         ("crop", |t| t.pose.crop_ms),
@@ -190,7 +190,13 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
         ("refine", |t| t.pose.refine_ms),
         ("  icp", |t| t.pose.icp_ms),
         ("  search", |t| t.pose.search_ms),
+        ("    align", |t| t.pose.align_ms),
+        ("    box turns", |t| t.pose.box_turns_ms),
+        ("    local search", |t| t.pose.local_search_ms),
+        ("  polish", |t| t.pose.polish_ms),
         ("rescore", |t| t.pose.rescore_ms),
+        ("  half turns", |t| t.pose.final_turns_ms),
+        ("  renders", |t| t.pose.final_renders_ms),
         ("pose total", |t| t.pose.total_ms),
         ("joints", |t| t.joints_ms),
         ("free part", |t| t.total_ms - t.joints_ms),
