@@ -699,6 +699,62 @@ fn a_box_turned_end_to_end_loses_to_the_truth_when_colour_disagrees() {
     );
 }
 
+/// Demo test image 16/8 of [`power_strip_one_pattern`]: the capture, the power strip's true
+/// pose, its ground-truth rigid mask and the p that mask gives.
+struct Capture168 {
+    rgb: image::RgbImage,
+    depth: partpose::dataset::DepthImage,
+    k: partpose::geometry::Intrinsics,
+    truth: Pose,
+    mask: Vec<bool>,
+    p: glam::Vec3,
+}
+
+impl Capture168 {
+    fn observation(&self) -> Observation<'_> {
+        Observation {
+            rgb: &self.rgb,
+            depth: &self.depth,
+            intrinsics: &self.k,
+        }
+    }
+
+    fn anchor(&self) -> Anchor<'_> {
+        Anchor {
+            p_camera: self.p,
+            mask: Some(&self.mask),
+        }
+    }
+}
+
+fn image_16_8(ds: &Dataset) -> Capture168 {
+    let id = ImageId {
+        split: Split::Test,
+        scene_id: partpose::synth::scene_id(4, 1, 0),
+        im_id: 8,
+    };
+    let gt = ds.scene_gt(id.split, id.scene_id).unwrap().unwrap();
+    let index = gt[&id.im_id].iter().position(|g| g.obj_id == 4).unwrap();
+    let (rgb, depth, k) = (
+        ds.load_rgb(id).unwrap(),
+        ds.load_depth(id).unwrap(),
+        ds.intrinsics(id).unwrap(),
+    );
+    let m = ds.load_mask(id, MaskKind::Rigid, index).unwrap();
+    let mask: Vec<bool> = m.pixels().map(|p| p.0[0] > 127).collect();
+    let p = partpose::roi::position(&mask, &depth, &k, &Default::default())
+        .unwrap()
+        .p_camera;
+    Capture168 {
+        rgb,
+        depth,
+        k,
+        truth: gt[&id.im_id][index].camera_from_object,
+        mask,
+        p,
+    }
+}
+
 /// The final choice's half turns (`refine.final_half_turns`): the power strip of demo test
 /// image 16/8 with its rigid part's box as ROI, estimated from hypotheses that are all the
 /// truth turned by π about one of the box's axes, and without the refiner's own box turns,
@@ -710,33 +766,8 @@ fn the_final_half_turns_undo_a_part_turned_end_to_end() {
     let roi = partpose::roi::RoiChoice::rigid_box(&ds, 4).unwrap().roi;
     let mut renderer = Renderer::new(RenderConfig::default()).unwrap();
     let mesh = Mesh::load(&ds.model_path(4).unwrap()).unwrap();
-    let id = ImageId {
-        split: Split::Test,
-        scene_id: partpose::synth::scene_id(4, 1, 0),
-        im_id: 8,
-    };
-    let gt = ds.scene_gt(id.split, id.scene_id).unwrap().unwrap();
-    let index = gt[&id.im_id].iter().position(|g| g.obj_id == 4).unwrap();
-    let truth = gt[&id.im_id][index].camera_from_object;
-    let (rgb, depth, k) = (
-        ds.load_rgb(id).unwrap(),
-        ds.load_depth(id).unwrap(),
-        ds.intrinsics(id).unwrap(),
-    );
-    let obs = Observation {
-        rgb: &rgb,
-        depth: &depth,
-        intrinsics: &k,
-    };
-    let m = ds.load_mask(id, MaskKind::Rigid, index).unwrap();
-    let mask: Vec<bool> = m.pixels().map(|p| p.0[0] > 127).collect();
-    let p = partpose::roi::position(&mask, &depth, &k, &Default::default())
-        .unwrap()
-        .p_camera;
-    let anchor = Anchor {
-        p_camera: p,
-        mask: Some(&mask),
-    };
+    let c = image_16_8(&ds);
+    let (truth, obs, anchor) = (c.truth, c.observation(), c.anchor());
     let turned: Vec<glam::Mat3> = [
         glam::Vec3::new(1.0, -1.0, -1.0),
         glam::Vec3::new(-1.0, 1.0, -1.0),
@@ -764,4 +795,38 @@ fn the_final_half_turns_undo_a_part_turned_end_to_end() {
         with.0 <= 30.0 && with.1 <= 0.3,
         "with the final half turns: {with:.3?} (mm, rad)"
     );
+}
+
+/// With the rigid part's box as ROI (`--roi rigid-box`) the meshes are cropped to the box,
+/// grown by `PART_BOX_MARGIN_M`, instead of the ROI's sphere: the power strip's cable next to
+/// its housing is left out of the comparison, and the housing is still found on demo test
+/// image 16/8 from its ground-truth rigid mask.
+#[test]
+fn the_rigid_box_roi_crops_the_meshes_to_the_box() {
+    let (_dir, ds) = power_strip_one_pattern();
+    let choice = partpose::roi::RoiChoice::rigid_box(&ds, 4).unwrap();
+    let part = choice
+        .part_box
+        .expect("the rigid-box choice carries its box");
+    let roi = choice.roi;
+    let mut renderer = Renderer::new(RenderConfig::default()).unwrap();
+    let mesh = Mesh::load(&ds.model_path(4).unwrap()).unwrap();
+    let cfg = EstimatorConfig::default();
+    let boxed = ObjectModel::for_rigid_part(&mut renderer, 4, &mesh, &roi, &part, &cfg).unwrap();
+    let sphere = ObjectModel::for_roi(&mut renderer, 4, &mesh, Some(&roi), &cfg).unwrap();
+    let grown = part.half + glam::Vec3::splat(pose::PART_BOX_MARGIN_M);
+    let in_box = mesh.within_box(part.centre, grown).triangles.len();
+    assert_eq!(boxed.full.triangle_count(), in_box);
+    assert!(
+        in_box < sphere.full.triangle_count(),
+        "box {in_box} against sphere {} triangles",
+        sphere.full.triangle_count()
+    );
+    assert_eq!(boxed.cropped_for, Some(roi));
+    let c = image_16_8(&ds);
+    let (truth, obs, anchor) = (c.truth, c.observation(), c.anchor());
+    let e = pose::estimate(&mut renderer, &boxed, obs, &anchor, &roi, &cfg).unwrap();
+    let r = rotation_error_rad(&e.camera_from_object.rotation, &truth.rotation);
+    let t = (e.camera_from_object.translation - truth.translation).length() * 1000.0;
+    assert!(t <= 30.0 && r <= 0.3, "{t:.1} mm, {r:.3} rad off");
 }

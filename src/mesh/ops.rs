@@ -264,22 +264,26 @@ impl Mesh {
     /// The triangles with a vertex or their centroid inside the sphere (`centre`, `radius`,
     /// mesh frame), with unused vertices dropped. Attributes and texture are kept.
     pub fn within_sphere(&self, centre: Vec3, radius: f32) -> Mesh {
+        self.within(|p| p.distance_squared(centre) <= radius * radius)
+    }
+
+    /// The triangles with a vertex or their centroid inside the axis-aligned box (`centre`,
+    /// `half` its half extents; mesh frame), with unused vertices dropped. Attributes and
+    /// texture are kept.
+    pub fn within_box(&self, centre: Vec3, half: Vec3) -> Mesh {
+        self.within(|p| ((p - centre).abs() - half).max_element() <= 0.0)
+    }
+
+    /// The triangles with a vertex or their centroid where `inside` holds.
+    fn within(&self, inside: impl Fn(Vec3) -> bool) -> Mesh {
         let n = self.positions.len();
-        let inside = |i: u32| {
-            self.positions
-                .get(i as usize)
-                .is_some_and(|p| p.distance_squared(centre) <= radius * radius)
-        };
         let kept: Vec<[u32; 3]> = self
             .triangles
             .iter()
             .filter(|t| t.iter().all(|&i| (i as usize) < n))
             .filter(|t| {
-                let c = (self.positions[t[0] as usize]
-                    + self.positions[t[1] as usize]
-                    + self.positions[t[2] as usize])
-                    / 3.0;
-                t.iter().any(|&i| inside(i)) || c.distance_squared(centre) <= radius * radius
+                let [a, b, c] = t.map(|i| self.positions[i as usize]);
+                inside(a) || inside(b) || inside(c) || inside((a + b + c) / 3.0)
             })
             .copied()
             .collect();
@@ -601,6 +605,40 @@ mod tests {
             .within_sphere(Vec3::splat(5.0), 0.05)
             .triangles
             .is_empty());
+    }
+
+    #[test]
+    fn within_box_keeps_the_triangles_touching_the_box() {
+        use super::*;
+        // One triangle with a corner at the origin, one 1 m away along x, and one whose
+        // vertices are all outside a 1 cm box around the origin but whose centroid is inside.
+        let mesh = Mesh {
+            positions: vec![
+                Vec3::new(0.0, 0.0, 0.0),
+                Vec3::new(0.02, 0.0, 0.0),
+                Vec3::new(0.0, 0.02, 0.0),
+                Vec3::new(1.0, 0.0, 0.0),
+                Vec3::new(1.01, 0.0, 0.0),
+                Vec3::new(1.0, 0.01, 0.0),
+                Vec3::new(-0.02, -0.02, 0.0),
+                Vec3::new(0.04, -0.02, 0.0),
+                Vec3::new(-0.02, 0.04, 0.0),
+            ],
+            normals: Vec::new(),
+            colors: Vec::new(),
+            uvs: Vec::new(),
+            texture: None,
+            triangles: vec![[3, 4, 5], [0, 1, 2], [6, 7, 8]],
+        };
+        let half = Vec3::splat(0.005);
+        let near = mesh.within_box(Vec3::ZERO, half);
+        assert_eq!(near.triangles, vec![[0, 1, 2], [3, 4, 5]]);
+        assert_eq!(near.positions[0], Vec3::ZERO);
+        assert_eq!(near.positions[3], Vec3::new(-0.02, -0.02, 0.0));
+        // The box is axis-aligned: 1.5 cm along x reaches the far triangle only from x = 1.
+        let far = mesh.within_box(Vec3::new(1.012, 0.0, 0.0), Vec3::new(0.003, 0.005, 0.005));
+        assert_eq!(far.triangles, vec![[0, 1, 2]]);
+        assert!(mesh.within_box(Vec3::splat(5.0), half).triangles.is_empty());
     }
 
     use super::*;

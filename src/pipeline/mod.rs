@@ -330,14 +330,16 @@ impl Worker {
         self.perceiver.segmenter.name()
     }
 
-    /// Uploads the object's meshes, cropped to `roi`, once per (object, ROI).
+    /// Uploads the object's meshes, cropped to the choice's ROI (to its rigid-part box when
+    /// it has one), once per (object, ROI).
     pub fn ensure_model(
         &mut self,
         ds: &Dataset,
         obj_id: u32,
-        roi: &RoiParams,
+        choice: &RoiChoice,
         cfg: &EstimatorConfig,
     ) -> anyhow::Result<()> {
+        let roi = &choice.roi;
         if let Some(reason) = self.unloadable.get(&obj_id) {
             anyhow::bail!("{reason}");
         }
@@ -371,7 +373,18 @@ impl Worker {
                     Some(roi),
                     cfg,
                 )?,
-                None => ObjectModel::for_roi(&mut self.renderer, obj_id, &mesh, Some(roi), cfg)?,
+                // An articulated object's box is one link's; its links are posed by the
+                // joint search, so its meshes stay the ROI sphere's.
+                None => match choice.part_box.as_ref().filter(|_| {
+                    cfg.crop_to_part_box && !matches!(self.articulated(ds, obj_id), Ok(Some(_)))
+                }) {
+                    Some(b) => {
+                        ObjectModel::for_rigid_part(&mut self.renderer, obj_id, &mesh, roi, b, cfg)?
+                    }
+                    None => {
+                        ObjectModel::for_roi(&mut self.renderer, obj_id, &mesh, Some(roi), cfg)?
+                    }
+                },
             };
             if let Some(points) = &model.points {
                 use_view_cache(self.view_cache.as_deref(), points, &mut self.warnings);
@@ -430,7 +443,7 @@ impl Worker {
         cfg: &EstimatorConfig,
         opts: AnchorOptions,
     ) -> anyhow::Result<Outcome> {
-        self.ensure_model(ds, obj_id, &choice.roi, cfg)?;
+        self.ensure_model(ds, obj_id, choice, cfg)?;
         // A URDF that cannot be read fails the pair in the joint search, with its error.
         let has_urdf = self.articulated(ds, obj_id).is_ok_and(|a| a.is_some());
         let articulated_cfg;

@@ -422,7 +422,7 @@ pub fn track_scenes(
     };
     tracker
         .worker
-        .ensure_model(ds, opts.obj_id, &tracker.choice.roi, &tracker.est)?;
+        .ensure_model(ds, opts.obj_id, &tracker.choice, &tracker.est)?;
     let total = images.len();
     let mut state: Option<State> = None;
     let mut estimates = Vec::new();

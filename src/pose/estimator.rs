@@ -19,7 +19,7 @@ use crate::geometry::{Intrinsics, Pose};
 use crate::mesh::{Bounds, Mesh};
 use crate::perception::Observation;
 use crate::render::{GpuMesh, RenderOptions, Renderer, Renders, View};
-use crate::roi::RoiParams;
+use crate::roi::{PartBox, RoiParams};
 use crate::segment::Masks;
 use glam::{Mat3, Vec2, Vec3};
 use rayon::prelude::*;
@@ -59,6 +59,12 @@ pub struct EstimatorConfig {
     /// hides the ROI behind a cable or a pouch that is elsewhere, and the triangle budgets of
     /// the decimated meshes go to the part being compared.
     pub mesh_crop_diameters: f32,
+    /// With the rigid part's box as ROI (`--roi rigid-box`), crop the meshes to the box, grown
+    /// by [`PART_BOX_MARGIN_M`], instead of the ROI's sphere ([`ObjectModel::for_rigid_part`]).
+    /// Off by default: on the development seeds it gains on pouches (their deformed top under
+    /// the cap) and loses on cable-attached parts (the cable's start, which moves with the
+    /// housing, tells its ends apart); docs/design.md has the figures.
+    pub crop_to_part_box: bool,
     /// The anchor's mask keeps only the pixels within this many ROI diameters of the
     /// keypoint's 3D point (`roi::within_reach`; 0 = the whole mask): the part compared
     /// cannot reach farther, and a mask that ran onto the flexible part would move p off it.
@@ -219,6 +225,7 @@ impl Default for EstimatorConfig {
             },
             refine: RefineConfig::default(),
             mesh_crop_diameters: 0.75,
+            crop_to_part_box: false,
             anchor_reach_diameters: 0.6,
             offset_gate_diameters: 0.5,
             coarse_shift_px: vec![6, 3],
@@ -272,6 +279,11 @@ impl EstimatorConfig {
         c
     }
 }
+
+/// How far the meshes of [`ObjectModel::for_rigid_part`] reach beyond the rigid part's box
+/// (metres): a box recorded to the millimetre still holds the part's faces on its sides
+/// (a triangle with one vertex inside is kept whole anyway).
+pub const PART_BOX_MARGIN_M: f32 = 0.002;
 
 /// A mesh decimated to a budget: how many triangles it had and has.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -333,6 +345,29 @@ impl ObjectModel {
         )
     }
 
+    /// As [`ObjectModel::for_roi`] with `roi` the rigid part's box `part_box`: the meshes are
+    /// cropped to the box, grown by [`PART_BOX_MARGIN_M`], instead of the ROI's sphere. The
+    /// scan's flexible part next to the rigid one (a pouch's top under its cap, a cable's
+    /// start) is elsewhere in a capture than the scan has it, so the comparison leaves it out.
+    pub fn for_rigid_part(
+        renderer: &mut Renderer,
+        obj_id: u32,
+        mesh: &Mesh,
+        roi: &RoiParams,
+        part_box: &PartBox,
+        cfg: &EstimatorConfig,
+    ) -> Result<ObjectModel, PoseError> {
+        Self::build_cropped(
+            renderer,
+            obj_id,
+            std::sync::Arc::new(mesh.clone()),
+            None,
+            Some(roi),
+            Some(part_box),
+            cfg,
+        )
+    }
+
     /// As [`ObjectModel::for_roi`] for one part of an object (an articulated object's anchor
     /// link, in the object frame): the ROI stays normalised to the whole object's `bounds`.
     pub fn for_part(
@@ -361,13 +396,28 @@ impl ObjectModel {
         roi: Option<&RoiParams>,
         cfg: &EstimatorConfig,
     ) -> Result<ObjectModel, PoseError> {
+        Self::build_cropped(renderer, obj_id, source, bounds, roi, None, cfg)
+    }
+
+    fn build_cropped(
+        renderer: &mut Renderer,
+        obj_id: u32,
+        source: std::sync::Arc<Mesh>,
+        bounds: Option<Bounds>,
+        roi: Option<&RoiParams>,
+        part_box: Option<&PartBox>,
+        cfg: &EstimatorConfig,
+    ) -> Result<ObjectModel, PoseError> {
         let mesh = source.as_ref();
         let bounds = bounds.unwrap_or_else(|| mesh.bounds());
         let cropped = roi.filter(|_| cfg.mesh_crop_diameters > 0.0).and_then(|r| {
-            let part = mesh.within_sphere(
-                r.centre(&bounds),
-                cfg.mesh_crop_diameters * r.diameter(&bounds),
-            );
+            let part = match part_box {
+                Some(b) => mesh.within_box(b.centre, b.half + Vec3::splat(PART_BOX_MARGIN_M)),
+                None => mesh.within_sphere(
+                    r.centre(&bounds),
+                    cfg.mesh_crop_diameters * r.diameter(&bounds),
+                ),
+            };
             (!part.triangles.is_empty()).then_some((*r, part))
         });
         let (cropped_for, part) = match cropped {

@@ -20,6 +20,7 @@ pub use crop::{CropConfig, CropWindow, ObservedCrop};
 pub use estimator::{
     anchor_from_mask, anchor_whole_object, estimate, estimate_with, fine_crop, score_poses, Anchor,
     Decimation, EstimatorConfig, InnerLoop, KeypointChoice, ObjectModel, PoseEstimate, PoseTimes,
+    PART_BOX_MARGIN_M,
 };
 pub use hypotheses::{hypotheses, viewpoint_rotations, IN_PLANE_ROTATIONS, VIEWPOINTS};
 pub use likelihood::LikelihoodParams;

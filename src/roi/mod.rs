@@ -18,7 +18,7 @@ mod spec;
 
 pub use file::{mesh_hash, study_dir, study_name, Provenance, RoiFile, ROI_FILE};
 pub use position::{largest_component, position, within_reach, PositionConfig, RoiPosition};
-pub use spec::{RoiChoice, RoiSpec, DEFAULT_TRIALS_DIR};
+pub use spec::{PartBox, RoiChoice, RoiSpec, DEFAULT_TRIALS_DIR};
 
 use crate::mesh::Bounds;
 use glam::Vec3;

@@ -59,6 +59,17 @@ pub struct RoiChoice {
     pub roi: RoiParams,
     pub mask: MaskChoice,
     pub source: String,
+    /// With the rigid-part box as ROI: the box, which the meshes are cropped to instead of
+    /// the ROI's sphere ([`crate::pose::ObjectModel::for_rigid_part`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub part_box: Option<PartBox>,
+}
+
+/// An axis-aligned box in the model frame (metres): a rigid part's.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PartBox {
+    pub centre: glam::Vec3,
+    pub half: glam::Vec3,
 }
 
 impl RoiChoice {
@@ -69,6 +80,7 @@ impl RoiChoice {
             roi: RoiParams::WHOLE_BOX,
             mask: MaskChoice::Index { index },
             source,
+            part_box: None,
         }
     }
 
@@ -80,6 +92,7 @@ impl RoiChoice {
                 .map(|w| MaskChoice::Blend { w1: w.w1, w2: w.w2 })
                 .unwrap_or(MaskChoice::Index { index: 0 }),
             source,
+            part_box: None,
         }
     }
 
@@ -95,10 +108,13 @@ impl RoiChoice {
         let (centre, half) = crate::dataset::rigid_box(&ds.root, obj_id)
             .map_err(|reason| RoiError::NoRigidBox { reason })?;
         let bounds = ds.model(obj_id)?.bounds;
-        Ok(RoiChoice::params(
-            RoiParams::from_centre_diameter(&bounds, centre, 2.0 * half.length()),
-            "the rigid-part box of the generator's record".into(),
-        ))
+        Ok(RoiChoice {
+            part_box: Some(PartBox { centre, half }),
+            ..RoiChoice::params(
+                RoiParams::from_centre_diameter(&bounds, centre, 2.0 * half.length()),
+                "the rigid-part box of the generator's record".into(),
+            )
+        })
     }
 
     /// Without `--roi`: the study in `trials` when it was learned on this dataset's mesh,

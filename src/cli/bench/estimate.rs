@@ -453,7 +453,7 @@ fn measure(
             let loaded = std::time::Instant::now();
             let img = Frame::read(ds, id)?;
             let load_ms = loaded.elapsed().as_secs_f64() * 1000.0;
-            worker.ensure_model(ds, obj_id, &choice.roi, est)?;
+            worker.ensure_model(ds, obj_id, choice, est)?;
             let out = worker.estimate(ds, &img, obj_id, choice, est, opts)?;
             for w in worker.take_warnings() {
                 eprintln!("warning: {w}");

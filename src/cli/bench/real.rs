@@ -152,6 +152,7 @@ pub fn run(args: RealArgs) -> anyhow::Result<()> {
                     roi: RoiParams::WHOLE_BOX,
                     mask: MaskChoice::Index { index: 0 },
                     source: "whole box".into(),
+                    part_box: None,
                 },
             )];
             // Real objects have no rigid-part record: only a generator's set gets that row.
@@ -164,6 +165,7 @@ pub fn run(args: RealArgs) -> anyhow::Result<()> {
                         roi: RoiParams::from_centre_diameter(&bounds, centre, 2.0 * half.length()),
                         mask: MaskChoice::Index { index: 0 },
                         source: "rigid-part box".into(),
+                        part_box: Some(crate::roi::PartBox { centre, half }),
                     },
                 ));
             }
