@@ -535,11 +535,6 @@ fn estimate_writes_joint_states_part_poses_and_the_parts_csv() {
     assert_eq!(ids, ["801", "802", "801", "802"]);
 }
 
-/// The fine score's colour-edge term of each line's final breakdown, estimated with `config`.
-fn final_edge_terms(config: Option<&str>) -> Vec<f64> {
-    final_terms(config, "edges")
-}
-
 /// One term of the final breakdown, per pair, of the tiny articulated set estimated with
 /// `config`.
 fn final_terms(config: Option<&str>, term: &str) -> Vec<f64> {
@@ -571,10 +566,10 @@ fn final_terms(config: Option<&str>, term: &str) -> Vec<f64> {
 fn an_articulated_object_is_scored_without_colour_edges_unless_its_joints_ask() {
     // The rigid objects' fine score weighs colour edges at 4; an articulated one's pose stage
     // compares the reference model, whose moved parts' borders lie where the capture has none.
-    let off = final_edge_terms(None);
+    let off = final_terms(None, "edges");
     assert_eq!(off.len(), 2);
     assert!(off.iter().all(|&e| e == 0.0), "{off:?}");
-    let on = final_edge_terms(Some(r#"{"joints": {"colour_edges": 4.0}}"#));
+    let on = final_terms(Some(r#"{"joints": {"colour_edges": 4.0}}"#), "edges");
     assert!(on.iter().all(|&e| e > 0.0), "{on:?}");
 }
 

@@ -362,6 +362,11 @@ impl Worker {
             } else {
                 None
             };
+            // An articulated object's box is one link's; its links are posed by the joint
+            // search, so its meshes stay the ROI sphere's.
+            let part_box = choice.part_box.as_ref().filter(|_| {
+                cfg.crop_to_part_box && !matches!(self.articulated(ds, obj_id), Ok(Some(_)))
+            });
             let model = match &part {
                 // An articulated object's free part is posed alone: the other parts are
                 // elsewhere than the reference model has them.
@@ -373,11 +378,7 @@ impl Worker {
                     Some(roi),
                     cfg,
                 )?,
-                // An articulated object's box is one link's; its links are posed by the
-                // joint search, so its meshes stay the ROI sphere's.
-                None => match choice.part_box.as_ref().filter(|_| {
-                    cfg.crop_to_part_box && !matches!(self.articulated(ds, obj_id), Ok(Some(_)))
-                }) {
+                None => match part_box {
                     Some(b) => {
                         ObjectModel::for_rigid_part(&mut self.renderer, obj_id, &mesh, roi, b, cfg)?
                     }

@@ -62,8 +62,8 @@ pub struct EstimatorConfig {
     /// With the rigid part's box as ROI (`--roi rigid-box`), crop the meshes to the box, grown
     /// by [`PART_BOX_MARGIN_M`], instead of the ROI's sphere ([`ObjectModel::for_rigid_part`]).
     /// Off by default: on the development seeds it gains on pouches (their deformed top under
-    /// the cap) and loses on cable-attached parts (the cable's start, which moves with the
-    /// housing, tells its ends apart); docs/design.md has the figures.
+    /// the cap) and loses on cable-attached parts (why is not established); docs/design.md
+    /// has the figures.
     pub crop_to_part_box: bool,
     /// The anchor's mask keeps only the pixels within this many ROI diameters of the
     /// keypoint's 3D point (`roi::within_reach`; 0 = the whole mask): the part compared
@@ -341,6 +341,7 @@ impl ObjectModel {
             std::sync::Arc::new(mesh.clone()),
             None,
             roi,
+            None,
             cfg,
         )
     }
@@ -357,7 +358,7 @@ impl ObjectModel {
         part_box: &PartBox,
         cfg: &EstimatorConfig,
     ) -> Result<ObjectModel, PoseError> {
-        Self::build_cropped(
+        Self::build(
             renderer,
             obj_id,
             std::sync::Arc::new(mesh.clone()),
@@ -384,22 +385,14 @@ impl ObjectModel {
             std::sync::Arc::new(part.clone()),
             Some(bounds),
             roi,
+            None,
             cfg,
         )
     }
 
+    /// The meshes of `source`, cropped to `part_box` (grown by [`PART_BOX_MARGIN_M`]) when
+    /// given, else to the sphere of `cfg.mesh_crop_diameters` around `roi`'s centre.
     fn build(
-        renderer: &mut Renderer,
-        obj_id: u32,
-        source: std::sync::Arc<Mesh>,
-        bounds: Option<Bounds>,
-        roi: Option<&RoiParams>,
-        cfg: &EstimatorConfig,
-    ) -> Result<ObjectModel, PoseError> {
-        Self::build_cropped(renderer, obj_id, source, bounds, roi, None, cfg)
-    }
-
-    fn build_cropped(
         renderer: &mut Renderer,
         obj_id: u32,
         source: std::sync::Arc<Mesh>,
@@ -518,6 +511,7 @@ impl ObjectModel {
             self.source.clone(),
             Some(self.bounds),
             Some(roi),
+            None,
             cfg,
         )
     }
@@ -579,8 +573,9 @@ pub struct PoseTimes {
     /// Refinement, split into its ICP and rotation-search parts.
     pub refine_ms: f64,
     pub icp_ms: f64,
-    /// The search part: the lateral alignment, the box turns, the score-driven search (and
-    /// the polish after the last ICP, which `refine_ms` holds).
+    /// The first lateral alignment, the box turns and the score-driven search (`align_ms`,
+    /// `box_turns_ms`, `local_search_ms`); the polish after the last ICP (`polish_ms`) is in
+    /// `refine_ms` only.
     pub search_ms: f64,
     pub align_ms: f64,
     pub box_turns_ms: f64,
