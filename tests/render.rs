@@ -122,6 +122,11 @@ fn tilted_plane_depth_is_exact_in_mm_compute() {
     tilted_plane_depth_is_exact_in_mm_at_named_pixels_and_everywhere(DepthMethod::Compute);
 }
 
+#[test]
+fn tilted_plane_depth_is_exact_in_mm_host() {
+    tilted_plane_depth_is_exact_in_mm_at_named_pixels_and_everywhere(DepthMethod::Host);
+}
+
 fn tilted_plane_depth_is_exact_in_mm_at_named_pixels_and_everywhere(method: DepthMethod) {
     let mut r = renderer(with_method(method));
     let k = intrinsics();
@@ -160,6 +165,11 @@ fn box_mask_edges_follow_the_pixel_centre_convention_raster() {
 #[test]
 fn box_mask_edges_follow_the_pixel_centre_convention_compute() {
     box_mask_edges_fall_on_the_pixels_the_pixel_centre_convention_says(DepthMethod::Compute);
+}
+
+#[test]
+fn box_mask_edges_follow_the_pixel_centre_convention_host() {
+    box_mask_edges_fall_on_the_pixels_the_pixel_centre_convention_says(DepthMethod::Host);
 }
 
 fn box_mask_edges_fall_on_the_pixels_the_pixel_centre_convention_says(method: DepthMethod) {
@@ -211,6 +221,11 @@ fn vertex_colour_of_a_face_comes_back_as_its_srgb_bytes_raster() {
 #[test]
 fn vertex_colour_of_a_face_comes_back_as_its_srgb_bytes_compute() {
     vertex_colour_of_a_face_comes_back_as_its_srgb_bytes(DepthMethod::Compute);
+}
+
+#[test]
+fn vertex_colour_of_a_face_comes_back_as_its_srgb_bytes_host() {
+    vertex_colour_of_a_face_comes_back_as_its_srgb_bytes(DepthMethod::Host);
 }
 
 fn vertex_colour_of_a_face_comes_back_as_its_srgb_bytes(method: DepthMethod) {
@@ -295,6 +310,11 @@ fn base_colour_texture_is_sampled_at_the_uvs_raster() {
 #[test]
 fn base_colour_texture_is_sampled_at_the_uvs_compute() {
     base_colour_texture_is_sampled_at_the_uvs(DepthMethod::Compute);
+}
+
+#[test]
+fn base_colour_texture_is_sampled_at_the_uvs_host() {
+    base_colour_texture_is_sampled_at_the_uvs(DepthMethod::Host);
 }
 
 fn base_colour_texture_is_sampled_at_the_uvs(method: DepthMethod) {
@@ -467,7 +487,8 @@ fn many_views_in_one_call_equal_single_view_calls() {
 
 #[test]
 fn resources_are_reused_across_calls_and_results_repeat() {
-    let mut r = renderer(RenderConfig::default());
+    // The device's resources: a device path (the host path allocates none).
+    let mut r = renderer(with_method(DepthMethod::Compute));
     let gpu = r.upload(&test_box()).unwrap_or_else(|e| panic!("{e}"));
     let views = turned_box_views(intrinsics(), 30, 9);
     let first = r
@@ -680,6 +701,11 @@ fn agrees_with_the_cpu_ray_caster_on_a_bumpy_mesh_compute() {
     agrees_with_the_cpu_ray_caster_on_a_bumpy_mesh(DepthMethod::Compute);
 }
 
+#[test]
+fn agrees_with_the_cpu_ray_caster_on_a_bumpy_mesh_host() {
+    agrees_with_the_cpu_ray_caster_on_a_bumpy_mesh(DepthMethod::Host);
+}
+
 fn agrees_with_the_cpu_ray_caster_on_a_bumpy_mesh(method: DepthMethod) {
     let mesh = bumpy_sphere(40, 48);
     let caster = RayCaster::new(&mesh).unwrap_or_else(|e| panic!("{e}"));
@@ -718,7 +744,7 @@ fn agrees_with_the_cpu_ray_caster_on_a_bumpy_mesh(method: DepthMethod) {
 }
 
 #[test]
-fn compute_and_raster_depth_agree_and_culling_changes_nothing_on_closed_meshes() {
+fn compute_host_and_raster_depth_agree_and_culling_changes_nothing_on_closed_meshes() {
     let k = Intrinsics::new(280.0, 280.0, 63.5, 63.5, 128, 128);
     let views = turned_box_views(k, 16, 44);
     for mesh in [test_box(), bumpy_sphere(40, 48)] {
@@ -739,6 +765,8 @@ fn compute_and_raster_depth_agree_and_culling_changes_nothing_on_closed_meshes()
             (DepthMethod::Compute, BackFaceCulling::Never),
             (DepthMethod::Compute, BackFaceCulling::Auto),
             (DepthMethod::Raster, BackFaceCulling::Auto),
+            (DepthMethod::Host, BackFaceCulling::Never),
+            (DepthMethod::Host, BackFaceCulling::Auto),
         ] {
             let cfg = RenderConfig {
                 depth_method: method,
@@ -833,6 +861,27 @@ fn gradient_texture(side: u32) -> Texture {
 
 #[test]
 fn compute_colour_agrees_with_the_graphics_pipeline() {
+    colour_agrees(DepthMethod::Raster, DepthMethod::Compute, 2, 0.98, 500);
+}
+
+/// The host rasteriser runs the compute shader's arithmetic: its masks agree with the compute
+/// path's to the pixel centres that lie on an edge, and its colours within a level.
+#[test]
+fn host_colour_agrees_with_the_compute_rasteriser() {
+    colour_agrees(DepthMethod::Compute, DepthMethod::Host, 1, 0.995, 5000);
+}
+
+/// Colour calls of `method` against `reference` on four meshes (vertex colours with and
+/// without normals, flat faces, a texture): at least `min_fraction` of the pixels both cover
+/// within `levels`, and masks that differ only on the silhouette, at under 1 / `mask_ratio`
+/// of the covered pixels.
+fn colour_agrees(
+    reference: DepthMethod,
+    method: DepthMethod,
+    levels: u8,
+    min_fraction: f64,
+    mask_ratio: usize,
+) {
     let k = Intrinsics::new(280.0, 280.0, 63.5, 63.5, 128, 128);
     let views = turned_box_views(k, 12, 55);
     let mut no_normals = bumpy_sphere(30, 36);
@@ -846,31 +895,36 @@ fn compute_colour_agrees_with_the_graphics_pipeline() {
         ("textured square", textured),
     ];
     for (name, mesh) in &meshes {
-        let raster = render_one(
-            &mut renderer(with_method(DepthMethod::Raster)),
+        let compute_renderer = renderer(with_method(DepthMethod::Compute));
+        if !compute_renderer.color_on_compute() {
+            // Lavapipe has 64-bit atomics; a GPU without them draws colour with raster only.
+            assert!(!compute_renderer.is_cpu(), "lavapipe offers 64-bit atomics");
+            eprintln!(
+                "skipped: {} has no 64-bit atomics",
+                compute_renderer.adapter_info()
+            );
+            return;
+        }
+        let a = render_one(
+            &mut renderer(with_method(reference)),
             mesh,
             &views,
             RenderOptions::default(),
         );
-        let mut on_compute = renderer(with_method(DepthMethod::Compute));
-        if !on_compute.color_on_compute() {
-            // Lavapipe has 64-bit atomics; a GPU without them draws colour with raster only.
-            assert!(!on_compute.is_cpu(), "lavapipe offers 64-bit atomics");
-            eprintln!(
-                "skipped: {} has no 64-bit atomics",
-                on_compute.adapter_info()
-            );
-            return;
-        }
-        let compute = render_one(&mut on_compute, mesh, &views, RenderOptions::default());
-        assert!(raster.has_color() && compute.has_color());
+        let b = render_one(
+            &mut renderer(with_method(method)),
+            mesh,
+            &views,
+            RenderOptions::default(),
+        );
+        assert!(a.has_color() && b.has_color());
         let (w, h) = (k.width as usize, k.height as usize);
         let (mut covered, mut close, mut mask_diff) = (0usize, 0usize, 0usize);
         for i in 0..views.len() {
-            let ref_mask = raster.mask(i);
-            let (ca, cb) = (raster.color(i), compute.color(i));
-            for (p, (&z, c)) in compute.depth_m(i).iter().zip(cb).enumerate() {
-                // The compute path's colour covers exactly its depth's mask.
+            let ref_mask = a.mask(i);
+            let (ca, cb) = (a.color(i), b.color(i));
+            for (p, (&z, c)) in b.depth_m(i).iter().zip(cb).enumerate() {
+                // The colour covers exactly the depth's mask.
                 assert_eq!(
                     z > 0.0,
                     c[3] == 255,
@@ -885,20 +939,20 @@ fn compute_colour_agrees_with_the_graphics_pipeline() {
                 } else if z > 0.0 {
                     covered += 1;
                     let worst = (0..3).map(|ch| ca[p][ch].abs_diff(c[ch])).max();
-                    close += (worst <= Some(2)) as usize;
+                    close += (worst <= Some(levels)) as usize;
                 }
             }
         }
         assert!(covered > 5000, "{name}: the mesh shows ({covered} px)");
         let fraction = close as f64 / covered as f64;
         assert!(
-            fraction >= 0.98,
-            "{name}: only {:.2} % of pixels within 2 levels",
+            fraction >= min_fraction,
+            "{method:?} against {reference:?}, {name}: only {:.2} % of pixels within {levels} levels",
             fraction * 100.0
         );
         assert!(
-            mask_diff * 500 < covered,
-            "{name}: masks differ at {mask_diff} of {covered} px"
+            mask_diff * mask_ratio < covered,
+            "{method:?} against {reference:?}, {name}: masks differ at {mask_diff} of {covered} px"
         );
     }
 }
@@ -934,5 +988,44 @@ fn a_bigger_batch_of_smaller_tiles_draws_every_view() {
             assert_eq!(batch.color(i), fresh.color(i), "view {i} colour");
         }
         assert!(batch.depth_m(99).iter().any(|&z| z > 0.0), "view 99 shows");
+    }
+}
+
+/// The host and compute rasterisers do not clip: a call whose mesh reaches a view's near
+/// plane goes to the graphics pipeline, so a large square through the near plane comes back
+/// whole, the same as on the raster path.
+#[test]
+fn a_mesh_through_the_near_plane_is_drawn_whole_on_every_path() {
+    let k = intrinsics();
+    // Tilted 60° about x through z = 0.3 m: the square's near half reaches behind the camera.
+    let pose = Pose::new(
+        rotation_from_axis_angle(Vec3::X, 1.05),
+        Vec3::new(0.0, 0.0, 0.3),
+    );
+    let views = [View {
+        camera_from_object: pose,
+        intrinsics: k,
+    }];
+    let mesh = square(0.5, Vec3::splat(0.6));
+    let raster = render_one(
+        &mut renderer(with_method(DepthMethod::Raster)),
+        &mesh,
+        &views,
+        RenderOptions::default(),
+    );
+    let covered = raster.depth_m(0).iter().filter(|&&z| z > 0.0).count();
+    assert!(
+        covered * 2 > (k.width * k.height) as usize,
+        "the square fills most of the view ({covered} px)"
+    );
+    for method in [DepthMethod::Host, DepthMethod::Compute] {
+        let out = render_one(
+            &mut renderer(with_method(method)),
+            &mesh,
+            &views,
+            RenderOptions::default(),
+        );
+        assert_eq!(out.depth_m(0), raster.depth_m(0), "{method:?}");
+        assert_eq!(out.color(0), raster.color(0), "{method:?}");
     }
 }

@@ -2,7 +2,7 @@
 //! instance placed by its node's world transform, base-colour texture and factor, `COLOR_0`,
 //! `TEXCOORD_n` (the set the base-colour texture names) and normals. All primitives are merged.
 
-use super::{Mesh, MeshError, Texture};
+use super::{srgb_to_linear, Mesh, MeshError, Texture};
 use glam::{Mat3, Mat4, Vec2, Vec3, Vec4};
 use std::collections::HashMap;
 use std::path::Path;
@@ -21,14 +21,6 @@ fn linear_to_srgb(c: f32) -> f32 {
         1.055 * c.powf(1.0 / 2.4) - 0.055
     };
     s as f32
-}
-
-fn srgb_to_linear(c: f32) -> f32 {
-    if c <= 0.040_45 {
-        c / 12.92
-    } else {
-        ((c + 0.055) / 1.055).powf(2.4)
-    }
 }
 
 /// Converts gltf's decoded image to RGBA8; `None` for a size that does not match its data.

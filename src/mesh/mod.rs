@@ -33,6 +33,25 @@ pub use ply::write_ply;
 pub(crate) use topology::{closed_and_outward, wound_outward};
 pub use writers::{write_glb, write_obj};
 
+/// The sRGB transfer function: an sRGB-encoded value in [0, 1] (a vertex colour, a texel) →
+/// linear light.
+pub fn srgb_to_linear(c: f32) -> f32 {
+    if c <= 0.04045 {
+        c / 12.92
+    } else {
+        ((c + 0.055) / 1.055).powf(2.4)
+    }
+}
+
+/// Linear light in [0, 1] → sRGB-encoded (the inverse of [`srgb_to_linear`]).
+pub fn linear_to_srgb(c: f32) -> f32 {
+    if c <= 0.003_130_8 {
+        c * 12.92
+    } else {
+        1.055 * c.powf(1.0 / 2.4) - 0.055
+    }
+}
+
 use glam::{Vec2, Vec3};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};

@@ -30,7 +30,7 @@
 
 use super::crop::colour_contrast;
 use crate::geometry::{Intrinsics, Pose};
-use crate::mesh::Mesh;
+use crate::mesh::{linear_to_srgb, srgb_to_linear, Mesh};
 use crate::render::{RenderConfig, Renders, View};
 use glam::{Vec2, Vec3};
 use rayon::prelude::*;
@@ -149,26 +149,13 @@ impl SplitMix {
     }
 }
 
-fn srgb_to_linear(c: f32) -> f32 {
-    if c <= 0.04045 {
-        c / 12.92
-    } else {
-        ((c + 0.055) / 1.055).powf(2.4)
-    }
-}
-
 /// Linear light in [0, 1] → 8-bit sRGB, by a 4096-entry table.
 pub(crate) fn linear_to_srgb_u8(v: f32) -> u8 {
     static LUT: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
     let lut = LUT.get_or_init(|| {
         (0..4096)
             .map(|i| {
-                let c = i as f32 / 4095.0;
-                let s = if c <= 0.003_130_8 {
-                    12.92 * c
-                } else {
-                    1.055 * c.powf(1.0 / 2.4) - 0.055
-                };
+                let s = linear_to_srgb(i as f32 / 4095.0);
                 (s * 255.0).round().clamp(0.0, 255.0) as u8
             })
             .collect()

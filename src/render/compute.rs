@@ -78,12 +78,11 @@ impl ComputeRaster {
 }
 
 impl Renderer {
-    /// Whether colour calls go to the compute rasteriser (when their views keep the mesh
-    /// beyond the near plane): [`RenderConfig::color_method`] allows it and the device has
-    /// 64-bit atomics.
+    /// Whether colour calls forced to [`DepthMethod::Compute`] go to the compute rasteriser
+    /// (when their views keep the mesh beyond the near plane): the device has 64-bit atomics.
     pub fn color_on_compute(&self) -> bool {
         let wanted = match self.config.color_method {
-            DepthMethod::Raster => false,
+            DepthMethod::Raster | DepthMethod::Host => false,
             DepthMethod::Compute => true,
             DepthMethod::Auto => self.is_cpu(),
         };
@@ -100,7 +99,7 @@ impl Renderer {
             self.config.depth_method
         };
         let wanted = match method {
-            DepthMethod::Raster => false,
+            DepthMethod::Raster | DepthMethod::Host => false,
             DepthMethod::Compute => true,
             DepthMethod::Auto => self.is_cpu(),
         };
@@ -120,19 +119,24 @@ impl Renderer {
             && bytes <= self.caps.max_storage_bytes
             && triangles.div_ceil(COMPUTE_WORKGROUP as u64) <= max_groups
             && (views.len() as u64) <= max_groups
-            && views.iter().all(|v| {
-                let center = v.camera_from_object.transform_point(mesh.center);
-                // In front of the near plane, or out of view altogether (then every triangle
-                // is skipped or falls outside the tile, as the raster pipeline would have it).
-                center.z - mesh.radius > self.config.near_m
-                    || sphere_outside_frustum(
-                        center,
-                        mesh.radius,
-                        &v.intrinsics,
-                        self.config.near_m,
-                        self.config.far_m,
-                    )
-            })
+            && self.beyond_near_plane(mesh, views)
+    }
+
+    /// Whether every view keeps `mesh` in front of its near plane or out of view altogether
+    /// (then every triangle is skipped or falls outside the tile, as the raster pipeline would
+    /// have it): the compute and host rasterisers do not clip.
+    pub(super) fn beyond_near_plane(&self, mesh: &GpuMesh, views: &[View]) -> bool {
+        views.iter().all(|v| {
+            let center = v.camera_from_object.transform_point(mesh.center);
+            center.z - mesh.radius > self.config.near_m
+                || sphere_outside_frustum(
+                    center,
+                    mesh.radius,
+                    &v.intrinsics,
+                    self.config.near_m,
+                    self.config.far_m,
+                )
+        })
     }
 
     /// A call on the compute rasteriser: clear, one dispatch over (triangles × views) (depth,

@@ -2,13 +2,15 @@
 //! window), drawn as tiles of one atlas in one submission and read back once.
 //!
 //! On GPUs calls use the graphics pipeline (a viewport and scissor per tile, `raster.rs`). On
-//! CPU rasterisers they go to a compute-shader rasteriser instead (`compute.rs`, see
-//! [`DepthMethod`]): lavapipe's fixed-function front end costs ~0.5 µs per triangle and view,
-//! which dominates when 252 small views are drawn. Colour calls there shade every covered
-//! pixel centre as the graphics path's fragment shader does (vertex colour, base-colour
-//! texture, head light) and keep the nearest with one 64-bit atomicMax of (1/z, RGBA8)
-//! (`shaders/color_compute.wgsl`); devices without 64-bit atomics draw colour with the
-//! graphics pipeline.
+//! CPU rasterisers they go to the host path (`host.rs`, see [`DepthMethod`]): the
+//! compute-shader rasteriser's algorithm (`compute.rs`) run in Rust on the host's cores, since
+//! lavapipe's fixed-function front end costs ~0.5 µs per triangle and view, and its compute
+//! invocations 250–450 ns, which dominates when 252 small views are drawn. The compute
+//! path's colour calls shade every covered pixel centre as the graphics path's fragment
+//! shader does (vertex colour, base-colour texture, head light) and keep the nearest with one
+//! 64-bit atomicMax of (1/z, RGBA8) (`shaders/color_compute.wgsl`); devices without 64-bit
+//! atomics draw colour with the graphics pipeline. A call where the mesh reaches a view's
+//! near plane goes to the graphics pipeline, which clips.
 //!
 //! This file owns the public API ([`Renderer`], its configuration, errors and outputs) and the
 //! per-call checks that pick a path. The rest: `device.rs` (adapter choice, capabilities),
@@ -20,6 +22,7 @@
 
 mod compute;
 mod device;
+mod host;
 mod pipelines;
 mod raster;
 pub mod raycast;
@@ -157,7 +160,7 @@ pub enum BackFaceCulling {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum DepthMethod {
-    /// `Compute` on CPU rasterisers, `Raster` on GPUs.
+    /// `Host` on CPU rasterisers, `Raster` on GPUs.
     #[default]
     Auto,
     /// The graphics pipeline (viewport and scissor per tile).
@@ -166,6 +169,10 @@ pub enum DepthMethod {
     /// colour, atomic depth and colour together). Falls back to `Raster` for a call where a
     /// mesh reaches a view's near plane, and for colour on devices without 64-bit atomics.
     Compute,
+    /// The compute rasteriser's algorithm in Rust on the host's cores (`host.rs`), one tile
+    /// per task, with no submission or readback. Falls back to `Raster` for a call where a
+    /// mesh reaches a view's near plane.
+    Host,
 }
 
 impl Default for RenderConfig {
@@ -347,6 +354,9 @@ pub struct GpuMesh {
     /// Every edge shared by exactly two triangles in opposite directions, and positive
     /// volume: back faces are always hidden from outside.
     closed_outward: bool,
+    /// The host copy, for [`DepthMethod::Host`]; kept only by a renderer that takes that
+    /// path for some kind of call.
+    host: Option<std::sync::Arc<host::HostMesh>>,
 }
 
 impl GpuMesh {
@@ -499,10 +509,60 @@ impl Renderer {
             },
         )?;
 
+        if let Some(host_mesh) = mesh
+            .host
+            .as_ref()
+            .filter(|_| self.use_host(mesh, views, opts.color))
+        {
+            let params = host::HostParams {
+                near_m: self.config.near_m,
+                far_m: self.config.far_m,
+                ambient: self.config.ambient,
+                diffuse: self.config.diffuse,
+                cull_back_faces: self.culls(mesh),
+                cull_views_outside_frustum: self.config.cull_views_outside_frustum,
+                center: mesh.center,
+                radius: mesh.radius,
+            };
+            host::render(host_mesh, views, params, opts.color, out, started);
+            return Ok(());
+        }
         if self.use_compute(mesh, views, opts.color) {
             return self.render_compute(mesh, views, opts, out, started);
         }
         self.render_raster(mesh, views, layout, opts, out, started)
+    }
+
+    /// The path a call of this kind takes when no view has the mesh reaching its near plane:
+    /// "host", "compute" or "raster".
+    pub fn path_name(&self, color: bool) -> &'static str {
+        let method = if color {
+            self.config.color_method
+        } else {
+            self.config.depth_method
+        };
+        match method {
+            DepthMethod::Host => "host",
+            DepthMethod::Auto if self.is_cpu() => "host",
+            DepthMethod::Compute if !color || self.pipelines.compute.color.is_some() => "compute",
+            _ => "raster",
+        }
+    }
+
+    /// Whether a call goes to the host rasteriser: the method for its kind allows it and no
+    /// view has the mesh reaching its near plane.
+    fn use_host(&self, mesh: &GpuMesh, views: &[View], color: bool) -> bool {
+        let method = if color {
+            self.config.color_method
+        } else {
+            self.config.depth_method
+        };
+        let wanted = match method {
+            DepthMethod::Host => true,
+            DepthMethod::Auto => self.is_cpu(),
+            DepthMethod::Raster | DepthMethod::Compute => false,
+        };
+        wanted && self.beyond_near_plane(mesh, views)
     }
 
     fn culls(&self, mesh: &GpuMesh) -> bool {

@@ -244,13 +244,17 @@ impl Renderer {
         }
         let positions: Vec<[f32; 3]> = mesh.positions.iter().map(|p| p.to_array()).collect();
         let to_u8 = |c: f32| (c.clamp(0.0, 1.0) * 255.0).round() as u8;
+        let colours: Vec<[u8; 4]> = (0..n)
+            .map(|i| {
+                mesh.colors
+                    .get(i)
+                    .map_or([255; 4], |c| [to_u8(c.x), to_u8(c.y), to_u8(c.z), 255])
+            })
+            .collect();
         let attributes: Vec<VertexAttributes> = (0..n)
             .map(|i| VertexAttributes {
                 normal: mesh.normals.get(i).map_or([0.0; 3], |v| v.to_array()),
-                color: mesh
-                    .colors
-                    .get(i)
-                    .map_or([255; 4], |c| [to_u8(c.x), to_u8(c.y), to_u8(c.z), 255]),
+                color: colours[i],
                 uv: mesh.uvs.get(i).map_or([0.0; 2], |v| v.to_array()),
             })
             .collect();
@@ -336,6 +340,12 @@ impl Renderer {
             radius,
             triangle_count: mesh.triangles.len(),
             closed_outward: closed_and_outward(mesh),
+            host: [false, true]
+                .into_iter()
+                .any(|color| self.path_name(color) == "host")
+                .then(|| {
+                    std::sync::Arc::new(super::host::HostMesh::new(mesh, colours.into_iter()))
+                }),
         })
     }
 

@@ -26,6 +26,9 @@ const BENCH_MESHES: [(&str, usize, usize); 3] = [
 ];
 /// Colour pixels of the two paths within this many levels (every channel) count as agreeing.
 const COLOR_AGREEMENT_LEVELS: u8 = 2;
+/// Depths of the host and compute paths within this many metres count as agreeing (float
+/// rounding is ~µm at these distances; a pixel centre on an edge may see another surface).
+const HOST_DEPTH_AGREEMENT_M: f32 = 1e-4;
 /// Mean radius of the bench meshes (metres): a 10 cm object, as the demo objects are.
 const BENCH_RADIUS_M: f32 = 0.05;
 /// Camera distance (metres) and its spread, as in the demo captures.
@@ -96,19 +99,28 @@ struct MeshReport {
     /// Median warm call with colour, on the path a default renderer takes here.
     color_warm_ms: f64,
     color_tiles_per_s: f64,
-    /// That path: "compute" (CPU adapters with 64-bit atomics) or "raster".
+    /// The paths a default renderer takes here for depth-only and colour calls: "host" (CPU
+    /// adapters), "compute" or "raster".
+    depth_method: String,
     color_method: String,
     /// Median warm colour call on each path (renderers forced to it).
     color_raster_ms: f64,
     color_compute_ms: f64,
+    color_host_ms: f64,
     /// Mean process CPU time (all threads, lavapipe's included) per warm colour call on each
     /// path; steadier than wall time when other work shares the machine. NaN where
     /// /proc/self/stat cannot be read.
     color_raster_cpu_ms: f64,
     color_compute_cpu_ms: f64,
+    color_host_cpu_ms: f64,
     /// Fraction of pixels covered on both paths whose colours agree within
-    /// `COLOR_AGREEMENT_LEVELS`.
+    /// `COLOR_AGREEMENT_LEVELS`: raster against compute, host against compute.
     color_agreement: f64,
+    color_host_agreement: f64,
+    /// Host against compute (colour calls): the fraction of pixels covered on both whose
+    /// depths agree within `HOST_DEPTH_AGREEMENT_M`, and of pixels whose coverage agrees.
+    host_depth_agreement: f64,
+    host_mask_agreement: f64,
     /// Sanity figures a cross-check can compare: covered pixels over all tiles, their mean z.
     covered_px: usize,
     mean_depth_m: f64,
@@ -298,11 +310,9 @@ pub fn run_render(args: RenderArgs) -> anyhow::Result<()> {
     };
     let mut raster_renderer = forced(DepthMethod::Raster)?;
     let mut compute_renderer = forced(DepthMethod::Compute)?;
-    let default_color_method = if renderer.color_on_compute() {
-        "compute"
-    } else {
-        "raster"
-    };
+    let mut host_renderer = forced(DepthMethod::Host)?;
+    let default_color_method = renderer.path_name(true);
+    let default_depth_method = renderer.path_name(false);
     let mut reports = Vec::new();
     let mut out = Renders::default();
     for (name, mesh) in &meshes {
@@ -350,16 +360,20 @@ pub fn run_render(args: RenderArgs) -> anyhow::Result<()> {
                 stage(ProfileStage::DrawAndCopy),
             )?);
         }
-        let color = color_on_both_paths(
-            [&mut raster_renderer, &mut compute_renderer],
+        let color = color_on_all_paths(
+            [
+                &mut raster_renderer,
+                &mut compute_renderer,
+                &mut host_renderer,
+            ],
             mesh,
             &views,
             iterations,
         )?;
-        let color_warm_ms = if default_color_method == "compute" {
-            color.compute_ms
-        } else {
-            color.raster_ms
+        let color_warm_ms = match default_color_method {
+            "compute" => color.compute_ms,
+            "host" => color.host_ms,
+            _ => color.raster_ms,
         };
         let warm_ms = median(warm);
         reports.push(MeshReport {
@@ -376,12 +390,18 @@ pub fn run_render(args: RenderArgs) -> anyhow::Result<()> {
             readback_ms: median(rb),
             color_warm_ms,
             color_tiles_per_s: args.tiles as f64 / (color_warm_ms / 1e3),
+            depth_method: default_depth_method.to_string(),
             color_method: default_color_method.to_string(),
             color_raster_ms: color.raster_ms,
             color_compute_ms: color.compute_ms,
+            color_host_ms: color.host_ms,
             color_raster_cpu_ms: color.cpu_ms[0],
             color_compute_cpu_ms: color.cpu_ms[1],
+            color_host_cpu_ms: color.cpu_ms[2],
             color_agreement: color.agreement,
+            color_host_agreement: color.host_agreement,
+            host_depth_agreement: color.host_depth_agreement,
+            host_mask_agreement: color.host_mask_agreement,
             covered_px: covered.len(),
             mean_depth_m,
         });
@@ -404,13 +424,21 @@ pub fn run_render(args: RenderArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Warm colour timings of both paths and how well their pixels agree.
+/// Warm colour timings of the three paths and how well their pixels agree.
 struct ColorPaths {
     raster_ms: f64,
     compute_ms: f64,
-    /// Raster, compute.
-    cpu_ms: [f64; 2],
+    host_ms: f64,
+    /// Raster, compute, host.
+    cpu_ms: [f64; 3],
+    /// Raster against compute, and host against compute: the fraction of pixels covered on
+    /// both whose colours agree within `COLOR_AGREEMENT_LEVELS`.
     agreement: f64,
+    host_agreement: f64,
+    /// Host against compute: the fraction of pixels covered on both whose depths agree within
+    /// `HOST_DEPTH_AGREEMENT_M`, and the fraction of pixels whose coverage agrees.
+    host_depth_agreement: f64,
+    host_mask_agreement: f64,
 }
 
 /// This process's CPU time so far (user + system, all threads), in ms; None off Linux.
@@ -424,23 +452,30 @@ fn process_cpu_ms() -> Option<f64> {
     Some(ticks * 10.0)
 }
 
-/// Times `iterations` warm colour calls on each renderer (raster-forced, compute-forced),
-/// interleaved so that a busy machine slows both alike; compares the last results.
-fn color_on_both_paths(
-    renderers: [&mut Renderer; 2],
+/// Times `iterations` warm colour calls on each renderer (raster-, compute- and
+/// host-forced), interleaved so that a busy machine slows all alike; compares the last results.
+fn color_on_all_paths(
+    renderers: [&mut Renderer; 3],
     mesh: &Mesh,
     views: &[View],
     iterations: usize,
 ) -> anyhow::Result<ColorPaths> {
-    let [raster, compute] = renderers;
-    let gpu: [GpuMesh; 2] = [raster.upload(mesh)?, compute.upload(mesh)?];
-    let mut outs = [Renders::default(), Renders::default()];
-    let mut times = [Vec::new(), Vec::new()];
-    let mut cpu_ms = [0.0; 2];
+    let [raster, compute, host] = renderers;
+    let gpu: [GpuMesh; 3] = [
+        raster.upload(mesh)?,
+        compute.upload(mesh)?,
+        host.upload(mesh)?,
+    ];
+    let mut outs = [Renders::default(), Renders::default(), Renders::default()];
+    let mut times = [Vec::new(), Vec::new(), Vec::new()];
+    let mut cpu_ms = [0.0; 3];
     let opts = RenderOptions::default();
     // One untimed call each allocates the targets and buffers.
     for round in 0..=iterations {
-        for (k, r) in [&mut *raster, &mut *compute].into_iter().enumerate() {
+        for (k, r) in [&mut *raster, &mut *compute, &mut *host]
+            .into_iter()
+            .enumerate()
+        {
             let (t, cpu) = (Instant::now(), process_cpu_ms());
             r.render_into(&gpu[k], views, opts, &mut outs[k])?;
             if round > 0 {
@@ -452,26 +487,41 @@ fn color_on_both_paths(
             }
         }
     }
-    let [a, b] = &outs;
-    let (mut both, mut close) = (0usize, 0usize);
-    for i in 0..a.len() {
-        for (p, q) in a.color(i).iter().zip(b.color(i)) {
-            if p[3] == 255 && q[3] == 255 {
-                both += 1;
-                close += p
-                    .iter()
-                    .zip(q)
-                    .all(|(x, y)| x.abs_diff(*y) <= COLOR_AGREEMENT_LEVELS)
-                    as usize;
+    let [a, b, c] = &outs;
+    let agreement = |a: &Renders, b: &Renders| {
+        let (mut both, mut close) = (0usize, 0usize);
+        for i in 0..a.len() {
+            for (p, q) in a.color(i).iter().zip(b.color(i)) {
+                if p[3] == 255 && q[3] == 255 {
+                    both += 1;
+                    close += p
+                        .iter()
+                        .zip(q)
+                        .all(|(x, y)| x.abs_diff(*y) <= COLOR_AGREEMENT_LEVELS)
+                        as usize;
+                }
             }
         }
+        close as f64 / both.max(1) as f64
+    };
+    let (mut both, mut near, mut same_mask) = (0usize, 0usize, 0usize);
+    for (&z, &w) in b.all_depth_m().iter().zip(c.all_depth_m()) {
+        same_mask += ((z > 0.0) == (w > 0.0)) as usize;
+        if z > 0.0 && w > 0.0 {
+            both += 1;
+            near += ((z - w).abs() <= HOST_DEPTH_AGREEMENT_M) as usize;
+        }
     }
-    let [raster_ms, compute_ms] = times.map(median);
+    let [raster_ms, compute_ms, host_ms] = times.map(median);
     Ok(ColorPaths {
         raster_ms,
         compute_ms,
+        host_ms,
         cpu_ms,
-        agreement: close as f64 / both.max(1) as f64,
+        agreement: agreement(a, b),
+        host_agreement: agreement(c, b),
+        host_depth_agreement: near as f64 / both.max(1) as f64,
+        host_mask_agreement: same_mask as f64 / b.all_depth_m().len().max(1) as f64,
     })
 }
 
@@ -488,7 +538,7 @@ fn print_table(r: &RenderReport) {
         r.renderer_new_ms
     );
     println!(
-        "{:<10} {:>9} {:>9} {:>9} {:>9} {:>10} | {:>9} {:>9} {:>9} | {:>9} {:>10} | {:>9} {:>9} {:>7}",
+        "{:<10} {:>9} {:>9} {:>9} {:>9} {:>10} | {:>9} {:>9} {:>9} | {:>9} {:>10} | {:>9} {:>9} {:>9} {:>7} {:>7} {:>7} {:>8}",
         "mesh",
         "triangles",
         "upload",
@@ -502,11 +552,15 @@ fn print_table(r: &RenderReport) {
         "tiles/s",
         "c.raster",
         "c.compute",
-        "agree"
+        "c.host",
+        "agree",
+        "h.agree",
+        "h.mask",
+        "h.dz"
     );
     for m in &r.meshes {
         println!(
-            "{:<10} {:>9} {:>7.1}ms {:>7.1}ms {:>7.1}ms {:>10.0} | {:>7.1}ms {:>7.1}ms {:>7.1}ms | {:>7.1}ms {:>10.0} | {:>7.1}ms {:>7.1}ms {:>6.2}%",
+            "{:<10} {:>9} {:>7.1}ms {:>7.1}ms {:>7.1}ms {:>10.0} | {:>7.1}ms {:>7.1}ms {:>7.1}ms | {:>7.1}ms {:>10.0} | {:>7.1}ms {:>7.1}ms {:>7.1}ms {:>6.2}% {:>6.2}% {:>6.2}% {:>7.2}%",
             m.name,
             m.triangles,
             m.upload_ms,
@@ -520,14 +574,20 @@ fn print_table(r: &RenderReport) {
             m.color_tiles_per_s,
             m.color_raster_ms,
             m.color_compute_ms,
-            m.color_agreement * 100.0
+            m.color_host_ms,
+            m.color_agreement * 100.0,
+            m.color_host_agreement * 100.0,
+            m.host_mask_agreement * 100.0,
+            m.host_depth_agreement * 100.0
         );
     }
     println!("draw = draw and wait; +copy = atlas to staging buffer; +readback = map and copy out (depth only unless 'colour')");
     if let Some(m) = r.meshes.first() {
         println!(
-            "colour = the default path here ({}); c.raster / c.compute = each path forced; agree = pixels within {COLOR_AGREEMENT_LEVELS} levels on both",
-            m.color_method
+            "warm = depth only on the default path here ({}); colour = the default path here ({}); c.raster / c.compute / c.host = each path forced; agree = pixels within {COLOR_AGREEMENT_LEVELS} levels on raster and compute, h.agree on host and compute; h.mask = pixels covered alike on host and compute, h.dz = pixels covered on both with depths within {:.1} mm",
+            m.depth_method,
+            m.color_method,
+            HOST_DEPTH_AGREEMENT_M * 1e3
         );
     }
 }

@@ -5,28 +5,13 @@
 use super::super::config::{DepthNoiseConfig, RgbNoiseConfig};
 use super::CleanView;
 use crate::geometry::Intrinsics;
+use crate::mesh::{linear_to_srgb, srgb_to_linear};
 use glam::Vec3;
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 /// Stereo baseline of a RealSense D4xx (its IR pair), for occlusion shadows.
 const STEREO_BASELINE_M: f32 = 0.05;
-
-fn srgb_to_linear(c: f32) -> f32 {
-    if c <= 0.04045 {
-        c / 12.92
-    } else {
-        ((c + 0.055) / 1.055).powf(2.4)
-    }
-}
-
-fn linear_to_srgb(c: f32) -> f32 {
-    if c <= 0.003_130_8 {
-        c * 12.92
-    } else {
-        1.055 * c.powf(1.0 / 2.4) - 0.055
-    }
-}
 
 /// Linear → 8-bit sRGB through a table: the per-pixel `powf` would dominate the shading.
 pub struct SrgbEncoder {
