@@ -5,7 +5,7 @@ use glam::{Mat3, Vec3};
 use partpose::dataset::DepthImage;
 use partpose::geometry::{Intrinsics, Pose};
 use partpose::mesh::Mesh;
-use partpose::pose::score::{score_points, Sphere};
+use partpose::pose::score::{score_points, score_points_composite, Sphere};
 use partpose::pose::{CropConfig, CropWindow, ObservedCrop, ScoreModel, ScoreWeights, ViewModel};
 use partpose::render::raycast::RayCaster;
 use partpose::render::RenderConfig;
@@ -371,4 +371,80 @@ fn both_polish_solvers_climb_back_to_the_truth() {
             );
         }
     }
+}
+
+/// The composite score of several parts (an articulated object's links): the printed box as
+/// two parts (its grey body and its red band) scores as the whole box does, and a second box
+/// hidden behind the first adds next to nothing, since only the nearest surface in a pixel
+/// counts, whichever part it belongs to.
+#[test]
+fn parts_scored_together_occlude_each_other_as_one_surface() {
+    let d = 0.11;
+    let w = ScoreWeights::default();
+    let whole = model_of(&printed_box(), d);
+    let mut body = empty();
+    add_box(
+        &mut body,
+        Vec3::new(-0.05, -0.02, -0.015),
+        Vec3::new(0.03, 0.02, 0.015),
+        Vec3::splat(0.6),
+    );
+    let mut band = empty();
+    add_box(
+        &mut band,
+        Vec3::new(0.03, -0.02, -0.015),
+        Vec3::new(0.05, 0.02, 0.015),
+        Vec3::new(0.75, 0.1, 0.1),
+    );
+    let (body, band) = (model_of(&body, d), model_of(&band, d));
+    let c = capture(2);
+    let crop = crop_of(&c, d, &w);
+    // A sphere holding both the box and the copy behind it.
+    let sphere = Sphere {
+        centre: c.truth.translation,
+        radius: 0.15,
+    };
+    let one = score_points_composite(&crop, &[(&whole, c.truth)], &sphere, usize::MAX, &w);
+    let two = score_points_composite(
+        &crop,
+        &[(&body, c.truth), (&band, c.truth)],
+        &sphere,
+        usize::MAX,
+        &w,
+    );
+    assert!(one.rendered > 500.0, "the box covers {} px", one.rendered);
+    for (name, a, b) in [
+        ("covered area", one.rendered, two.rendered),
+        ("depth agreement", one.depth, two.depth),
+        ("colour agreement", one.colour, two.colour),
+    ] {
+        assert!(
+            (a - b).abs() < 0.05 * a,
+            "{name}: whole box {a:.0}, two parts {b:.0}"
+        );
+    }
+    // The same box 30 mm further along the line of sight: on its own it covers most of the
+    // box's area; behind the box, next to none.
+    let mut behind = c.truth;
+    behind.translation *= 1.0 + 0.03 / c.truth.translation.length();
+    let alone = score_points_composite(&crop, &[(&whole, behind)], &sphere, usize::MAX, &w);
+    let both = score_points_composite(
+        &crop,
+        &[(&whole, c.truth), (&whole, behind)],
+        &sphere,
+        usize::MAX,
+        &w,
+    );
+    assert!(
+        alone.rendered > 0.7 * one.rendered,
+        "the copy alone covers {:.0} px against {:.0}",
+        alone.rendered,
+        one.rendered
+    );
+    assert!(
+        both.rendered < 1.1 * one.rendered && (both.depth - one.depth).abs() < 0.05 * one.depth,
+        "behind the box the copy adds {:.0} px and {:.0} of depth agreement",
+        both.rendered - one.rendered,
+        both.depth - one.depth
+    );
 }

@@ -9,7 +9,7 @@
 //! sphere, in a crop around the whole object. The object frame's pose follows from the
 //! held link's: `camera_from_object(q) = camera_from_held · held_from_object(q)`.
 
-use super::score::{score_view, Sphere};
+use super::score::{score_points_composite, score_view, Sphere};
 use super::viewmodel::{ViewModel, ViewModelConfig};
 use super::{CropConfig, CropWindow, ObservedCrop, PoseError, ScoreWeights};
 use crate::articulated::{Articulated, ArticulatedError, Joint};
@@ -152,8 +152,8 @@ impl LinkMeshes {
     /// Uploads each link (decimated to `cfg.link_triangles`) and measures the object's reach
     /// over states sampled across the limits, with each link in turn held. With `view_model`,
     /// each link also gets a viewpoint model at the density of the search's crop (two points
-    /// per crop pixel at the reach's scale, as the pose stage's), which the search then splats
-    /// instead of rendering.
+    /// per crop pixel at the reach's scale, as the pose stage's), from which the search then
+    /// scores its candidates instead of rendering them.
     pub fn upload(
         renderer: &mut Renderer,
         model: &Articulated,
@@ -324,7 +324,8 @@ impl<'a> Search<'a> {
             .collect()
     }
 
-    /// Renders every candidate (each link in one call), composites by depth and scores.
+    /// Scores every candidate: from the links' viewpoint models together where there are
+    /// any, else rendered (each link in one call), composited by depth and scored as renders.
     fn score(
         &mut self,
         renderer: &mut Renderer,
@@ -334,8 +335,28 @@ impl<'a> Search<'a> {
             return Ok(Vec::new());
         }
         self.evaluations += cands.len();
-        let k = self.crop.window.intrinsics;
         let poses: Vec<Vec<Pose>> = cands.iter().map(|c| self.link_poses(c)).collect();
+        if let Some(vms) = self.points {
+            // Each candidate's links drawn from their viewpoint models and scored together,
+            // every visible point at one per crop pixel (no budget: the composite sees what
+            // its renders would).
+            return Ok(poses
+                .par_iter()
+                .map(|p| {
+                    let parts: Vec<(&ViewModel, Pose)> =
+                        vms.iter().zip(p.iter().copied()).collect();
+                    score_points_composite(
+                        &self.crop,
+                        &parts,
+                        &self.sphere,
+                        usize::MAX,
+                        self.weights,
+                    )
+                    .score
+                })
+                .collect());
+        }
+        let k = self.crop.window.intrinsics;
         let n = (k.width * k.height) as usize;
         let mut depth = vec![0.0f32; n * cands.len()];
         let mut colour = vec![[0u8; 4]; n * cands.len()];
@@ -360,10 +381,7 @@ impl<'a> Search<'a> {
                     intrinsics: k,
                 })
                 .collect();
-            let r = match self.points {
-                Some(vms) => vms[l].render(&views, true),
-                None => renderer.render(mesh, &views, RenderOptions::default())?,
-            };
+            let r = renderer.render(mesh, &views, RenderOptions::default())?;
             depth
                 .par_chunks_mut(n)
                 .zip(colour.par_chunks_mut(n))

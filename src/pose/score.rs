@@ -545,19 +545,37 @@ pub fn score_points(
     budget: usize,
     w: &ScoreWeights,
 ) -> ScoreBreakdown {
+    score_points_composite(obs, &[(vm, *pose)], sphere, budget, w)
+}
+
+/// As [`score_points`] for several rigid parts at once, each drawn from its own viewpoint
+/// model at its own pose (an articulated object's links), with at most `budget` points each:
+/// only the nearest surface in each pixel counts, whichever part it belongs to, so one part
+/// occludes another as a composite of their renders would.
+pub fn score_points_composite(
+    obs: &ObservedCrop,
+    parts: &[(&ViewModel, Pose)],
+    sphere: &Sphere,
+    budget: usize,
+    w: &ScoreWeights,
+) -> ScoreBreakdown {
     let k = obs.window.intrinsics;
     let n = k.width as usize;
     let f = k.fx.max(k.fy);
-    let mut acc = Accum::with_capacity(budget.min(4096));
+    let mut acc = Accum::with_capacity(budget.saturating_mul(parts.len()).min(4096));
     // Per-thread buffers: a score is called hundreds of times per image, each with a fresh
     // point list and per-pixel nearest depth (only the touched pixels are reset after).
     thread_local! {
-        static SCRATCH: std::cell::RefCell<(Vec<Landed>, Vec<f32>)> =
-            const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
+        static SCRATCH: std::cell::RefCell<(Vec<Landed>, Vec<f32>, Vec<usize>)> =
+            const { std::cell::RefCell::new((Vec::new(), Vec::new(), Vec::new())) };
     }
-    SCRATCH.with_borrow_mut(|(points, nearest)| {
+    SCRATCH.with_borrow_mut(|(points, nearest, ends)| {
         points.clear();
-        points.extend(landed(obs, vm, pose, 1.0, budget));
+        ends.clear();
+        for (vm, pose) in parts {
+            points.extend(landed(obs, vm, pose, 1.0, budget));
+            ends.push(points.len());
+        }
         if nearest.len() < n * n {
             nearest.resize(n * n, f32::INFINITY);
         }
@@ -567,7 +585,21 @@ pub fn score_points(
         for p in points.iter() {
             nearest[p.j] = nearest[p.j].min(p.q.z);
         }
-        let anchored_covered = accumulate_points(obs, vm, points, nearest, f, sphere, w, &mut acc);
+        let mut anchored_covered = 0.0;
+        let mut start = 0;
+        for ((vm, _), &end) in parts.iter().zip(ends.iter()) {
+            anchored_covered += accumulate_points(
+                obs,
+                vm,
+                &points[start..end],
+                nearest,
+                f,
+                sphere,
+                w,
+                &mut acc,
+            );
+            start = end;
+        }
         for p in points.iter() {
             nearest[p.j] = f32::INFINITY;
         }

@@ -8,9 +8,11 @@
 //! At run time a hypothesis takes its nearest viewpoint's points ([`ViewModel::seen_from`]),
 //! moves them into the camera and drops those facing away; the score, the depth offset and
 //! ICP's source project them into the crop (`pose::score::score_points` and its neighbours).
-//! [`ViewModel::render`] instead splats each point as a small disc on its own tangent plane into
-//! a tile with a z-buffer, shading as the renderer's shaders do, for anything that wants
-//! [`Renders`]. Only the final check renders the full mesh.
+//! An articulated object's joint search scores its links' points together
+//! (`pose::score::score_points_composite`). [`ViewModel::render`] instead splats each point as
+//! a small disc on its own tangent plane into a tile with a z-buffer, shading as the renderer's
+//! shaders do, for anything that wants [`Renders`] (the tests compare it with the rendered
+//! depth; nothing in the estimator draws from it). Only the final check renders the full mesh.
 //!
 //! Why these numbers (none was chosen on data):
 //! - `points_per_pixel` 2: the points are scattered at random (Poisson), so a disc of radius
