@@ -530,6 +530,35 @@ fn landed<'a>(
     })
 }
 
+/// The camera points and crop pixels of [`landed`] at one point per crop pixel with no budget
+/// that lie in `sphere`, and nothing else: the same points by the same arithmetic, for the
+/// depth offset, which looks at every visible point of 252 hypotheses and needs neither
+/// normals nor areas.
+fn landed_depths<'a>(
+    obs: &'a ObservedCrop,
+    vm: &'a ViewModel,
+    pose: &'a Pose,
+    sphere: &'a Sphere,
+) -> impl Iterator<Item = (Vec3, usize)> + 'a {
+    let k = obs.window.intrinsics;
+    let n = k.width as i64;
+    let f = k.fx.max(k.fy);
+    let (seen, keep) = vm.seen_from(pose, f, 1.0);
+    seen.iter().step_by(keep).filter_map(move |&i| {
+        let q = pose.transform_point(vm.points[i as usize]);
+        if !sphere.contains(q)
+            || q.z <= 1e-3
+            || (!vm.two_sided && (pose.rotation * vm.normals[i as usize]).dot(q) >= 0.0)
+        {
+            return None;
+        }
+        let inv_z = q.z.recip();
+        let u = crate::geometry::nearest_pixel(k.fx * q.x * inv_z + k.cx);
+        let v = crate::geometry::nearest_pixel(k.fy * q.y * inv_z + k.cy);
+        (u >= 0 && v >= 0 && u < n && v < n).then_some((q, (v * n + u) as usize))
+    })
+}
+
 /// As [`score_view_sampled`] for `pose` drawn from the sparse viewpoint model instead of a
 /// render: every term is summed over the visible points, each weighted by the crop pixels its
 /// surface patch covers, so the sums estimate the rendered pixels' sums and the score stays on
@@ -693,9 +722,9 @@ pub fn depth_offset_points(
     sphere: &Sphere,
     gate_m: f32,
 ) -> f32 {
-    let mut diffs: Vec<f32> = landed(obs, vm, pose, 1.0, usize::MAX)
-        .filter(|p| sphere.contains(p.q) && obs.depth_m[p.j] > 0.0)
-        .map(|p| obs.depth_m[p.j] - p.q.z)
+    let mut diffs: Vec<f32> = landed_depths(obs, vm, pose, sphere)
+        .filter(|&(_, j)| obs.depth_m[j] > 0.0)
+        .map(|(q, j)| obs.depth_m[j] - q.z)
         .filter(|d| d.abs() < gate_m)
         .collect();
     crate::stats::median_value(&mut diffs).unwrap_or(0.0)
