@@ -552,17 +552,7 @@ impl Renderer {
     /// Whether a call goes to the host rasteriser: the method for its kind allows it and no
     /// view has the mesh reaching its near plane.
     fn use_host(&self, mesh: &GpuMesh, views: &[View], color: bool) -> bool {
-        let method = if color {
-            self.config.color_method
-        } else {
-            self.config.depth_method
-        };
-        let wanted = match method {
-            DepthMethod::Host => true,
-            DepthMethod::Auto => self.is_cpu(),
-            DepthMethod::Raster | DepthMethod::Compute => false,
-        };
-        wanted && self.beyond_near_plane(mesh, views)
+        self.path_name(color) == "host" && self.beyond_near_plane(mesh, views)
     }
 
     fn culls(&self, mesh: &GpuMesh) -> bool {

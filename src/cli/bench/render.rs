@@ -581,7 +581,7 @@ fn print_table(r: &RenderReport) {
             m.host_depth_agreement * 100.0
         );
     }
-    println!("draw = draw and wait; +copy = atlas to staging buffer; +readback = map and copy out (depth only unless 'colour')");
+    println!("draw = draw and wait; +copy = atlas to staging buffer; +readback = map and copy out (depth only unless 'colour'; on the host path every stage is the whole call)");
     if let Some(m) = r.meshes.first() {
         println!(
             "warm = depth only on the default path here ({}); colour = the default path here ({}); c.raster / c.compute / c.host = each path forced; agree = pixels within {COLOR_AGREEMENT_LEVELS} levels on raster and compute, h.agree on host and compute; h.mask = pixels covered alike on host and compute, h.dz = pixels covered on both with depths within {:.1} mm",
