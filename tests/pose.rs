@@ -350,7 +350,7 @@ fn setup(root: &Path, obj_id: u32, cfg: &EstimatorConfig) -> (Dataset, Renderer,
     let mut renderer = Renderer::new(RenderConfig::default()).unwrap();
     let mesh = Mesh::load(&ds.model_path(obj_id).unwrap()).unwrap();
     let roi = rigid_roi(&ds, obj_id);
-    let model = ObjectModel::for_roi(&mut renderer, obj_id, &mesh, Some(&roi), cfg).unwrap();
+    let model = ObjectModel::for_roi(&mut renderer, obj_id, &mesh, Some(&roi), None, cfg).unwrap();
     (ds, renderer, model)
 }
 
@@ -675,7 +675,7 @@ fn a_box_turned_end_to_end_loses_to_the_truth_when_colour_disagrees() {
             cfg.fine_score.colour_disagreement = w;
             cfg.fine_score.colour_edges = 0.0;
         }
-        let model = ObjectModel::for_roi(&mut renderer, 4, &mesh, Some(&roi), &cfg).unwrap();
+        let model = ObjectModel::for_roi(&mut renderer, 4, &mesh, Some(&roi), None, &cfg).unwrap();
         results.push(run_case(&ds, &mut renderer, &model, id, &roi, &cfg));
     }
     let (with, without) = (&results[0], &results[1]);
@@ -781,7 +781,7 @@ fn the_final_half_turns_undo_a_part_turned_end_to_end() {
         let mut cfg = EstimatorConfig::default();
         cfg.refine.flip_hypotheses = 0;
         cfg.refine.final_half_turns = final_half_turns;
-        let model = ObjectModel::for_roi(&mut renderer, 4, &mesh, Some(&roi), &cfg).unwrap();
+        let model = ObjectModel::for_roi(&mut renderer, 4, &mesh, Some(&roi), None, &cfg).unwrap();
         let e =
             pose::estimate_with(&mut renderer, &model, obs, &anchor, &roi, &cfg, &turned).unwrap();
         let r = rotation_error_rad(&e.camera_from_object.rotation, &truth.rotation);
@@ -812,8 +812,9 @@ fn the_rigid_box_roi_crops_the_meshes_to_the_box() {
     let mut renderer = Renderer::new(RenderConfig::default()).unwrap();
     let mesh = Mesh::load(&ds.model_path(4).unwrap()).unwrap();
     let cfg = EstimatorConfig::default();
-    let boxed = ObjectModel::for_rigid_part(&mut renderer, 4, &mesh, &roi, &part, &cfg).unwrap();
-    let sphere = ObjectModel::for_roi(&mut renderer, 4, &mesh, Some(&roi), &cfg).unwrap();
+    let boxed =
+        ObjectModel::for_roi(&mut renderer, 4, &mesh, Some(&roi), Some(&part), &cfg).unwrap();
+    let sphere = ObjectModel::for_roi(&mut renderer, 4, &mesh, Some(&roi), None, &cfg).unwrap();
     let grown = part.half + glam::Vec3::splat(pose::PART_BOX_MARGIN_M);
     let in_box = mesh.within_box(part.centre, grown).triangles.len();
     assert_eq!(boxed.full.triangle_count(), in_box);

@@ -167,7 +167,8 @@ fn cpu_and_gpu_scoring_agree_on_the_same_hypotheses() {
             demo.rigid_center,
             2.0 * demo.rigid_half_size.length(),
         );
-        let model = ObjectModel::for_roi(&mut renderer, obj_id, &mesh, Some(&roi), &cfg).unwrap();
+        let model =
+            ObjectModel::for_roi(&mut renderer, obj_id, &mesh, Some(&roi), None, &cfg).unwrap();
         let points = model.points.clone().expect("a viewpoint model");
         for id in ds.images(Split::Test, None).unwrap() {
             let gt = ds.scene_gt(id.split, id.scene_id).unwrap().unwrap();

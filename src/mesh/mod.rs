@@ -43,6 +43,12 @@ pub fn srgb_to_linear(c: f32) -> f32 {
     }
 }
 
+/// [`srgb_to_linear`] of every 8-bit value (`i / 255`), as a table.
+pub fn srgb_byte_to_linear() -> &'static [f32; 256] {
+    static LUT: std::sync::OnceLock<[f32; 256]> = std::sync::OnceLock::new();
+    LUT.get_or_init(|| std::array::from_fn(|i| srgb_to_linear(i as f32 / 255.0)))
+}
+
 /// Linear light in [0, 1] → sRGB-encoded (the inverse of [`srgb_to_linear`]).
 pub fn linear_to_srgb(c: f32) -> f32 {
     if c <= 0.003_130_8 {

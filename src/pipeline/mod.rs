@@ -378,14 +378,14 @@ impl Worker {
                     Some(roi),
                     cfg,
                 )?,
-                None => match part_box {
-                    Some(b) => {
-                        ObjectModel::for_rigid_part(&mut self.renderer, obj_id, &mesh, roi, b, cfg)?
-                    }
-                    None => {
-                        ObjectModel::for_roi(&mut self.renderer, obj_id, &mesh, Some(roi), cfg)?
-                    }
-                },
+                None => ObjectModel::for_roi(
+                    &mut self.renderer,
+                    obj_id,
+                    &mesh,
+                    Some(roi),
+                    part_box,
+                    cfg,
+                )?,
             };
             if let Some(points) = &model.points {
                 use_view_cache(self.view_cache.as_deref(), points, &mut self.warnings);

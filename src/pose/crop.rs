@@ -192,7 +192,7 @@ impl ObservedCrop {
         let mut points = vec![Vec3::ZERO; n * n];
         let mut colours = vec![[0.0f32; 3]; n * n];
         let mut linear = vec![[0.0f32; 3]; n * n];
-        let lut = super::score::linear_lut();
+        let lut = crate::mesh::srgb_byte_to_linear();
         let mut mask_out = vec![false; n * n];
         let mut valid = 0;
         let mask = mask.filter(|m| m.len() == (fw * fh) as usize);

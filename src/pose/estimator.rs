@@ -60,7 +60,7 @@ pub struct EstimatorConfig {
     /// the decimated meshes go to the part being compared.
     pub mesh_crop_diameters: f32,
     /// With the rigid part's box as ROI (`--roi rigid-box`), crop the meshes to the box, grown
-    /// by [`PART_BOX_MARGIN_M`], instead of the ROI's sphere ([`ObjectModel::for_rigid_part`]).
+    /// by [`PART_BOX_MARGIN_M`], instead of the ROI's sphere ([`ObjectModel::for_roi`]).
     /// Off by default: on the development seeds it gains on pouches (their deformed top under
     /// the cap) and loses on cable-attached parts (why is not established); docs/design.md
     /// has the figures.
@@ -280,7 +280,7 @@ impl EstimatorConfig {
     }
 }
 
-/// How far the meshes of [`ObjectModel::for_rigid_part`] reach beyond the rigid part's box
+/// How far the meshes cropped to a rigid part's box ([`ObjectModel::for_roi`]) reach beyond it
 /// (metres): a box recorded to the millimetre still holds the part's faces on its sides
 /// (a triangle with one vertex inside is kept whole anyway).
 pub const PART_BOX_MARGIN_M: f32 = 0.002;
@@ -321,18 +321,22 @@ impl ObjectModel {
         mesh: &Mesh,
         cfg: &EstimatorConfig,
     ) -> Result<ObjectModel, PoseError> {
-        Self::for_roi(renderer, obj_id, mesh, None, cfg)
+        Self::for_roi(renderer, obj_id, mesh, None, None, cfg)
     }
 
     /// As [`ObjectModel::new`], with the meshes cropped to the sphere of
     /// `cfg.mesh_crop_diameters` ROI diameters around `roi`'s centre when `roi` is given (the
-    /// estimates must then use that ROI). A crop that keeps nothing falls back to the whole
-    /// mesh.
+    /// estimates must then use that ROI), or, with `part_box` (`roi` then the rigid part's
+    /// box), to that box grown by [`PART_BOX_MARGIN_M`]: the scan's flexible part next to the
+    /// rigid one (a pouch's top under its cap, a cable's start) is elsewhere in a capture than
+    /// the scan has it, so the comparison leaves it out. A crop that keeps nothing falls back
+    /// to the whole mesh.
     pub fn for_roi(
         renderer: &mut Renderer,
         obj_id: u32,
         mesh: &Mesh,
         roi: Option<&RoiParams>,
+        part_box: Option<&PartBox>,
         cfg: &EstimatorConfig,
     ) -> Result<ObjectModel, PoseError> {
         Self::build(
@@ -341,30 +345,7 @@ impl ObjectModel {
             std::sync::Arc::new(mesh.clone()),
             None,
             roi,
-            None,
-            cfg,
-        )
-    }
-
-    /// As [`ObjectModel::for_roi`] with `roi` the rigid part's box `part_box`: the meshes are
-    /// cropped to the box, grown by [`PART_BOX_MARGIN_M`], instead of the ROI's sphere. The
-    /// scan's flexible part next to the rigid one (a pouch's top under its cap, a cable's
-    /// start) is elsewhere in a capture than the scan has it, so the comparison leaves it out.
-    pub fn for_rigid_part(
-        renderer: &mut Renderer,
-        obj_id: u32,
-        mesh: &Mesh,
-        roi: &RoiParams,
-        part_box: &PartBox,
-        cfg: &EstimatorConfig,
-    ) -> Result<ObjectModel, PoseError> {
-        Self::build(
-            renderer,
-            obj_id,
-            std::sync::Arc::new(mesh.clone()),
-            None,
-            Some(roi),
-            Some(part_box),
+            part_box,
             cfg,
         )
     }

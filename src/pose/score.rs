@@ -209,27 +209,10 @@ pub fn depth_offset(
     crate::stats::median_value(&mut diffs).unwrap_or(0.0)
 }
 
-/// sRGB-encoded 8-bit value → linear light.
-pub(crate) fn linear_lut() -> &'static [f32; 256] {
-    static LUT: std::sync::OnceLock<[f32; 256]> = std::sync::OnceLock::new();
-    LUT.get_or_init(|| {
-        let mut t = [0.0f32; 256];
-        for (i, v) in t.iter_mut().enumerate() {
-            let c = i as f32 / 255.0;
-            *v = if c <= 0.04045 {
-                c / 12.92
-            } else {
-                ((c + 0.055) / 1.055).powf(2.4)
-            };
-        }
-        t
-    })
-}
-
 /// Colour agreement of one observed pixel (sRGB in [0, 1]) with one rendered pixel (sRGB,
 /// 8 bits), without white balance: for diagnostics.
 pub fn pixel_colour_agreement(observed: [f32; 3], rendered: [u8; 3], w: &ScoreWeights) -> f32 {
-    let lin = linear_lut();
+    let lin = crate::mesh::srgb_byte_to_linear();
     let o = observed.map(|v| lin[(v * 255.0).round().clamp(0.0, 255.0) as usize]);
     let r = rendered.map(|v| lin[v as usize]);
     chroma_agreement(o, r, w.chroma_floor, w.colour_tolerance)
@@ -414,7 +397,7 @@ fn render_linear(
     side: i64,
     blur_px: u32,
 ) -> [f32; 3] {
-    let lin = linear_lut();
+    let lin = crate::mesh::srgb_byte_to_linear();
     if blur_px == 0 {
         let c = cs[(ry * side + rx) as usize];
         return [lin[c[0] as usize], lin[c[1] as usize], lin[c[2] as usize]];
@@ -447,7 +430,7 @@ const SAME_FACE_COS: f32 = 0.89;
 /// that a crease's change of shading is not taken for a print).
 /// `pixel_m` is the pixel's footprint at its depth.
 fn render_edge(cs: &[[u8; 4]], rd: &[f32], rx: i64, ry: i64, side: i64, pixel_m: f32) -> f32 {
-    let lin = linear_lut();
+    let lin = crate::mesh::srgb_byte_to_linear();
     let colour = |q: usize| {
         let c = cs[q];
         [lin[c[0] as usize], lin[c[1] as usize], lin[c[2] as usize]]

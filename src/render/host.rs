@@ -228,12 +228,6 @@ fn srgb_to_linear_fast(c: f32) -> f32 {
     lut[i] + (lut[i + 1] - lut[i]) * f
 }
 
-/// sRGB byte → linear light.
-fn byte_to_linear() -> &'static [f32; 256] {
-    static LUT: std::sync::OnceLock<[f32; 256]> = std::sync::OnceLock::new();
-    LUT.get_or_init(|| std::array::from_fn(|i| srgb_to_linear(i as f32 / 255.0)))
-}
-
 /// Linear light in [0, 1] → the sRGB byte `round(255 · linear_to_srgb(c))`, by a binary search
 /// over the 255 values of linear light where the rounded byte steps up (no `powf` per pixel).
 fn linear_to_byte(c: f32) -> u64 {
@@ -261,7 +255,7 @@ impl HostTexture {
     /// Linear RGB at `uv` ((0, 0) the top-left of row 0): bilinear over texel centres,
     /// repeating, each texel decoded from sRGB before filtering.
     fn sample(&self, uv: Vec2) -> Vec3 {
-        let lut = byte_to_linear();
+        let lut = crate::mesh::srgb_byte_to_linear();
         let (w, h) = (self.width as i64, self.height as i64);
         let x = uv.x * w as f32 - 0.5;
         let y = uv.y * h as f32 - 0.5;

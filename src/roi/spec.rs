@@ -60,7 +60,7 @@ pub struct RoiChoice {
     pub mask: MaskChoice,
     pub source: String,
     /// With the rigid-part box as ROI: the box, which the meshes are cropped to instead of
-    /// the ROI's sphere ([`crate::pose::ObjectModel::for_rigid_part`]).
+    /// the ROI's sphere ([`crate::pose::ObjectModel::for_roi`]).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub part_box: Option<PartBox>,
 }
