@@ -11,6 +11,7 @@ use crate::roi::{position, PositionConfig, RoiError, RoiPosition};
 use crate::segment::{MaskChoice, Masks, SegmentError, SegmentInput, Segmenter};
 use crate::stats::median;
 use glam::Vec2;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
@@ -168,21 +169,28 @@ pub fn perceive(
         .map(|s| crate::segment::region::foreground_of(depth, k, &cfg.foreground, s));
     // The test image is described as the reference was: with depth and camera, or at fixed
     // pixel sizes from colour alone.
-    let test_map = if reference.metric {
-        features.extract(FeatureInput {
-            rgb,
-            depth: Some(depth),
-            intrinsics: Some(k),
-            foreground: foreground.as_deref(),
-        })?
-    } else {
-        features.extract(FeatureInput {
-            rgb,
-            depth: None,
-            intrinsics: None,
-            foreground: None,
-        })?
-    };
+    // The segmenter's prompt-free work on the depth runs beside the extraction.
+    let (test_map, ()) = rayon::join(
+        || {
+            features.extract(if reference.metric {
+                FeatureInput {
+                    rgb,
+                    depth: Some(depth),
+                    intrinsics: Some(k),
+                    foreground: foreground.as_deref(),
+                }
+            } else {
+                FeatureInput {
+                    rgb,
+                    depth: None,
+                    intrinsics: None,
+                    foreground: None,
+                }
+            })
+        },
+        || segmenter.prepare(depth, k),
+    );
+    let test_map = test_map?;
     times.features_ms = ms(started);
     let started = Instant::now();
     let t = transfer(
@@ -193,16 +201,25 @@ pub fn perceive(
     )?;
     let step = test_map.step.x.max(test_map.step.y);
     let mut plausible = Vec::new();
-    for (rank, m) in t.matches.iter().enumerate() {
-        match implausible(
-            m.uv,
-            depth,
-            k,
-            support.as_ref(),
-            object,
-            step,
-            &cfg.foreground,
-        ) {
+    // Each match's check fits its own local support: they run at once, their notes in rank
+    // order.
+    let verdicts: Vec<Option<String>> = t
+        .matches
+        .par_iter()
+        .map(|m| {
+            implausible(
+                m.uv,
+                depth,
+                k,
+                support.as_ref(),
+                object,
+                step,
+                &cfg.foreground,
+            )
+        })
+        .collect();
+    for (rank, (m, verdict)) in t.matches.iter().zip(verdicts).enumerate() {
+        match verdict {
             None => plausible.push(*m),
             Some(why) => notes.push(format!(
                 "keypoint match {rank} at ({:.0}, {:.0}) passed over: {why}",

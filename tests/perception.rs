@@ -64,9 +64,7 @@ fn evaluate(
     let mut features = BuiltinFeatures {
         config: overrides("PARTPOSE_FEATURES_JSON"),
     };
-    let mut segmenter = RegionGrowing {
-        config: overrides("PARTPOSE_SEGMENT_JSON"),
-    };
+    let mut segmenter = RegionGrowing::new(overrides("PARTPOSE_SEGMENT_JSON"));
     let cfg = PerceptionConfig::default();
     let mut refs = BTreeMap::new();
     let mut out: BTreeMap<u32, Tally> = BTreeMap::new();

@@ -3,6 +3,7 @@
 
 use super::{FeatureMap, FeaturesError};
 use glam::Vec2;
+use rayon::prelude::*;
 
 /// One place the keypoint may have gone to.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -135,7 +136,7 @@ pub fn transfer(
     let query = sample(reference, reference.image_to_grid(reference_uv));
     let similarity_map: Vec<f32> = test
         .data
-        .chunks_exact(test.dim)
+        .par_chunks_exact(test.dim)
         .map(|cell| dot(cell, &query))
         .collect();
     let allowed: Option<Vec<bool>> = candidates.and_then(|flags| {
@@ -217,7 +218,7 @@ pub fn transfer(
     peaks.sort_by(|a, b| b.1.total_cmp(&a.1));
     peaks.truncate(CANDIDATE_PEAKS);
     let mut refined: Vec<(Vec2, f32)> = peaks
-        .iter()
+        .par_iter()
         .map(|&(i, s)| {
             let (g, r) = refine_peak(test, &query, ((i as i64) % gw, (i as i64) / gw));
             (g, r.max(s))

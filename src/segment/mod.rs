@@ -37,6 +37,11 @@ pub struct SegmentInput<'a> {
 pub trait Segmenter: Send {
     fn name(&self) -> String;
     fn segment(&mut self, input: SegmentInput<'_>) -> Result<Masks, SegmentError>;
+    /// Work on `depth` that does not depend on the prompt, done ahead (beside the feature
+    /// extraction) and kept for the prompts on the same image that follow. Nothing by default.
+    fn prepare(&mut self, depth: &crate::dataset::DepthImage, k: &crate::geometry::Intrinsics) {
+        let _ = (depth, k);
+    }
 }
 
 #[derive(Debug, thiserror::Error)]

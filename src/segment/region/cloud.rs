@@ -10,12 +10,12 @@ use glam::{Vec2, Vec3};
 /// when `r` is 0 or there are no holes.
 pub(super) fn fill_holes_for_growing(cloud: &Cloud<'_>, r: usize) -> Option<DepthImage> {
     let depth = cloud.depth;
+    let Tables { sum, count } = cloud.tables;
     let valid = |z: f32| z > 0.0 && z.is_finite();
     if r == 0 || depth.depth_m.iter().all(|&z| valid(z)) {
         return None;
     }
     let (w, h) = (cloud.width, cloud.height);
-    let (sum, count) = (&cloud.sum, &cloud.count);
     let mut out = depth.clone();
     for y in 0..h {
         for x in 0..w {
@@ -42,22 +42,14 @@ pub(super) const SMOOTH_RADIUS: usize = 3;
 /// Normals come from smoothed points this many pixels apart on each side.
 const NORMAL_SPAN: usize = 4;
 
-/// Depth as a point cloud, with points, smoothed depth and normals computed where they are
-/// asked for: region growing visits a small part of the image.
-pub(super) struct Cloud<'a> {
-    pub(super) depth: &'a DepthImage,
-    k: &'a Intrinsics,
-    pub(super) width: usize,
-    pub(super) height: usize,
-    /// Summed-area tables of valid depth and of the valid count, `(w+1)·(h+1)`.
+/// Summed-area tables of a depth image's valid readings and of their count, `(w+1)·(h+1)`.
+pub(super) struct Tables {
     sum: Vec<f64>,
     count: Vec<u32>,
-    /// Memoised normals; NaN until computed, zero where none can be had.
-    normals: Vec<Vec3>,
 }
 
-impl<'a> Cloud<'a> {
-    pub(super) fn new(depth: &'a DepthImage, k: &'a Intrinsics) -> Self {
+impl Tables {
+    pub(super) fn new(depth: &DepthImage) -> Tables {
         let (w, h) = (depth.width as usize, depth.height as usize);
         let mut sum = vec![0.0f64; (w + 1) * (h + 1)];
         let mut count = vec![0u32; (w + 1) * (h + 1)];
@@ -74,15 +66,36 @@ impl<'a> Cloud<'a> {
                 count[at] = count[at - (w + 1)] + row_count;
             }
         }
+        Tables { sum, count }
+    }
+}
+
+/// Depth as a point cloud, with points, smoothed depth and normals computed where they are
+/// asked for: region growing visits a small part of the image. Read-only, so that the levels
+/// grow at once; each keeps its own memo of normals ([`Cloud::normal`]).
+pub(super) struct Cloud<'a> {
+    pub(super) depth: &'a DepthImage,
+    k: &'a Intrinsics,
+    pub(super) width: usize,
+    pub(super) height: usize,
+    tables: &'a Tables,
+}
+
+impl<'a> Cloud<'a> {
+    /// `tables` must be those of `depth`.
+    pub(super) fn new(depth: &'a DepthImage, k: &'a Intrinsics, tables: &'a Tables) -> Self {
         Self {
             depth,
             k,
-            width: w,
-            height: h,
-            sum,
-            count,
-            normals: vec![Vec3::NAN; w * h],
+            width: depth.width as usize,
+            height: depth.height as usize,
+            tables,
         }
+    }
+
+    /// A memo for [`Cloud::normal`]: NaN until computed.
+    pub(super) fn normal_memo(&self) -> Vec<Vec3> {
+        vec![Vec3::NAN; self.width * self.height]
     }
 
     pub(super) fn valid(&self, i: usize) -> bool {
@@ -106,12 +119,9 @@ impl<'a> Cloud<'a> {
         let (x0, x1) = (x.saturating_sub(r), (x + r + 1).min(w));
         let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(self.height));
         let at = |xx: usize, yy: usize| yy * (w + 1) + xx;
-        let n = self.count[at(x1, y1)] + self.count[at(x0, y0)]
-            - self.count[at(x0, y1)]
-            - self.count[at(x1, y0)];
-        let s = self.sum[at(x1, y1)] + self.sum[at(x0, y0)]
-            - self.sum[at(x0, y1)]
-            - self.sum[at(x1, y0)];
+        let Tables { sum, count } = self.tables;
+        let n = count[at(x1, y1)] + count[at(x0, y0)] - count[at(x0, y1)] - count[at(x1, y0)];
+        let s = sum[at(x1, y1)] + sum[at(x0, y0)] - sum[at(x0, y1)] - sum[at(x1, y0)];
         if n > 0 {
             (s / n as f64) as f32
         } else {
@@ -121,9 +131,10 @@ impl<'a> Cloud<'a> {
 
     /// The surface normal at a pixel (towards the camera), from depth smoothed over a small
     /// window and differences a few pixels apart: per-pixel differences of raw depth are
-    /// dominated by sensor noise. Zero where it cannot be had.
-    pub(super) fn normal(&mut self, i: usize) -> Vec3 {
-        let cached = self.normals[i];
+    /// dominated by sensor noise. Zero where it cannot be had. `memo` (from
+    /// [`Cloud::normal_memo`]) keeps what was computed.
+    pub(super) fn normal(&self, i: usize, memo: &mut [Vec3]) -> Vec3 {
+        let cached = memo[i];
         if !cached.x.is_nan() {
             return cached;
         }
@@ -144,7 +155,7 @@ impl<'a> Cloud<'a> {
                 }
             }
         }
-        self.normals[i] = n;
+        memo[i] = n;
         n
     }
 }

@@ -53,7 +53,9 @@ pub(super) struct Segment {
 
 /// Region growing at one level over the pixels not yet taken.
 pub(super) struct Grower<'c, 'a> {
-    pub(super) cloud: &'c mut Cloud<'a>,
+    pub(super) cloud: &'c Cloud<'a>,
+    /// This level's memo of the cloud's normals.
+    pub(super) normals: Vec<Vec3>,
     pub(super) rgb: &'a image::RgbImage,
     pub(super) support: Option<Support>,
     /// Settings shared by the levels (the noise margin).
@@ -107,7 +109,10 @@ impl Grower<'_, '_> {
             return Step::Extent;
         }
         if let Some(max_angle) = level.normal_angle_rad {
-            let (a, b) = (self.cloud.normal(i), self.cloud.normal(j));
+            let (a, b) = (
+                self.cloud.normal(i, &mut self.normals),
+                self.cloud.normal(j, &mut self.normals),
+            );
             if a != Vec3::ZERO && b != Vec3::ZERO && a.dot(b) < max_angle.cos() {
                 return Step::Appearance;
             }

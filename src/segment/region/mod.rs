@@ -20,11 +20,15 @@ mod support;
 pub use support::{foreground, foreground_of, support, support_near, Support};
 
 use super::{Masks, SegmentError, SegmentInput, Segmenter};
+use crate::dataset::DepthImage;
+use crate::geometry::Intrinsics;
 use crate::stats::median_value;
-use cloud::{fill_holes_for_growing, Cloud};
+use cloud::{fill_holes_for_growing, Cloud, Tables};
 use grow::{color_of, ColourRule, Grower, State};
 use morph::close_and_fill_within;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use std::sync::Arc;
 use support::margin;
 
 /// The tolerances of one growing level.
@@ -161,6 +165,64 @@ impl Default for RegionConfig {
 #[derive(Debug, Clone, Default)]
 pub struct RegionGrowing {
     pub config: RegionConfig,
+    /// The last image's prompt-free work ([`Segmenter::prepare`]).
+    prepared: Option<Arc<Prepared>>,
+}
+
+impl RegionGrowing {
+    pub fn new(config: RegionConfig) -> RegionGrowing {
+        RegionGrowing {
+            config,
+            prepared: None,
+        }
+    }
+}
+
+/// What the growing needs of one depth image before any prompt: its hole-filled copy and that
+/// copy's summed-area tables, with the image they were made from (compared bit for bit before
+/// they are used again).
+struct Prepared {
+    depth_bits: Vec<u32>,
+    k: Intrinsics,
+    fill_radius_px: u32,
+    /// `None`: nothing was filled, the growing runs on the depth as it is.
+    filled: Option<DepthImage>,
+    tables: Tables,
+}
+
+impl std::fmt::Debug for Prepared {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Prepared({} readings)", self.depth_bits.len())
+    }
+}
+
+impl Prepared {
+    fn new(depth: &DepthImage, k: &Intrinsics, fill_radius_px: u32) -> Prepared {
+        let raw = Tables::new(depth);
+        let filled = fill_holes_for_growing(&Cloud::new(depth, k, &raw), fill_radius_px as usize);
+        let tables = match &filled {
+            Some(f) => Tables::new(f),
+            None => raw,
+        };
+        Prepared {
+            depth_bits: depth.depth_m.iter().map(|z| z.to_bits()).collect(),
+            k: *k,
+            fill_radius_px,
+            filled,
+            tables,
+        }
+    }
+
+    fn is_for(&self, depth: &DepthImage, k: &Intrinsics, fill_radius_px: u32) -> bool {
+        self.fill_radius_px == fill_radius_px
+            && self.k == *k
+            && self.depth_bits.len() == depth.depth_m.len()
+            && self
+                .depth_bits
+                .iter()
+                .zip(&depth.depth_m)
+                .all(|(a, z)| *a == z.to_bits())
+    }
 }
 
 impl Segmenter for RegionGrowing {
@@ -168,8 +230,18 @@ impl Segmenter for RegionGrowing {
         "builtin-region".into()
     }
 
+    fn prepare(&mut self, depth: &DepthImage, k: &Intrinsics) {
+        let r = self.config.grow_fill_radius_px;
+        if !self
+            .prepared
+            .as_ref()
+            .is_some_and(|p| p.is_for(depth, k, r))
+        {
+            self.prepared = Some(Arc::new(Prepared::new(depth, k, r)));
+        }
+    }
+
     fn segment(&mut self, input: SegmentInput<'_>) -> Result<Masks, SegmentError> {
-        let cfg = &self.config;
         let depth = input.depth.ok_or_else(|| SegmentError::Input {
             reason: "the built-in segmenter needs a depth image".into(),
         })?;
@@ -195,9 +267,18 @@ impl Segmenter for RegionGrowing {
                 ),
             });
         }
-        let raw = Cloud::new(depth, k);
-        let filled = fill_holes_for_growing(&raw, cfg.grow_fill_radius_px as usize);
-        let mut cloud = Cloud::new(filled.as_ref().unwrap_or(depth), k);
+        self.prepare(depth, k);
+        let cfg = &self.config;
+        let prepared = Arc::clone(self.prepared.as_ref().expect("prepared above"));
+        let cloud = Cloud::new(
+            prepared.filled.as_ref().unwrap_or(depth),
+            k,
+            &prepared.tables,
+        );
+        let raw_valid = |i: usize| {
+            let z = depth.depth_m[i];
+            z > 0.0 && z.is_finite()
+        };
         let global = match input.support {
             Some((given, found)) if given == cfg => found,
             _ => support(depth, k, cfg),
@@ -248,7 +329,7 @@ impl Segmenter for RegionGrowing {
                 let i = (y * wi + x) as usize;
                 let d = dx * dx + dy * dy;
                 // A real reading: a filled hole is no seed.
-                if d < best_d && raw.valid(i) && height(&cloud, i) > seed_margin(depth.depth_m[i]) {
+                if d < best_d && raw_valid(i) && height(&cloud, i) > seed_margin(depth.depth_m[i]) {
                     best_d = d;
                     seed = Some(i);
                 }
@@ -266,12 +347,12 @@ impl Segmenter for RegionGrowing {
             (seed / w as usize) as u32,
         );
         let seed_point = cloud.point(seed);
-        let mut masks: [Vec<f32>; 3] = Default::default();
-        let mut scores = [0.0f32; 3];
         let n = (w * h) as usize;
-        for (level_index, level) in cfg.levels.iter().enumerate() {
+        // The levels grow independently of one another, each from the same seed.
+        let grow_level = |level: &GrowLevel| {
             let mut grower = Grower {
-                cloud: &mut cloud,
+                cloud: &cloud,
+                normals: cloud.normal_memo(),
                 rgb: input.rgb,
                 support,
                 config: cfg,
@@ -327,10 +408,16 @@ impl Segmenter for RegionGrowing {
                 (x_min, y_min, x_max, y_max),
                 cfg.close_radius_px as usize,
             );
-            masks[level_index] = inside.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
+            let mask: Vec<f32> = inside.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
             // A compact region scores higher: the share of its bounding box it fills.
             let box_area = ((x_max - x_min + 1) * (y_max - y_min + 1)).max(1) as f32;
-            scores[level_index] = count as f32 / box_area;
+            (mask, count as f32 / box_area)
+        };
+        let grown: Vec<(Vec<f32>, f32)> = cfg.levels.par_iter().map(grow_level).collect();
+        let mut masks: [Vec<f32>; 3] = Default::default();
+        let mut scores = [0.0f32; 3];
+        for (i, (mask, score)) in grown.into_iter().enumerate() {
+            (masks[i], scores[i]) = (mask, score);
         }
         Ok(Masks {
             width: w,
@@ -423,7 +510,7 @@ mod tests {
         let (depth, k, truth) = far_noisy_table(0.006, 5, 5);
         let rgb = image::RgbImage::from_pixel(320, 240, image::Rgb([120, 120, 120]));
         let run = |cfg: RegionConfig| {
-            RegionGrowing { config: cfg }
+            RegionGrowing::new(cfg)
                 .segment(SegmentInput {
                     rgb: &rgb,
                     depth: Some(&depth),
@@ -479,7 +566,7 @@ mod tests {
             }
         }
         let segment = |cfg: RegionConfig| {
-            let masks = RegionGrowing { config: cfg }
+            let masks = RegionGrowing::new(cfg)
                 .segment(SegmentInput {
                     rgb: &rgb,
                     depth: Some(&depth),
@@ -532,6 +619,50 @@ mod tests {
         let masks = seg.segment(input).unwrap();
         let area = masks.masks[0].iter().filter(|&&m| m > 0.5).count();
         assert!(area < 40 * 40 / 2, "{area}");
+    }
+
+    #[test]
+    fn prepared_depth_is_not_reused_for_another_image() {
+        // The glossy block above with its holes, then the same scene with its readings back:
+        // one segmenter prepares the first and segments the second; its masks are those of a
+        // fresh segmenter, and preparing the second image again changes nothing.
+        let (full, k) = tilted_table();
+        let mut holed = full.clone();
+        for y in 46..74 {
+            for x in 66..94 {
+                if (x * 3 + y * 5) % 7 != 0 {
+                    holed.depth_m[y * 160 + x] = 0.0;
+                }
+            }
+        }
+        let rgb = image::RgbImage::from_pixel(160, 120, image::Rgb([120, 120, 120]));
+        let input = |depth| SegmentInput {
+            rgb: &rgb,
+            depth: Some(depth),
+            intrinsics: Some(&k),
+            object_diameter_m: None,
+            prompt: Vec2::new(80.0, 60.0),
+            support: None,
+        };
+        let fresh = |depth| RegionGrowing::default().segment(input(depth)).unwrap();
+        let mut seg = RegionGrowing::new(RegionConfig {
+            grow_fill_radius_px: 0,
+            ..RegionConfig::default()
+        });
+        seg.prepare(&holed, &k);
+        let stale = seg.segment(input(&holed)).unwrap();
+        let area = |m: &Masks| m.masks[0].iter().filter(|&&v| v > 0.5).count();
+        assert!(area(&stale) < 40 * 40 / 2, "no fill: {}", area(&stale));
+        // The fill radius is part of what was prepared.
+        seg.config.grow_fill_radius_px = RegionConfig::default().grow_fill_radius_px;
+        assert_eq!(
+            seg.segment(input(&holed)).unwrap().masks,
+            fresh(&holed).masks
+        );
+        seg.prepare(&holed, &k);
+        let on_full = seg.segment(input(&full)).unwrap();
+        assert_eq!(on_full.masks, fresh(&full).masks);
+        assert_eq!(area(&on_full), 40 * 40);
     }
 
     #[test]
