@@ -797,6 +797,42 @@ fn the_final_half_turns_undo_a_part_turned_end_to_end() {
     );
 }
 
+/// The refiner's box turns recover the same part turned end to end from the turned
+/// hypotheses alone (the final half turns off), with the turns screened as by default: only
+/// the best of the 46 after their first lateral alignment go on to ICP and the second one.
+#[test]
+fn the_screened_box_turns_undo_a_part_turned_end_to_end() {
+    let (_dir, ds) = power_strip_one_pattern();
+    let roi = partpose::roi::RoiChoice::rigid_box(&ds, 4).unwrap().roi;
+    let mut renderer = Renderer::new(RenderConfig::default()).unwrap();
+    let mesh = Mesh::load(&ds.model_path(4).unwrap()).unwrap();
+    let c = image_16_8(&ds);
+    let (truth, obs, anchor) = (c.truth, c.observation(), c.anchor());
+    let turned: Vec<glam::Mat3> = [
+        glam::Vec3::new(1.0, -1.0, -1.0),
+        glam::Vec3::new(-1.0, 1.0, -1.0),
+        glam::Vec3::new(-1.0, -1.0, 1.0),
+    ]
+    .iter()
+    .map(|d| truth.rotation * glam::Mat3::from_diagonal(*d))
+    .collect();
+    let mut cfg = EstimatorConfig::default();
+    cfg.refine.final_half_turns = false;
+    let screened = cfg.refine.flip_screen_keep;
+    assert!(
+        screened > 0 && screened < 23 * cfg.refine.flip_hypotheses,
+        "the default screens the turns: {screened}"
+    );
+    let model = ObjectModel::for_roi(&mut renderer, 4, &mesh, Some(&roi), None, &cfg).unwrap();
+    let e = pose::estimate_with(&mut renderer, &model, obs, &anchor, &roi, &cfg, &turned).unwrap();
+    let r = rotation_error_rad(&e.camera_from_object.rotation, &truth.rotation);
+    let t = (e.camera_from_object.translation - truth.translation).length() * 1000.0;
+    assert!(
+        t <= 30.0 && r <= 0.3,
+        "screened box turns: {t:.1} mm, {r:.3} rad"
+    );
+}
+
 /// With the rigid part's box as ROI (`--roi rigid-box`) the meshes are cropped to the box,
 /// grown by `PART_BOX_MARGIN_M`, instead of the ROI's sphere: the power strip's cable next to
 /// its housing is left out of the comparison, and the housing is still found on demo test
