@@ -12,7 +12,7 @@
 
 use super::crop::{colour_contrast, ObservedCrop};
 use super::likelihood::{self, LikelihoodParams, Sample};
-use super::viewmodel::{linear_to_srgb_u8, ViewModel};
+use super::viewmodel::ViewModel;
 use crate::geometry::Pose;
 use crate::render::Renders;
 use glam::{Vec2, Vec3};
@@ -636,6 +636,7 @@ fn accumulate_points(
     let region = compared_region(obs, sphere, w);
     let observed_edges = (w.colour_edges > 0.0).then(|| obs.colour_edges());
     let inv_f = f.recip();
+    let to_byte = super::viewmodel::linear_to_srgb_table();
     for &p in points {
         // Points of one surface in one pixel differ in depth by its slope across the pixel
         // (the tolerance is only needed behind the pixel's nearest point).
@@ -682,7 +683,7 @@ fn accumulate_points(
             let weight = p.area_px * if hole { w.hole_credit } else { 1.0 - r * r };
             acc.out.depth += weight;
             let rl = model_colour();
-            let r = rl.map(|c| linear_to_srgb_u8(c) as f32 / 255.0);
+            let r = rl.map(|c| super::viewmodel::srgb_byte_of(to_byte, c) as f32 / 255.0);
             acc.inlier(weight, obs.rgb[p.j], r, obs.rgb_linear[p.j], rl, w);
             if let Some(edges) = observed_edges {
                 let m = vm.edge[p.i];

@@ -153,17 +153,27 @@ impl SplitMix {
 
 /// Linear light in [0, 1] → 8-bit sRGB, by a 4096-entry table.
 pub(crate) fn linear_to_srgb_u8(v: f32) -> u8 {
+    srgb_byte_of(linear_to_srgb_table(), v)
+}
+
+/// The table behind [`linear_to_srgb_u8`], for a loop that looks it up once.
+pub(crate) fn linear_to_srgb_table() -> &'static [u8] {
     static LUT: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
-    let lut = LUT.get_or_init(|| {
+    LUT.get_or_init(|| {
         (0..4096)
             .map(|i| {
                 let s = linear_to_srgb(i as f32 / 4095.0);
                 (s * 255.0).round().clamp(0.0, 255.0) as u8
             })
             .collect()
-    });
+    })
+}
+
+/// [`linear_to_srgb_u8`] from its table.
+#[inline]
+pub(crate) fn srgb_byte_of(table: &[u8], v: f32) -> u8 {
     // Rounding by truncation: the argument is in [0, 4095.5].
-    lut[(v.clamp(0.0, 1.0) * 4095.0 + 0.5) as usize]
+    table[(v.clamp(0.0, 1.0) * 4095.0 + 0.5) as usize]
 }
 
 impl ViewModel {

@@ -52,8 +52,23 @@ pub fn largest_component(mask: &[bool], width: u32, height: u32) -> Vec<usize> {
         // imageproc's labelling panics on a one-pixel image.
         return if mask[0] { vec![0] } else { Vec::new() };
     }
-    let image = GrayImage::from_fn(width, height, |x, y| {
-        Luma([mask[(y * width + x) as usize] as u8])
+    // Labelled inside the mask's bounding box only: no region reaches beyond it, and the box
+    // keeps raster order (and so the tie rule and the ascending indices).
+    let (w, h) = (width as usize, height as usize);
+    let (mut x0, mut x1, mut y0, mut y1) = (w, 0, h, 0);
+    for (i, _) in mask.iter().enumerate().filter(|(_, &m)| m) {
+        let (x, y) = (i % w, i / w);
+        (x0, x1, y0, y1) = (x0.min(x), x1.max(x + 1), y0.min(y), y1.max(y + 1));
+    }
+    if x0 >= x1 {
+        return Vec::new();
+    }
+    let (bw, bh) = (x1 - x0, y1 - y0);
+    if bw * bh == 1 {
+        return vec![y0 * w + x0];
+    }
+    let image = GrayImage::from_fn(bw as u32, bh as u32, |x, y| {
+        Luma([mask[(y0 + y as usize) * w + x0 + x as usize] as u8])
     });
     let labels = connected_components(&image, Connectivity::Four, Luma([0u8]));
     let mut size = vec![0usize; labels.iter().copied().max().unwrap_or(0) as usize + 1];
@@ -68,7 +83,7 @@ pub fn largest_component(mask: &[bool], width: u32, height: u32) -> Vec<usize> {
     }
     (labels.iter().enumerate())
         .filter(|(_, &l)| l as usize == best)
-        .map(|(i, _)| i)
+        .map(|(i, _)| (y0 + i / bw) * w + x0 + i % bw)
         .collect()
 }
 
