@@ -759,7 +759,8 @@ fn image_16_8(ds: &Dataset) -> Capture168 {
 /// image 16/8 with its rigid part's box as ROI, estimated from hypotheses that are all the
 /// truth turned by π about one of the box's axes, and without the refiner's own box turns,
 /// stays turned unless the winner's half turns are rescored; with them the truth wins at full
-/// detail (its print tells the two apart).
+/// detail (its print tells the two apart). The refiner's box turns alone (the half turns off)
+/// bring it back too.
 #[test]
 fn the_final_half_turns_undo_a_part_turned_end_to_end() {
     let (_dir, ds) = power_strip_one_pattern();
@@ -777,9 +778,11 @@ fn the_final_half_turns_undo_a_part_turned_end_to_end() {
     .map(|d| truth.rotation * glam::Mat3::from_diagonal(*d))
     .collect();
     let mut errors = Vec::new();
-    for final_half_turns in [false, true] {
+    let box_turns = EstimatorConfig::default().refine.flip_hypotheses;
+    assert!(box_turns > 0, "the box turns are on by default");
+    for (flip_hypotheses, final_half_turns) in [(0, false), (0, true), (box_turns, false)] {
         let mut cfg = EstimatorConfig::default();
-        cfg.refine.flip_hypotheses = 0;
+        cfg.refine.flip_hypotheses = flip_hypotheses;
         cfg.refine.final_half_turns = final_half_turns;
         let model = ObjectModel::for_roi(&mut renderer, 4, &mesh, Some(&roi), None, &cfg).unwrap();
         let e =
@@ -788,48 +791,16 @@ fn the_final_half_turns_undo_a_part_turned_end_to_end() {
         let t = (e.camera_from_object.translation - truth.translation).length() * 1000.0;
         errors.push((t, r));
     }
-    let (without, with) = (errors[0], errors[1]);
+    let (without, with, boxed) = (errors[0], errors[1], errors[2]);
     // The case shows what the stage is for: from turned hypotheses alone the pose stays turned.
     assert!(without.1 > 2.5, "without the final half turns: {without:?}");
     assert!(
         with.0 <= 30.0 && with.1 <= 0.3,
         "with the final half turns: {with:.3?} (mm, rad)"
     );
-}
-
-/// The refiner's box turns recover the same part turned end to end from the turned
-/// hypotheses alone (the final half turns off), with the turns screened as by default: only
-/// the best of the 46 after their first lateral alignment go on to ICP and the second one.
-#[test]
-fn the_screened_box_turns_undo_a_part_turned_end_to_end() {
-    let (_dir, ds) = power_strip_one_pattern();
-    let roi = partpose::roi::RoiChoice::rigid_box(&ds, 4).unwrap().roi;
-    let mut renderer = Renderer::new(RenderConfig::default()).unwrap();
-    let mesh = Mesh::load(&ds.model_path(4).unwrap()).unwrap();
-    let c = image_16_8(&ds);
-    let (truth, obs, anchor) = (c.truth, c.observation(), c.anchor());
-    let turned: Vec<glam::Mat3> = [
-        glam::Vec3::new(1.0, -1.0, -1.0),
-        glam::Vec3::new(-1.0, 1.0, -1.0),
-        glam::Vec3::new(-1.0, -1.0, 1.0),
-    ]
-    .iter()
-    .map(|d| truth.rotation * glam::Mat3::from_diagonal(*d))
-    .collect();
-    let mut cfg = EstimatorConfig::default();
-    cfg.refine.final_half_turns = false;
-    let screened = cfg.refine.flip_screen_keep;
     assert!(
-        screened > 0 && screened < 23 * cfg.refine.flip_hypotheses,
-        "the default screens the turns: {screened}"
-    );
-    let model = ObjectModel::for_roi(&mut renderer, 4, &mesh, Some(&roi), None, &cfg).unwrap();
-    let e = pose::estimate_with(&mut renderer, &model, obs, &anchor, &roi, &cfg, &turned).unwrap();
-    let r = rotation_error_rad(&e.camera_from_object.rotation, &truth.rotation);
-    let t = (e.camera_from_object.translation - truth.translation).length() * 1000.0;
-    assert!(
-        t <= 30.0 && r <= 0.3,
-        "screened box turns: {t:.1} mm, {r:.3} rad"
+        boxed.0 <= 30.0 && boxed.1 <= 0.3,
+        "with the box turns only: {boxed:.3?} (mm, rad)"
     );
 }
 

@@ -899,19 +899,7 @@ pub fn estimate_with(
                     .map(|pose| Hypothesis { pose, ..*h })
             })
             .collect();
-        let r = &cfg.refine;
-        align_laterally(
-            renderer,
-            &ctx,
-            &mut flipped,
-            &r.align_shift_px,
-            r.align_stride,
-        )?;
-        if r.flip_screen_keep > 0 && flipped.len() > r.flip_screen_keep {
-            flipped.sort_by(|a, b| b.score.score.total_cmp(&a.score.score));
-            flipped = select_diverse(flipped, r.flip_screen_keep, cfg.keep_min_separation_rad);
-        }
-        fit_align(renderer, &ctx, &mut flipped, cfg)?;
+        align_fit_align(renderer, &ctx, &mut flipped, cfg)?;
         flipped.sort_by(|a, b| b.score.score.total_cmp(&a.score.score));
         scored.truncate(cfg.refine.search_hypotheses.max(1));
         scored.extend(select_diverse(
@@ -1093,17 +1081,6 @@ fn align_fit_align(
 ) -> Result<(), PoseError> {
     let r = &cfg.refine;
     align_laterally(renderer, ctx, hyps, &r.align_shift_px, r.align_stride)?;
-    fit_align(renderer, ctx, hyps, cfg)
-}
-
-/// The second half of [`align_fit_align`]: ICP, then the lateral alignment again.
-fn fit_align(
-    renderer: &mut Renderer,
-    ctx: &RefineContext<'_>,
-    hyps: &mut [Hypothesis],
-    cfg: &EstimatorConfig,
-) -> Result<(), PoseError> {
-    let r = &cfg.refine;
     icp(renderer, ctx, hyps, r.flip_icp_iterations, r)?;
     align_laterally(renderer, ctx, hyps, &r.align_shift_px, r.align_stride)
 }

@@ -70,14 +70,6 @@ pub struct RefineConfig {
     pub flip_hypotheses: usize,
     /// The best this-many turned hypotheses join the search.
     pub flip_keep: usize,
-    /// After their first lateral alignment, only the best this-many distinct turned
-    /// hypotheses go on to ICP and the second alignment (0: all of them, what a recorded
-    /// configuration without the field ran). Measured on the development seeds (variant seeds
-    /// 11–14, every test pair, rigid-box ROI, ground-truth rigid mask, 1152 pairs): all 46
-    /// 959, 18 956, 12 954 (seeds 11–12 alone, 576 pairs: 482, 482, 480, and 6: 478); 18 takes
-    /// the box turns from ~30 to ~18 ms per demo image.
-    #[serde(default)]
-    pub flip_screen_keep: usize,
     /// Before the rescoring, the best this-many distinct candidates (one per rotation basin)
     /// are each given ICP and a fresh, longer search: the winner's basin has had the most
     /// refinement, and a turned alternative would otherwise lose on polish, not on fit.
@@ -141,7 +133,6 @@ impl Default for RefineConfig {
             final_icp_iterations: 1,
             flip_hypotheses: 2,
             flip_keep: 3,
-            flip_screen_keep: 18,
             polish_keep: 3,
             polish_rounds: 10,
             polish_solver: PolishSolver::default(),
