@@ -493,20 +493,15 @@ fn landed<'a>(
         if q.z <= 1e-3 || (!vm.two_sided && facing >= 0.0) {
             return None;
         }
-        // Nearest pixel centre (OpenCV: centres at integer coordinates).
         let inv_z = q.z.recip();
-        let u = crate::geometry::nearest_pixel(k.fx * q.x * inv_z + k.cx);
-        let v = crate::geometry::nearest_pixel(k.fy * q.y * inv_z + k.cy);
-        if u < 0 || v < 0 || u >= n || v >= n {
-            return None;
-        }
+        let j = crop_pixel(&k, n, q, inv_z)?;
         let cos = (facing.abs() / q.length().max(1e-6)).min(1.0);
         let scale = f * inv_z;
         Some(Landed {
             i: i as usize,
             q,
             n: nq,
-            j: (v * n + u) as usize,
+            j,
             area_px: patch_m2 * scale * scale * cos,
             cos,
         })
@@ -535,11 +530,17 @@ fn landed_depths<'a>(
         {
             return None;
         }
-        let inv_z = q.z.recip();
-        let u = crate::geometry::nearest_pixel(k.fx * q.x * inv_z + k.cx);
-        let v = crate::geometry::nearest_pixel(k.fy * q.y * inv_z + k.cy);
-        (u >= 0 && v >= 0 && u < n && v < n).then_some((q, (v * n + u) as usize))
+        crop_pixel(&k, n, q, q.z.recip()).map(|j| (q, j))
     })
+}
+
+/// The index of the crop pixel (`n` × `n`, intrinsics `k`) whose centre is nearest camera
+/// point `q` (`inv_z` = 1 / q.z; OpenCV: centres at integer coordinates), if inside.
+#[inline]
+fn crop_pixel(k: &crate::geometry::Intrinsics, n: i64, q: Vec3, inv_z: f32) -> Option<usize> {
+    let u = crate::geometry::nearest_pixel(k.fx * q.x * inv_z + k.cx);
+    let v = crate::geometry::nearest_pixel(k.fy * q.y * inv_z + k.cy);
+    (u >= 0 && v >= 0 && u < n && v < n).then_some((v * n + u) as usize)
 }
 
 /// As [`score_view_sampled`] for `pose` drawn from the sparse viewpoint model instead of a

@@ -269,7 +269,7 @@ impl Segmenter for RegionGrowing {
         }
         self.prepare(depth, k);
         let cfg = &self.config;
-        let prepared = Arc::clone(self.prepared.as_ref().expect("prepared above"));
+        let prepared = self.prepared.as_deref().expect("prepared above");
         let cloud = Cloud::new(
             prepared.filled.as_ref().unwrap_or(depth),
             k,
