@@ -1029,3 +1029,80 @@ fn a_mesh_through_the_near_plane_is_drawn_whole_on_every_path() {
         assert_eq!(out.color(0), raster.color(0), "{method:?}");
     }
 }
+
+/// A mesh whose bounding sphere reaches the near plane is drawn by the host rasteriser, not sent
+/// to the graphics pipeline, when every vertex lies beyond the plane, or when the triangles
+/// that reach it lie outside the view (a cable's far end behind the camera), and the same as
+/// there; a triangle through the near plane inside the view still goes to the pipeline.
+#[test]
+fn a_wide_mesh_stays_on_the_host_path_unless_the_near_plane_cuts_what_shows() {
+    let k = intrinsics();
+    // Two 4 cm squares 2 m apart (a cable's far end and its plug).
+    let mut mesh = square(0.02, Vec3::new(0.7, 0.3, 0.2));
+    for p in mesh.positions.iter_mut() {
+        *p += Vec3::new(-1.0, 0.0, 0.0);
+    }
+    let right = square(0.02, Vec3::new(0.7, 0.3, 0.2));
+    let base = mesh.positions.len() as u32;
+    mesh.positions.extend(
+        right
+            .positions
+            .iter()
+            .map(|p| *p + Vec3::new(1.0, 0.0, 0.0)),
+    );
+    mesh.normals.extend(right.normals);
+    mesh.colors.extend(right.colors);
+    mesh.uvs.extend(right.uvs);
+    mesh.triangles
+        .extend(right.triangles.iter().map(|t| t.map(|i| i + base)));
+    let view = |pose| {
+        [View {
+            camera_from_object: pose,
+            intrinsics: k,
+        }]
+    };
+    // The right square 0.5 m ahead; the sphere (radius ~1 m) reaches behind the camera.
+    let ahead = view(Pose::new(Mat3::IDENTITY, Vec3::new(-1.0, 0.0, 0.5)));
+    // Turned 30° about y: the left square 0.5 m behind the camera, far to the left.
+    let behind = view(Pose::new(
+        rotation_from_axis_angle(Vec3::Y, -30f32.to_radians()),
+        Vec3::new(-0.866, 0.0, 0.0),
+    ));
+    let mut host = renderer(with_method(DepthMethod::Host));
+    let gpu = host.upload(&mesh).unwrap_or_else(|e| panic!("upload: {e}"));
+    for (name, views) in [("ahead", ahead), ("behind", behind)] {
+        assert_eq!(host.path_of(&gpu, &views, true), "host", "{name}");
+        let out = host
+            .render(&gpu, &views, RenderOptions::default())
+            .unwrap_or_else(|e| panic!("render: {e}"));
+        let raster = render_one(
+            &mut renderer(with_method(DepthMethod::Raster)),
+            &mesh,
+            &views,
+            RenderOptions::default(),
+        );
+        let covered = out.depth_m(0).iter().filter(|&&z| z > 0.0).count();
+        assert!(covered > 200, "{name}: the plug shows ({covered} px)");
+        let agree = out
+            .depth_m(0)
+            .iter()
+            .zip(raster.depth_m(0))
+            .filter(|(a, b)| (*a - *b).abs() < 1e-5)
+            .count();
+        assert!(
+            agree + 40 >= out.depth_m(0).len(),
+            "{name}: host and raster depth agree but on the silhouette ({agree} of {})",
+            out.depth_m(0).len()
+        );
+    }
+    // A square tilted through the near plane in the middle of the view.
+    let through = square(0.5, Vec3::splat(0.6));
+    let gpu = host
+        .upload(&through)
+        .unwrap_or_else(|e| panic!("upload: {e}"));
+    let tilted = view(Pose::new(
+        rotation_from_axis_angle(Vec3::X, 1.05),
+        Vec3::new(0.0, 0.0, 0.3),
+    ));
+    assert_eq!(host.path_of(&gpu, &tilted, true), "raster");
+}

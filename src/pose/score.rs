@@ -538,9 +538,12 @@ fn landed_depths<'a>(
 /// point `q` (`inv_z` = 1 / q.z; OpenCV: centres at integer coordinates), if inside.
 #[inline]
 fn crop_pixel(k: &crate::geometry::Intrinsics, n: i64, q: Vec3, inv_z: f32) -> Option<usize> {
-    let u = crate::geometry::nearest_pixel(k.fx * q.x * inv_z + k.cx);
-    let v = crate::geometry::nearest_pixel(k.fy * q.y * inv_z + k.cy);
-    (u >= 0 && v >= 0 && u < n && v < n).then_some((v * n + u) as usize)
+    // floor(x + 0.5) of [`crate::geometry::nearest_pixel`], tested against the crop in floats
+    // first: for y ≥ 0, floor(y) = trunc(y), and floor(y) < n exactly when y < n.
+    let side = n as f32;
+    let u = k.fx * q.x * inv_z + k.cx + 0.5;
+    let v = k.fy * q.y * inv_z + k.cy + 0.5;
+    (u >= 0.0 && v >= 0.0 && u < side && v < side).then(|| v as usize * n as usize + u as usize)
 }
 
 /// As [`score_view_sampled`] for `pose` drawn from the sparse viewpoint model instead of a

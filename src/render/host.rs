@@ -28,6 +28,8 @@ pub(super) struct HostMesh {
     normals: Vec<Vec3>,
     /// sRGB vertex colours in [0, 1].
     colours: Vec<Vec3>,
+    /// The same in linear light (exact), for triangles of one colour.
+    linear: Vec<Vec3>,
     uvs: Vec<Vec2>,
     texture: Option<HostTexture>,
 }
@@ -53,6 +55,19 @@ impl HostMesh {
             }),
             _ => None,
         };
+        let colours: Vec<Vec3> = colours
+            .map(|c| Vec3::new(c[0] as f32, c[1] as f32, c[2] as f32) / 255.0)
+            .collect();
+        let linear = colours
+            .iter()
+            .map(|c| {
+                Vec3::new(
+                    srgb_to_linear(c.x),
+                    srgb_to_linear(c.y),
+                    srgb_to_linear(c.z),
+                )
+            })
+            .collect();
         HostMesh {
             positions: mesh.positions.clone(),
             triangles: mesh.triangles.clone(),
@@ -61,9 +76,8 @@ impl HostMesh {
             } else {
                 vec![Vec3::ZERO; n]
             },
-            colours: colours
-                .map(|c| Vec3::new(c[0] as f32, c[1] as f32, c[2] as f32) / 255.0)
-                .collect(),
+            colours,
+            linear,
             uvs: if mesh.uvs.len() == n {
                 mesh.uvs.clone()
             } else {
@@ -71,6 +85,39 @@ impl HostMesh {
             },
             texture,
         }
+    }
+}
+
+impl HostMesh {
+    /// In every view, each triangle with a vertex at or before the near plane `near_m` lies
+    /// wholly outside one of the tile's four side planes (planes through the camera centre,
+    /// so the test holds for vertices behind the camera too): then no such triangle shows, and
+    /// the host rasteriser, which drops them, draws what clipping would.
+    pub(super) fn near_plane_unseen(&self, views: &[View], near_m: f32) -> bool {
+        const NEAR: u8 = 16;
+        views.iter().all(|v| {
+            let (m, k) = (v.camera_from_object, &v.intrinsics);
+            let (w, h) = (k.width as f32, k.height as f32);
+            // Pixel centres at integers: the tile spans −0.5 … size − 0.5.
+            let (l, t) = (k.cx + 0.5, k.cy + 0.5);
+            let code = |p: Vec3| {
+                let q = m.transform_point(p);
+                let mut c = 0u8;
+                c |= ((k.fx * q.x + l * q.z) < 0.0) as u8;
+                c |= (((k.fx * q.x + (l - w) * q.z) > 0.0) as u8) << 1;
+                c |= (((k.fy * q.y + t * q.z) < 0.0) as u8) << 2;
+                c |= (((k.fy * q.y + (t - h) * q.z) > 0.0) as u8) << 3;
+                c | if q.z <= near_m { NEAR } else { 0 }
+            };
+            let codes: Vec<u8> = self.positions.iter().map(|&p| code(p)).collect();
+            if codes.iter().all(|c| c & NEAR == 0) {
+                return true;
+            }
+            self.triangles.iter().all(|tri| {
+                let [a, b, c] = tri.map(|i| codes[i as usize]);
+                (a | b | c) & NEAR == 0 || a & b & c & !NEAR != 0
+            })
+        })
     }
 }
 
@@ -352,11 +399,7 @@ fn tile(
                 let (uv0, uv1, uv2) = (mesh.uvs[i0], mesh.uvs[i1], mesh.uvs[i2]);
                 let face_normal = (q1 - q0).cross(q2 - q0);
                 let uniform = c0 == c1 && c1 == c2;
-                let linear0 = Vec3::new(
-                    srgb_to_linear(c0.x),
-                    srgb_to_linear(c0.y),
-                    srgb_to_linear(c0.z),
-                );
+                let linear0 = mesh.linear[i0];
                 covered(&s, width, inv_far, |i, x, c, inv_z| {
                     let b = &mut best[i];
                     let high = (inv_z.to_bits() as u64) << 32;

@@ -10,7 +10,7 @@
 //! shader does (vertex colour, base-colour texture, head light) and keep the nearest with one
 //! 64-bit atomicMax of (1/z, RGBA8) (`shaders/color_compute.wgsl`); devices without 64-bit
 //! atomics draw colour with the graphics pipeline. A call where the mesh reaches a view's
-//! near plane goes to the graphics pipeline, which clips.
+//! near plane inside the view goes to the graphics pipeline, which clips.
 //!
 //! This file owns the public API ([`Renderer`], its configuration, errors and outputs) and the
 //! per-call checks that pick a path. The rest: `device.rs` (adapter choice, capabilities),
@@ -171,7 +171,7 @@ pub enum DepthMethod {
     Compute,
     /// The compute rasteriser's algorithm in Rust on the host's cores (`host.rs`), one tile
     /// per task, with no submission or readback. Falls back to `Raster` for a call where a
-    /// mesh reaches a view's near plane.
+    /// mesh reaches a view's near plane inside the view.
     Host,
 }
 
@@ -549,10 +549,32 @@ impl Renderer {
         }
     }
 
+    /// The path a call of `mesh` in `views` takes: "host", "compute" or "raster" (the
+    /// graphics pipeline, which clips, where the mesh reaches a view's near plane).
+    pub fn path_of(&self, mesh: &GpuMesh, views: &[View], color: bool) -> &'static str {
+        if views.is_empty() {
+            return self.path_name(color);
+        }
+        if mesh.host.is_some() && self.use_host(mesh, views, color) {
+            "host"
+        } else if self.use_compute(mesh, views, color) {
+            "compute"
+        } else {
+            "raster"
+        }
+    }
+
     /// Whether a call goes to the host rasteriser: the method for its kind allows it and no
-    /// view has the mesh reaching its near plane.
+    /// view has the mesh reaching its near plane where it could show (its bounding sphere
+    /// beyond the plane, or else every triangle beyond it or outside the view: a long cable
+    /// reaches past the camera far outside a crop's narrow view).
     fn use_host(&self, mesh: &GpuMesh, views: &[View], color: bool) -> bool {
-        self.path_name(color) == "host" && self.beyond_near_plane(mesh, views)
+        self.path_name(color) == "host"
+            && (self.beyond_near_plane(mesh, views)
+                || mesh
+                    .host
+                    .as_ref()
+                    .is_some_and(|h| h.near_plane_unseen(views, self.config.near_m)))
     }
 
     fn culls(&self, mesh: &GpuMesh) -> bool {
