@@ -838,3 +838,53 @@ fn the_rigid_box_roi_crops_the_meshes_to_the_box() {
     let t = (e.camera_from_object.translation - truth.translation).length() * 1000.0;
     assert!(t <= 30.0 && r <= 0.3, "{t:.1} mm, {r:.3} rad off");
 }
+
+/// A ROI far smaller than the part and in a corner of the mesh's box where the mesh has no
+/// surface compares nothing at any pose: the estimate says so, naming the pixels it had,
+/// instead of returning a pose that the hypotheses' order chose (score 0, as training's
+/// random trials met it, 1.2–3.0 rad off the truth on every view).
+#[test]
+fn a_roi_that_compares_nothing_is_an_error_not_a_pose() {
+    let (_dir, ds) = power_strip_one_pattern();
+    let mut renderer = Renderer::new(RenderConfig::default()).unwrap();
+    let mesh = Mesh::load(&ds.model_path(4).unwrap()).unwrap();
+    let cfg = EstimatorConfig::default();
+    let roi = RoiParams {
+        mx: 0.99,
+        my: 0.99,
+        mz: 0.99,
+        md: 0.01,
+    };
+    let model = ObjectModel::for_roi(&mut renderer, 4, &mesh, Some(&roi), None, &cfg).unwrap();
+    let c = image_16_8(&ds);
+    let err = pose::estimate(
+        &mut renderer,
+        &model,
+        c.observation(),
+        &c.anchor(),
+        &roi,
+        &cfg,
+    )
+    .unwrap_err();
+    assert!(
+        matches!(err, pose::PoseError::NothingCompared { needed: 30, .. }),
+        "{err}"
+    );
+    assert!(
+        err.to_string().contains("too small or off the mesh"),
+        "{err}"
+    );
+    // The rigid part's box compares thousands of pixels and gives a pose.
+    let rigid = partpose::roi::RoiChoice::rigid_box(&ds, 4).unwrap().roi;
+    let model = ObjectModel::for_roi(&mut renderer, 4, &mesh, Some(&rigid), None, &cfg).unwrap();
+    let e = pose::estimate(
+        &mut renderer,
+        &model,
+        c.observation(),
+        &c.anchor(),
+        &rigid,
+        &cfg,
+    )
+    .unwrap();
+    assert!(e.breakdown.rendered > 1000.0, "{}", e.breakdown.rendered);
+}

@@ -993,6 +993,14 @@ pub fn estimate_with(
     }
     times.rescore_ms = ms(t0);
     times.final_turns_ms = times.rescore_ms - times.final_renders_ms;
+    // A pose from (almost) no compared pixels is the hypotheses' order, not a measurement.
+    let needed = cfg.refine.min_correspondences;
+    if finals[best].rendered < needed as f32 {
+        return Err(PoseError::NothingCompared {
+            pixels: finals[best].rendered,
+            needed,
+        });
+    }
     times.total_ms = ms(started);
     Ok(PoseEstimate {
         camera_from_object: poses[best],

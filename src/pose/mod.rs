@@ -53,6 +53,12 @@ pub enum PoseError {
     ModelRoiMismatch { model: RoiParams, asked: RoiParams },
     #[error("no hypothesis survived scoring")]
     NoHypothesis,
+    /// The ROI showed the best pose's model on fewer crop pixels than ICP needs to move a
+    /// pose: a ROI too small (or too far off the mesh) to measure a pose with.
+    #[error(
+        "the ROI compares only {pixels:.0} crop pixels of the model at the best pose (at least {needed} needed): too small or off the mesh to measure a pose"
+    )]
+    NothingCompared { pixels: f32, needed: usize },
     #[error(transparent)]
     Render(#[from] crate::render::RenderError),
 }
