@@ -86,9 +86,7 @@ impl HostMesh {
             texture,
         }
     }
-}
 
-impl HostMesh {
     /// In every view, each triangle with a vertex at or before the near plane `near_m` lies
     /// wholly outside one of the tile's four side planes (planes through the camera centre,
     /// so the test holds for vertices behind the camera too): then no such triangle shows, and

@@ -509,11 +509,8 @@ impl Renderer {
             },
         )?;
 
-        if let Some(host_mesh) = mesh
-            .host
-            .as_ref()
-            .filter(|_| self.use_host(mesh, views, opts.color))
-        {
+        let path = self.path_of(mesh, views, opts.color);
+        if let (Some(host_mesh), "host") = (mesh.host.as_ref(), path) {
             let params = host::HostParams {
                 near_m: self.config.near_m,
                 far_m: self.config.far_m,
@@ -527,7 +524,7 @@ impl Renderer {
             host::render(host_mesh, views, params, opts.color, out, started);
             return Ok(());
         }
-        if self.use_compute(mesh, views, opts.color) {
+        if path == "compute" {
             return self.render_compute(mesh, views, opts, out, started);
         }
         self.render_raster(mesh, views, layout, opts, out, started)
@@ -549,8 +546,9 @@ impl Renderer {
         }
     }
 
-    /// The path a call of `mesh` in `views` takes: "host", "compute" or "raster" (the
-    /// graphics pipeline, which clips, where the mesh reaches a view's near plane).
+    /// The path a call of `mesh` in `views` takes, as [`Renderer::render`] chooses it:
+    /// "host", "compute" or "raster" (the graphics pipeline, which clips, where the mesh
+    /// reaches a view's near plane inside the view).
     pub fn path_of(&self, mesh: &GpuMesh, views: &[View], color: bool) -> &'static str {
         if views.is_empty() {
             return self.path_name(color);
