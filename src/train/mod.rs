@@ -55,6 +55,10 @@ pub const ATTR_ANCHOR_IN_BOX: &str = "anchor_in_box";
 pub const ATTR_MEAN_JOINT_RAD: &str = "mean_joint_rad";
 pub const ATTR_MEAN_JOINT_M: &str = "mean_joint_m";
 pub const ATTR_ANCHOR_LINK: &str = "anchor_link";
+/// Trial attribute: every paired view's world-from-object estimate or why it has none, so a
+/// study can be checked against ground truth after the fact (which trials posed which views
+/// right, turned, or not at all).
+pub const ATTR_VIEW_POSES: &str = "view_poses";
 
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {

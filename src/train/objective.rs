@@ -9,7 +9,7 @@
 use super::{
     choose_mask, error_chain, ObjectiveConfig, TrainConfig, TrainError, TrainSet, TrainView,
     ViewPerception, ATTR_ANCHOR_IN_BOX, ATTR_ANCHOR_LINK, ATTR_FAILED_VIEWS, ATTR_MEAN_JOINT_M,
-    ATTR_MEAN_JOINT_RAD, ATTR_UNREADABLE_VIEWS,
+    ATTR_MEAN_JOINT_RAD, ATTR_UNREADABLE_VIEWS, ATTR_VIEW_POSES,
 };
 use crate::articulated::JointKind;
 use crate::dataset::{ImageId, Split};
@@ -321,9 +321,39 @@ impl TrialEvaluation {
                 .as_ref()
                 .map(|l| (ATTR_ANCHOR_LINK, serde_json::Value::from(l.as_str()))),
         )
+        .chain(std::iter::once((
+            ATTR_VIEW_POSES,
+            serde_json::Value::Array(self.views.iter().map(view_pose_record).collect()),
+        )))
         .map(|(k, v)| (k.to_string(), v))
         .collect()
     }
+}
+
+/// One view of [`ATTR_VIEW_POSES`]: its scene and image, and `world_R_object` (row-major, as
+/// BOP writes rotations) with `world_t_object_m` (metres), or `failure`; an articulated
+/// object's `joint_states` too.
+fn view_pose_record(v: &ViewResult) -> serde_json::Value {
+    let mut out = serde_json::json!({
+        "scene_id": v.image.scene_id,
+        "im_id": v.image.im_id,
+    });
+    match (&v.world_from_object, &v.failure) {
+        (Some(pose), _) => {
+            let r = pose.rotation.transpose().to_cols_array();
+            let t = pose.translation;
+            let round = |x: f32| serde_json::Value::from((x as f64 * 1e6).round() / 1e6);
+            out["world_R_object"] = r.iter().map(|&x| round(x)).collect();
+            out["world_t_object_m"] = [t.x, t.y, t.z].iter().map(|&x| round(x)).collect();
+        }
+        (None, failure) => {
+            out["failure"] = serde_json::Value::from(failure.clone().unwrap_or_default());
+        }
+    }
+    if let Some(q) = &v.joint_states {
+        out["joint_states"] = serde_json::Value::from(q.clone());
+    }
+    out
 }
 
 /// An articulated object on one worker's renderer: the model from its URDF (loaded once per
@@ -723,5 +753,65 @@ mod tests {
         assert_eq!(median_point(&pts), Some(Vec3::new(1.0, 4.0, 2.0)));
         assert_eq!(median_point(&pts[..2]), Some(Vec3::new(0.5, 4.5, 50.5)));
         assert_eq!(median_point(&[]), None);
+    }
+
+    #[test]
+    fn each_views_pose_is_recorded_row_major_in_metres_or_with_its_failure() {
+        let turned = Pose::new(
+            Mat3::from_rotation_z(std::f32::consts::FRAC_PI_2),
+            Vec3::new(0.1, -0.2, 0.75),
+        );
+        let view = |im_id, pose: Option<Pose>, failure: Option<&str>| ViewResult {
+            image: id(3, im_id),
+            world_from_object: pose,
+            p_model: None,
+            joint_states: None,
+            failure: failure.map(str::to_string),
+            ms: 1.0,
+        };
+        let eval = TrialEvaluation {
+            params: TrialParams {
+                roi: RoiParams::from_named(|_| Some(0.5)).unwrap(),
+                mask_weights: None,
+            },
+            consistency: consistency(
+                &[Some(turned), None],
+                &[(0, 1)],
+                &ObjectiveConfig::default(),
+            ),
+            views: vec![
+                view(4, Some(turned), None),
+                view(5, None, Some("no keypoint")),
+            ],
+            ms: 2.0,
+            unreadable_views: 0,
+            anchor_in_box: None,
+            anchor_link: None,
+        };
+        let attrs = eval.user_attrs();
+        let views = attrs[ATTR_VIEW_POSES].as_array().unwrap();
+        assert_eq!(views.len(), 2);
+        assert_eq!(views[0]["scene_id"], 3);
+        assert_eq!(views[0]["im_id"], 4);
+        // A quarter turn about z maps x to y: its first row is (0, -1, 0).
+        let r: Vec<f64> = views[0]["world_R_object"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        let expected = [0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+        for (a, b) in r.iter().zip(expected) {
+            assert!((a - b).abs() < 1e-6, "{r:?}");
+        }
+        let t: Vec<f64> = views[0]["world_t_object_m"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        assert_eq!(t, vec![0.1, -0.2, 0.75]);
+        assert_eq!(views[1]["failure"], "no keypoint");
+        assert!(views[1].get("world_R_object").is_none());
     }
 }
