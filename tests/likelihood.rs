@@ -331,6 +331,7 @@ fn both_polish_solvers_climb_back_to_the_truth() {
             roi_centre_model: Vec3::ZERO,
             radius_m: w.roi_radius_scale * d,
             weights: &w,
+            every_point: false,
         };
         let mut start = c.truth;
         start.rotation =

@@ -511,7 +511,7 @@ fn estimate_job_writes_csv_jsonl_and_config() {
                 ms("box_turns_ms") > 0.0 && search_parts <= ms("search_ms") + 1e-6,
                 "{t}"
             );
-            let rescore_parts = ms("final_turns_ms") + ms("final_renders_ms");
+            let rescore_parts = ms("final_turns_ms") + ms("final_renders_ms") + ms("settle_ms");
             assert!(ms("final_renders_ms") > 0.0, "{t}");
             assert!((rescore_parts - ms("rescore_ms")).abs() < 1e-6, "{t}");
         } else {

@@ -229,6 +229,7 @@ fn cpu_and_gpu_scoring_agree_on_the_same_hypotheses() {
                     roi_centre_model: o,
                     radius_m: cfg.fine_score.roi_radius_scale * d,
                     weights,
+                    every_point: false,
                 };
                 let gpu = context(Surface::Mesh(&model.full))
                     .score_all(&mut renderer, &hyps)

@@ -15,7 +15,7 @@ use super::score::{
 };
 use super::viewmodel::{ViewModel, ViewModelConfig};
 use super::PoseError;
-use crate::geometry::{Intrinsics, Pose};
+use crate::geometry::{rotation_error_rad, Intrinsics, Pose};
 use crate::mesh::{Bounds, Mesh};
 use crate::perception::Observation;
 use crate::render::{GpuMesh, RenderOptions, Renderer, Renders, View};
@@ -562,10 +562,15 @@ pub struct PoseTimes {
     pub box_turns_ms: f64,
     pub local_search_ms: f64,
     pub polish_ms: f64,
-    /// The final rescoring, split into the winner's half turns and the full-detail renders.
+    /// The final rescoring, split into the winner's half turns, the full-detail renders and
+    /// the settle.
     pub rescore_ms: f64,
     pub final_turns_ms: f64,
     pub final_renders_ms: f64,
+    /// The settle of the near-best basins ([`RefineConfig::settle_basins`]) with its
+    /// full-detail renders, in `rescore_ms`.
+    #[serde(default)]
+    pub settle_ms: f64,
     pub total_ms: f64,
 }
 
@@ -584,6 +589,7 @@ impl std::ops::AddAssign for PoseTimes {
         self.rescore_ms += o.rescore_ms;
         self.final_turns_ms += o.final_turns_ms;
         self.final_renders_ms += o.final_renders_ms;
+        self.settle_ms += o.settle_ms;
         self.total_ms += o.total_ms;
     }
 }
@@ -869,6 +875,7 @@ pub fn estimate_with(
         roi_centre_model: o,
         radius_m: radius,
         weights: &cfg.fine_score,
+        every_point: false,
     };
     icp(
         renderer,
@@ -991,8 +998,47 @@ pub fn estimate_with(
             }
         }
     }
+    let t1 = Instant::now();
+    if let (Surface::Points(vm), true) = (ctx.surface, cfg.refine.settle_basins > 1) {
+        let scores: Vec<f32> = finals.iter().map(|f| f.score).collect();
+        let chosen = basins_to_settle(&poses, &scores, best, vm.budget(1), cfg);
+        if chosen.len() > 1 {
+            let every = RefineContext {
+                every_point: true,
+                ..ctx
+            };
+            let mut settled: Vec<Hypothesis> = chosen
+                .iter()
+                .map(|&i| Hypothesis {
+                    pose: poses[i],
+                    score: finals[i],
+                    step_rad: cfg.refine.settle_step_rad,
+                })
+                .collect();
+            let starts: Vec<Pose> = settled.iter().map(|h| h.pose).collect();
+            for (h, s) in settled.iter_mut().zip(every.score_all(renderer, &starts)?) {
+                h.score = s;
+            }
+            let search = RefineConfig {
+                search_rounds: cfg.refine.settle_rounds,
+                search_min_step_rad: cfg.refine.settle_min_step_rad,
+                ..cfg.refine.clone()
+            };
+            local_search(renderer, &every, &mut settled, &search)?;
+            let moved: Vec<Pose> = settled.iter().map(|h| h.pose).collect();
+            let scores = full.score_all(renderer, &moved)?;
+            for (pose, score) in moved.into_iter().zip(scores) {
+                poses.push(pose);
+                finals.push(score);
+                if score.score > finals[best].score {
+                    best = finals.len() - 1;
+                }
+            }
+        }
+    }
+    times.settle_ms = ms(t1);
     times.rescore_ms = ms(t0);
-    times.final_turns_ms = times.rescore_ms - times.final_renders_ms;
+    times.final_turns_ms = times.rescore_ms - times.final_renders_ms - times.settle_ms;
     // A pose from (almost) no compared pixels is the hypotheses' order, not a measurement.
     let needed = cfg.refine.min_correspondences;
     if finals[best].rendered < needed as f32 {
@@ -1016,6 +1062,39 @@ pub fn estimate_with(
             .zip(finals.iter().map(|s| s.score))
             .collect(),
     })
+}
+
+/// The candidates the final settle searches again ([`RefineConfig::settle_basins`]): the best
+/// and the next distinct ones (farther than `keep_min_separation_rad` or 10 mm from those
+/// taken) whose full-detail `scores` lie within the points' sampling error of the best's,
+/// |score| / √`points` (`points`: the viewpoint model's points per score). The search and
+/// the polish chose each basin's pose with scores of that many points, so such basins are not
+/// yet told apart; farther ones the rescoring already has.
+fn basins_to_settle(
+    poses: &[Pose],
+    scores: &[f32],
+    best: usize,
+    points: usize,
+    cfg: &EstimatorConfig,
+) -> Vec<usize> {
+    let top = scores[best];
+    let margin = top.abs() / (points.max(1) as f32).sqrt();
+    let mut order: Vec<usize> = (0..poses.len()).collect();
+    order.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]));
+    let mut chosen: Vec<usize> = Vec::new();
+    for i in order {
+        if chosen.len() >= cfg.refine.settle_basins || scores[i] < top - margin {
+            break;
+        }
+        let distinct = chosen.iter().all(|&j| {
+            rotation_error_rad(&poses[i].rotation, &poses[j].rotation) > cfg.keep_min_separation_rad
+                || (poses[i].translation - poses[j].translation).length() > 0.01
+        });
+        if distinct {
+            chosen.push(i);
+        }
+    }
+    chosen
 }
 
 /// The polish: `rounds` of the configured solver from half the search's first step, the
@@ -1130,6 +1209,43 @@ pub fn score_poses(
         roi_centre_model: roi.centre(&model.bounds),
         radius_m: cfg.fine_score.roi_radius_scale * d,
         weights: &cfg.fine_score,
+        every_point: false,
     };
     ctx.score_all(renderer, poses)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_distinct_basins_within_the_points_sampling_error_are_settled() {
+        let at = |x: f32, turn: f32| Pose::new(Mat3::from_rotation_z(turn), Vec3::new(x, 0.0, 0.5));
+        // A pose 50 mm off 1.7 points behind the best (index 2, score 40), a near copy of the
+        // best, a half turn 1.5 behind and a pose 200 mm off 5 behind.
+        let poses = [
+            at(0.05, 0.0),
+            at(0.002, 0.01),
+            at(0.0, 0.0),
+            at(0.0, std::f32::consts::PI),
+            at(0.2, 0.0),
+        ];
+        let scores = [38.3, 39.9, 40.0, 38.5, 35.0];
+        let cfg = EstimatorConfig::default();
+        // 500 points: 40 / √500 = 1.79 points.
+        assert_eq!(basins_to_settle(&poses, &scores, 2, 500, &cfg), vec![2, 3]);
+        // 2000 points: 0.89 points, and nothing but the best is that close.
+        assert_eq!(basins_to_settle(&poses, &scores, 2, 2000, &cfg), vec![2]);
+        let three = EstimatorConfig {
+            refine: RefineConfig {
+                settle_basins: 3,
+                ..cfg.refine.clone()
+            },
+            ..cfg.clone()
+        };
+        assert_eq!(
+            basins_to_settle(&poses, &scores, 2, 500, &three),
+            vec![2, 3, 0]
+        );
+    }
 }

@@ -110,6 +110,20 @@ pub struct RefineConfig {
     /// The shift search scores every this-many-th pixel in x and y; the chosen shift is then
     /// scored in full.
     pub align_stride: usize,
+    /// The settle: after the final choice, up to this many distinct candidates whose
+    /// full-detail scores lie within the points' sampling error of the best's are searched
+    /// again from every visible point (one per crop pixel, no budget) and rescored at full
+    /// detail (the viewpoint model's inner loop only; fewer than 2: none). A recorded
+    /// configuration without the field ran without it.
+    #[serde(default)]
+    pub settle_basins: usize,
+    /// The settle's search: its rounds, first rotation step and the step it stops below.
+    #[serde(default)]
+    pub settle_rounds: usize,
+    #[serde(default)]
+    pub settle_step_rad: f32,
+    #[serde(default)]
+    pub settle_min_step_rad: f32,
 }
 
 impl Default for RefineConfig {
@@ -143,6 +157,10 @@ impl Default for RefineConfig {
             icp_points: 1000,
             align_shift_px: vec![16, 8, 4, 2, 1],
             align_stride: 2,
+            settle_basins: 2,
+            settle_rounds: 8,
+            settle_step_rad: 0.1,
+            settle_min_step_rad: 0.01,
         }
     }
 }
@@ -275,9 +293,21 @@ pub struct RefineContext<'a> {
     pub roi_centre_model: Vec3,
     pub radius_m: f32,
     pub weights: &'a ScoreWeights,
+    /// Score points from every visible point (one per crop pixel) instead of the viewpoint
+    /// model's budget.
+    pub every_point: bool,
 }
 
 impl RefineContext<'_> {
+    /// The point budget of a score sampled at every `stride`-th pixel.
+    fn budget(&self, vm: &ViewModel, stride: usize) -> usize {
+        if self.every_point {
+            usize::MAX
+        } else {
+            vm.budget(stride)
+        }
+    }
+
     pub fn sphere(&self, pose: &Pose) -> Sphere {
         Sphere {
             centre: pose.transform_point(self.roi_centre_model),
@@ -304,7 +334,16 @@ impl RefineContext<'_> {
         if let Surface::Points(vm) = self.surface {
             return Ok(poses
                 .par_iter()
-                .map(|p| score_points(self.obs, vm, p, &self.sphere(p), vm.budget(1), self.weights))
+                .map(|p| {
+                    score_points(
+                        self.obs,
+                        vm,
+                        p,
+                        &self.sphere(p),
+                        self.budget(vm, 1),
+                        self.weights,
+                    )
+                })
                 .collect());
         }
         let renders = self
@@ -352,7 +391,7 @@ pub fn align_laterally(
                     vm,
                     &p,
                     &ctx.sphere(&p),
-                    vm.budget(stride),
+                    ctx.budget(vm, stride),
                     ctx.weights,
                 )
             };
@@ -363,7 +402,7 @@ pub fn align_laterally(
                 vm,
                 &h.pose,
                 &ctx.sphere(&h.pose),
-                vm.budget(1),
+                ctx.budget(vm, 1),
                 ctx.weights,
             );
         });

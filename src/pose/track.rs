@@ -163,6 +163,7 @@ pub fn track_step(
         roi_centre_model: o,
         radius_m: est.fine_score.roi_radius_scale * d,
         weights: &fine_score,
+        every_point: false,
     };
     let mut hyps = [Hypothesis {
         pose: *start,
@@ -238,6 +239,7 @@ pub fn track_score(
         roi_centre_model: o,
         radius_m: est.fine_score.roi_radius_scale * d,
         weights: &fine_score,
+        every_point: false,
     };
     let b = ctx
         .score_all(renderer, &[*pose])?

@@ -246,6 +246,8 @@ pub fn train_estimator_config() -> EstimatorConfig {
             // The final half turns are the full estimator's last check of a part turned in
             // place; the objective only ranks ROIs.
             final_half_turns: false,
+            // The settle too: it decides between near-equal basins at full fidelity.
+            settle_basins: 0,
             ..full.refine.clone()
         },
         ..full

@@ -182,7 +182,7 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
         tools.push(run_peer(&args, &ds, &timed)?);
     }
     type Get = fn(&PairTimes) -> f64;
-    let table: [(&'static str, Get); 21] = [
+    let table: [(&'static str, Get); 22] = [
         ("load", |t| t.load_ms),
         ("perception", |t| t.perception_ms),
         ("crop", |t| t.pose.crop_ms),
@@ -196,6 +196,7 @@ pub fn run(args: EstimateArgs) -> anyhow::Result<()> {
         ("  polish", |t| t.pose.polish_ms),
         ("rescore", |t| t.pose.rescore_ms),
         ("  half turns", |t| t.pose.final_turns_ms),
+        ("  settle", |t| t.pose.settle_ms),
         ("  renders", |t| t.pose.final_renders_ms),
         ("pose total", |t| t.pose.total_ms),
         ("joints", |t| t.joints_ms),
