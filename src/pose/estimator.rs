@@ -990,51 +990,19 @@ pub fn estimate_with(
         let t1 = Instant::now();
         let scores = full.score_all(renderer, &turns)?;
         times.final_renders_ms += ms(t1);
-        for (pose, score) in turns.into_iter().zip(scores) {
-            poses.push(pose);
-            finals.push(score);
-            if score.score > finals[best].score {
-                best = finals.len() - 1;
-            }
-        }
+        add_candidates(&mut poses, &mut finals, &mut best, turns, scores);
     }
     let t1 = Instant::now();
-    if let (Surface::Points(vm), true) = (ctx.surface, cfg.refine.settle_basins > 1) {
-        let scores: Vec<f32> = finals.iter().map(|f| f.score).collect();
-        let chosen = basins_to_settle(&poses, &scores, best, vm.budget(1), cfg);
-        if chosen.len() > 1 {
-            let every = RefineContext {
-                every_point: true,
-                ..ctx
-            };
-            let mut settled: Vec<Hypothesis> = chosen
-                .iter()
-                .map(|&i| Hypothesis {
-                    pose: poses[i],
-                    score: finals[i],
-                    step_rad: cfg.refine.settle_step_rad,
-                })
-                .collect();
-            let starts: Vec<Pose> = settled.iter().map(|h| h.pose).collect();
-            for (h, s) in settled.iter_mut().zip(every.score_all(renderer, &starts)?) {
-                h.score = s;
-            }
-            let search = RefineConfig {
-                search_rounds: cfg.refine.settle_rounds,
-                search_min_step_rad: cfg.refine.settle_min_step_rad,
-                ..cfg.refine.clone()
-            };
-            local_search(renderer, &every, &mut settled, &search)?;
-            let moved: Vec<Pose> = settled.iter().map(|h| h.pose).collect();
-            let scores = full.score_all(renderer, &moved)?;
-            for (pose, score) in moved.into_iter().zip(scores) {
-                poses.push(pose);
-                finals.push(score);
-                if score.score > finals[best].score {
-                    best = finals.len() - 1;
-                }
-            }
-        }
+    if cfg.refine.settle_basins > 1 {
+        settle(
+            renderer,
+            &ctx,
+            &full,
+            &mut poses,
+            &mut finals,
+            &mut best,
+            cfg,
+        )?;
     }
     times.settle_ms = ms(t1);
     times.rescore_ms = ms(t0);
@@ -1062,6 +1030,69 @@ pub fn estimate_with(
             .zip(finals.iter().map(|s| s.score))
             .collect(),
     })
+}
+
+/// Appends rescored candidates to the final choice's, `best` following the highest score.
+fn add_candidates(
+    poses: &mut Vec<Pose>,
+    finals: &mut Vec<ScoreBreakdown>,
+    best: &mut usize,
+    new: Vec<Pose>,
+    scores: Vec<ScoreBreakdown>,
+) {
+    for (pose, score) in new.into_iter().zip(scores) {
+        poses.push(pose);
+        finals.push(score);
+        if score.score > finals[*best].score {
+            *best = finals.len() - 1;
+        }
+    }
+}
+
+/// The settle ([`RefineConfig::settle_basins`]): the near-best basins of the final choice
+/// ([`basins_to_settle`]) searched again from every visible point of the viewpoint model, in
+/// `ctx`'s crop, and rescored by `full`; nothing with renders in the inner loop.
+fn settle(
+    renderer: &mut Renderer,
+    ctx: &RefineContext<'_>,
+    full: &RefineContext<'_>,
+    poses: &mut Vec<Pose>,
+    finals: &mut Vec<ScoreBreakdown>,
+    best: &mut usize,
+    cfg: &EstimatorConfig,
+) -> Result<(), PoseError> {
+    let Surface::Points(vm) = ctx.surface else {
+        return Ok(());
+    };
+    let scores: Vec<f32> = finals.iter().map(|f| f.score).collect();
+    let chosen = basins_to_settle(poses, &scores, *best, vm.budget(1), cfg);
+    if chosen.len() < 2 {
+        return Ok(());
+    }
+    let every = RefineContext {
+        every_point: true,
+        ..*ctx
+    };
+    let starts: Vec<Pose> = chosen.iter().map(|&i| poses[i]).collect();
+    let mut settled: Vec<Hypothesis> = starts
+        .iter()
+        .zip(every.score_all(renderer, &starts)?)
+        .map(|(&pose, score)| Hypothesis {
+            pose,
+            score,
+            step_rad: cfg.refine.settle_step_rad,
+        })
+        .collect();
+    let search = RefineConfig {
+        search_rounds: cfg.refine.settle_rounds,
+        search_min_step_rad: cfg.refine.settle_min_step_rad,
+        ..cfg.refine.clone()
+    };
+    local_search(renderer, &every, &mut settled, &search)?;
+    let moved: Vec<Pose> = settled.iter().map(|h| h.pose).collect();
+    let scores = full.score_all(renderer, &moved)?;
+    add_candidates(poses, finals, best, moved, scores);
+    Ok(())
 }
 
 /// The candidates the final settle searches again ([`RefineConfig::settle_basins`]): the best

@@ -793,24 +793,23 @@ mod tests {
         assert_eq!(views.len(), 2);
         assert_eq!(views[0]["scene_id"], 3);
         assert_eq!(views[0]["im_id"], 4);
+        let numbers = |v: &serde_json::Value| -> Vec<f64> {
+            v.as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap())
+                .collect()
+        };
         // A quarter turn about z maps x to y: its first row is (0, -1, 0).
-        let r: Vec<f64> = views[0]["world_R_object"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_f64().unwrap())
-            .collect();
+        let r = numbers(&views[0]["world_R_object"]);
         let expected = [0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0];
         for (a, b) in r.iter().zip(expected) {
             assert!((a - b).abs() < 1e-6, "{r:?}");
         }
-        let t: Vec<f64> = views[0]["world_t_object_m"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_f64().unwrap())
-            .collect();
-        assert_eq!(t, vec![0.1, -0.2, 0.75]);
+        assert_eq!(
+            numbers(&views[0]["world_t_object_m"]),
+            vec![0.1, -0.2, 0.75]
+        );
         assert_eq!(views[1]["failure"], "no keypoint");
         assert!(views[1].get("world_R_object").is_none());
     }
