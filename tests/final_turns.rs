@@ -96,6 +96,11 @@ fn a_tag_turned_over_about_a_tilted_axis_is_searched_back() {
     );
     // Not a look-alike tie: the image tells the truth from the turn.
     assert!(truth > score + 3.0, "score {score:.1}, truth {truth:.1}");
+    // The wrong choice was a near one: its runner-up, turned back, within 2 points (0.61
+    // measured), where the development seeds' estimates succeed about 6 times in 10
+    // (docs/design.md, "The runner-up").
+    let (margin, _) = runner_up(&line);
+    assert!(margin < 2.0, "margin {margin:.2}: {line}");
 
     // The defaults search each aligned half turn and find the truth.
     let line = estimate(&data, &dir.path().join("default/rb.csv"), None);
@@ -105,4 +110,26 @@ fn a_tag_turned_over_about_a_tilted_axis_is_searched_back() {
         "defaults: {t:.1} mm, {r:.3} rad: {line}"
     );
     assert!(line["score"].as_f64().unwrap() > score, "{line}");
+    // Now the half turn is the runner-up, far behind (5.6 points measured).
+    let (margin, turned) = runner_up(&line);
+    assert!(
+        margin > 2.0 && turned > 2.5,
+        "margin {margin:.2}, turned {turned:.2}: {line}"
+    );
+}
+
+/// The runner-up's margin behind the estimate (checked against the two scores) and how far it
+/// is turned from the estimate (rad); it carries its own errors against the truth.
+fn runner_up(line: &Value) -> (f64, f64) {
+    let ru = &line["runner_up"];
+    let margin = ru["margin"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no runner_up: {line}"));
+    let gap = line["score"].as_f64().unwrap() - ru["score"].as_f64().unwrap();
+    assert!(margin >= 0.0 && (margin - gap).abs() < 1e-3, "{ru}");
+    assert!(
+        ru["t_err_mm"].as_f64().is_some() && ru["r_err_rad"].as_f64().is_some(),
+        "{ru}"
+    );
+    (margin, ru["from_estimate_rad"].as_f64().unwrap())
 }

@@ -872,6 +872,7 @@ mod tests {
             articulated,
             warnings: Vec::new(),
             keypoint_matches: Vec::new(),
+            runner_up: None,
         };
         serde_json::to_value(&l).expect("a line serialises")
     }

@@ -270,6 +270,27 @@ pub struct Line {
     /// (`EstimatorConfig::keypoints`); absent with the ground-truth mask.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub keypoint_matches: Vec<super::KeypointTry>,
+    /// The best final candidate in another basin than the estimate, for a rigid object
+    /// (`PoseEstimate::runner_up`): how near the choice was.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub runner_up: Option<RunnerUp>,
+}
+
+/// The runner-up of a rigid estimate's final choice (docs/dataset.md, `results.jsonl`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunnerUp {
+    /// Camera from object (metres), as the estimate's.
+    pub camera_from_object: Pose,
+    pub score: f32,
+    /// The estimate's score less the runner-up's (≥ 0, score points).
+    pub margin: f32,
+    /// How far it is from the estimate: the rotation between the two (rad) and the distance
+    /// between their translations (mm).
+    pub from_estimate_rad: f32,
+    pub from_estimate_mm: f32,
+    /// Its errors against the ground truth, when the scene has it.
+    pub t_err_mm: Option<f32>,
+    pub r_err_rad: Option<f32>,
 }
 
 /// The articulated part of a results line.
@@ -388,6 +409,7 @@ fn run_pair(worker: &mut Worker, sh: &Shared<'_>, pair: &PlannedPair) -> (Line, 
         articulated: None,
         warnings: Vec::new(),
         keypoint_matches: Vec::new(),
+        runner_up: None,
     };
     let result = match (&pair.fails, choice) {
         (Some(why), _) => Err(anyhow::anyhow!("{why}")),
@@ -465,6 +487,23 @@ fn run_pair(worker: &mut Worker, sh: &Shared<'_>, pair: &PlannedPair) -> (Line, 
             line.breakdown = Some(e.breakdown);
             line.breakdown_at_truth = out.truth_score;
             line.rescoring_decimated = out.rescoring_decimated;
+            if out.joints.is_none() {
+                line.runner_up =
+                    e.runner_up(sh.cfg.keep_min_separation_rad)
+                        .map(|(pose, score)| {
+                            let (t, r) = pose_errors(&pose, &e.camera_from_object);
+                            let truth = pair.truth.pose().map(|g| pose_errors(&pose, &g));
+                            RunnerUp {
+                                camera_from_object: pose,
+                                score,
+                                margin: e.score - score,
+                                from_estimate_rad: r,
+                                from_estimate_mm: t * 1000.0,
+                                t_err_mm: truth.map(|(t, _)| t * 1000.0),
+                                r_err_rad: truth.map(|(_, r)| r),
+                            }
+                        });
+            }
         }
         Err(err) => line.reason = Some(format!("{err:#}")),
     }

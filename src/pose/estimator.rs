@@ -1117,15 +1117,39 @@ fn basins_to_settle(
         if chosen.len() >= cfg.refine.settle_basins || scores[i] < top - margin {
             break;
         }
-        let distinct = chosen.iter().all(|&j| {
-            rotation_error_rad(&poses[i].rotation, &poses[j].rotation) > cfg.keep_min_separation_rad
-                || (poses[i].translation - poses[j].translation).length() > 0.01
-        });
+        let distinct = chosen
+            .iter()
+            .all(|&j| distinct_basins(&poses[i], &poses[j], cfg.keep_min_separation_rad));
         if distinct {
             chosen.push(i);
         }
     }
     chosen
+}
+
+/// Whether two poses lie in different basins of the final choice: turned apart by more than
+/// `min_rad` (`keep_min_separation_rad`) or more than [`DISTINCT_BASIN_M`] apart.
+fn distinct_basins(a: &Pose, b: &Pose, min_rad: f32) -> bool {
+    rotation_error_rad(&a.rotation, &b.rotation) > min_rad
+        || (a.translation - b.translation).length() > DISTINCT_BASIN_M
+}
+
+/// How far apart (m) two poses of the final choice must be to count as different basins when
+/// they are not turned apart: 10 mm, a third of the 30 mm success threshold.
+pub const DISTINCT_BASIN_M: f32 = 0.01;
+
+impl PoseEstimate {
+    /// The runner-up: the best-scoring final candidate in another basin than the estimate
+    /// ([`distinct_basins`] with `min_rad`, `keep_min_separation_rad`), with its full-detail
+    /// score. How far its score is below the estimate's says how ambiguous the image left the
+    /// choice (a half turn of a near-symmetric part scores within tenths of a point).
+    pub fn runner_up(&self, min_rad: f32) -> Option<(Pose, f32)> {
+        self.candidates
+            .iter()
+            .filter(|(p, _)| distinct_basins(p, &self.camera_from_object, min_rad))
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .copied()
+    }
 }
 
 /// The polish: `rounds` of the configured solver from half the search's first step, the
@@ -1278,5 +1302,35 @@ mod tests {
             basins_to_settle(&poses, &scores, 2, 500, &three),
             vec![2, 3, 0]
         );
+    }
+
+    #[test]
+    fn the_runner_up_is_the_best_candidate_in_another_basin() {
+        let at = |x: f32, turn: f32| Pose::new(Mat3::from_rotation_z(turn), Vec3::new(x, 0.0, 0.5));
+        let best = at(0.0, 0.0);
+        let estimate = |candidates: Vec<(Pose, f32)>| PoseEstimate {
+            camera_from_object: best,
+            score: 40.0,
+            breakdown: ScoreBreakdown::default(),
+            hypotheses: 252,
+            refined: candidates.len(),
+            times: PoseTimes::default(),
+            coarse: Vec::new(),
+            candidates,
+        };
+        // The estimate itself, a copy 5 mm and 0.1 rad off (the same basin), a half turn
+        // 0.3 points behind and a pose 50 mm off 2 points behind.
+        let e = estimate(vec![
+            (best, 40.0),
+            (at(0.005, 0.1), 39.95),
+            (at(0.0, std::f32::consts::PI), 39.7),
+            (at(0.05, 0.0), 38.0),
+        ]);
+        let (pose, score) = e.runner_up(0.4).unwrap();
+        assert_eq!(score, 39.7);
+        assert!(rotation_error_rad(&pose.rotation, &best.rotation) > 3.1);
+        // With only the estimate's own basin there is none.
+        let alone = estimate(vec![(best, 40.0), (at(0.005, 0.1), 39.95)]);
+        assert!(alone.runner_up(0.4).is_none());
     }
 }
