@@ -276,7 +276,7 @@ pub struct Line {
     pub runner_up: Option<RunnerUp>,
 }
 
-/// The runner-up of a rigid estimate's final choice (docs/dataset.md, `results.jsonl`).
+/// The runner-up of a rigid estimate's final choice (`results.jsonl`, docs/cli.md).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunnerUp {
     /// Camera from object (metres), as the estimate's.
