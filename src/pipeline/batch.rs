@@ -293,6 +293,25 @@ pub struct RunnerUp {
     pub r_err_rad: Option<f32>,
 }
 
+impl RunnerUp {
+    /// The runner-up of estimate `e` (`PoseEstimate::runner_up` with `min_rad`), with its
+    /// errors against `truth` when there is one.
+    fn of(e: &pose::PoseEstimate, truth: Option<Pose>, min_rad: f32) -> Option<RunnerUp> {
+        let (pose, score) = e.runner_up(min_rad)?;
+        let (t, r) = pose_errors(&pose, &e.camera_from_object);
+        let err = truth.map(|g| pose_errors(&pose, &g));
+        Some(RunnerUp {
+            camera_from_object: pose,
+            score,
+            margin: e.score - score,
+            from_estimate_rad: r,
+            from_estimate_mm: t * 1000.0,
+            t_err_mm: err.map(|(t, _)| t * 1000.0),
+            r_err_rad: err.map(|(_, r)| r),
+        })
+    }
+}
+
 /// The articulated part of a results line.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ArticulatedLine {
@@ -488,21 +507,7 @@ fn run_pair(worker: &mut Worker, sh: &Shared<'_>, pair: &PlannedPair) -> (Line, 
             line.breakdown_at_truth = out.truth_score;
             line.rescoring_decimated = out.rescoring_decimated;
             if out.joints.is_none() {
-                line.runner_up =
-                    e.runner_up(sh.cfg.keep_min_separation_rad)
-                        .map(|(pose, score)| {
-                            let (t, r) = pose_errors(&pose, &e.camera_from_object);
-                            let truth = pair.truth.pose().map(|g| pose_errors(&pose, &g));
-                            RunnerUp {
-                                camera_from_object: pose,
-                                score,
-                                margin: e.score - score,
-                                from_estimate_rad: r,
-                                from_estimate_mm: t * 1000.0,
-                                t_err_mm: truth.map(|(t, _)| t * 1000.0),
-                                r_err_rad: truth.map(|(_, r)| r),
-                            }
-                        });
+                line.runner_up = RunnerUp::of(e, pair.truth.pose(), sh.cfg.keep_min_separation_rad);
             }
         }
         Err(err) => line.reason = Some(format!("{err:#}")),

@@ -606,7 +606,8 @@ pub struct PoseEstimate {
     /// The kept coarse hypotheses (after the depth offset) and their coarse scores, best first.
     #[serde(skip)]
     pub coarse: Vec<(Pose, f32)>,
-    /// Every refined hypothesis with its full-detail score, in coarse order.
+    /// Every refined hypothesis with its full-detail score, in coarse order, then the final
+    /// half turns and the settled poses in the order they were added.
     #[serde(skip)]
     pub candidates: Vec<(Pose, f32)>,
 }
@@ -1136,7 +1137,7 @@ fn distinct_basins(a: &Pose, b: &Pose, min_rad: f32) -> bool {
 
 /// How far apart (m) two poses of the final choice must be to count as different basins when
 /// they are not turned apart: 10 mm, a third of the 30 mm success threshold.
-pub const DISTINCT_BASIN_M: f32 = 0.01;
+const DISTINCT_BASIN_M: f32 = 0.01;
 
 impl PoseEstimate {
     /// The runner-up: the best-scoring final candidate in another basin than the estimate
