@@ -461,3 +461,108 @@ fn grasp_on_a_box_closes_across_its_shortest_axis() {
     let c_g = mat4(&first["camera_from_gripper"]);
     assert!(c_g[2][2] > 0.0);
 }
+
+/// The results.jsonl lines `estimate` would write beside the box fixture's CSV, reduced to
+/// what the confidence table reads: each image's runner-up margin (none for the missing one).
+fn write_margins(root: &Path, margins: &[(u32, Option<f64>)]) {
+    let lines: Vec<String> = margins
+        .iter()
+        .map(|&(im, m)| {
+            let mut line = serde_json::json!({
+                "scene_id": 1, "im_id": im, "obj_id": 1, "time_s": 0.5,
+                "status": if m.is_some() { "ok" } else { "failed" },
+            });
+            if let Some(m) = m {
+                line["runner_up"] = serde_json::json!({ "margin": m });
+            }
+            line.to_string()
+        })
+        .collect();
+    std::fs::write(root.join("results.jsonl"), lines.join("\n") + "\n").unwrap();
+}
+
+#[test]
+fn eval_counts_successes_by_the_runner_ups_margin() {
+    let data = box_dataset();
+    // Images 0–3: perfect, 31 mm off, 0.31 rad off, flipped (only image 0 succeeds); image 4
+    // has no estimate.
+    write_margins(
+        data.path(),
+        &[
+            (0, Some(3.0)),
+            (1, Some(0.5)),
+            (2, Some(1.5)),
+            (3, Some(0.2)),
+            (4, None),
+        ],
+    );
+    let out = tempfile::tempdir().unwrap();
+    run_eval(
+        data.path(),
+        &["--names", "box", "--no-overlays"],
+        out.path(),
+    );
+    let summary = read_json(&out.path().join("summary.json"));
+    let bands: Vec<(u64, u64)> = summary["methods"]["box"]["margin_bands"]
+        .as_array()
+        .expect("margin_bands")
+        .iter()
+        .map(|b| {
+            (
+                b["successes"].as_u64().unwrap(),
+                b["instances"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    // < 1: images 1 and 3; 1–2: image 2; ≥ 2: image 0, the only success.
+    assert_eq!(bands, vec![(0, 2), (0, 1), (1, 1)]);
+    let md = std::fs::read_to_string(out.path().join("report.md")).unwrap();
+    assert!(
+        md.contains("## Confidence: success by the runner-up's margin"),
+        "{md}"
+    );
+    assert!(
+        md.contains("| box | 0 / 2 (0 %) | 0 / 1 (0 %) | 1 / 1 (100 %) |"),
+        "{md}"
+    );
+
+    // Other edges from the configuration.
+    let cfg = data.path().join("eval.json");
+    std::fs::write(&cfg, r#"{"margin_band_edges": [0.4]}"#).unwrap();
+    let out2 = tempfile::tempdir().unwrap();
+    let cfg_arg = cfg.to_str().unwrap();
+    run_eval(
+        data.path(),
+        &["--no-overlays", "--config", cfg_arg],
+        out2.path(),
+    );
+    let summary = read_json(&out2.path().join("summary.json"));
+    let bands = &summary["methods"]["results"]["margin_bands"];
+    assert_eq!(bands[0]["instances"], 1, "{bands}");
+    assert_eq!(bands[1]["instances"], 3, "{bands}");
+    assert_eq!(bands[1]["successes"], 1, "{bands}");
+
+    // Edges out of order are refused, naming the field.
+    std::fs::write(&cfg, r#"{"margin_band_edges": [2.0, 1.0]}"#).unwrap();
+    let err = Command::cargo_bin("partpose")
+        .unwrap()
+        .args(["eval", "--no-overlays", "--dataset"])
+        .arg(data.path())
+        .arg("--results")
+        .arg(data.path().join("results.csv"))
+        .args(["--config", cfg_arg, "--out"])
+        .arg(tempfile::tempdir().unwrap().path())
+        .assert()
+        .failure();
+    let stderr = String::from_utf8_lossy(&err.get_output().stderr).to_string();
+    assert!(stderr.contains("margin_band_edges"), "{stderr}");
+
+    // Without a runner-up in results.jsonl there is no table.
+    write_margins(data.path(), &[(0, None)]);
+    let out3 = tempfile::tempdir().unwrap();
+    run_eval(data.path(), &["--no-overlays"], out3.path());
+    let summary = read_json(&out3.path().join("summary.json"));
+    assert!(summary["methods"]["results"].get("margin_bands").is_none());
+    let md = std::fs::read_to_string(out3.path().join("report.md")).unwrap();
+    assert!(!md.contains("Confidence"));
+}

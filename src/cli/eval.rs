@@ -107,6 +107,12 @@ fn named(list: &[String], flag: &str) -> anyhow::Result<Vec<MethodInput>> {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let ds = args.dataset.open()?;
     let cfg: EvalConfig = read_config(args.config.as_deref(), "evaluation")?;
+    let edges = &cfg.margin_band_edges;
+    if edges.iter().any(|e| !e.is_finite()) || edges.windows(2).any(|w| w[0] >= w[1]) {
+        bail!(
+            "evaluation config: margin_band_edges must be finite and strictly ascending, got {edges:?}"
+        );
+    }
     if !args.names.is_empty() && args.names.len() != args.results.len() {
         bail!(
             "--names gives {} names for {} --results files",

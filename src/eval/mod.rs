@@ -104,6 +104,10 @@ pub struct EvalConfig {
     /// Right end of the error CDF plots.
     pub cdf_max_t_mm: f32,
     pub cdf_max_r_rad: f32,
+    /// Edges (score points, ascending) of the bands of the runner-up's margin in which the
+    /// report counts successes ([`summary::MarginBand`]): how far an estimate's score stood
+    /// above the best pose in another basin. Report bins, not thresholds the estimate uses.
+    pub margin_band_edges: Vec<f32>,
 }
 
 impl Default for EvalConfig {
@@ -124,6 +128,7 @@ impl Default for EvalConfig {
             overlay: overlays::OverlayConfig::default(),
             cdf_max_t_mm: 100.0,
             cdf_max_r_rad: 1.0,
+            margin_band_edges: vec![1.0, 2.0],
         }
     }
 }

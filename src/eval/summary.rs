@@ -81,6 +81,10 @@ pub struct MethodSummary {
     /// articulated. Absent from older summary.json files, hence the default.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub articulated: Option<ArticulatedTables>,
+    /// Success by the runner-up's margin; `None` when no results.jsonl line of the method
+    /// records a runner-up (articulated objects, or an older `estimate`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub margin_bands: Option<Vec<MarginBand>>,
     #[serde(skip)]
     pub instances: Vec<InstanceEval>,
 }
@@ -605,8 +609,69 @@ fn evaluate_method(
         unmatched_estimates: in_scope - matched_count,
         estimate_config,
         articulated,
+        margin_bands: margin_bands(&journal, &instances, &ctx.cfg.margin_band_edges),
         instances,
     })
+}
+
+/// The estimates whose runner-up's margin (results.jsonl's `runner_up.margin`, score points)
+/// lies in `[from, to)`, and how many of them succeed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MarginBand {
+    /// `None`: no lower (upper) edge.
+    pub from: Option<f32>,
+    pub to: Option<f32>,
+    pub instances: usize,
+    pub successes: usize,
+}
+
+impl MarginBand {
+    /// The band's range as a report writes it: "< 1", "1–2", "≥ 2".
+    pub fn range(&self) -> String {
+        match (self.from, self.to) {
+            (None, Some(to)) => format!("< {to}"),
+            (Some(from), Some(to)) => format!("{from}–{to}"),
+            (Some(from), None) => format!("≥ {from}"),
+            (None, None) => "any".into(),
+        }
+    }
+}
+
+/// Success of the matched `instances` by the margin their results.jsonl line (`journal`)
+/// records, in the bands `edges` (ascending) cut; `None` when no line records a margin.
+fn margin_bands(
+    journal: &[serde_json::Value],
+    instances: &[InstanceEval],
+    edges: &[f32],
+) -> Option<Vec<MarginBand>> {
+    let margins: BTreeMap<(u32, u32, u32), f32> = journal
+        .iter()
+        .filter_map(|v| {
+            let id = |k: &str| v.get(k)?.as_u64().and_then(|x| u32::try_from(x).ok());
+            let margin = v.get("runner_up")?.get("margin")?.as_f64()? as f32;
+            Some(((id("scene_id")?, id("im_id")?, id("obj_id")?), margin))
+        })
+        .collect();
+    if margins.is_empty() {
+        return None;
+    }
+    let mut bands: Vec<MarginBand> = (0..=edges.len())
+        .map(|b| MarginBand {
+            from: b.checked_sub(1).map(|i| edges[i]),
+            to: edges.get(b).copied(),
+            instances: 0,
+            successes: 0,
+        })
+        .collect();
+    for inst in instances.iter().filter(|i| i.est.is_some()) {
+        let Some(&m) = margins.get(&(inst.scene_id, inst.im_id, inst.obj_id)) else {
+            continue;
+        };
+        let band = &mut bands[edges.iter().take_while(|&&e| m >= e).count()];
+        band.instances += 1;
+        band.successes += usize::from(inst.success);
+    }
+    Some(bands)
 }
 
 /// Runs the whole evaluation (no files written; see [`super::report::write_all`]).
@@ -1089,6 +1154,7 @@ mod tests {
             unmatched_estimates: 0,
             estimate_config: None,
             articulated: None,
+            margin_bands: None,
             instances: vec![],
         };
         let json = serde_json::to_value(&m).expect("serialises");

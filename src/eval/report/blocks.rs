@@ -2,7 +2,7 @@
 
 use super::{Block, ReportInputs};
 use crate::eval::articulated::{joint_cells, part_cells, JOINT_HEADER, PART_HEADER};
-use crate::eval::summary::ArticulatedTables;
+use crate::eval::summary::{ArticulatedTables, MarginBand};
 use crate::eval::{EvalConfig, MethodSummary, Metrics, Summary};
 use std::path::{Path, PathBuf};
 
@@ -155,6 +155,39 @@ pub(super) fn method_rows<'a>(
         .iter()
         .filter_map(|n| map.get(n).map(|m| (n.clone(), m)))
         .collect()
+}
+
+/// The confidence section: each method's success in the bands of the runner-up's margin
+/// (every method's bands have the same edges, the evaluation's).
+fn margin_blocks(first: &[MarginBand], methods: &[(&String, &Vec<MarginBand>)]) -> Vec<Block> {
+    let mut header = vec!["Method".to_string()];
+    header.extend(first.iter().map(|band| format!("margin {}", band.range())));
+    let rows = methods
+        .iter()
+        .map(|(name, bands)| {
+            let mut row = vec![name.to_string()];
+            row.extend(bands.iter().map(|band| match band.instances {
+                0 => "—".into(),
+                n => format!(
+                    "{} / {n} ({:.0} %)",
+                    band.successes,
+                    100.0 * band.successes as f64 / n as f64
+                ),
+            }));
+            row
+        })
+        .collect();
+    vec![
+        Block::Heading(2, "Confidence: success by the runner-up's margin".into()),
+        Block::Paragraph(
+            "Successful estimates of each band of the margin (score points) between the \
+             estimate and its runner-up, the best final candidate in another basin \
+             (`runner_up` in results.jsonl; rigid objects only). A small margin means the image \
+             left the choice between two poses nearly open."
+                .into(),
+        ),
+        Block::Table(header, rows),
+    ]
 }
 
 /// The "Articulated objects" section: per method, the per-part and the per-joint table
@@ -503,6 +536,14 @@ pub fn build_blocks(
         ));
     }
 
+    let banded: Vec<(&String, &Vec<MarginBand>)> = rows
+        .iter()
+        .filter_map(|(n, m)| m.margin_bands.as_ref().map(|bands| (n, bands)))
+        .collect();
+    if let Some((_, first)) = banded.first() {
+        b.extend(margin_blocks(first, &banded));
+    }
+
     b.push(Block::Heading(2, "Timings".into()));
     {
         let header = [
@@ -679,6 +720,7 @@ mod tests {
             unmatched_estimates: 0,
             estimate_config: None,
             articulated,
+            margin_bands: None,
             instances: vec![],
         }
     }

@@ -250,13 +250,40 @@ pub fn console_table(summary: &Summary) -> String {
             ));
         }
     }
-    if !articulated.is_empty() {
-        s.push_str("Articulated (success per part; median joint error)\n");
-        for line in articulated {
-            s.push_str(&line);
-            s.push('\n');
-        }
+    push_section(
+        &mut s,
+        "Articulated (success per part; median joint error)",
+        articulated,
+    );
+    let banded: Vec<String> = rows
+        .iter()
+        .filter_map(|(n, m)| {
+            let bands = m.margin_bands.as_ref()?;
+            let cells: Vec<String> = bands
+                .iter()
+                .map(|b| format!("{}: {}/{}", b.range(), b.successes, b.instances))
+                .collect();
+            Some(format!("{n:<width$} {}", cells.join(", ")))
+        })
+        .collect();
+    push_section(
+        &mut s,
+        "Success by the runner-up's margin (score points)",
+        banded,
+    );
+    s
+}
+
+/// A titled block of lines and a blank line, when there are any lines.
+fn push_section(s: &mut String, title: &str, lines: Vec<String>) {
+    if lines.is_empty() {
+        return;
+    }
+    s.push_str(title);
+    s.push('\n');
+    for line in lines {
+        s.push_str(&line);
         s.push('\n');
     }
-    s
+    s.push('\n');
 }
