@@ -628,7 +628,7 @@ impl Worker {
             estimate,
             truth,
             &q,
-            &cfg.articulated_fine_score(),
+            &cfg.joint_score(),
             &cfg.joints,
         )?))
     }
@@ -678,7 +678,7 @@ impl Worker {
             obs,
             camera_from_object,
             &object.q_ref,
-            &cfg.articulated_fine_score(),
+            &cfg.joint_score(),
             &cfg.joints,
         )?;
         Ok(Some((anchor, est)))

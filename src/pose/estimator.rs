@@ -262,6 +262,15 @@ impl EstimatorConfig {
         }
     }
 
+    /// The joint search's score: the articulated fine score with the white balance bounded by
+    /// `joints.white_balance_max_gain`.
+    pub fn joint_score(&self) -> ScoreWeights {
+        ScoreWeights {
+            white_balance_max_gain: self.joints.white_balance_max_gain,
+            ..self.articulated_fine_score()
+        }
+    }
+
     /// The configuration with its derived values filled in: a likelihood score's pose error
     /// left at 0 becomes its stage's. A coarse hypothesis is off by up to half the in-plane
     /// spacing of the hypotheses (π / 6), uniformly, so by that / √3 in RMS; a refined one by

@@ -94,6 +94,27 @@ pub struct JointSearchConfig {
     /// 27, 39 and 36 of 40 root-link successes, 0.05 24, 39 and 33. A recorded configuration
     /// without the field ran with 0.1, and reads so (the struct's defaults fill it).
     pub chroma_floor: f32,
+    /// The white balance's bound in this search (`ScoreWeights::white_balance_max_gain`; 1 =
+    /// no white balance). The white balance is the median ratio of observed to model colour
+    /// per channel; light added to every channel (ambient, highlights) raises a saturated
+    /// part's small channels most, so a red lid filling most of the composite tints every
+    /// render towards cyan up to the bound, and a yellow part beside it then disagrees in
+    /// chroma with its own image (the unit test `a_saturated_part_lit_with_white_bends_...`:
+    /// agreement 0 at a bound of 2, 1 without). The rigid pose stage keeps its bound of 2:
+    /// there, without it, development seeds 11 and 12 (true mask, every pair) gave 472 of 576
+    /// against 491. Here, on the two articulated development sets (rigid-box ROI, built-in
+    /// perception): `synth --articulated --seed 7`'s test split, every 3rd image, 27, 39 and
+    /// 29 of 45 root-link successes (hinged box, drawer, pliers) against 24, 39 and 28 at a
+    /// bound of 2 (1.4: 25, 39, 28); seed 0's train split 30, 39 and 36 of 40 against 27, 39
+    /// and 37 (1.4: 27, 39, 37). A recorded configuration without the field ran with 2, and
+    /// reads so.
+    #[serde(default = "recorded_white_balance_max_gain")]
+    pub white_balance_max_gain: f32,
+}
+
+/// The joint search's white-balance bound before it was a field.
+fn recorded_white_balance_max_gain() -> f32 {
+    2.0
 }
 
 impl Default for JointSearchConfig {
@@ -132,6 +153,7 @@ impl Default for JointSearchConfig {
             keypoint_matches: 1,
             colour_edges: 0.0,
             chroma_floor: 0.1,
+            white_balance_max_gain: 1.0,
         }
     }
 }

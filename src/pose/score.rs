@@ -77,6 +77,11 @@ pub struct ScoreWeights {
     /// pixel counts as an edge: 0.2 is about red against orange, well above a face's shading
     /// across two pixels.
     pub edge_min_contrast: f32,
+    /// The white balance's per-channel gain (the median observed / rendered ratio over the
+    /// lit inliers, normalised to geometric mean 1) is bounded to [1 / this, this]; 1 = no
+    /// white balance. 2 is hand-set; the joint search uses its own bound
+    /// (`JointSearchConfig::white_balance_max_gain`).
+    pub white_balance_max_gain: f32,
     /// Which score: the weighted sum of the terms above, or the log-likelihood ratio of
     /// [`super::likelihood`] (which uses only `roi_radius_scale`, the anchor prior and the
     /// white balance's gate `depth_inlier_m` of the fields above).
@@ -117,6 +122,7 @@ impl Default for ScoreWeights {
             colour_disagreement: 0.0,
             colour_edges: 0.0,
             edge_min_contrast: 0.2,
+            white_balance_max_gain: 2.0,
             model: ScoreModel::default(),
             likelihood: LikelihoodParams::default(),
         }
@@ -812,7 +818,8 @@ impl Accum {
             }
         }
         let mean = (log_gain[0] + log_gain[1] + log_gain[2]) / 3.0;
-        let gain = log_gain.map(|g| (g - mean).exp().clamp(0.5, 2.0));
+        let bound = w.white_balance_max_gain.max(1.0);
+        let gain = log_gain.map(|g| (g - mean).exp().clamp(1.0 / bound, bound));
         if !pairs.is_empty() {
             // One brightness gain for the hypothesis: the ratio of the summed brightness.
             let (lum_o, lum_r) = pairs
@@ -908,5 +915,63 @@ mod tests {
         assert!(agree([147, 165, 199], [91, 123, 174]) > 0.7);
         // Red against blue.
         assert_eq!(agree([200, 30, 30], [30, 30, 200]), 0.0);
+    }
+
+    /// The chroma agreement summed over the inliers of `parts` (albedo, pixels; observed as
+    /// 60 % of the albedo plus 0.15 of additive white light, in linear light), with the white
+    /// balance bounded by `max_gain`.
+    fn chroma_sum(parts: &[([f32; 3], usize)], max_gain: f32) -> f32 {
+        use crate::dataset::DepthImage;
+        use crate::geometry::Intrinsics;
+        let k = Intrinsics::new(600.0, 600.0, 319.5, 239.5, 640, 480);
+        let centre = Vec3::new(0.0, 0.0, 0.3);
+        let window = super::super::CropWindow::around(&k, centre, 0.05, 1.2, 60).unwrap();
+        let depth = DepthImage {
+            width: 640,
+            height: 480,
+            depth_m: vec![0.3; 640 * 480],
+        };
+        let rgb = image::RgbImage::new(640, 480);
+        let cfg = super::super::CropConfig::default();
+        let obs = ObservedCrop::new(&window, &k, &rgb, &depth, None, &cfg).unwrap();
+        let w = ScoreWeights {
+            white_balance_max_gain: max_gain,
+            ..ScoreWeights::default()
+        };
+        let srgb = |c: [f32; 3]| c.map(|v| v.powf(1.0 / 2.2));
+        let mut acc = Accum::with_capacity(1000);
+        for &(albedo, n) in parts {
+            let seen = albedo.map(|v| 0.6 * v + 0.15);
+            for _ in 0..n {
+                acc.inlier(1.0, srgb(seen), srgb(albedo), seen, albedo, &w);
+            }
+        }
+        let sphere = Sphere {
+            centre,
+            radius: 0.05,
+        };
+        acc.finish(&obs, &sphere, &w, 1.0).chroma
+    }
+
+    #[test]
+    fn a_saturated_part_lit_with_white_bends_the_white_balance_against_another_colour() {
+        // A red lid over a yellow end (the hinged box's colours), 400 and 100 pixels. The
+        // additive white raises the red's small channels most, so the ratio white balance
+        // tints every render towards cyan, up to its bound: the yellow then disagrees.
+        let (red, yellow) = ([0.62, 0.12, 0.10], [0.95, 0.78, 0.10]);
+        let yellow_share = |max_gain: f32| {
+            (chroma_sum(&[(red, 400), (yellow, 100)], max_gain)
+                - chroma_sum(&[(red, 400)], max_gain))
+                / 100.0
+        };
+        let (bounded, none) = (yellow_share(2.0), yellow_share(1.0));
+        assert!(
+            none > 0.8,
+            "yellow's agreement without a white balance: {none:.2}"
+        );
+        assert!(
+            bounded < 0.5 * none,
+            "with the gain bounded at 2: {bounded:.2}, none {none:.2}"
+        );
     }
 }
