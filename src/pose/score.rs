@@ -78,8 +78,8 @@ pub struct ScoreWeights {
     /// across two pixels.
     pub edge_min_contrast: f32,
     /// The white balance's per-channel gain (the median observed / rendered ratio over the
-    /// lit inliers, normalised to geometric mean 1) is bounded to [1 / this, this]; 1 = no
-    /// white balance. 2 is hand-set; the joint search uses its own bound
+    /// lit inliers, normalised to geometric mean 1) is bounded to [1 / this, this]; 1 (or
+    /// less) = no white balance. 2 is hand-set; the joint search uses its own bound
     /// (`JointSearchConfig::white_balance_max_gain`).
     pub white_balance_max_gain: f32,
     /// Which score: the weighted sum of the terms above, or the log-likelihood ratio of
