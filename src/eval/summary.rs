@@ -356,6 +356,38 @@ fn line_ok(v: &serde_json::Value) -> bool {
     v.get("status").and_then(|s| s.as_str()) == Some("ok")
 }
 
+/// One results.jsonl line per (scene_id, im_id, obj_id) that `keep` accepts: when several CSVs
+/// of a method record a pair, the ok line with the highest score (the estimate evaluated), else
+/// a failed one.
+fn line_per_pair(
+    journal: &[serde_json::Value],
+    keep: impl Fn((u32, u32, u32)) -> bool,
+) -> BTreeMap<(u32, u32, u32), &serde_json::Value> {
+    let score = |v: &serde_json::Value| {
+        v.get("score")
+            .and_then(|x| x.as_f64())
+            .unwrap_or(f64::NEG_INFINITY)
+    };
+    let mut chosen: BTreeMap<(u32, u32, u32), &serde_json::Value> = BTreeMap::new();
+    for v in journal {
+        let Some(key) = line_key(v).filter(|&k| keep(k)) else {
+            continue;
+        };
+        let better = match chosen.get(&key) {
+            None => true,
+            Some(old) => match (line_ok(old), line_ok(v)) {
+                (false, true) => true,
+                (true, true) => score(v) > score(old),
+                _ => false,
+            },
+        };
+        if better {
+            chosen.insert(key, v);
+        }
+    }
+    chosen
+}
+
 /// The articulated tables of one method from its results.jsonl lines (`journal`), over the
 /// objects in `scope` that `models` knows (the articulated ones whose URDF loaded), and the
 /// (scene_id, im_id, obj_id) pairs of `gt_pairs` (the selected images whose ground truth has
@@ -380,29 +412,9 @@ pub fn articulated_tables(
     if !scope.iter().any(|o| models.contains_key(o)) {
         return None;
     }
-    let score = |v: &serde_json::Value| {
-        v.get("score")
-            .and_then(|x| x.as_f64())
-            .unwrap_or(f64::NEG_INFINITY)
-    };
-    let mut chosen: BTreeMap<(u32, u32, u32), &serde_json::Value> = BTreeMap::new();
-    for v in journal {
-        let Some(key) = line_key(v) else { continue };
-        if !scope.contains(&key.2) || !models.contains_key(&key.2) || !gt_pairs.contains(&key) {
-            continue;
-        }
-        let better = match chosen.get(&key) {
-            None => true,
-            Some(old) => match (line_ok(old), line_ok(v)) {
-                (false, true) => true,
-                (true, true) => score(v) > score(old),
-                _ => false,
-            },
-        };
-        if better {
-            chosen.insert(key, v);
-        }
-    }
+    let chosen = line_per_pair(journal, |key| {
+        scope.contains(&key.2) && models.contains_key(&key.2) && gt_pairs.contains(&key)
+    });
     let mut acc = ArticulatedSummary::new();
     let mut unreadable: BTreeMap<u32, usize> = BTreeMap::new();
     let mut unknown_joints: BTreeSet<(u32, String)> = BTreeSet::new();
@@ -637,20 +649,17 @@ impl MarginBand {
     }
 }
 
-/// Success of the matched `instances` by the margin their results.jsonl line (`journal`)
-/// records, in the bands `edges` (ascending) cut; `None` when no line records a margin.
+/// Success of the matched `instances` by the margin their results.jsonl line (`journal`, one
+/// per pair as [`line_per_pair`] picks it) records, in the bands `edges` (ascending) cut;
+/// `None` when no line records a margin.
 fn margin_bands(
     journal: &[serde_json::Value],
     instances: &[InstanceEval],
     edges: &[f32],
 ) -> Option<Vec<MarginBand>> {
-    let margins: BTreeMap<(u32, u32, u32), f32> = journal
-        .iter()
-        .filter_map(|v| {
-            let id = |k: &str| v.get(k)?.as_u64().and_then(|x| u32::try_from(x).ok());
-            let margin = v.get("runner_up")?.get("margin")?.as_f64()? as f32;
-            Some(((id("scene_id")?, id("im_id")?, id("obj_id")?), margin))
-        })
+    let margins: BTreeMap<(u32, u32, u32), f32> = line_per_pair(journal, |_| true)
+        .into_iter()
+        .filter_map(|(key, v)| Some((key, v.get("runner_up")?.get("margin")?.as_f64()? as f32)))
         .collect();
     if margins.is_empty() {
         return None;

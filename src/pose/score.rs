@@ -811,14 +811,17 @@ impl Accum {
         // inliers (every pixel one vote: a sum would let a small bright print outvote a dark
         // body), normalised to geometric mean 1 and bounded, so that a wrong pose cannot buy
         // agreement with an extreme tint.
+        // A bound of 1 (the joint search's) leaves every gain at 1: no medians to take.
+        let bound = w.white_balance_max_gain.max(1.0);
         let mut log_gain = [0.0f32; 3];
-        for ch in 0..3 {
-            if let Some(m) = crate::stats::median_value(&mut ratios[ch]) {
-                log_gain[ch] = m.ln();
+        if bound > 1.0 {
+            for ch in 0..3 {
+                if let Some(m) = crate::stats::median_value(&mut ratios[ch]) {
+                    log_gain[ch] = m.ln();
+                }
             }
         }
         let mean = (log_gain[0] + log_gain[1] + log_gain[2]) / 3.0;
-        let bound = w.white_balance_max_gain.max(1.0);
         let gain = log_gain.map(|g| (g - mean).exp().clamp(1.0 / bound, bound));
         if !pairs.is_empty() {
             // One brightness gain for the hypothesis: the ratio of the summed brightness.

@@ -159,7 +159,10 @@ pub(super) fn method_rows<'a>(
 
 /// The confidence section: each method's success in the bands of the runner-up's margin
 /// (every method's bands have the same edges, the evaluation's).
-fn margin_blocks(first: &[MarginBand], methods: &[(&String, &Vec<MarginBand>)]) -> Vec<Block> {
+fn margin_blocks(methods: &[(&String, &Vec<MarginBand>)]) -> Vec<Block> {
+    let Some((_, first)) = methods.first() else {
+        return Vec::new();
+    };
     let mut header = vec!["Method".to_string()];
     header.extend(first.iter().map(|band| format!("margin {}", band.range())));
     let rows = methods
@@ -540,9 +543,7 @@ pub fn build_blocks(
         .iter()
         .filter_map(|(n, m)| m.margin_bands.as_ref().map(|bands| (n, bands)))
         .collect();
-    if let Some((_, first)) = banded.first() {
-        b.extend(margin_blocks(first, &banded));
-    }
+    b.extend(margin_blocks(&banded));
 
     b.push(Block::Heading(2, "Timings".into()));
     {
