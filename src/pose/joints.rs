@@ -14,6 +14,7 @@ use super::viewmodel::{ViewModel, ViewModelConfig};
 use super::{CropConfig, CropWindow, ObservedCrop, PoseError, ScoreWeights};
 use crate::articulated::{Articulated, ArticulatedError, Joint};
 use crate::geometry::Pose;
+use crate::mesh::Bounds;
 use crate::perception::Observation;
 use crate::render::{GpuMesh, RenderOptions, Renderer, Renders, View};
 use glam::{Mat3, Vec3};
@@ -34,6 +35,31 @@ pub struct JointSearchConfig {
     /// turned end to end, a flat part flipped: what the pose stage's own turns judged on the
     /// reference model may get wrong).
     pub half_turns: bool,
+    /// With `half_turns`, an elongated held link (`elongated_aspect`) is also turned about
+    /// pivots on its longest box axis, at these fractions of its length either side of its
+    /// centre (a pliers' half turned about its grip). Empty (a recorded configuration without
+    /// the field): about the centre only.
+    #[serde(default)]
+    pub half_turn_pivots: Vec<f32>,
+    /// With `half_turns`, an elongated held link is also turned about the six diagonals of two
+    /// of its box axes, through each pivot (false, as a recorded configuration without the
+    /// field ran: the three axes).
+    #[serde(default)]
+    pub diagonal_half_turns: bool,
+    /// A link is elongated when its longest box side is at least this many times its second.
+    #[serde(default)]
+    pub elongated_aspect: f32,
+    /// Pattern-search rounds (the polish's moves and first steps) every one of the best
+    /// `probed_starts` swept starts gets before the cut to `refined_starts`, which then ranks
+    /// them by their probed scores, when a link is elongated (`elongated_aspect`; 0 = off: the
+    /// cut by the sweep's score, and what a recorded configuration without the field ran).
+    /// The survivors' polish goes on from where their probe stopped.
+    #[serde(default)]
+    pub probe_rounds: usize,
+    /// Swept starts (best first) probed when `probe_rounds` > 0; fewer than `refined_starts` =
+    /// `refined_starts`.
+    #[serde(default)]
+    pub probed_starts: usize,
 
     /// Halvings of the sweep's step around the best state.
     pub refine_rounds: usize,
@@ -122,7 +148,22 @@ impl Default for JointSearchConfig {
         JointSearchConfig {
             enabled: true,
             half_turns: true,
-            refine_rounds: 4,
+            // The pliers' failures on `synth --articulated --seed 7`'s test split (development
+            // data) were turns of 157–180° about the grip, 24–40 mm (0.13–0.21 of the link's
+            // 189 mm) from the box centre, some about tilted axes. With these starts, the probe
+            // and the sweep below (8 states, 5 halvings), root-link successes (hinged box,
+            // drawer, pliers) went from 27, 39, 29 of 45 (seed 7's test split, every 3rd image)
+            // and 30, 39, 36 of 40 (seed 0's train split) to 27, 39, 36 and 32, 39, 36. Without
+            // the probe the new starts gave 25, 39, 31 on seed 7 (the hinged box's links, not
+            // elongated, turned about pivots too); the 8-state sweep alone 27, 39, 29.
+            half_turn_pivots: vec![0.18],
+            diagonal_half_turns: true,
+            // The pliers' halves are 4.6 times as long as wide, the hinged box's and the
+            // drawer unit's links at most 1.5.
+            elongated_aspect: 2.0,
+            probe_rounds: 3,
+            probed_starts: 8,
+            refine_rounds: 5,
             // On the train split of `synth --articulated` (all 40 images per object, every 2nd
             // and the others counted apart; development data), against one refined start, the
             // polish's state steps the refinement's last and no second sweep (23, 39 and 34 of
@@ -130,7 +171,9 @@ impl Default for JointSearchConfig {
             // states gave 26, 39 and 35, with 16 states 27, 39 and 35 at 0.9× the time (12:
             // 25, 39, 35). Alone, the larger state step gave 24, 39, 34 and lowered the joint
             // medians; two refined starts with the second sweep 24, 39, 35.
-            sweep_states: 16,
+            // (Then, with 4 halvings and before the starts above, 16; now 8 with 5 halvings,
+            // the same final step: see `half_turn_pivots`.)
+            sweep_states: 8,
             refined_starts: 3,
             polish_state_step: 1.0,
             resweeps: 1,
@@ -503,6 +546,7 @@ pub fn estimate_joints(
     let mut search = Search::around(model, links, obs, camera_from_object_ref, weights, cfg)?;
     let reference = model.object_from_links(q_ref);
     let mut holds = Vec::new();
+    let mut any_elongated = false;
     for (held, object_from_held) in reference.iter().enumerate() {
         let pose = camera_from_object_ref.compose(object_from_held);
         holds.push(Candidate {
@@ -511,8 +555,10 @@ pub fn estimate_joints(
             q: q_ref.to_vec(),
         });
         if cfg.half_turns {
-            let c = pose.transform_point(model.links[held].mesh.bounds().center());
-            for axis in [Vec3::X, Vec3::Y, Vec3::Z] {
+            let (turns, elongated) = half_turns(&model.links[held].mesh.bounds(), cfg);
+            any_elongated |= elongated;
+            for (pivot, axis) in turns {
+                let c = pose.transform_point(pivot);
                 let d = Mat3::from_axis_angle(pose.rotation * axis, std::f32::consts::PI);
                 holds.push(Candidate {
                     held,
@@ -529,11 +575,46 @@ pub fn estimate_joints(
         swept.push(sweep_joints(&mut search, renderer, start, cfg)?);
     }
     swept.sort_by(|a, b| b.1.total_cmp(&a.1));
-    swept.truncate(cfg.refined_starts.max(1));
+    let refined = cfg.refined_starts.max(1);
+    // Each start to polish, with the steps and rounds its polish goes on with (none: from the
+    // state refinement, every round).
+    let mut starts: Vec<((Candidate, f32), Option<PolishSteps>)> =
+        swept.into_iter().map(|s| (s, None)).collect();
+    if cfg.probe_rounds > 0 && any_elongated {
+        // A short polish of each of the best few ranks them instead of the sweep's score: a
+        // start turned about the wrong pivot sweeps low until its pose has moved. The
+        // survivors' polish goes on where the probe stopped.
+        starts.truncate(cfg.probed_starts.max(refined));
+        let mut probed = Vec::with_capacity(starts.len());
+        for (start, _) in starts {
+            let (found, steps) = refine_joints(&mut search, renderer, start, cfg)?;
+            let steps = PolishSteps::first(model, steps, cfg);
+            let (found, steps) =
+                polish_joints(&mut search, renderer, found, steps, cfg.probe_rounds, cfg)?;
+            probed.push((found, Some(steps)));
+        }
+        probed.sort_by(|a, b| b.0 .1.total_cmp(&a.0 .1));
+        starts = probed;
+    }
+    starts.truncate(refined);
     let mut best: Option<(Candidate, f32)> = None;
-    for start in swept {
-        let (found, steps) = refine_joints(&mut search, renderer, start, cfg)?;
-        let mut found = polish_joints(&mut search, renderer, found, steps, cfg)?;
+    for (start, steps) in starts {
+        let (found, steps, rounds) = match steps {
+            Some(steps) => (
+                start,
+                steps,
+                cfg.polish_rounds.saturating_sub(cfg.probe_rounds),
+            ),
+            None => {
+                let (found, steps) = refine_joints(&mut search, renderer, start, cfg)?;
+                (
+                    found,
+                    PolishSteps::first(model, steps, cfg),
+                    cfg.polish_rounds,
+                )
+            }
+        };
+        let (mut found, _) = polish_joints(&mut search, renderer, found, steps, rounds, cfg)?;
         for _ in 0..cfg.resweeps {
             // The polish runs again only where the new states already score better.
             let again = sweep_joints(&mut search, renderer, found.0.clone(), cfg)?;
@@ -541,7 +622,8 @@ pub fn estimate_joints(
             if again.1 <= found.1 {
                 break;
             }
-            found = polish_joints(&mut search, renderer, again, steps, cfg)?;
+            let steps = PolishSteps::first(model, steps, cfg);
+            found = polish_joints(&mut search, renderer, again, steps, cfg.polish_rounds, cfg)?.0;
         }
         if best.as_ref().is_none_or(|b| found.1 > b.1) {
             best = Some(found);
@@ -564,25 +646,100 @@ pub fn estimate_joints(
     })
 }
 
-/// The joint refinement: a pattern search over the held link's pose and every state from
-/// `best`, with the states' first steps `steps`.
+/// The half turns a held link's starts take (pivot and axis in the link's frame), and
+/// whether the link is elongated (`cfg.elongated_aspect`): about each box axis through the
+/// box centre; for an elongated link also through the pivots `cfg.half_turn_pivots` puts on
+/// its longest axis, and with `cfg.diagonal_half_turns` about the diagonals of each two axes.
+pub(crate) fn half_turns(bounds: &Bounds, cfg: &JointSearchConfig) -> (Vec<(Vec3, Vec3)>, bool) {
+    let elongated = aspect(bounds) >= cfg.elongated_aspect;
+    let centre = bounds.center();
+    let long = long_axis(bounds);
+    let mut pivots = vec![centre];
+    let mut axes = vec![Vec3::X, Vec3::Y, Vec3::Z];
+    if elongated {
+        for &f in &cfg.half_turn_pivots {
+            for sign in [-1.0f32, 1.0] {
+                pivots.push(centre + long * (sign * f * bounds.size.dot(long)));
+            }
+        }
+        if cfg.diagonal_half_turns {
+            for (a, b) in [(Vec3::X, Vec3::Y), (Vec3::X, Vec3::Z), (Vec3::Y, Vec3::Z)] {
+                axes.push((a + b).normalize());
+                axes.push((a - b).normalize());
+            }
+        }
+    }
+    let turns = pivots
+        .iter()
+        .flat_map(|&p| axes.iter().map(move |&a| (p, a)))
+        .collect();
+    (turns, elongated)
+}
+
+/// The axis of a box's longest side.
+fn long_axis(bounds: &Bounds) -> Vec3 {
+    let s = bounds.size;
+    if s.x >= s.y && s.x >= s.z {
+        Vec3::X
+    } else if s.y >= s.z {
+        Vec3::Y
+    } else {
+        Vec3::Z
+    }
+}
+
+/// A box's longest side over its second.
+fn aspect(bounds: &Bounds) -> f32 {
+    let mut s = bounds.size.to_array();
+    s.sort_by(|a, b| b.total_cmp(a));
+    s[0] / s[1].max(f32::MIN_POSITIVE)
+}
+
+/// The joint refinement's steps where it stands: translation (m), rotation (rad), and each
+/// joint's state.
+#[derive(Clone)]
+struct PolishSteps {
+    translation: f32,
+    rotation: f32,
+    states: Vec<f32>,
+}
+
+impl PolishSteps {
+    /// The first steps, the states' from the state refinement's last (`refined`) unless
+    /// `cfg.polish_state_step` sets them.
+    fn first(model: &Articulated, mut refined: Vec<f32>, cfg: &JointSearchConfig) -> PolishSteps {
+        if cfg.polish_state_step > 0.0 {
+            for j in model.movable_joints() {
+                refined[j] = cfg.polish_state_step * sweep_step(&model.joints[j], cfg);
+            }
+        }
+        PolishSteps {
+            translation: cfg.polish_translation_m,
+            rotation: cfg.polish_rotation_rad,
+            states: refined,
+        }
+    }
+}
+
+/// The joint refinement: `rounds` of a pattern search over the held link's pose and every
+/// state from `best`, from the steps `steps`; the best found and the steps it stopped at.
 fn polish_joints(
     search: &mut Search<'_>,
     renderer: &mut Renderer,
     mut best: (Candidate, f32),
-    mut steps: Vec<f32>,
+    steps: PolishSteps,
+    rounds: usize,
     cfg: &JointSearchConfig,
-) -> Result<(Candidate, f32), PoseError> {
+) -> Result<((Candidate, f32), PolishSteps), PoseError> {
     let model = search.model;
-    if cfg.polish_state_step > 0.0 {
-        for j in model.movable_joints() {
-            steps[j] = cfg.polish_state_step * sweep_step(&model.joints[j], cfg);
-        }
-    }
-    let (mut ht, mut hr) = (cfg.polish_translation_m, cfg.polish_rotation_rad);
+    let PolishSteps {
+        translation: mut ht,
+        rotation: mut hr,
+        states: mut steps,
+    } = steps;
     // The held link stays the same through the refinement.
     let held_centre = model.links[best.0.held].mesh.bounds().center();
-    for _ in 0..cfg.polish_rounds {
+    for _ in 0..rounds {
         if hr < cfg.polish_min_rotation_rad {
             break;
         }
@@ -626,7 +783,12 @@ fn polish_joints(
             }
         }
     }
-    Ok(best)
+    let steps = PolishSteps {
+        translation: ht,
+        rotation: hr,
+        states: steps,
+    };
+    Ok((best, steps))
 }
 
 /// Every movable joint swept over its limits (root outwards) around `start`'s held link:
@@ -702,4 +864,68 @@ pub fn anchor_link(
     cfg: &JointSearchConfig,
 ) -> Result<usize, ArticulatedError> {
     model.anchor_link(q_ref, roi_centre_object, cfg.anchor.as_deref())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn turned_about(pivot: Vec3, axis: Vec3, p: Vec3) -> Vec3 {
+        let d = Mat3::from_axis_angle(axis, std::f32::consts::PI);
+        d * (p - pivot) + pivot
+    }
+
+    #[test]
+    fn an_elongated_link_is_also_turned_about_its_grips_and_a_compact_one_about_its_centre() {
+        let cfg = JointSearchConfig::default();
+        // A pliers' half: 189 × 41 × 14 mm, its box from the origin.
+        let half = Bounds {
+            min: Vec3::ZERO,
+            size: Vec3::new(0.189, 0.041, 0.014),
+        };
+        let (turns, elongated) = half_turns(&half, &cfg);
+        assert!(elongated);
+        // Centre and two pivots, each with the 3 box axes and the 6 diagonals.
+        assert_eq!(turns.len(), 27);
+        let centre = half.center();
+        let mut offsets: Vec<f32> = turns.iter().map(|(p, _)| p.x - centre.x).collect();
+        offsets.dedup_by(|a, b| (*a - *b).abs() < 1e-6);
+        let expect = [0.0, -0.18 * 0.189, 0.18 * 0.189];
+        assert_eq!(offsets.len(), 3, "{offsets:?}");
+        for (o, e) in offsets.iter().zip(expect) {
+            assert!(
+                (o - e).abs() < 1e-6,
+                "pivot {o} m from the centre, expected {e}"
+            );
+        }
+        for (p, a) in &turns {
+            assert!((p.y - centre.y).abs() < 1e-7 && (p.z - centre.z).abs() < 1e-7);
+            assert!((a.length() - 1.0).abs() < 1e-6);
+            // The turn keeps its pivot in place and turns the grip's far end over.
+            assert!((turned_about(*p, *a, *p) - *p).length() < 1e-6);
+        }
+        // A turn about the grip 34 mm from the centre, about the normal, moves the centre
+        // 68 mm: out of reach of the polish's 5 mm steps.
+        let grip = centre - Vec3::X * 0.18 * 0.189;
+        assert!(turns.contains(&(grip, Vec3::Z)));
+        let moved = (turned_about(grip, Vec3::Z, centre) - centre).length();
+        assert!((moved - 0.068).abs() < 1e-3, "{moved}");
+
+        // The hinged box's base, 120 × 80 × 40 mm: the three half turns about its centre.
+        let base = Bounds {
+            min: Vec3::ZERO,
+            size: Vec3::new(0.12, 0.08, 0.04),
+        };
+        let (turns, elongated) = half_turns(&base, &cfg);
+        assert!(!elongated);
+        let c = base.center();
+        assert_eq!(turns, vec![(c, Vec3::X), (c, Vec3::Y), (c, Vec3::Z)]);
+
+        // A recorded configuration without the new fields reads them off: every link is
+        // turned about its centre only, as it ran.
+        let recorded: JointSearchConfig = serde_json::from_str(r#"{"sweep_states": 16}"#).unwrap();
+        assert!(recorded.half_turn_pivots.is_empty() && !recorded.diagonal_half_turns);
+        assert_eq!(recorded.probe_rounds, 0);
+        assert_eq!(half_turns(&half, &recorded).0.len(), 3);
+    }
 }
