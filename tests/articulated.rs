@@ -535,6 +535,50 @@ fn estimate_writes_joint_states_part_poses_and_the_parts_csv() {
     assert_eq!(ids, ["801", "802", "801", "802"]);
 }
 
+#[test]
+fn an_articulated_objects_keypoint_matches_are_judged_by_the_joint_search() {
+    let dir = tiny_articulated_set(7);
+    let out = dir.path().join("res/run.csv");
+    // Every match the transfer finds is in the window and none is accepted on the pose
+    // stage's score alone, so several are posed.
+    let config = dir.path().join("config.json");
+    std::fs::write(
+        &config,
+        r#"{"keypoints": {"similarity_window": 2.0, "accept_score": null}}"#,
+    )
+    .unwrap();
+    common::partpose()
+        .args(["estimate", "--roi", "rigid-box", "--quiet", "--jobs", "1"])
+        .arg("--dataset")
+        .arg(dir.path())
+        .arg("--config")
+        .arg(&config)
+        .arg("--out")
+        .arg(&out)
+        .assert()
+        .success();
+    let jsonl = std::fs::read_to_string(out.with_extension("jsonl")).unwrap();
+    let mut judged = 0;
+    for line in jsonl.lines() {
+        let v: serde_json::Value = serde_json::from_str(line).unwrap();
+        let tries = v["keypoint_matches"].as_array().unwrap();
+        assert!(tries.len() <= 3, "joints.keypoint_matches is 3: {line}");
+        if tries.len() < 2 {
+            continue;
+        }
+        judged += 1;
+        // Each posed match's estimate was searched; the line's is the best composite.
+        let scores: Vec<f64> = tries
+            .iter()
+            .map(|t| t["joint_score"].as_f64().expect("a joint score per match"))
+            .collect();
+        let best = scores.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+        let score = v["articulated"]["score"].as_f64().unwrap();
+        assert!((score - best).abs() < 1e-4, "{score} against {scores:?}");
+    }
+    assert!(judged > 0, "no pair posed two matches: {jsonl}");
+}
+
 /// One term of the final breakdown, per pair, of the tiny articulated set estimated with
 /// `config`.
 fn final_terms(config: Option<&str>, term: &str) -> Vec<f64> {

@@ -147,6 +147,10 @@ pub struct KeypointTry {
     /// The pose stage's final score from it, and its best coarse hypothesis's score.
     pub score: f32,
     pub coarse_score: Option<f32>,
+    /// An articulated object's joint-search composite score from this match's estimate, when
+    /// several matches were judged by it (the highest is the line's estimate).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub joint_score: Option<f32>,
 }
 
 /// An articulated object on one renderer: its model, reference state and, once the joint
@@ -495,6 +499,10 @@ impl Worker {
         };
         let mut perception_ms = t0.elapsed().as_secs_f64() * 1000.0;
         let mut best: Option<(f32, pose::PoseEstimate, glam::Vec3, Vec<bool>)> = None;
+        // An articulated object's matches are judged by the joint search (below): the pose
+        // stage compares the reference model, every part at the reference state.
+        let by_joint_search = has_urdf && cfg.joints.enabled && cfg.joints.keypoint_matches > 1;
+        let mut tried = Vec::new();
         let mut keypoints = Vec::new();
         // Every match posed costs pose time: the stage times are their sums.
         let mut times = pose::PoseTimes::default();
@@ -521,7 +529,11 @@ impl Worker {
                         p_camera_mm: (p * 1000.0).to_array(),
                         score: estimate.score,
                         coarse_score: estimate.coarse.first().map(|c| c.1),
+                        joint_score: None,
                     });
+                    if by_joint_search {
+                        tried.push((estimate.clone(), p, mask.clone()));
+                    }
                 }
             }
             let better =
@@ -546,22 +558,50 @@ impl Worker {
                 perception_ms += t1.elapsed().as_secs_f64() * 1000.0;
             }
         }
-        let (_, mut estimate, p, mask) = best.context("no keypoint match gave an anchor")?;
+        let (_, mut estimate, mut p, mut mask) =
+            best.context("no keypoint match gave an anchor")?;
         estimate.times = times;
+        let (_, model) = self.model(obj_id, &choice.roi)?;
+        let roi_centre = choice.roi.centre(&model.bounds);
+        let joints = if tried.len() > 1 {
+            // Each match's estimate searched; the best composite is kept, its time and
+            // evaluations the sums of all.
+            let mut chosen: Option<(usize, JointEstimate)> = None;
+            let (mut time_ms, mut evaluations) = (0.0, 0);
+            // `tried` and `keypoints` hold the same matches in the same order.
+            for ((e, at, m), k) in tried.into_iter().zip(keypoints.iter_mut()) {
+                let Some(found) =
+                    self.estimate_joints(ds, obj_id, obs, &e.camera_from_object, roi_centre, cfg)?
+                else {
+                    continue;
+                };
+                k.joint_score = Some(found.1.score);
+                time_ms += found.1.time_ms;
+                evaluations += found.1.evaluations;
+                if chosen.as_ref().is_none_or(|c| found.1.score > c.1.score) {
+                    chosen = Some(found);
+                    (estimate, p, mask) = (pose::PoseEstimate { times, ..e }, at, m);
+                }
+            }
+            chosen.map(|(anchor, mut j)| {
+                j.time_ms = time_ms;
+                j.evaluations = evaluations;
+                (anchor, j)
+            })
+        } else {
+            self.estimate_joints(
+                ds,
+                obj_id,
+                obs,
+                &estimate.camera_from_object,
+                roi_centre,
+                cfg,
+            )?
+        };
         let anchor = Anchor {
             p_camera: p,
             mask: Some(&mask),
         };
-        let (_, model) = self.model(obj_id, &choice.roi)?;
-        let roi_centre = choice.roi.centre(&model.bounds);
-        let joints = self.estimate_joints(
-            ds,
-            obj_id,
-            obs,
-            &estimate.camera_from_object,
-            roi_centre,
-            cfg,
-        )?;
         let (renderer, model) = self.model(obj_id, &choice.roi)?;
         let truth_score = match opts.truth {
             Some(t) => pose::score_poses(renderer, model, obs, &anchor, &choice.roi, cfg, &[t])?

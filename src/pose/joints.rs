@@ -101,11 +101,16 @@ pub struct JointSearchConfig {
     /// (false, the default), each in the ROI's sphere.
     pub pose_anchor_only: bool,
     /// The pose stage of an articulated object poses at most this many keypoint matches
-    /// (`EstimatorConfig::keypoints` for rigid ones). Its reference model shows every part at
-    /// the reference state, so its scores fall below the acceptance score nearly always; on
-    /// the train split of `synth --articulated` (every 2nd image, 20 per object) judging up
-    /// to 5 matches gave 9, 20 and 19 of 20 root-link successes against 11, 19 and 18 with
-    /// the first match only, at 1.5× the time per pair.
+    /// (`EstimatorConfig::keypoints` for rigid ones), and with more than one, each match's
+    /// estimate goes through this search and the best composite score is kept. The pose
+    /// stage's reference model shows every part at the reference state, so its scores fall
+    /// below the acceptance score nearly always and cannot judge the matches: on the train
+    /// split of `synth --articulated` (every 2nd image, 20 per object) judging up to 5 by the
+    /// pose stage's score gave 9, 20 and 19 of 20 root-link successes against 11, 19 and 18
+    /// with the first match only. With this search's 2026-12-25 defaults, root-link successes
+    /// (hinged box, drawer, pliers) with 1 match, 3 judged by the pose stage and 3 judged by
+    /// this search: seed 7's test split (every 3rd image, of 45) 27, 39, 36 / 29, 44, 39 /
+    /// 32, 44, 41; seed 0's train split (of 40) 32, 39, 36 / 26, 40, 38 / 32, 40, 38.
     pub keypoint_matches: usize,
     /// The fine score's colour-edge weight for an articulated object (its pose stage and this
     /// search; `ScoreWeights::colour_edges` for rigid ones). The pose stage compares the
@@ -193,7 +198,7 @@ impl Default for JointSearchConfig {
             link_triangles: 3000,
             anchor: None,
             pose_anchor_only: false,
-            keypoint_matches: 1,
+            keypoint_matches: 3,
             colour_edges: 0.0,
             chroma_floor: 0.1,
             white_balance_max_gain: 1.0,
