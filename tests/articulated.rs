@@ -495,18 +495,29 @@ fn the_articulated_sets_urdf_and_joint_states_reproduce_its_masks() {
     }
 }
 
-#[test]
-fn estimate_writes_joint_states_part_poses_and_the_parts_csv() {
-    let dir = tiny_articulated_set(8);
+/// `estimate --roi rigid-box` on a tiny articulated set, with `config` as its `--config` when
+/// given: the output CSV's path (its `.jsonl` beside it).
+fn estimate_tiny(dir: &tempfile::TempDir, config: Option<&str>) -> std::path::PathBuf {
     let out = dir.path().join("res/run.csv");
-    common::partpose()
-        .args(["estimate", "--roi", "rigid-box", "--quiet", "--jobs", "1"])
+    let mut cmd = common::partpose();
+    cmd.args(["estimate", "--roi", "rigid-box", "--quiet", "--jobs", "1"])
         .arg("--dataset")
         .arg(dir.path())
         .arg("--out")
-        .arg(&out)
-        .assert()
-        .success();
+        .arg(&out);
+    if let Some(config) = config {
+        let path = dir.path().join("config.json");
+        std::fs::write(&path, config).unwrap();
+        cmd.arg("--config").arg(&path);
+    }
+    cmd.assert().success();
+    out
+}
+
+#[test]
+fn estimate_writes_joint_states_part_poses_and_the_parts_csv() {
+    let dir = tiny_articulated_set(8);
+    let out = estimate_tiny(&dir, None);
     let jsonl = std::fs::read_to_string(out.with_extension("jsonl")).unwrap();
     let mut lines = 0;
     for line in jsonl.lines() {
@@ -538,25 +549,10 @@ fn estimate_writes_joint_states_part_poses_and_the_parts_csv() {
 #[test]
 fn an_articulated_objects_keypoint_matches_are_judged_by_the_joint_search() {
     let dir = tiny_articulated_set(7);
-    let out = dir.path().join("res/run.csv");
     // Every match the transfer finds is in the window and none is accepted on the pose
     // stage's score alone, so several are posed.
-    let config = dir.path().join("config.json");
-    std::fs::write(
-        &config,
-        r#"{"keypoints": {"similarity_window": 2.0, "accept_score": null}}"#,
-    )
-    .unwrap();
-    common::partpose()
-        .args(["estimate", "--roi", "rigid-box", "--quiet", "--jobs", "1"])
-        .arg("--dataset")
-        .arg(dir.path())
-        .arg("--config")
-        .arg(&config)
-        .arg("--out")
-        .arg(&out)
-        .assert()
-        .success();
+    let config = r#"{"keypoints": {"similarity_window": 2.0, "accept_score": null}}"#;
+    let out = estimate_tiny(&dir, Some(config));
     let jsonl = std::fs::read_to_string(out.with_extension("jsonl")).unwrap();
     let mut judged = 0;
     for line in jsonl.lines() {
@@ -583,19 +579,7 @@ fn an_articulated_objects_keypoint_matches_are_judged_by_the_joint_search() {
 /// `config`.
 fn final_terms(config: Option<&str>, term: &str) -> Vec<f64> {
     let dir = tiny_articulated_set(8);
-    let out = dir.path().join("res/run.csv");
-    let mut cmd = common::partpose();
-    cmd.args(["estimate", "--roi", "rigid-box", "--quiet", "--jobs", "1"])
-        .arg("--dataset")
-        .arg(dir.path())
-        .arg("--out")
-        .arg(&out);
-    if let Some(config) = config {
-        let path = dir.path().join("config.json");
-        std::fs::write(&path, config).unwrap();
-        cmd.arg("--config").arg(&path);
-    }
-    cmd.assert().success();
+    let out = estimate_tiny(&dir, config);
     let jsonl = std::fs::read_to_string(out.with_extension("jsonl")).unwrap();
     jsonl
         .lines()
