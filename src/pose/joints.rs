@@ -51,8 +51,8 @@ pub struct JointSearchConfig {
     pub elongated_aspect: f32,
     /// Pattern-search rounds (the polish's moves and first steps) every one of the best
     /// `probed_starts` swept starts gets before the cut to `refined_starts`, which then ranks
-    /// them by their probed scores, when a link is elongated (`elongated_aspect`; 0 = off: the
-    /// cut by the sweep's score, and what a recorded configuration without the field ran).
+    /// them by their probed scores, when a link is elongated (`elongated_aspect`). 0 = off:
+    /// the cut by the sweep's score, what a recorded configuration without the field ran.
     /// The survivors' polish goes on from where their probe stopped.
     #[serde(default)]
     pub probe_rounds: usize,
@@ -155,8 +155,9 @@ impl Default for JointSearchConfig {
             half_turns: true,
             // The pliers' failures on `synth --articulated --seed 7`'s test split (development
             // data) were turns of 157–180° about the grip, 24–40 mm (0.13–0.21 of the link's
-            // 189 mm) from the box centre, some about tilted axes. With these starts, the probe
-            // and the sweep below (8 states, 5 halvings), root-link successes (hinged box,
+            // 189 mm) from the box centre, some about tilted axes. With one keypoint match,
+            // these starts, the probe and the sweep below (8 states, 5 halvings), root-link
+            // successes (hinged box,
             // drawer, pliers) went from 27, 39, 29 of 45 (seed 7's test split, every 3rd image)
             // and 30, 39, 36 of 40 (seed 0's train split) to 27, 39, 36 and 32, 39, 36. Without
             // the probe the new starts gave 25, 39, 31 on seed 7 (the hinged box's links, not
