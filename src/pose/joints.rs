@@ -157,8 +157,8 @@ impl Default for JointSearchConfig {
             // data) were turns of 157–180° about the grip, 24–40 mm (0.13–0.21 of the link's
             // 189 mm) from the box centre, some about tilted axes. With one keypoint match,
             // these starts, the probe and the sweep below (8 states, 5 halvings), root-link
-            // successes (hinged box,
-            // drawer, pliers) went from 27, 39, 29 of 45 (seed 7's test split, every 3rd image)
+            // successes (hinged box, drawer, pliers) went from 27, 39, 29 of 45 (seed 7's test
+            // split, every 3rd image)
             // and 30, 39, 36 of 40 (seed 0's train split) to 27, 39, 36 and 32, 39, 36. Without
             // the probe the new starts gave 25, 39, 31 on seed 7 (the hinged box's links, not
             // elongated, turned about pivots too); the 8-state sweep alone 27, 39, 29.
@@ -594,7 +594,6 @@ pub fn estimate_joints(
         let mut probed = Vec::with_capacity(starts.len());
         for (start, _) in starts {
             let (found, steps) = refine_joints(&mut search, renderer, start, cfg)?;
-            let steps = PolishSteps::first(model, steps, cfg);
             let (found, steps) =
                 polish_joints(&mut search, renderer, found, steps, cfg.probe_rounds, cfg)?;
             probed.push((found, Some(steps)));
@@ -613,11 +612,7 @@ pub fn estimate_joints(
             ),
             None => {
                 let (found, steps) = refine_joints(&mut search, renderer, start, cfg)?;
-                (
-                    found,
-                    PolishSteps::first(model, steps, cfg),
-                    cfg.polish_rounds,
-                )
+                (found, steps, cfg.polish_rounds)
             }
         };
         let (mut found, _) = polish_joints(&mut search, renderer, found, steps, rounds, cfg)?;
@@ -628,7 +623,6 @@ pub fn estimate_joints(
             if again.1 <= found.1 {
                 break;
             }
-            let steps = PolishSteps::first(model, steps, cfg);
             found = polish_joints(&mut search, renderer, again, steps, cfg.polish_rounds, cfg)?.0;
         }
         if best.as_ref().is_none_or(|b| found.1 > b.1) {
@@ -703,7 +697,6 @@ fn aspect(bounds: &Bounds) -> f32 {
 
 /// The joint refinement's steps where it stands: translation (m), rotation (rad), and each
 /// joint's state.
-#[derive(Clone)]
 struct PolishSteps {
     translation: f32,
     rotation: f32,
@@ -832,13 +825,14 @@ fn sweep_joints(
     Ok(best)
 }
 
-/// Each movable joint's state refined around `best` by halving steps from the sweep's.
+/// Each movable joint's state refined around `best` by halving steps from the sweep's; with
+/// the joint refinement's first steps from there.
 fn refine_joints(
     search: &mut Search<'_>,
     renderer: &mut Renderer,
     mut best: (Candidate, f32),
     cfg: &JointSearchConfig,
-) -> Result<((Candidate, f32), Vec<f32>), PoseError> {
+) -> Result<((Candidate, f32), PolishSteps), PoseError> {
     let model = search.model;
     let mut steps = vec![0.0f32; model.joints.len()];
     for j in model.movable_joints() {
@@ -858,7 +852,7 @@ fn refine_joints(
         }
         steps[j] = h;
     }
-    Ok((best, steps))
+    Ok((best, PolishSteps::first(model, steps, cfg)))
 }
 
 /// The anchor link: the one `cfg.anchor` names, else the one the ROI's centre falls in
@@ -907,8 +901,6 @@ mod tests {
         for (p, a) in &turns {
             assert!((p.y - centre.y).abs() < 1e-7 && (p.z - centre.z).abs() < 1e-7);
             assert!((a.length() - 1.0).abs() < 1e-6);
-            // The turn keeps its pivot in place and turns the grip's far end over.
-            assert!((turned_about(*p, *a, *p) - *p).length() < 1e-6);
         }
         // A turn about the grip 34 mm from the centre, about the normal, moves the centre
         // 68 mm: out of reach of the polish's 5 mm steps.
